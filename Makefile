@@ -1,0 +1,23 @@
+# The README's two commands. Each does its own set-up: bootstrap creates .venv with
+# Python 3.10 and the pinned stack when it is missing or out of date, else returns at once.
+.PHONY: test test-fast demo venv clean
+
+PY := .venv/bin/python
+
+venv:
+	@scripts/bootstrap.sh
+
+# All tests, the slow end-to-end ones included (what CI runs).
+test: venv
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+# Skips the slow end-to-end tests.
+test-fast: venv
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+# The main job on its embedded default; see the README.
+demo: venv
+	.venv/bin/ohs-sweep $(DEMO_ARGS)
+
+clean:
+	rm -rf .venv .pytest_cache

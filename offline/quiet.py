@@ -1,0 +1,43 @@
+"""Quiet logs by default: TensorFlow's CUDA and oneDNN chatter off unless asked for.
+
+Importing any of the project's packages calls `configure()` before TensorFlow loads.
+Set OHS_VERBOSE=1 (or pass --verbose to a CLI, which calls `configure(verbose=True)`)
+to see everything.
+"""
+
+import logging
+import os
+import warnings
+
+_VERBOSE_ENV = 'OHS_VERBOSE'
+
+
+def verbose_requested() -> bool:
+  return os.environ.get(_VERBOSE_ENV, '').lower() in ('1', 'true', 'yes')
+
+
+def configure(verbose: bool = False) -> None:
+  """Sets log levels for TensorFlow, absl and friends; idempotent."""
+  if verbose:
+    os.environ[_VERBOSE_ENV] = '1'
+  if verbose_requested():
+    os.environ['TF_CPP_MIN_LOG_LEVEL'] = '0'
+    logging.getLogger('tensorflow').setLevel(logging.INFO)
+    return
+  # Set before TensorFlow's C++ runtime starts; later changes are ignored by it.
+  os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '3')
+  os.environ.setdefault('TF_ENABLE_ONEDNN_OPTS', '0')
+  # No GPU here: stop TensorFlow probing for CUDA libraries.
+  os.environ.setdefault('CUDA_VISIBLE_DEVICES', '')
+  os.environ.setdefault('GRPC_VERBOSITY', 'ERROR')
+  # Nothing here renders: stop dm_control probing for a display.
+  os.environ.setdefault('MUJOCO_GL', 'disable')
+  os.environ.setdefault('PYTHONWARNINGS', 'ignore')
+  logging.getLogger('tensorflow').setLevel(logging.ERROR)
+  warnings.filterwarnings('ignore', category=DeprecationWarning)
+  warnings.filterwarnings('ignore', category=UserWarning, module='gym')
+  try:
+    from absl import logging as absl_logging  # pylint: disable=g-import-not-at-top
+    absl_logging.set_verbosity(absl_logging.WARNING)
+  except ImportError:
+    pass
