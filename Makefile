@@ -9,10 +9,12 @@ venv:
 
 # All tests, the slow end-to-end ones included (what CI runs).
 test: venv
+	@scripts/install_test_tools.sh
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # Skips the slow end-to-end tests.
 test-fast: venv
+	@scripts/install_test_tools.sh
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 # The main job on its embedded default; see the README.
