@@ -1,0 +1,49 @@
+"""Shared command-line plumbing: absl flags, --verbose, one-sentence errors.
+
+Every console script of the project is `def run(): cli.run_main(main)`. Errors that
+subclass ValueError (or OSError for files) are the user's: they print as one line on
+stderr and exit with code 2; with --verbose (or OHS_VERBOSE=1) the traceback follows.
+"""
+
+import sys
+import traceback
+from typing import Callable, Sequence
+
+from absl import app
+from absl import flags
+
+from offline import quiet
+
+flags.DEFINE_bool('verbose', False,
+                  'Show TensorFlow logs and full tracebacks.')
+
+USER_ERRORS = (ValueError, OSError)
+
+
+def run_main(main: Callable[[Sequence[str]], int]) -> None:
+  """Runs `main(argv)` under absl with the project's error handling."""
+
+  def _main(argv):
+    if flags.FLAGS.verbose:
+      quiet.configure(verbose=True)
+    try:
+      return main(argv)
+    except USER_ERRORS as e:
+      if quiet.verbose_requested():
+        traceback.print_exc()
+      print(f'error: {e}', file=sys.stderr)
+      return 2
+    except KeyboardInterrupt:
+      print('interrupted', file=sys.stderr)
+      return 130
+
+  app.run(_main, flags_parser=_parse_flags)
+
+
+def _parse_flags(argv):
+  """Like absl's default, but a bad flag is one sentence and exit code 2."""
+  try:
+    return flags.FLAGS(argv)
+  except flags.Error as e:
+    print(f'error: {e}; run with --help to see the flags.', file=sys.stderr)
+    sys.exit(2)
