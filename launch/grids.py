@@ -1,0 +1,225 @@
+"""Hyperparameter grids as data: a grid is a list of frozen cell configs.
+
+A cell is one learner run (algorithm + hyperparameters); it is snapshotted at several
+learner-step counts, and each snapshot is one policy to rank. `paper` is Table 3 of the
+paper exactly; `cpu` (the default) and `tiny` (tests) scale the same axes down so they
+finish on a 2-core machine. A user grid is a JSON file (see `load_grid`).
+"""
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+
+class GridError(ValueError):
+  """A grid name or grid file that cannot be used."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+  """One learner run of the grid.
+
+  Attributes:
+    algorithm: registry name of the offline RL algorithm ('bc', 'crr', 'd4pg', ...).
+    hparams: the algorithm's hyperparameters, as sorted (key, value) pairs.
+    snapshot_steps: learner-step counts at which the policy is saved.
+  """
+  algorithm: str
+  hparams: Tuple[Tuple[str, Any], ...]
+  snapshot_steps: Tuple[int, ...]
+
+  @property
+  def hparams_dict(self) -> Dict[str, Any]:
+    return dict(self.hparams)
+
+  @property
+  def cell_id(self) -> str:
+    """A readable, stable id: algorithm, the values, and a short hash."""
+    parts = [self.algorithm] + [
+        f'{_short(k)}{_fmt(v)}' for k, v in self.hparams]
+    digest = hashlib.sha1(json.dumps(
+        [self.algorithm, self.hparams, self.snapshot_steps]).encode()
+                          ).hexdigest()[:6]
+    return '_'.join(parts + [digest])
+
+  def policy_id(self, learner_steps: int) -> str:
+    return f'{self.cell_id}-{learner_steps}'
+
+
+def _short(key: str) -> str:
+  return {'hidden_size': 'h', 'num_blocks': 'b', 'learning_rate': 'lr',
+          'beta': 'beta', 'crr_mode': '', 'batch_size': 'bs'}.get(key, key)
+
+
+def _fmt(value: Any) -> str:
+  if isinstance(value, float):
+    return f'{value:g}'
+  return str(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+  """A whole grid: its cells and the settings of evaluation that go with it.
+
+  Attributes:
+    name: 'paper', 'cpu', 'tiny' or the user file's name.
+    cells: the learner runs.
+    fqe: FQE settings (keyword arguments of agents.fqe.FQEConfig).
+    gt_episodes: ground-truth episodes per policy.
+    discount: gamma, shared by the critics and the ground truth.
+    time_limit: episode length in seconds for ground truth (None: the task's own).
+  """
+  name: str
+  cells: Tuple[Cell, ...]
+  fqe: Tuple[Tuple[str, Any], ...] = ()
+  gt_episodes: int = 100
+  discount: float = 0.99
+  time_limit: Optional[float] = None
+
+  @property
+  def num_policies(self) -> int:
+    return sum(len(c.snapshot_steps) for c in self.cells)
+
+  @property
+  def fqe_dict(self) -> Dict[str, Any]:
+    return dict(self.fqe)
+
+  def to_json(self) -> Dict[str, Any]:
+    return {
+        'name': self.name,
+        'discount': self.discount,
+        'gt_episodes': self.gt_episodes,
+        'time_limit': self.time_limit,
+        'fqe': self.fqe_dict,
+        'cells': [{'algorithm': c.algorithm, 'hparams': c.hparams_dict,
+                   'snapshot_steps': list(c.snapshot_steps)}
+                  for c in self.cells],
+    }
+
+
+def make_cells(algorithms: Mapping[str, Mapping[str, Sequence[Any]]],
+               shared: Mapping[str, Sequence[Any]],
+               snapshot_steps: Sequence[int]) -> Tuple[Cell, ...]:
+  """The full product of the shared axes and each algorithm's own axes."""
+  cells = []
+  for algorithm, own in algorithms.items():
+    axes = {**shared, **own}
+    keys = sorted(axes)
+    for values in itertools.product(*(axes[k] for k in keys)):
+      cells.append(Cell(algorithm=algorithm,
+                        hparams=tuple(zip(keys, values)),
+                        snapshot_steps=tuple(snapshot_steps)))
+  return tuple(cells)
+
+
+def paper_grid() -> Grid:
+  """Table 3: 256 policies a task (64 BC, 128 CRR, 64 D4PG)."""
+  return Grid(
+      name='paper',
+      cells=make_cells(
+          algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
+          shared={'hidden_size': (64, 1024), 'num_blocks': (1, 5),
+                  'learning_rate': (1e-3, 1e-5)},
+          snapshot_steps=tuple(range(50_000, 250_000, 25_000))),
+      fqe=(('hidden_size', 1024), ('num_blocks', 4), ('learning_rate', 1e-4),
+           ('num_steps', 250_000)),
+      gt_episodes=100)
+
+
+def cpu_grid() -> Grid:
+  """The default: Table 3's axes scaled to finish on a 2-core machine.
+
+  64 policies: 32 cells (8 BC, 16 CRR, 8 D4PG) snapshotted twice. Ground truth uses
+  20 episodes per policy, below the paper's 100, to fit the 30-minute budget; pass
+  --gt_episodes=100 to match the paper (about 4x the ground-truth time).
+  """
+  return Grid(
+      name='cpu',
+      cells=make_cells(
+          algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
+          shared={'hidden_size': (64, 256), 'num_blocks': (1, 2),
+                  'learning_rate': (1e-3, 1e-5)},
+          snapshot_steps=(2_000, 6_000)),
+      fqe=(),  # agents.fqe.FQEConfig's CPU defaults.
+      gt_episodes=20)
+
+
+def tiny_grid() -> Grid:
+  """For tests: every algorithm, both CRR betas, small networks, short runs."""
+  return Grid(
+      name='tiny',
+      cells=make_cells(
+          algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
+          shared={'hidden_size': (16,), 'num_blocks': (1,),
+                  'learning_rate': (1e-3,), 'batch_size': (32,)},
+          snapshot_steps=(20, 40)),
+      fqe=(('hidden_size', 16), ('num_blocks', 1), ('num_steps', 200),
+           ('batch_size', 32)),
+      gt_episodes=2,
+      time_limit=0.5)
+
+
+BUILTIN = {'paper': paper_grid, 'cpu': cpu_grid, 'tiny': tiny_grid}
+
+
+def load_grid(name_or_path: str) -> Grid:
+  """A built-in grid by name, or a user grid from a JSON file.
+
+  The file holds either explicit cells,
+    {"cells": [{"algorithm": "bc", "hparams": {...}, "snapshot_steps": [...]}], ...}
+  or axes to multiply out,
+    {"algorithms": {"bc": {}, "crr": {"beta": [0.1, 10]}},
+     "shared": {"hidden_size": [64], ...}, "snapshot_steps": [1000, 2000], ...}
+  plus optional "fqe", "gt_episodes", "discount", "time_limit".
+  """
+  if name_or_path in BUILTIN:
+    return BUILTIN[name_or_path]()
+  if not os.path.exists(name_or_path):
+    raise GridError(
+        f'Grid {name_or_path!r} is neither a built-in grid '
+        f'({", ".join(BUILTIN)}) nor an existing JSON file; give one of those.')
+  try:
+    with open(name_or_path) as f:
+      spec = json.load(f)
+  except json.JSONDecodeError as e:
+    raise GridError(f'Grid file {name_or_path} is not valid JSON ({e}); '
+                    'fix the file.') from None
+  return grid_from_json(spec, name=os.path.splitext(
+      os.path.basename(name_or_path))[0])
+
+
+def grid_from_json(spec: Mapping[str, Any], name: str) -> Grid:
+  """Builds a grid from its JSON form (the inverse of Grid.to_json)."""
+  try:
+    if 'cells' in spec:
+      cells = tuple(
+          Cell(algorithm=c['algorithm'],
+               hparams=tuple(sorted(c.get('hparams', {}).items())),
+               snapshot_steps=tuple(int(s) for s in c['snapshot_steps']))
+          for c in spec['cells'])
+    else:
+      cells = make_cells(spec['algorithms'], spec.get('shared', {}),
+                         [int(s) for s in spec['snapshot_steps']])
+  except (KeyError, TypeError) as e:
+    raise GridError(f'Grid {name!r} lacks or misuses the field {e}; see '
+                    'launch/grids.py:load_grid for the format.') from None
+  if not cells:
+    raise GridError(f'Grid {name!r} has no cells; add at least one.')
+  for cell in cells:
+    if not cell.snapshot_steps or min(cell.snapshot_steps) <= 0:
+      raise GridError(f'Grid {name!r}: cell {cell.cell_id} needs positive '
+                      'snapshot_steps.')
+  return Grid(
+      name=spec.get('name', name), cells=cells,
+      fqe=tuple(sorted(spec.get('fqe', {}).items())),
+      gt_episodes=int(spec.get('gt_episodes', 100)),
+      discount=float(spec.get('discount', 0.99)),
+      time_limit=spec.get('time_limit'))
+
+
+def policy_rows(grid: Grid) -> List[Tuple[Cell, int]]:
+  """Every (cell, learner_steps) pair: the policies the grid produces."""
+  return [(c, s) for c in grid.cells for s in c.snapshot_steps]

@@ -1,0 +1,269 @@
+"""WORKDIR/results.sqlite: run config, tasks with leases, policies, estimates, ground truth.
+
+Only the coordinator writes it (from its Courier threads, serialised by a lock);
+`ohs-report` reads it at any time, mid-run included (WAL mode lets readers in while
+the coordinator writes). Every write is one transaction, so a crash loses at most the
+task in flight, which is leased again.
+"""
+
+import contextlib
+import json
+import sqlite3
+import threading
+import time
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
+
+PENDING, LEASED, DONE, FAILED = 'pending', 'leased', 'done', 'failed'
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS run (
+  key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS tasks (
+  task_id TEXT PRIMARY KEY, kind TEXT NOT NULL, payload TEXT NOT NULL,
+  status TEXT NOT NULL, worker TEXT, lease_expires REAL,
+  runs INTEGER NOT NULL DEFAULT 0, error TEXT,
+  created REAL NOT NULL, started REAL, finished REAL);
+CREATE INDEX IF NOT EXISTS tasks_by_status ON tasks (kind, status);
+CREATE TABLE IF NOT EXISTS policies (
+  policy_id TEXT PRIMARY KEY, cell_id TEXT NOT NULL, algorithm TEXT NOT NULL,
+  hparams TEXT NOT NULL, learner_steps INTEGER NOT NULL, path TEXT NOT NULL,
+  created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS statistics (
+  policy_id TEXT NOT NULL, source TEXT NOT NULL, fqe_steps INTEGER NOT NULL,
+  stats TEXT NOT NULL, PRIMARY KEY (policy_id, source, fqe_steps));
+CREATE TABLE IF NOT EXISTS ground_truth (
+  policy_id TEXT PRIMARY KEY, mean REAL NOT NULL, stderr REAL NOT NULL,
+  episodes INTEGER NOT NULL, result TEXT NOT NULL);
+"""
+
+
+class WorkdirConfigError(ValueError):
+  """The workdir holds a run with a different configuration."""
+
+
+class ResultsStore:
+  """The results database of one workdir."""
+
+  def __init__(self, path: str, readonly: bool = False):
+    self._path = path
+    if readonly:
+      self._db = sqlite3.connect(f'file:{path}?mode=ro', uri=True,
+                                 check_same_thread=False)
+    else:
+      self._db = sqlite3.connect(path, check_same_thread=False,
+                                 isolation_level=None, timeout=30)
+      self._db.execute('PRAGMA journal_mode=WAL')
+      self._db.execute('PRAGMA synchronous=NORMAL')
+      self._db.executescript(_SCHEMA)
+    self._db.row_factory = sqlite3.Row
+    self._lock = threading.Lock()
+
+  def close(self):
+    self._db.close()
+
+  @contextlib.contextmanager
+  def _transaction(self):
+    with self._lock:
+      self._db.execute('BEGIN IMMEDIATE')
+      try:
+        yield self._db
+      except BaseException:
+        self._db.execute('ROLLBACK')
+        raise
+      self._db.execute('COMMIT')
+
+  def _query(self, sql: str, args: Sequence[Any] = ()) -> List[sqlite3.Row]:
+    with self._lock:
+      return self._db.execute(sql, args).fetchall()
+
+  # Run configuration.
+
+  def init_run(self, config: Mapping[str, Any], new_run: bool = False) -> bool:
+    """Records the run's config; returns True if the workdir was already this run.
+
+    Args:
+      config: JSON-able description of the run (task, dataset, grid...).
+      new_run: discard a different run found in the workdir instead of refusing.
+
+    Raises:
+      WorkdirConfigError: the workdir holds a different run and new_run is False.
+    """
+    encoded = json.dumps(config, sort_keys=True)
+    rows = self._query("SELECT value FROM run WHERE key='config'")
+    if rows and rows[0]['value'] == encoded:
+      return True
+    if rows and not new_run:
+      raise WorkdirConfigError(
+          f'The workdir {self._path} holds a different run (other task, '
+          'dataset or grid); use another --workdir, or pass --new_run to '
+          'discard its results.')
+    with self._transaction() as db:
+      for table in ('run', 'tasks', 'policies', 'statistics', 'ground_truth'):
+        db.execute(f'DELETE FROM {table}')
+      db.execute("INSERT INTO run VALUES ('config', ?)", (encoded,))
+      db.execute("INSERT INTO run VALUES ('created', ?)",
+                 (json.dumps(time.time()),))
+    return False
+
+  def run_config(self) -> Optional[Dict[str, Any]]:
+    rows = self._query("SELECT value FROM run WHERE key='config'")
+    return json.loads(rows[0]['value']) if rows else None
+
+  def set_run_value(self, key: str, value: Any) -> None:
+    with self._transaction() as db:
+      db.execute('INSERT OR REPLACE INTO run VALUES (?, ?)',
+                 (key, json.dumps(value)))
+
+  def run_value(self, key: str, default: Any = None) -> Any:
+    rows = self._query('SELECT value FROM run WHERE key=?', (key,))
+    return json.loads(rows[0]['value']) if rows else default
+
+  # Tasks and leases.
+
+  def add_task(self, task_id: str, kind: str, payload: Mapping[str, Any]) -> None:
+    """Adds a pending task unless one with this id exists (done ones stay done)."""
+    with self._transaction() as db:
+      db.execute(
+          'INSERT OR IGNORE INTO tasks (task_id, kind, payload, status, created)'
+          ' VALUES (?, ?, ?, ?, ?)',
+          (task_id, kind, json.dumps(payload), PENDING, time.time()))
+
+  def release_all_leases(self) -> int:
+    """At a restart every old worker is gone: their tasks become pending."""
+    with self._transaction() as db:
+      return db.execute(
+          'UPDATE tasks SET status=?, worker=NULL, lease_expires=NULL '
+          'WHERE status=?', (PENDING, LEASED)).rowcount
+
+  def lease(self, kinds: Iterable[str], worker: str, lease_seconds: float,
+            limit: int = 1) -> List[Dict[str, Any]]:
+    """Leases up to `limit` runnable tasks of the given kinds to `worker`.
+
+    Runnable: pending, or leased with an expired lease (its worker died).
+    """
+    kinds = list(kinds)
+    now = time.time()
+    marks = ','.join('?' * len(kinds))
+    with self._transaction() as db:
+      rows = db.execute(
+          f'SELECT task_id, kind, payload FROM tasks WHERE kind IN ({marks}) '
+          'AND (status=? OR (status=? AND lease_expires<?)) '
+          'ORDER BY created, task_id LIMIT ?',
+          (*kinds, PENDING, LEASED, now, limit)).fetchall()
+      for row in rows:
+        db.execute(
+            'UPDATE tasks SET status=?, worker=?, lease_expires=?, '
+            'runs=runs+1, started=? WHERE task_id=?',
+            (LEASED, worker, now + lease_seconds, now, row['task_id']))
+    return [{'task_id': r['task_id'], 'kind': r['kind'],
+             'payload': json.loads(r['payload'])} for r in rows]
+
+  def heartbeat(self, task_ids: Iterable[str], worker: str,
+                lease_seconds: float) -> None:
+    with self._transaction() as db:
+      for task_id in task_ids:
+        db.execute(
+            'UPDATE tasks SET lease_expires=? WHERE task_id=? AND worker=? '
+            'AND status=?', (time.time() + lease_seconds, task_id, worker,
+                             LEASED))
+
+  def complete(self, task_id: str) -> None:
+    with self._transaction() as db:
+      db.execute(
+          'UPDATE tasks SET status=?, finished=?, lease_expires=NULL '
+          'WHERE task_id=?', (DONE, time.time(), task_id))
+
+  def fail(self, task_id: str, error: str) -> None:
+    """Records a failure with its cause; the task is not retried."""
+    with self._transaction() as db:
+      db.execute(
+          'UPDATE tasks SET status=?, finished=?, error=?, lease_expires=NULL '
+          'WHERE task_id=?', (FAILED, time.time(), error, task_id))
+
+  def task(self, task_id: str) -> Optional[Dict[str, Any]]:
+    rows = self._query('SELECT * FROM tasks WHERE task_id=?', (task_id,))
+    return dict(rows[0]) if rows else None
+
+  def tasks(self, kind: Optional[str] = None) -> List[Dict[str, Any]]:
+    if kind is None:
+      rows = self._query('SELECT * FROM tasks ORDER BY created, task_id')
+    else:
+      rows = self._query(
+          'SELECT * FROM tasks WHERE kind=? ORDER BY created, task_id', (kind,))
+    return [dict(r) for r in rows]
+
+  def counts(self) -> Dict[str, Dict[str, int]]:
+    """{kind: {status: n}} for progress bars."""
+    out: Dict[str, Dict[str, int]] = {}
+    for row in self._query(
+        'SELECT kind, status, COUNT(*) AS n FROM tasks GROUP BY kind, status'):
+      out.setdefault(row['kind'], {})[row['status']] = row['n']
+    return out
+
+  def all_finished(self) -> bool:
+    rows = self._query('SELECT COUNT(*) AS n FROM tasks WHERE status IN (?, ?)',
+                       (PENDING, LEASED))
+    return rows[0]['n'] == 0
+
+  # Results.
+
+  def add_policy(self, policy_id: str, cell_id: str, algorithm: str,
+                 hparams: Mapping[str, Any], learner_steps: int,
+                 path: str) -> None:
+    with self._transaction() as db:
+      db.execute(
+          'INSERT OR REPLACE INTO policies VALUES (?, ?, ?, ?, ?, ?, ?)',
+          (policy_id, cell_id, algorithm, json.dumps(hparams, sort_keys=True),
+           int(learner_steps), path, time.time()))
+
+  def policy(self, policy_id: str) -> Optional[Dict[str, Any]]:
+    rows = self._query('SELECT * FROM policies WHERE policy_id=?', (policy_id,))
+    return dict(rows[0]) if rows else None
+
+  def add_statistics(self, policy_id: str, source: str, fqe_steps: int,
+                     stats: Mapping[str, Any]) -> None:
+    """source 'orl' (fqe_steps 0) or 'ope' (one row per recorded FQE step)."""
+    with self._transaction() as db:
+      db.execute('INSERT OR REPLACE INTO statistics VALUES (?, ?, ?, ?)',
+                 (policy_id, source, int(fqe_steps), json.dumps(stats)))
+
+  def add_ground_truth(self, policy_id: str, result: Mapping[str, Any]) -> None:
+    with self._transaction() as db:
+      db.execute(
+          'INSERT OR REPLACE INTO ground_truth VALUES (?, ?, ?, ?, ?)',
+          (policy_id, float(result['mean']), float(result['stderr']),
+           int(len(result['discounted_returns'])), json.dumps(result)))
+
+  def report_policies(self) -> List[Dict[str, Any]]:
+    """The report.json policy objects of every policy found so far."""
+    stats: Dict[str, Dict[str, Any]] = {}
+    # Ascending FQE steps: the last OPE row of a policy (its final fit) wins.
+    for row in self._query(
+        'SELECT * FROM statistics ORDER BY policy_id, source, fqe_steps'):
+      stats.setdefault(row['policy_id'], {})[row['source']] = json.loads(
+          row['stats'])
+    truth = {r['policy_id']: r for r in self._query(
+        'SELECT * FROM ground_truth')}
+    out = []
+    for row in self._query('SELECT * FROM policies ORDER BY policy_id'):
+      gt = truth.get(row['policy_id'])
+      out.append({
+          'policy_id': row['policy_id'],
+          'cell_id': row['cell_id'],
+          'algorithm': row['algorithm'],
+          'hparams': json.loads(row['hparams']),
+          'learner_steps': row['learner_steps'],
+          'path': row['path'],
+          'actual_value': gt['mean'] if gt else None,
+          'actual_value_stderr': gt['stderr'] if gt else None,
+          'gt_episodes': gt['episodes'] if gt else 0,
+          'statistics': stats.get(row['policy_id'], {}),
+      })
+    return out
+
+  def fqe_curves(self) -> List[Dict[str, Any]]:
+    return [{'policy_id': r['policy_id'], 'fqe_steps': r['fqe_steps'],
+             'statistics': json.loads(r['stats'])}
+            for r in self._query(
+                "SELECT * FROM statistics WHERE source='ope' "
+                'ORDER BY policy_id, fqe_steps')]

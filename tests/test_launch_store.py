@@ -1,0 +1,134 @@
+"""Grids and the results store: leases, resume, config checks."""
+
+import json
+import os
+import time
+
+import pytest
+
+from launch import grids
+from launch import results_store
+
+
+def test_paper_grid_is_table_3():
+  grid = grids.paper_grid()
+  by_algorithm = {}
+  for cell in grid.cells:
+    n = len(cell.snapshot_steps)
+    by_algorithm[cell.algorithm] = by_algorithm.get(cell.algorithm, 0) + n
+  assert by_algorithm == {'bc': 64, 'crr': 128, 'd4pg': 64}
+  assert grid.num_policies == 256
+  assert grid.cells[0].snapshot_steps == (
+      50_000, 75_000, 100_000, 125_000, 150_000, 175_000, 200_000, 225_000)
+  hidden = {c.hparams_dict['hidden_size'] for c in grid.cells}
+  assert hidden == {64, 1024}
+  assert grid.fqe_dict['num_steps'] == 250_000
+
+
+def test_cpu_grid_spans_algorithms_and_betas():
+  grid = grids.cpu_grid()
+  assert grid.num_policies >= 48
+  assert {c.algorithm for c in grid.cells} == {'bc', 'crr', 'd4pg'}
+  betas = {c.hparams_dict['beta'] for c in grid.cells if c.algorithm == 'crr'}
+  assert betas == {0.1, 10.0}
+  ids = [c.cell_id for c in grid.cells]
+  assert len(set(ids)) == len(ids)
+
+
+def test_user_grid_from_axes_and_cells(tmp_path):
+  path = tmp_path / 'mine.json'
+  path.write_text(json.dumps({
+      'algorithms': {'bc': {}, 'crr': {'beta': [1.0, 2.0]}},
+      'shared': {'hidden_size': [8, 16]},
+      'snapshot_steps': [10, 20], 'gt_episodes': 3}))
+  grid = grids.load_grid(str(path))
+  assert grid.name == 'mine'
+  assert len(grid.cells) == 2 + 4
+  assert grid.num_policies == 12
+  assert grid.gt_episodes == 3
+  again = grids.grid_from_json(grid.to_json(), 'x')
+  assert [c.cell_id for c in again.cells] == [c.cell_id for c in grid.cells]
+
+
+@pytest.mark.parametrize('content, message', [
+    ('{not json', 'not valid JSON'),
+    ('{"algorithms": {"bc": {}}}', 'snapshot_steps'),
+    ('{"cells": []}', 'no cells'),
+])
+def test_bad_user_grid_is_one_sentence(tmp_path, content, message):
+  path = tmp_path / 'bad.json'
+  path.write_text(content)
+  with pytest.raises(grids.GridError, match=message):
+    grids.load_grid(str(path))
+
+
+def test_unknown_grid_names_the_builtins():
+  with pytest.raises(grids.GridError, match='paper, cpu, tiny'):
+    grids.load_grid('huge')
+
+
+def test_lease_expiry_hands_task_out_again(tmp_path):
+  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'))
+  store.init_run({'task': 't'})
+  store.add_task('a', 'train', {'x': 1})
+  store.add_task('b', 'train', {'x': 2})
+  first = store.lease(['train'], 'w1', lease_seconds=0.2)
+  assert [t['task_id'] for t in first] == ['a']
+  second = store.lease(['train'], 'w2', lease_seconds=0.2)
+  assert [t['task_id'] for t in second] == ['b']
+  assert store.lease(['train'], 'w3', lease_seconds=0.2) == []
+  store.heartbeat(['b'], 'w2', lease_seconds=60)
+  time.sleep(0.3)
+  # w1 died: 'a' expired and goes to w3; 'b' was kept alive by its heartbeat.
+  third = store.lease(['train'], 'w3', lease_seconds=60, limit=5)
+  assert [t['task_id'] for t in third] == ['a']
+  assert store.task('a')['runs'] == 2
+  store.complete('a')
+  store.complete('b')
+  assert store.all_finished()
+  assert store.counts() == {'train': {'done': 2}}
+
+
+def test_restart_keeps_done_and_refuses_other_config(tmp_path):
+  path = str(tmp_path / 'r.sqlite')
+  store = results_store.ResultsStore(path)
+  assert not store.init_run({'task': 't', 'grid': 'tiny'})
+  store.add_task('a', 'fqe', {})
+  store.add_task('b', 'fqe', {})
+  store.lease(['fqe'], 'w', 60, limit=2)
+  store.complete('a')
+  store.close()
+
+  store = results_store.ResultsStore(path)
+  assert store.init_run({'task': 't', 'grid': 'tiny'})
+  assert store.release_all_leases() == 1
+  store.add_task('a', 'fqe', {})  # re-adding a done task keeps it done
+  leased = store.lease(['fqe'], 'w2', 60, limit=5)
+  assert [t['task_id'] for t in leased] == ['b']
+  assert store.task('a')['status'] == 'done'
+  assert store.task('a')['runs'] == 1
+  with pytest.raises(results_store.WorkdirConfigError, match='--new_run'):
+    store.init_run({'task': 'other'})
+  assert not store.init_run({'task': 'other'}, new_run=True)
+  assert store.tasks() == []
+
+
+def test_report_policies_joins_statistics_and_ground_truth(tmp_path):
+  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'))
+  store.init_run({})
+  store.add_policy('p1', 'c1', 'bc', {'hidden_size': 8}, 10, '/x/p1')
+  store.add_policy('p2', 'c1', 'bc', {'hidden_size': 8}, 20, '/x/p2')
+  store.add_statistics('p1', 'orl', 0, {'v_s0': 5.0})
+  store.add_statistics('p1', 'ope', 100, {'v_s0': 3.0})
+  store.add_statistics('p1', 'ope', 200, {'v_s0': 4.0})
+  store.add_ground_truth('p1', {'mean': 3.5, 'stderr': 0.1,
+                                'discounted_returns': [3.4, 3.6]})
+  rows = store.report_policies()
+  assert [r['policy_id'] for r in rows] == ['p1', 'p2']
+  assert rows[0]['statistics'] == {'orl': {'v_s0': 5.0}, 'ope': {'v_s0': 4.0}}
+  assert rows[0]['actual_value'] == 3.5 and rows[0]['gt_episodes'] == 2
+  assert rows[1]['actual_value'] is None and rows[1]['statistics'] == {}
+  assert [c['fqe_steps'] for c in store.fqe_curves()] == [100, 200]
+  reader = results_store.ResultsStore(str(tmp_path / 'r.sqlite'),
+                                      readonly=True)
+  assert len(reader.report_policies()) == 2
