@@ -1,0 +1,184 @@
+"""Offline statistics of a critic and pi_e on a dataset (paper 2.1, Appendix B).
+
+Each statistic is a pure function of a critic `q_fn(obs [B, O], act [B, A]) ->
+[B]`, an evaluation policy `policy_fn(obs [B, O]) -> [B, A]` (numpy callables)
+and the dataset's transition and episode views:
+
+- `v_s0`: mean over the dataset's initial states of Q(s0, pi_e(s0));
+- `soft_opc`: mean Q(s, a) over the transitions of successful episodes minus
+  mean Q(s, a) over all transitions (Irpan et al., 2019); an episode is
+  successful when its return is strictly above the threshold;
+- `avg_q`: mean over the dataset's states of Q(s, pi_e(s));
+- `td_err`: mean over (s, a, r, s') of (r + gamma d Q(s', pi_e(s')) -
+  Q(s, a))^2, lower is better.
+
+Higher means predicted better for all but `td_err`. `compute_statistics` makes
+one pass over the dataset in chunks, with one policy call and one critic call
+per chunk, and returns all four.
+"""
+
+from typing import Callable, Dict, Sequence
+
+import numpy as np
+
+QFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+SOFT_OPC_PERCENTILES = (50, 75, 90)
+# Transitions per chunk: a critic call sees up to 3 * CHUNK_SIZE rows.
+CHUNK_SIZE = 4096
+# Statistics for which lower is better; all others rank descending.
+LOWER_IS_BETTER = frozenset({'td_err'})
+
+
+def _evaluate_q(q_fn: QFn, observations, actions) -> np.ndarray:
+  """Calls the critic and checks that it returns one value per row."""
+  values = np.asarray(q_fn(observations, actions), dtype=np.float64)
+  batch_size = observations.shape[0]
+  if values.size != batch_size:
+    raise ValueError(
+        f'The critic returned shape {values.shape} for a batch of '
+        f'{batch_size}; q_fn must return one mean Q value per row, [B].')
+  return values.reshape(batch_size)
+
+
+def _evaluate_policy(policy_fn: PolicyFn, observations) -> np.ndarray:
+  actions = np.asarray(policy_fn(observations), dtype=np.float32)
+  if actions.ndim != 2 or actions.shape[0] != observations.shape[0]:
+    raise ValueError(
+        f'The policy returned shape {actions.shape} for a batch of '
+        f'{observations.shape[0]}; policy_fn must return actions [B, A].')
+  return actions
+
+
+def policy_values(q_fn: QFn, policy_fn: PolicyFn, observations: np.ndarray,
+                  chunk_size: int = CHUNK_SIZE) -> np.ndarray:
+  """Q(s, pi_e(s)) for every row of `observations`, evaluated in chunks."""
+  out = []
+  for start in range(0, observations.shape[0], chunk_size):
+    obs = observations[start:start + chunk_size]
+    out.append(_evaluate_q(q_fn, obs, _evaluate_policy(policy_fn, obs)))
+  return np.concatenate(out) if out else np.zeros([0])
+
+
+def v_s0(q_fn: QFn, policy_fn: PolicyFn, initial_observations: np.ndarray,
+         chunk_size: int = CHUNK_SIZE) -> float:
+  """Mean over initial states of Q(s0, pi_e(s0)): the estimated V(s0)."""
+  return float(np.mean(policy_values(q_fn, policy_fn, initial_observations,
+                                     chunk_size)))
+
+
+def avg_q(q_fn: QFn, policy_fn: PolicyFn, observations: np.ndarray,
+          chunk_size: int = CHUNK_SIZE) -> float:
+  """Mean over dataset states of Q(s, pi_e(s))."""
+  return float(np.mean(policy_values(q_fn, policy_fn, observations,
+                                     chunk_size)))
+
+
+def soft_opc(q_sa: np.ndarray, transition_episode: np.ndarray,
+             episode_returns: np.ndarray, threshold: float) -> float:
+  """Soft OPC from the dataset's Q(s, a) values.
+
+  Args:
+    q_sa: [N] Q(s, a) of every transition, with the dataset's actions.
+    transition_episode: [N] the episode index of each transition.
+    episode_returns: [E] undiscounted return of each episode.
+    threshold: an episode is successful when its return is strictly above it.
+
+  Returns:
+    mean Q(s, a) over successful episodes' transitions minus mean Q(s, a) over
+    all transitions, weighting every transition equally; NaN when no episode
+    is successful (for example when all returns are equal).
+  """
+  q_sa = np.asarray(q_sa, dtype=np.float64)
+  success = np.asarray(episode_returns)[np.asarray(transition_episode)]
+  success = success > threshold
+  if not success.any():
+    return float('nan')
+  return float(q_sa[success].mean() - q_sa.mean())
+
+
+def soft_opc_thresholds(episode_returns: np.ndarray,
+                        percentiles: Sequence[float] = SOFT_OPC_PERCENTILES
+                        ) -> Dict[str, float]:
+  """Return percentiles of the episodes, keyed 'p50', 'p75', ... (numpy's)."""
+  returns = np.asarray(episode_returns, dtype=np.float64)
+  return {_percentile_key(p): float(np.percentile(returns, p))
+          for p in percentiles}
+
+
+def _percentile_key(p: float) -> str:
+  return f'p{p:g}'
+
+
+def td_err(q_sa: np.ndarray, q_next: np.ndarray, reward: np.ndarray,
+           discount: np.ndarray, gamma: float) -> float:
+  """Mean squared TD error of (r + gamma d Q(s', pi_e(s')) - Q(s, a))."""
+  target = (np.asarray(reward, np.float64) +
+            gamma * np.asarray(discount, np.float64) * np.asarray(q_next))
+  return float(np.mean(np.square(target - np.asarray(q_sa))))
+
+
+def _transition_values(q_fn, policy_fn, transitions, chunk_size):
+  """Q(s,a), Q(s,pi(s)) and Q(s',pi(s')) of every transition in one pass."""
+  observation = np.asarray(transitions.observation, np.float32)
+  next_observation = np.asarray(transitions.next_observation, np.float32)
+  action = np.asarray(transitions.action, np.float32)
+  q_sa, q_s_pi, q_next = [], [], []
+  for start in range(0, observation.shape[0], chunk_size):
+    obs = observation[start:start + chunk_size]
+    next_obs = next_observation[start:start + chunk_size]
+    n = obs.shape[0]
+    both = np.concatenate([obs, next_obs], axis=0)
+    pi = _evaluate_policy(policy_fn, both)
+    values = _evaluate_q(
+        q_fn, np.concatenate([obs, both], axis=0),
+        np.concatenate([action[start:start + n].astype(pi.dtype), pi], axis=0))
+    q_sa.append(values[:n])
+    q_s_pi.append(values[n:2 * n])
+    q_next.append(values[2 * n:])
+  return np.concatenate(q_sa), np.concatenate(q_s_pi), np.concatenate(q_next)
+
+
+def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
+                       discount: float,
+                       soft_opc_percentiles: Sequence[float] = (
+                           SOFT_OPC_PERCENTILES),
+                       chunk_size: int = CHUNK_SIZE) -> dict:
+  """All four statistics of one critic and pi_e on an `OfflineDataset`.
+
+  Args:
+    q_fn: critic, (observation [B, O], action [B, A]) -> mean Q [B].
+    policy_fn: evaluation policy pi_e, observation [B, O] -> action [B, A].
+    dataset: an `offline.dataset.OfflineDataset` (or anything with its
+      `transitions` and `episodes` attributes).
+    discount: gamma, the same the critic was trained with.
+    soft_opc_percentiles: episode-return percentiles used as Soft OPC
+      success thresholds; all are kept.
+    chunk_size: transitions per policy and critic call.
+
+  Returns:
+    `{"v_s0", "avg_q", "td_err": float, "soft_opc": {"p50": {"threshold",
+    "value"}, ...}}`.
+  """
+  if chunk_size < 1:
+    raise ValueError(f'chunk_size must be positive, got {chunk_size}.')
+  transitions, episodes = dataset.transitions, dataset.episodes
+  if np.asarray(transitions.reward).shape[0] == 0:
+    raise ValueError('The dataset has no transitions; statistics need at '
+                     'least one episode.')
+  q_sa, q_s_pi, q_next = _transition_values(q_fn, policy_fn, transitions,
+                                            chunk_size)
+  initial = np.asarray(episodes.initial_observations, np.float32)
+  thresholds = soft_opc_thresholds(episodes.returns, soft_opc_percentiles)
+  return {
+      'v_s0': v_s0(q_fn, policy_fn, initial, chunk_size),
+      'avg_q': float(q_s_pi.mean()),
+      'td_err': td_err(q_sa, q_next, transitions.reward, transitions.discount,
+                       discount),
+      'soft_opc': {
+          key: {'threshold': threshold,
+                'value': soft_opc(q_sa, episodes.transition_episode,
+                                  episodes.returns, threshold)}
+          for key, threshold in thresholds.items()},
+  }
