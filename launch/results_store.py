@@ -8,6 +8,7 @@ task in flight, which is leased again.
 
 import contextlib
 import json
+import os
 import sqlite3
 import threading
 import time
@@ -88,15 +89,9 @@ class ResultsStore:
     Raises:
       WorkdirConfigError: the workdir holds a different run and new_run is False.
     """
-    encoded = json.dumps(config, sort_keys=True)
-    rows = self._query("SELECT value FROM run WHERE key='config'")
-    if rows and rows[0]['value'] == encoded:
+    if self.check_run(config, new_run):
       return True
-    if rows and not new_run:
-      raise WorkdirConfigError(
-          f'The workdir {self._path} holds a different run (other task, '
-          'dataset or grid); use another --workdir, or pass --new_run to '
-          'discard its results.')
+    encoded = json.dumps(config, sort_keys=True)
     with self._transaction() as db:
       for table in ('run', 'tasks', 'policies', 'statistics', 'ground_truth'):
         db.execute(f'DELETE FROM {table}')
@@ -104,6 +99,24 @@ class ResultsStore:
       db.execute("INSERT INTO run VALUES ('created', ?)",
                  (json.dumps(time.time()),))
     return False
+
+  def check_run(self, config: Mapping[str, Any], new_run: bool = False) -> bool:
+    """True if the workdir holds this run, False if none (or new_run).
+
+    Raises:
+      WorkdirConfigError: the workdir holds a different run and new_run is False.
+    """
+    rows = self._query("SELECT value FROM run WHERE key='config'")
+    if not rows:
+      return False
+    if rows[0]['value'] == json.dumps(config, sort_keys=True):
+      return True
+    if new_run:
+      return False
+    raise WorkdirConfigError(
+        f'The workdir {os.path.dirname(os.path.abspath(self._path))} holds a '
+        'different run (other task, dataset or grid); use another --workdir, '
+        'or pass --new_run to discard its results.')
 
   def run_config(self) -> Optional[Dict[str, Any]]:
     rows = self._query("SELECT value FROM run WHERE key='config'")

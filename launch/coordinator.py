@@ -1,0 +1,231 @@
+"""The coordinator node: hands out tasks, collects results, writes the report.
+
+It is the only writer of WORKDIR/results.sqlite. Workers call it by Courier RPC:
+`request` leases tasks, `heartbeat` keeps leases alive, `report_*` deliver results.
+Tasks: `train` (one grid cell), `fqe` (one policy: ORL and OPE statistics) and
+`gt` (one policy: ground-truth returns). A snapshot's `fqe` and `gt` tasks are added
+the moment its learner reports it, so evaluation runs beside training.
+"""
+
+import os
+import threading
+import time
+import traceback
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+from absl import logging
+
+from launch import grids
+from launch import results_store
+
+TRAIN, FQE, GT = 'train', 'fqe', 'gt'
+KINDS = (TRAIN, FQE, GT)
+
+
+def results_path(workdir: str) -> str:
+  return os.path.join(workdir, 'results.sqlite')
+
+
+class Coordinator:
+  """Task table and results of one sweep; a Courier node with a `run()`."""
+
+  def __init__(self,
+               workdir: str,
+               config: Dict[str, Any],
+               lease_seconds: float = 120.0,
+               fqe_batch_size: int = 8,
+               new_run: bool = False,
+               stop_program: bool = True,
+               write_report: bool = True):
+    """Opens (or resumes) the sweep in `workdir`.
+
+    Args:
+      workdir: the sweep's directory (results.sqlite, policies/, checkpoints/...).
+      config: the run config (task, dataset, grid as JSON, discount...); a
+        workdir holding a different config is refused unless new_run.
+      lease_seconds: a task whose worker sends no heartbeat for this long is
+        handed out again.
+      fqe_batch_size: policies per FQE task batch (vectorised FQE).
+      new_run: discard a different run found in the workdir.
+      stop_program: call lp.stop() when everything is done (off in tests).
+      write_report: write WORKDIR/report when everything is done.
+    """
+    os.makedirs(workdir, exist_ok=True)
+    self._workdir = workdir
+    self._config = config
+    self._lease_seconds = lease_seconds
+    self._fqe_batch_size = fqe_batch_size
+    self._stop_program = stop_program
+    self._write_report = write_report
+    self._store = results_store.ResultsStore(results_path(workdir))
+    resumed = self._store.init_run(config, new_run=new_run)
+    released = self._store.release_all_leases()
+    if resumed:
+      logging.info('Resuming %s: %d interrupted tasks handed out again.',
+                   workdir, released)
+    grid = grids.grid_from_json(config['grid'], config['grid']['name'])
+    for cell in grid.cells:
+      self._store.add_task(f'train/{cell.cell_id}', TRAIN, {
+          'cell_id': cell.cell_id, 'algorithm': cell.algorithm,
+          'hparams': cell.hparams_dict,
+          'snapshot_steps': list(cell.snapshot_steps)})
+    self._dataset_ready = threading.Event()
+    self._finished = threading.Event()
+    self._finish_lock = threading.Lock()
+    self._report_paths: Optional[Dict[str, str]] = None
+    self._check_finished()
+
+  # RPC methods.
+
+  def get_config(self) -> Dict[str, Any]:
+    return self._config
+
+  def dataset_ready(self, num_items: int) -> None:
+    """The loader filled the Reverb table: training may start."""
+    logging.info('Dataset loaded into Reverb: %d transitions.', num_items)
+    self._dataset_ready.set()
+
+  def request(self, worker: str, kinds: Sequence[str],
+              limit: int = 1) -> Dict[str, Any]:
+    """Leases up to `limit` tasks of `kinds`; `done` says the sweep is over.
+
+    FQE tasks are handed out in batches of fqe_batch_size while training still
+    produces policies, so vectorised FQE fits many critics at once.
+    """
+    if self._finished.is_set():
+      return {'tasks': [], 'done': True}
+    kinds = list(kinds)
+    if TRAIN in kinds and not self._dataset_ready.is_set():
+      kinds.remove(TRAIN)
+      if not kinds:
+        return {'tasks': [], 'done': False}
+    if kinds == [FQE] and limit > 1 and not self._training_finished():
+      counts = self._store.counts().get(FQE, {})
+      if counts.get(results_store.PENDING, 0) < min(limit,
+                                                    self._fqe_batch_size):
+        return {'tasks': [], 'done': False}
+    tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit)
+    return {'tasks': tasks, 'done': False}
+
+  def heartbeat(self, worker: str, task_ids: Sequence[str]) -> None:
+    self._store.heartbeat(task_ids, worker, self._lease_seconds)
+
+  def report_snapshot(self, worker: str, task_id: str, policy_id: str,
+                      path: str, learner_steps: int) -> None:
+    """A learner saved a policy: record it and queue its evaluation."""
+    del worker
+    payload = self._store.task(task_id)
+    if payload is None:
+      raise ValueError(f'Unknown task {task_id!r}.')
+    cell = _task_payload(payload)
+    self._store.add_policy(policy_id, cell['cell_id'], cell['algorithm'],
+                           cell['hparams'], learner_steps, path)
+    evaluation = {'policy_id': policy_id, 'path': path}
+    self._store.add_task(f'fqe/{policy_id}', FQE, evaluation)
+    if self._config.get('gt_episodes', 0) > 0:
+      self._store.add_task(f'gt/{policy_id}', GT, evaluation)
+
+  def report_statistics(self, worker: str, task_id: str, policy_id: str,
+                        orl: Dict[str, Any],
+                        ope_curve: List[Dict[str, Any]]) -> None:
+    """An FQE worker's ORL statistics and OPE statistics along FQE steps."""
+    self._store.add_statistics(policy_id, 'orl', 0, orl)
+    for point in ope_curve:
+      self._store.add_statistics(policy_id, 'ope', int(point['fqe_steps']),
+                                 point['statistics'])
+    self.complete(worker, task_id)
+
+  def report_ground_truth(self, worker: str, task_id: str, policy_id: str,
+                          result: Dict[str, Any]) -> None:
+    self._store.add_ground_truth(policy_id, result)
+    self.complete(worker, task_id)
+
+  def complete(self, worker: str, task_id: str) -> None:
+    del worker
+    self._store.complete(task_id)
+    self._check_finished()
+
+  def fail(self, worker: str, task_id: str, error: str) -> None:
+    """A task failed for a reason retrying will not fix; record its cause."""
+    logging.error('Task %s failed on %s: %s', task_id, worker, error)
+    self._store.fail(task_id, error)
+    self._check_finished()
+
+  def counts(self) -> Dict[str, Dict[str, int]]:
+    return self._store.counts()
+
+  def is_finished(self) -> bool:
+    return self._finished.is_set()
+
+  def report_paths(self) -> Optional[Dict[str, str]]:
+    return self._report_paths
+
+  # The node's own thread.
+
+  def run(self) -> None:
+    """Logs progress until every task is done, then stops the program."""
+    last = None
+    while not self._finished.wait(timeout=5.0):
+      counts = self._store.counts()
+      if counts != last:
+        logging.info('progress: %s', counts)
+        last = counts
+    logging.info('Sweep finished; report: %s', self._report_paths)
+    if self._stop_program:
+      import launchpad as lp  # pylint: disable=g-import-not-at-top
+      lp.stop()
+
+  # Internals.
+
+  def _training_finished(self) -> bool:
+    counts = self._store.counts().get(TRAIN, {})
+    return not (counts.get(results_store.PENDING, 0) or
+                counts.get(results_store.LEASED, 0))
+
+  def _check_finished(self) -> None:
+    if self._finished.is_set() or not self._store.all_finished():
+      return
+    with self._finish_lock:
+      if self._finished.is_set():
+        return
+      if self._write_report:
+        try:
+          self._report_paths = write_workdir_report(self._workdir, self._store)
+        except Exception:  # pylint: disable=broad-except
+          # The results are safe in the database; `ohs-report` can retry.
+          logging.error('Writing the report failed:\n%s',
+                        traceback.format_exc())
+      self._store.set_run_value('finished', time.time())
+      self._finished.set()
+
+
+def _task_payload(task: Dict[str, Any]) -> Dict[str, Any]:
+  import json  # pylint: disable=g-import-not-at-top
+  payload = task['payload']
+  return json.loads(payload) if isinstance(payload, str) else payload
+
+
+def write_workdir_report(
+    workdir: str,
+    store: Optional[results_store.ResultsStore] = None,
+    writer: Optional[Callable[..., Dict[str, str]]] = None) -> Dict[str, str]:
+  """Renders WORKDIR/report from results.sqlite (what `ohs-report` does)."""
+  from evaluation import report  # pylint: disable=g-import-not-at-top
+  from launch import learner_logs  # pylint: disable=g-import-not-at-top
+  if store is None:
+    store = results_store.ResultsStore(results_path(workdir), readonly=True)
+  config = store.run_config() or {}
+  run = {
+      'task': config.get('task'),
+      'grid': config.get('grid', {}).get('name'),
+      'discount': config.get('discount'),
+      'dataset': config.get('dataset'),
+      'workdir': workdir,
+      'failed_tasks': [
+          {'task_id': t['task_id'], 'error': t['error']}
+          for t in store.tasks() if t['status'] == results_store.FAILED],
+  }
+  writer = writer or report.write_report
+  return writer(os.path.join(workdir, 'report'), run, store.report_policies(),
+                fqe_curves=store.fqe_curves(),
+                learner_curves=learner_logs.read_learner_curves(workdir))

@@ -1,0 +1,218 @@
+"""Worker nodes: learners, FQE evaluators and ground-truth actors.
+
+Each is a Courier node with a `run()` that asks the coordinator for work, does it,
+reports back and asks again, until the coordinator says the sweep is done. A
+background thread sends heartbeats while a task runs, so a worker that dies (even by
+SIGKILL) loses its lease and its task goes to another worker.
+"""
+
+import contextlib
+import os
+import socket
+import threading
+import time
+import traceback
+from typing import Any, Dict, Iterator, List, Optional, Sequence
+
+from absl import logging
+
+from launch import coordinator as coordinator_lib
+
+_IDLE_SECONDS = 1.0
+_HEARTBEAT_SECONDS = 10.0
+
+
+def configure_threads(intra_op: int, inter_op: int = 1) -> None:
+  """Sizes this process's TF thread pools to its share of the machine."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  try:
+    tf.config.threading.set_intra_op_parallelism_threads(intra_op)
+    tf.config.threading.set_inter_op_parallelism_threads(inter_op)
+  except RuntimeError:
+    pass  # TF already initialised (test_mt: threads share one runtime).
+
+
+@contextlib.contextmanager
+def heartbeats(coordinator, worker: str, task_ids: Sequence[str],
+               period: float = _HEARTBEAT_SECONDS) -> Iterator[None]:
+  """Keeps the leases of `task_ids` alive while the body runs."""
+  stop = threading.Event()
+
+  def beat():
+    while not stop.wait(period):
+      try:
+        coordinator.heartbeat(worker, list(task_ids))
+      except Exception:  # pylint: disable=broad-except
+        logging.warning('heartbeat failed:\n%s', traceback.format_exc())
+
+  thread = threading.Thread(target=beat, daemon=True)
+  thread.start()
+  try:
+    yield
+  finally:
+    stop.set()
+    thread.join()
+
+
+def _worker_name(role: str, index: int) -> str:
+  return f'{role}-{index}@{socket.gethostname()}:{os.getpid()}'
+
+
+class _Worker:
+  """The request-work-report loop shared by every worker node."""
+
+  KINDS: Sequence[str] = ()
+  ROLE = 'worker'
+
+  def __init__(self, coordinator, index: int = 0, threads: int = 1,
+               heartbeat_seconds: float = _HEARTBEAT_SECONDS,
+               batch_size: int = 1):
+    self._coordinator = coordinator
+    self._index = index
+    self._threads = threads
+    self._heartbeat_seconds = heartbeat_seconds
+    self._batch_size = batch_size
+    self._name = _worker_name(self.ROLE, index)
+
+  def run(self) -> None:
+    configure_threads(self._threads)
+    config = self._coordinator.get_config()
+    self.setup(config)
+    while True:
+      reply = self._coordinator.request(self._name, list(self.KINDS),
+                                        self._batch_size)
+      if reply['done']:
+        return
+      tasks = reply['tasks']
+      if not tasks:
+        time.sleep(_IDLE_SECONDS)
+        continue
+      ids = [t['task_id'] for t in tasks]
+      with heartbeats(self._coordinator, self._name, ids,
+                      self._heartbeat_seconds):
+        try:
+          self.work(config, tasks)
+        except Exception as e:  # pylint: disable=broad-except
+          if not _is_permanent(e):
+            raise  # a crash: the lease expires and the task is retried
+          for task_id in ids:
+            self._coordinator.fail(self._name, task_id,
+                                   f'{type(e).__name__}: {e}')
+
+  def setup(self, config: Dict[str, Any]) -> None:
+    del config
+
+  def work(self, config: Dict[str, Any], tasks: List[Dict[str, Any]]) -> None:
+    raise NotImplementedError
+
+
+def _is_permanent(error: Exception) -> bool:
+  """Errors that running the task again would repeat (bad input, NaN loss)."""
+  return isinstance(error, (ValueError, FloatingPointError, FileNotFoundError))
+
+
+class LearnerWorker(_Worker):
+  """Trains grid cells from the Reverb dataset, snapshotting each as it goes."""
+
+  KINDS = (coordinator_lib.TRAIN,)
+  ROLE = 'learner'
+
+  def __init__(self, coordinator, replay, index: int = 0, threads: int = 1,
+               heartbeat_seconds: float = _HEARTBEAT_SECONDS):
+    super().__init__(coordinator, index, threads, heartbeat_seconds)
+    self._replay = replay  # a reverb.Client (Launchpad dereferences handles)
+
+  def work(self, config, tasks):
+    from agents import training  # pylint: disable=g-import-not-at-top
+    from offline import reverb_dataset  # pylint: disable=g-import-not-at-top
+    (task,) = tasks
+    cell = task['payload']
+    workdir = config['workdir']
+    batch_size = int(cell['hparams'].get('batch_size', 256))
+    iterator = reverb_dataset.make_iterator(
+        self._replay.server_address, config['reverb_table'], batch_size,
+        **config.get('reverb_iterator', {}))
+
+    def on_snapshot(policy_id, path, learner_steps):
+      self._coordinator.report_snapshot(self._name, task['task_id'], policy_id,
+                                        path, int(learner_steps))
+
+    training.train_cell(
+        task=config['task'], algorithm=cell['algorithm'],
+        hparams=cell['hparams'], snapshot_steps=cell['snapshot_steps'],
+        iterator=iterator, cell_id=cell['cell_id'],
+        cell_dir=os.path.join(workdir, 'checkpoints', cell['cell_id']),
+        policies_dir=os.path.join(workdir, 'policies'),
+        discount=config['discount'], seed=config.get('seed', 0),
+        on_snapshot=on_snapshot)
+    self._coordinator.complete(self._name, task['task_id'])
+
+
+class FQEWorker(_Worker):
+  """Re-fits a critic per policy (vectorised over a batch) and computes statistics."""
+
+  KINDS = (coordinator_lib.FQE,)
+  ROLE = 'fqe'
+
+  def setup(self, config):
+    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
+    self._dataset = dataset_lib.load_dataset(config['dataset']['path'],
+                                             config['task'])
+
+  def work(self, config, tasks):
+    # pylint: disable=g-import-not-at-top
+    from agents import fqe
+    from agents import snapshots
+    from evaluation import statistics
+    # pylint: enable=g-import-not-at-top
+    loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
+    orl = [statistics.compute_statistics(
+        s.critic_fn, s.policy_fn, self._dataset, config['discount'])
+           for s in loaded]
+    fqe_config = fqe.FQEConfig(**{'discount': config['discount'],
+                                  **config.get('fqe', {})})
+    results = fqe.vectorized_fitted_q_evaluation(loaded, self._dataset,
+                                                 fqe_config)
+    for task, snapshot_stats, result in zip(tasks, orl, results):
+      fqe.save_fqe_critic(result, task['payload']['path'])
+      self._coordinator.report_statistics(
+          self._name, task['task_id'], task['payload']['policy_id'],
+          snapshot_stats, result.curve)
+
+
+class ActorWorker(_Worker):
+  """Runs each policy in dm_control for its ground-truth discounted return."""
+
+  KINDS = (coordinator_lib.GT,)
+  ROLE = 'actor'
+
+  def work(self, config, tasks):
+    from evaluation import ground_truth  # pylint: disable=g-import-not-at-top
+    (task,) = tasks
+    result = ground_truth.ground_truth_of_snapshot(
+        task['payload']['path'], task=config['task'],
+        num_episodes=config['gt_episodes'], discount=config['discount'],
+        time_limit=config.get('time_limit'))
+    self._coordinator.report_ground_truth(
+        self._name, task['task_id'], task['payload']['policy_id'],
+        result.to_dict())
+
+
+class DatasetLoader:
+  """Fills the dataset node's Reverb table from the files, then tells the coordinator."""
+
+  def __init__(self, coordinator, replay):
+    self._coordinator = coordinator
+    self._replay = replay
+
+  def run(self) -> None:
+    # pylint: disable=g-import-not-at-top
+    from offline import dataset as dataset_lib
+    from offline import reverb_dataset
+    # pylint: enable=g-import-not-at-top
+    config = self._coordinator.get_config()
+    dataset = dataset_lib.load_dataset(config['dataset']['path'],
+                                       config['task'])
+    num_items = reverb_dataset.fill_table(self._replay, config['reverb_table'],
+                                          dataset)
+    self._coordinator.dataset_ready(int(num_items))

@@ -1,0 +1,124 @@
+"""The sweep as one Launchpad program, readable top to bottom as the system.
+
+  dataset files --> [dataset: ReverbNode + loader] --samples--> [learner] x L
+                                                                  | snapshots
+                          WORKDIR/policies/<id>/ <----------------+
+                             |                 |
+                        [fqe] x F          [actor] x A
+                             \\                /
+                              v              v
+                      [coordinator] --> results.sqlite --> report/
+"""
+
+import dataclasses
+import os
+from typing import Any, Dict, Optional
+
+import launchpad as lp
+
+from launch import coordinator as coordinator_lib
+from launch import grids
+from launch import nodes
+
+DATASET_TABLE = 'dataset'
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+  """Everything a sweep needs; nodes get it through the coordinator.
+
+  Attributes:
+    task: RL Unplugged task name.
+    dataset_path: directory of the dataset's shards.
+    grid: the hyperparameter grid.
+    workdir: where results, policies, checkpoints, logs and the report go.
+    num_learners, num_fqe, num_actors: worker group sizes.
+    threads_per_worker: TF intra-op threads of each worker.
+    gt_episodes: ground-truth episodes per policy (None: the grid's).
+    lease_seconds: heartbeat-less time after which a task is handed out again.
+    heartbeat_seconds: how often workers renew their leases.
+    fqe_batch_size: policies per vectorised FQE task.
+    new_run: discard a different run found in the workdir.
+    seed: base seed of the learners.
+  """
+  task: str
+  dataset_path: str
+  grid: grids.Grid
+  workdir: str
+  num_learners: int = 1
+  num_fqe: int = 1
+  num_actors: int = 1
+  threads_per_worker: int = 1
+  gt_episodes: Optional[int] = None
+  lease_seconds: float = 120.0
+  heartbeat_seconds: float = 10.0
+  fqe_batch_size: int = 8
+  new_run: bool = False
+  seed: int = 0
+
+  def run_config(self, dataset_summary: Dict[str, Any]) -> Dict[str, Any]:
+    """The JSON config stored in results.sqlite; a restart must match it."""
+    return {
+        'task': self.task,
+        'dataset': {'path': os.path.abspath(self.dataset_path),
+                    'summary': dataset_summary},
+        'grid': self.grid.to_json(),
+        'discount': self.grid.discount,
+        'gt_episodes': (self.grid.gt_episodes if self.gt_episodes is None
+                        else self.gt_episodes),
+        'time_limit': self.grid.time_limit,
+        'fqe': self.grid.fqe_dict,
+        'seed': self.seed,
+        'workdir': os.path.abspath(self.workdir),
+        'reverb_table': DATASET_TABLE,
+    }
+
+
+def make_program(config: SweepConfig, dataset_summary: Dict[str, Any],
+                 stop_program: bool = True) -> lp.Program:
+  """Builds the sweep program; `dataset_summary` is the validated dataset's."""
+  # pylint: disable=g-import-not-at-top
+  from offline import reverb_dataset
+  # pylint: enable=g-import-not-at-top
+  program = lp.Program('ohs_sweep')
+  run_config = config.run_config(dataset_summary)
+  num_items = int(dataset_summary['transitions'])
+
+  with program.group('dataset'):
+    replay = program.add_node(lp.ReverbNode(
+        reverb_dataset.table_factory(DATASET_TABLE, max_size=num_items)))
+
+  with program.group('coordinator'):
+    coordinator = program.add_node(lp.CourierNode(
+        coordinator_lib.Coordinator, workdir=config.workdir,
+        config=run_config, lease_seconds=config.lease_seconds,
+        fqe_batch_size=config.fqe_batch_size, new_run=config.new_run,
+        stop_program=stop_program))
+
+  with program.group('loader'):
+    program.add_node(lp.CourierNode(
+        nodes.DatasetLoader, coordinator, replay))
+
+  with program.group('learner'):
+    for i in range(config.num_learners):
+      program.add_node(lp.CourierNode(
+          nodes.LearnerWorker, coordinator, replay, index=i,
+          threads=config.threads_per_worker,
+          heartbeat_seconds=config.heartbeat_seconds))
+
+  with program.group('fqe'):
+    for i in range(config.num_fqe):
+      program.add_node(lp.CourierNode(
+          nodes.FQEWorker, coordinator, index=i,
+          threads=config.threads_per_worker,
+          heartbeat_seconds=config.heartbeat_seconds,
+          batch_size=config.fqe_batch_size))
+
+  with program.group('actor'):
+    for i in range(config.num_actors):
+      program.add_node(lp.CourierNode(
+          nodes.ActorWorker, coordinator, index=i,
+          threads=config.threads_per_worker,
+          heartbeat_seconds=config.heartbeat_seconds))
+
+  return program

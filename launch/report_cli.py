@@ -1,0 +1,36 @@
+"""`ohs-report --workdir=DIR`: renders WORKDIR/report from results.sqlite.
+
+Works at any time, mid-run included: the report covers what is finished.
+"""
+
+import os
+
+from absl import flags
+
+from offline import cli
+
+_WORKDIR = flags.DEFINE_string('workdir', None,
+                               'The sweep\'s workdir (holds results.sqlite).')
+flags.mark_flag_as_required('workdir')
+
+
+def main(argv):
+  del argv
+  from launch import coordinator  # pylint: disable=g-import-not-at-top
+  path = coordinator.results_path(_WORKDIR.value)
+  if not os.path.exists(path):
+    raise FileNotFoundError(
+        f'{path} does not exist; give the --workdir of a sweep (ohs-sweep '
+        'writes results.sqlite there).')
+  paths = coordinator.write_workdir_report(_WORKDIR.value)
+  print(paths.get('html', os.path.join(_WORKDIR.value, 'report',
+                                       'index.html')))
+  return 0
+
+
+def run():
+  cli.run_main(main)
+
+
+if __name__ == '__main__':
+  run()

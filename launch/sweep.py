@@ -1,0 +1,211 @@
+"""`ohs-sweep`: the whole sweep as a Launchpad program, with progress and resume.
+
+With no flags it runs the embedded default: cartpole_swingup, a dataset made in the
+workdir if none is given, the `cpu` grid, the report at the end. Started again on the
+same workdir it resumes: finished tasks are kept, interrupted cells continue from
+their checkpoints.
+"""
+
+import os
+import sys
+import threading
+import time
+from typing import Dict, Optional
+
+from absl import flags
+
+from offline import cli
+
+_TASK = flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
+_DATASET = flags.DEFINE_string(
+    'dataset', None,
+    'Directory of the dataset shards (RL Unplugged format). Default: make one '
+    'with ohs-make-dataset\'s defaults in WORKDIR/dataset (cached across runs).')
+_GRID = flags.DEFINE_string(
+    'grid', 'cpu', 'Grid: paper, cpu, tiny, or a JSON file (see launch/grids.py).')
+_WORKDIR = flags.DEFINE_string(
+    'workdir', None, 'Where results, policies, logs and the report go. '
+    'Default: ./ohs_workdir/<task>-<grid>.')
+_NUM_LEARNERS = flags.DEFINE_integer('num_learners', 1, 'Learner nodes.')
+_NUM_FQE = flags.DEFINE_integer('num_fqe', 1, 'FQE evaluator nodes.')
+_NUM_ACTORS = flags.DEFINE_integer('num_actors', 1, 'Ground-truth actor nodes.')
+_THREADS = flags.DEFINE_integer(
+    'threads_per_worker', 1, 'TensorFlow intra-op threads of each worker node.')
+_GT_EPISODES = flags.DEFINE_integer(
+    'gt_episodes', None, 'Ground-truth episodes per policy (default: the '
+    "grid's; 0 skips ground truth, the real-world case).")
+_FQE_BATCH = flags.DEFINE_integer(
+    'fqe_batch_size', 8, 'Policies fitted at once by one vectorised FQE task.')
+_LEASE = flags.DEFINE_float(
+    'lease_seconds', 120.0,
+    'A task whose worker is silent this long is handed to another worker.')
+_NEW_RUN = flags.DEFINE_bool(
+    'new_run', False, 'Discard a different run found in the workdir.')
+
+FLAGS = flags.FLAGS
+
+
+def default_workdir(task: str, grid: str) -> str:
+  name = os.path.splitext(os.path.basename(grid))[0]
+  return os.path.join('ohs_workdir', f'{task}-{name}')
+
+
+def _progress_loop(results: str, totals: Dict[str, int],
+                   finished: threading.Event) -> None:
+  """tqdm bars per stage on the launcher's terminal, read from results.sqlite."""
+  # pylint: disable=g-import-not-at-top
+  import tqdm
+  from launch import results_store
+  # pylint: enable=g-import-not-at-top
+  labels = {'train': 'train cells', 'fqe': 'FQE policies',
+            'gt': 'ground truth'}
+  bars = {kind: tqdm.tqdm(total=n, desc=f'{labels[kind]:>13}', position=i,
+                          unit='task', dynamic_ncols=True)
+          for i, (kind, n) in enumerate(totals.items())}
+  store = None
+  try:
+    while not finished.wait(2.0):
+      if store is None:
+        if not os.path.exists(results):
+          continue
+        store = results_store.ResultsStore(results, readonly=True)
+      try:
+        counts = store.counts()
+      except Exception:  # pylint: disable=broad-except
+        continue  # the coordinator is creating the schema
+      for kind, bar in bars.items():
+        done = counts.get(kind, {}).get('done', 0) + counts.get(
+            kind, {}).get('failed', 0)
+        bar.update(done - bar.n)
+  finally:
+    for bar in bars.values():
+      bar.close()
+
+
+def _supervise(manager) -> None:
+  """Waits until the coordinator stops the program (or dies).
+
+  Launchpad's own wait() stops every node when one exits with an error; a sweep
+  instead outlives a dead worker: its lease expires and another worker of the
+  group takes the task. Only the coordinator's end ends the wait.
+  """
+  # Launchpad 0.5 exposes no public view of its processes; read the manager's.
+  workers = getattr(manager, '_active_workers', {})
+  reported = set()
+  while not manager.wait_for_stop(2.0):
+    for label, procs in list(workers.items()):
+      for proc in list(procs):
+        code = proc.poll() if hasattr(proc, 'poll') else None
+        if code is None or id(proc) in reported:
+          continue
+        reported.add(id(proc))
+        if label in ('coordinator', 'dataset'):
+          print(f'ohs-sweep: the {label} node exited (code {code}); stopping. '
+                'Run the same command again to resume.', file=sys.stderr)
+          manager.stop_and_wait()
+          return
+        if code:
+          print(f'ohs-sweep: a {label} node died (code {code}); its task goes '
+                'to another worker when its lease expires.', file=sys.stderr)
+  manager.wait(raise_error=False)
+
+
+def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
+  """Validates, launches and waits for a sweep; returns the report's path."""
+  # pylint: disable=g-import-not-at-top
+  import launchpad as lp
+  from launch import lp_utils
+  from launch import program as program_lib
+  from launch import results_store
+  from offline import dataset as dataset_lib
+  # pylint: enable=g-import-not-at-top
+  # Refuse a corrupt dataset or a different run before any node starts.
+  summary = dataset_lib.load_dataset(config.dataset_path, config.task).summary()
+  workdir = config.workdir
+  os.makedirs(workdir, exist_ok=True)
+  results = os.path.join(workdir, 'results.sqlite')
+  run_config = config.run_config(summary)
+  if os.path.exists(results):
+    store = results_store.ResultsStore(results)
+    try:
+      store.check_run(run_config, config.new_run)
+    finally:
+      store.close()
+  lp_utils.set_logging_dir(os.path.join(workdir, 'logs'))
+  program = program_lib.make_program(config, summary)
+  gt = run_config['gt_episodes'] > 0
+  totals = {'train': len(config.grid.cells), 'fqe': config.grid.num_policies}
+  if gt:
+    totals['gt'] = config.grid.num_policies
+  print(f'ohs-sweep: {config.task}, grid {config.grid.name} '
+        f'({len(config.grid.cells)} cells, {config.grid.num_policies} '
+        f'policies), workdir {workdir}; node logs in {workdir}/logs')
+  finished = threading.Event()
+  bars = threading.Thread(target=_progress_loop,
+                          args=(results, totals, finished), daemon=True)
+  bars.start()
+  start = time.time()
+  manager = lp.launch(program, launch_type=launch_type,
+                      terminal='output_to_files')
+  try:
+    _supervise(manager)
+  finally:
+    finished.set()
+    bars.join()
+  store = results_store.ResultsStore(results, readonly=True)
+  done = store.run_value('finished') is not None
+  failed = [t for t in store.tasks() if t['status'] == 'failed']
+  report = os.path.join(workdir, 'report', 'index.html')
+  minutes = (time.time() - start) / 60
+  if not done:
+    print(f'ohs-sweep: stopped before the end after {minutes:.1f} min; run the '
+          'same command again to resume (finished tasks are kept). Node logs: '
+          f'{workdir}/logs', file=sys.stderr)
+    return None
+  if failed:
+    print(f'ohs-sweep: {len(failed)} tasks failed; their causes are in the '
+          f'report and in {results}.', file=sys.stderr)
+  print(f'ohs-sweep: finished in {minutes:.1f} min; report: {report}')
+  return report
+
+
+def main(argv):
+  del argv
+  # pylint: disable=g-import-not-at-top
+  from launch import grids
+  from launch import program as program_lib
+  from offline import specs
+  # pylint: enable=g-import-not-at-top
+  specs.task_spec(_TASK.value)
+  grid = grids.load_grid(_GRID.value)
+  workdir = _WORKDIR.value or default_workdir(_TASK.value, _GRID.value)
+  dataset = _DATASET.value
+  if dataset is None:
+    from offline import make_dataset  # pylint: disable=g-import-not-at-top
+    dataset = make_dataset.ensure_default_dataset(
+        _TASK.value, os.path.join(workdir, 'dataset'))
+  launch_type = (FLAGS.lp_launch_type if FLAGS['lp_launch_type'].present
+                 else 'local_mp')
+  config = program_lib.SweepConfig(
+      task=_TASK.value, dataset_path=dataset, grid=grid, workdir=workdir,
+      num_learners=_NUM_LEARNERS.value, num_fqe=_NUM_FQE.value,
+      num_actors=_NUM_ACTORS.value, threads_per_worker=_THREADS.value,
+      gt_episodes=_GT_EPISODES.value, lease_seconds=_LEASE.value,
+      fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value)
+  for name, value in (('num_learners', config.num_learners),
+                      ('num_fqe', config.num_fqe),
+                      ('num_actors', config.num_actors)):
+    if value < 1:
+      raise ValueError(f'--{name}={value}: each worker group needs at least '
+                       'one node.')
+  report = run_sweep(config, launch_type)
+  return 0 if report else 1
+
+
+def run():
+  import launchpad  # pylint: disable=g-import-not-at-top,unused-import
+  cli.run_main(main)
+
+
+if __name__ == '__main__':
+  run()
