@@ -1,0 +1,5 @@
+"""Errors about datasets that the user can fix: one sentence, naming the input."""
+
+
+class DatasetError(ValueError):
+  """A dataset directory, shard or field that cannot be used as it is."""
