@@ -210,8 +210,10 @@ def write_workdir_report(
     store: Optional[results_store.ResultsStore] = None,
     writer: Optional[Callable[..., Dict[str, str]]] = None) -> Dict[str, str]:
   """Renders WORKDIR/report from results.sqlite (what `ohs-report` does)."""
-  from evaluation import report  # pylint: disable=g-import-not-at-top
   from launch import learner_logs  # pylint: disable=g-import-not-at-top
+  if writer is None:
+    from evaluation import report  # pylint: disable=g-import-not-at-top
+    writer = report.write_report
   if store is None:
     store = results_store.ResultsStore(results_path(workdir), readonly=True)
   config = store.run_config() or {}
@@ -225,7 +227,6 @@ def write_workdir_report(
           {'task_id': t['task_id'], 'error': t['error']}
           for t in store.tasks() if t['status'] == results_store.FAILED],
   }
-  writer = writer or report.write_report
   return writer(os.path.join(workdir, 'report'), run, store.report_policies(),
                 fqe_curves=store.fqe_curves(),
                 learner_curves=learner_logs.read_learner_curves(workdir))

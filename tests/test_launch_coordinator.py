@@ -1,0 +1,138 @@
+"""The coordinator's task flow, driven directly (no Launchpad): pipelining, batching,
+failures, resume and the end-of-sweep report."""
+
+import json
+
+import pytest
+
+from launch import coordinator as coordinator_lib
+from launch import grids
+
+
+def _config(gt_episodes=2):
+  grid = grids.grid_from_json({
+      'name': 'two', 'algorithms': {'bc': {}, 'crr': {'beta': [1.0]}},
+      'shared': {'hidden_size': [8]}, 'snapshot_steps': [10, 20]}, 'two')
+  return {'task': 'cartpole_swingup', 'grid': grid.to_json(),
+          'discount': 0.99, 'gt_episodes': gt_episodes,
+          'dataset': {'path': '/nowhere'}}
+
+
+def _coordinator(tmp_path, **kwargs):
+  reports = []
+
+  def writer(out_dir, run, policies, **extra):
+    reports.append((run, policies, extra))
+    return {'html': str(out_dir) + '/index.html'}
+
+  kwargs.setdefault('config', _config())
+  c = coordinator_lib.Coordinator(str(tmp_path), stop_program=False,
+                                  write_report=False, **kwargs)
+  return c, reports, writer
+
+
+def _train_all(c, worker='learner'):
+  while True:
+    reply = c.request(worker, ['train'])
+    if not reply['tasks']:
+      return
+    (task,) = reply['tasks']
+    cell = task['payload']
+    for steps in cell['snapshot_steps']:
+      pid = f"{cell['cell_id']}-{steps}"
+      c.report_snapshot(worker, task['task_id'], pid, f'/p/{pid}', steps)
+    c.complete(worker, task['task_id'])
+
+
+def test_training_waits_for_the_dataset(tmp_path):
+  c, _, _ = _coordinator(tmp_path)
+  assert c.request('l', ['train']) == {'tasks': [], 'done': False}
+  c.dataset_ready(100)
+  assert len(c.request('l', ['train'])['tasks']) == 1
+
+
+def test_snapshots_queue_fqe_and_ground_truth_at_once(tmp_path):
+  c, _, _ = _coordinator(tmp_path, fqe_batch_size=2)
+  c.dataset_ready(100)
+  (task,) = c.request('l', ['train'])['tasks']
+  c.report_snapshot('l', task['task_id'], 'p1', '/p/p1', 10)
+  # Ground truth of the first snapshot starts while the cell still trains.
+  (gt,) = c.request('a', ['gt'])['tasks']
+  assert gt['payload'] == {'policy_id': 'p1', 'path': '/p/p1'}
+  # FQE waits for a full batch while training goes on...
+  assert c.request('f', ['fqe'], limit=2)['tasks'] == []
+  c.report_snapshot('l', task['task_id'], 'p2', '/p/p2', 20)
+  batch = c.request('f', ['fqe'], limit=2)['tasks']
+  assert [t['payload']['policy_id'] for t in batch] == ['p1', 'p2']
+
+
+def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
+  c, reports, writer = _coordinator(tmp_path, fqe_batch_size=3)
+  c.dataset_ready(100)
+  _train_all(c)
+  # Training is over: a partial FQE batch is handed out rather than waited for.
+  seen = []
+  while True:
+    tasks = c.request('f', ['fqe'], limit=3)['tasks']
+    if not tasks:
+      break
+    assert len(tasks) in (1, 3)
+    for t in tasks:
+      pid = t['payload']['policy_id']
+      seen.append(pid)
+      c.report_statistics('f', t['task_id'], pid, {'v_s0': 1.0},
+                          [{'fqe_steps': 5, 'statistics': {'v_s0': 0.5}},
+                           {'fqe_steps': 10, 'statistics': {'v_s0': 0.7}}])
+  assert len(seen) == 4
+  assert not c.is_finished()  # ground truth still missing
+  for t in c.request('a', ['gt'], limit=10)['tasks']:
+    c.report_ground_truth('a', t['task_id'], t['payload']['policy_id'],
+                          {'mean': 2.0, 'stderr': 0.1,
+                           'discounted_returns': [1.9, 2.1]})
+  assert c.is_finished()
+  assert c.request('x', ['train', 'fqe', 'gt'])['done']
+  paths = coordinator_lib.write_workdir_report(str(tmp_path), writer=writer)
+  assert paths['html'].endswith('index.html')
+  run, policies, extra = reports[-1]
+  assert run['task'] == 'cartpole_swingup' and run['grid'] == 'two'
+  assert len(policies) == 4
+  assert all(p['statistics']['ope'] == {'v_s0': 0.7} for p in policies)
+  assert all(p['actual_value'] == 2.0 for p in policies)
+  assert len(extra['fqe_curves']) == 8
+
+
+def test_failure_is_recorded_and_does_not_block_the_end(tmp_path):
+  c, _, _ = _coordinator(tmp_path, config=_config(gt_episodes=0))
+  c.dataset_ready(100)
+  (task,) = c.request('l', ['train'])['tasks']
+  c.fail('l', task['task_id'], 'ValueError: NaN critic loss at step 7')
+  _train_all(c)
+  for t in c.request('f', ['fqe'], limit=10)['tasks']:
+    c.report_statistics('f', t['task_id'], t['payload']['policy_id'], {}, [])
+  assert c.is_finished()
+  store = c._store  # pylint: disable=protected-access
+  failed = [t for t in store.tasks() if t['status'] == 'failed']
+  assert [t['error'] for t in failed] == ['ValueError: NaN critic loss at step 7']
+  assert store.counts().get('gt') is None  # no ground truth asked for
+
+
+def test_restart_redoes_nothing_finished(tmp_path):
+  c, _, _ = _coordinator(tmp_path, config=_config(gt_episodes=0))
+  c.dataset_ready(100)
+  (first,) = c.request('l', ['train'])['tasks']
+  cell = first['payload']
+  c.report_snapshot('l', first['task_id'], 'p', '/p', 10)
+  c.complete('l', first['task_id'])
+  c.request('l', ['train'])  # leased, then the whole program dies
+  del c
+
+  c, _, _ = _coordinator(tmp_path, config=_config(gt_episodes=0))
+  c.dataset_ready(100)
+  leased = c.request('l2', ['train'], limit=10)['tasks']
+  assert [t['payload']['cell_id'] for t in leased] != [cell['cell_id']]
+  assert len(leased) == 1
+  store = c._store  # pylint: disable=protected-access
+  assert store.task(first['task_id'])['runs'] == 1
+  with pytest.raises(ValueError, match='different run'):
+    coordinator_lib.Coordinator(str(tmp_path), config=_config(gt_episodes=5),
+                                stop_program=False, write_report=False)
