@@ -304,25 +304,29 @@ def versions() -> Dict[str, str]:
   return out
 
 
-flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
-flags.DEFINE_string('output', None,
-                    'Dataset directory to write (default: the cache, '
-                    '$OHS_CACHE or ~/.cache/ohs, datasets/<task>).')
-flags.DEFINE_integer('episodes', DEFAULT_EPISODES,
-                     'Episodes in the dataset, over all runs.')
-flags.DEFINE_integer('runs', DEFAULT_RUNS, 'Independent behaviour runs.')
-flags.DEFINE_integer('episodes_per_run', None,
-                     'Episodes each run plays (default: 100 for d4pg, so it '
-                     'learns; just enough for --episodes for random).')
-flags.DEFINE_enum('behaviour', 'd4pg', ['d4pg', 'random'],
-                  'Behaviour policy: online D4PG or uniform random actions.')
-flags.DEFINE_float('time_limit', None,
-                   'Episode length in seconds (default: the task\'s, 1000 '
-                   'steps); shorter for tests.')
-flags.DEFINE_integer('seed', 0, 'Base seed; run i uses seed + i (< 1e6).')
-flags.DEFINE_integer('shards', 10, 'Shard files in the dataset.')
-flags.DEFINE_bool('overwrite', False, 'Replace an existing dataset.')
-flags.DEFINE_bool('progress', True, 'Show a progress bar.')
+def define_flags() -> None:
+  """Defines the CLI's flags; `run()` calls it, so imports never clash."""
+  if 'episodes_per_run' in flags.FLAGS:
+    return
+  flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
+  flags.DEFINE_string('output', None,
+                      'Dataset directory to write (default: the cache, '
+                      '$OHS_CACHE or ~/.cache/ohs, datasets/<task>).')
+  flags.DEFINE_integer('episodes', DEFAULT_EPISODES,
+                       'Episodes in the dataset, over all runs.')
+  flags.DEFINE_integer('runs', DEFAULT_RUNS, 'Independent behaviour runs.')
+  flags.DEFINE_integer('episodes_per_run', None,
+                       'Episodes each run plays (default: 100 for d4pg, so it '
+                       'learns; just enough for --episodes for random).')
+  flags.DEFINE_enum('behaviour', 'd4pg', ['d4pg', 'random'],
+                    'Behaviour policy: online D4PG or uniform random actions.')
+  flags.DEFINE_float('time_limit', None,
+                     'Episode length in seconds (default: the task\'s, 1000 '
+                     'steps); shorter for tests.')
+  flags.DEFINE_integer('seed', 0, 'Base seed; run i uses seed + i (< 1e6).')
+  flags.DEFINE_integer('shards', 10, 'Shard files in the dataset.')
+  flags.DEFINE_bool('overwrite', False, 'Replace an existing dataset.')
+  flags.DEFINE_bool('progress', True, 'Show a progress bar.')
 
 
 def main(argv: Sequence[str]) -> int:
@@ -349,6 +353,7 @@ def main(argv: Sequence[str]) -> int:
 
 
 def run():
+  define_flags()
   cli.run_main(main)
 
 
