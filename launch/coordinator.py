@@ -69,7 +69,6 @@ class Coordinator:
           'cell_id': cell.cell_id, 'algorithm': cell.algorithm,
           'hparams': cell.hparams_dict,
           'snapshot_steps': list(cell.snapshot_steps)})
-    self._dataset_ready = threading.Event()
     self._finished = threading.Event()
     self._finish_lock = threading.Lock()
     self._report_paths: Optional[Dict[str, str]] = None
@@ -79,11 +78,6 @@ class Coordinator:
 
   def get_config(self) -> Dict[str, Any]:
     return self._config
-
-  def dataset_ready(self, num_items: int) -> None:
-    """The loader filled the Reverb table: training may start."""
-    logging.info('Dataset loaded into Reverb: %d transitions.', num_items)
-    self._dataset_ready.set()
 
   def request(self, worker: str, kinds: Sequence[str],
               limit: int = 1) -> Dict[str, Any]:
@@ -95,10 +89,6 @@ class Coordinator:
     if self._finished.is_set():
       return {'tasks': [], 'done': True}
     kinds = list(kinds)
-    if TRAIN in kinds and not self._dataset_ready.is_set():
-      kinds.remove(TRAIN)
-      if not kinds:
-        return {'tasks': [], 'done': False}
     if kinds == [FQE] and limit > 1 and not self._training_finished():
       counts = self._store.counts().get(FQE, {})
       if counts.get(results_store.PENDING, 0) < min(limit,

@@ -129,9 +129,13 @@ class LearnerWorker(_Worker):
     cell = task['payload']
     workdir = config['workdir']
     batch_size = int(cell['hparams'].get('batch_size', 256))
+    # Waits for the loader node to fill the table, then fetches the dataset
+    # once and samples it locally (streaming over loopback would starve a
+    # small learner; see offline/reverb_dataset.py).
     iterator = reverb_dataset.make_iterator(
-        self._replay.server_address, config['reverb_table'], batch_size,
-        **config.get('reverb_iterator', {}))
+        self._replay.server_address, batch_size=batch_size,
+        seed=config.get('seed', 0),
+        num_transitions=config['dataset']['summary']['transitions'])
 
     def on_snapshot(policy_id, path, learner_steps):
       self._coordinator.report_snapshot(self._name, task['task_id'], policy_id,
@@ -197,22 +201,3 @@ class ActorWorker(_Worker):
         self._name, task['task_id'], task['payload']['policy_id'],
         result.to_dict())
 
-
-class DatasetLoader:
-  """Fills the dataset node's Reverb table from the files, then tells the coordinator."""
-
-  def __init__(self, coordinator, replay):
-    self._coordinator = coordinator
-    self._replay = replay
-
-  def run(self) -> None:
-    # pylint: disable=g-import-not-at-top
-    from offline import dataset as dataset_lib
-    from offline import reverb_dataset
-    # pylint: enable=g-import-not-at-top
-    config = self._coordinator.get_config()
-    dataset = dataset_lib.load_dataset(config['dataset']['path'],
-                                       config['task'])
-    num_items = reverb_dataset.fill_table(self._replay, config['reverb_table'],
-                                          dataset)
-    self._coordinator.dataset_ready(int(num_items))

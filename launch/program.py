@@ -1,6 +1,8 @@
 """The sweep as one Launchpad program, readable top to bottom as the system.
 
-  dataset files --> [dataset: ReverbNode + loader] --samples--> [learner] x L
+  dataset files --> [dataset: ReverbNode] <-- [dataset_loader]
+                          |
+                          +--samples--> [learner] x L
                                                                   | snapshots
                           WORKDIR/policies/<id>/ <----------------+
                              |                 |
@@ -19,9 +21,6 @@ import launchpad as lp
 from launch import coordinator as coordinator_lib
 from launch import grids
 from launch import nodes
-
-DATASET_TABLE = 'dataset'
-
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
@@ -70,23 +69,28 @@ class SweepConfig:
         'fqe': self.grid.fqe_dict,
         'seed': self.seed,
         'workdir': os.path.abspath(self.workdir),
-        'reverb_table': DATASET_TABLE,
     }
 
 
-def make_program(config: SweepConfig, dataset_summary: Dict[str, Any],
+def make_program(config: SweepConfig, dataset,
                  stop_program: bool = True) -> lp.Program:
-  """Builds the sweep program; `dataset_summary` is the validated dataset's."""
-  # pylint: disable=g-import-not-at-top
-  from offline import reverb_dataset
-  # pylint: enable=g-import-not-at-top
-  program = lp.Program('ohs_sweep')
-  run_config = config.run_config(dataset_summary)
-  num_items = int(dataset_summary['transitions'])
+  """Builds the sweep program.
 
-  with program.group('dataset'):
-    replay = program.add_node(lp.ReverbNode(
-        reverb_dataset.table_factory(DATASET_TABLE, max_size=num_items)))
+  Args:
+    config: the sweep.
+    dataset: the validated offline.dataset.OfflineDataset (its size sizes the
+      Reverb tables; the loader node reads the files again).
+    stop_program: the coordinator calls lp.stop() at the end (off in tests).
+
+  Returns:
+    The program, for lp.launch.
+  """
+  from offline import reverb_dataset  # pylint: disable=g-import-not-at-top
+  program = lp.Program('ohs_sweep')
+  run_config = config.run_config(dataset.summary())
+
+  # The dataset node (a ReverbNode) and the loader node that fills it.
+  replay = reverb_dataset.add_dataset_nodes(program, dataset)
 
   with program.group('coordinator'):
     coordinator = program.add_node(lp.CourierNode(
@@ -94,10 +98,6 @@ def make_program(config: SweepConfig, dataset_summary: Dict[str, Any],
         config=run_config, lease_seconds=config.lease_seconds,
         fqe_batch_size=config.fqe_batch_size, new_run=config.new_run,
         stop_program=stop_program))
-
-  with program.group('loader'):
-    program.add_node(lp.CourierNode(
-        nodes.DatasetLoader, coordinator, replay))
 
   with program.group('learner'):
     for i in range(config.num_learners):

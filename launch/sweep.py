@@ -19,8 +19,10 @@ from offline import cli
 _TASK = flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
 _DATASET = flags.DEFINE_string(
     'dataset', None,
-    'Directory of the dataset shards (RL Unplugged format). Default: make one '
-    'with ohs-make-dataset\'s defaults in WORKDIR/dataset (cached across runs).')
+    'Directory of the dataset shards (RL Unplugged format). Default: the '
+    "task's default dataset (ohs-make-dataset's defaults: 3 online D4PG runs), "
+    'made on first use (about 30 min for cartpole_swingup) and cached in '
+    '~/.cache/ohs/datasets/<task> ($OHS_CACHE moves it) for later sweeps.')
 _GRID = flags.DEFINE_string(
     'grid', 'cpu', 'Grid: paper, cpu, tiny, or a JSON file (see launch/grids.py).')
 _WORKDIR = flags.DEFINE_string(
@@ -99,7 +101,8 @@ def _supervise(manager) -> None:
         if code is None or id(proc) in reported:
           continue
         reported.add(id(proc))
-        if label in ('coordinator', 'dataset'):
+        if label in ('coordinator', 'dataset') or (
+            label == 'dataset_loader' and code):
           print(f'ohs-sweep: the {label} node exited (code {code}); stopping. '
                 'Run the same command again to resume.', file=sys.stderr)
           manager.stop_and_wait()
@@ -120,7 +123,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
   from offline import dataset as dataset_lib
   # pylint: enable=g-import-not-at-top
   # Refuse a corrupt dataset or a different run before any node starts.
-  summary = dataset_lib.load_dataset(config.dataset_path, config.task).summary()
+  dataset = dataset_lib.load_dataset(config.dataset_path, config.task)
+  summary = dataset.summary()
   workdir = config.workdir
   os.makedirs(workdir, exist_ok=True)
   results = os.path.join(workdir, 'results.sqlite')
@@ -132,7 +136,7 @@ def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
     finally:
       store.close()
   lp_utils.set_logging_dir(os.path.join(workdir, 'logs'))
-  program = program_lib.make_program(config, summary)
+  program = program_lib.make_program(config, dataset)
   gt = run_config['gt_episodes'] > 0
   totals = {'train': len(config.grid.cells), 'fqe': config.grid.num_policies}
   if gt:
@@ -182,8 +186,10 @@ def main(argv):
   dataset = _DATASET.value
   if dataset is None:
     from offline import make_dataset  # pylint: disable=g-import-not-at-top
-    dataset = make_dataset.ensure_default_dataset(
-        _TASK.value, os.path.join(workdir, 'dataset'))
+    print(f'ohs-sweep: no --dataset given; using the default {_TASK.value} '
+          f'dataset at {make_dataset.default_dataset_path(_TASK.value)} (made '
+          'now if missing).')
+    dataset = make_dataset.ensure_default_dataset(_TASK.value)
   launch_type = (FLAGS.lp_launch_type if FLAGS['lp_launch_type'].present
                  else 'local_mp')
   config = program_lib.SweepConfig(

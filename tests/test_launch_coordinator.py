@@ -44,16 +44,8 @@ def _train_all(c, worker='learner'):
     c.complete(worker, task['task_id'])
 
 
-def test_training_waits_for_the_dataset(tmp_path):
-  c, _, _ = _coordinator(tmp_path)
-  assert c.request('l', ['train']) == {'tasks': [], 'done': False}
-  c.dataset_ready(100)
-  assert len(c.request('l', ['train'])['tasks']) == 1
-
-
 def test_snapshots_queue_fqe_and_ground_truth_at_once(tmp_path):
   c, _, _ = _coordinator(tmp_path, fqe_batch_size=2)
-  c.dataset_ready(100)
   (task,) = c.request('l', ['train'])['tasks']
   c.report_snapshot('l', task['task_id'], 'p1', '/p/p1', 10)
   # Ground truth of the first snapshot starts while the cell still trains.
@@ -68,7 +60,6 @@ def test_snapshots_queue_fqe_and_ground_truth_at_once(tmp_path):
 
 def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
   c, reports, writer = _coordinator(tmp_path, fqe_batch_size=3)
-  c.dataset_ready(100)
   _train_all(c)
   # Training is over: a partial FQE batch is handed out rather than waited for.
   seen = []
@@ -103,7 +94,6 @@ def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
 
 def test_failure_is_recorded_and_does_not_block_the_end(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_config(gt_episodes=0))
-  c.dataset_ready(100)
   (task,) = c.request('l', ['train'])['tasks']
   c.fail('l', task['task_id'], 'ValueError: NaN critic loss at step 7')
   _train_all(c)
@@ -118,7 +108,6 @@ def test_failure_is_recorded_and_does_not_block_the_end(tmp_path):
 
 def test_restart_redoes_nothing_finished(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_config(gt_episodes=0))
-  c.dataset_ready(100)
   (first,) = c.request('l', ['train'])['tasks']
   cell = first['payload']
   c.report_snapshot('l', first['task_id'], 'p', '/p', 10)
@@ -127,7 +116,6 @@ def test_restart_redoes_nothing_finished(tmp_path):
   del c
 
   c, _, _ = _coordinator(tmp_path, config=_config(gt_episodes=0))
-  c.dataset_ready(100)
   leased = c.request('l2', ['train'], limit=10)['tasks']
   assert [t['payload']['cell_id'] for t in leased] != [cell['cell_id']]
   assert len(leased) == 1
