@@ -121,10 +121,32 @@ def overestimation(estimate, actual) -> float:
   return float(np.mean(estimate - actual)) if actual.size else np.nan
 
 
+def _average_ranks(x):
+  """Ranks 1..N along axis 1 of [R, N], ties sharing their average rank.
+
+  The same as `scipy.stats.rankdata(x, axis=1)`, vectorised over rows (scipy
+  loops over them in Python, too slow for 1000 resamples of many groups).
+  """
+  n = x.shape[1]
+  order = np.argsort(x, axis=1, kind='stable')
+  ordered = np.take_along_axis(x, order, axis=1)
+  starts = np.ones_like(ordered, dtype=bool)
+  starts[:, 1:] = ordered[:, 1:] != ordered[:, :-1]
+  ends = np.ones_like(starts)
+  ends[:, :-1] = starts[:, 1:]
+  position = np.arange(n)
+  first = np.maximum.accumulate(np.where(starts, position, 0), axis=1)
+  last = np.minimum.accumulate(
+      np.where(ends, position, n - 1)[:, ::-1], axis=1)[:, ::-1]
+  ranks = np.empty(x.shape, dtype=np.float64)
+  np.put_along_axis(ranks, order, (first + last) / 2.0 + 1.0, axis=1)
+  return ranks
+
+
 def _rowwise_spearman(statistic, actual):
   """Spearman of each row pair of [R, N] arrays (average ranks for ties)."""
-  rs = scipy_stats.rankdata(statistic, axis=1)
-  ra = scipy_stats.rankdata(actual, axis=1)
+  rs = _average_ranks(statistic)
+  ra = _average_ranks(actual)
   rs -= rs.mean(axis=1, keepdims=True)
   ra -= ra.mean(axis=1, keepdims=True)
   denominator = np.sqrt((rs**2).sum(axis=1) * (ra**2).sum(axis=1))

@@ -143,6 +143,9 @@ class BootstrapTest(absltest.TestCase):
     want = [scipy_stats.spearmanr(s, a).correlation
             for s, a in zip(statistic, actual)]
     np.testing.assert_allclose(got, want)
+    np.testing.assert_array_equal(
+        metrics._average_ranks(statistic),  # pylint: disable=protected-access
+        scipy_stats.rankdata(statistic, axis=1))
 
 
 if __name__ == '__main__':

@@ -1,0 +1,273 @@
+"""The report's tables: statistics per policy, metrics per group, selections.
+
+Works on the `report.json` policy objects (see docs/contracts.md). Statistic
+keys are flat: `v_s0`, `soft_opc_p50` (one per Soft OPC threshold found in the
+data), `avg_q`, `td_err`. A policy without a statistic (FQE not finished yet)
+or without ground truth is left out of the metrics that need it, so a report
+rendered mid-sweep is correct for what is finished.
+"""
+
+import math
+import numbers
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+import numpy as np
+
+from evaluation import metrics
+from evaluation import statistics
+
+CRITICS = ('orl', 'ope')
+ALL = 'all'
+SOFT_OPC = 'soft_opc'
+# Paper order for the algorithms it names; others follow, sorted.
+KNOWN_ALGORITHMS = ('bc', 'crr', 'd4pg')
+RECOMMENDED = ('ope', 'v_s0')  # The paper's best strategy.
+FALLBACK = ('orl', 'v_s0')
+
+
+def _finite(x) -> bool:
+  return (isinstance(x, numbers.Real) and not isinstance(x, bool) and
+          math.isfinite(x))
+
+
+def has_ground_truth(policy: Mapping[str, Any]) -> bool:
+  return _finite(policy.get('actual_value'))
+
+
+def algorithms(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+  """Algorithm names found in the data, the paper's first."""
+  names = {p['algorithm'] for p in policies}
+  known = [a for a in KNOWN_ALGORITHMS if a in names]
+  return known + sorted(names - set(known))
+
+
+def soft_opc_keys(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+  """Soft OPC threshold keys ('p50', ...) of any policy, by percentile."""
+  keys = set()
+  for policy in policies:
+    for stats in (policy.get('statistics') or {}).values():
+      keys.update(((stats or {}).get(SOFT_OPC) or {}).keys())
+
+  def percentile(key):
+    try:
+      return (float(key.lstrip('p')), key)
+    except ValueError:
+      return (math.inf, key)
+
+  return sorted(keys, key=percentile)
+
+
+def statistic_keys(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+  """Flat statistic keys in the paper's order."""
+  return (['v_s0'] + [f'{SOFT_OPC}_{k}' for k in soft_opc_keys(policies)] +
+          ['avg_q', 'td_err'])
+
+
+def base_statistic(key: str) -> str:
+  return SOFT_OPC if key.startswith(SOFT_OPC + '_') else key
+
+
+def higher_is_better(key: str) -> bool:
+  return base_statistic(key) not in statistics.LOWER_IS_BETTER
+
+
+def statistic_value(policy: Mapping[str, Any], critic: str, key: str) -> float:
+  """One flat statistic of a policy, NaN when it is missing."""
+  stats = (policy.get('statistics') or {}).get(critic) or {}
+  if key.startswith(SOFT_OPC + '_'):
+    entry = (stats.get(SOFT_OPC) or {}).get(key[len(SOFT_OPC) + 1:]) or {}
+    value = entry.get('value')
+  else:
+    value = stats.get(key)
+  return float(value) if _finite(value) else float('nan')
+
+
+def soft_opc_threshold(policies, critic: str, key: str) -> Optional[float]:
+  """The return threshold behind a Soft OPC key (the same for all policies)."""
+  for policy in policies:
+    stats = (policy.get('statistics') or {}).get(critic) or {}
+    entry = (stats.get(SOFT_OPC) or {}).get(key[len(SOFT_OPC) + 1:])
+    if entry and _finite(entry.get('threshold')):
+      return float(entry['threshold'])
+  return None
+
+
+def groups(policies) -> List[str]:
+  return algorithms(policies) + [ALL]
+
+
+def in_group(policy, group: str) -> bool:
+  return group == ALL or policy['algorithm'] == group
+
+
+def _nan_to_none(x):
+  if isinstance(x, (list, tuple)):
+    return [_nan_to_none(v) for v in x]
+  return float(x) if _finite(x) else None
+
+
+def metric_entry(policies, critic: str, key: str, group: str,
+                 ks: Sequence[int], num_resamples: int, confidence: float,
+                 seed: int) -> Dict[str, Any]:
+  """The `report.json` metric object of one (critic, statistic, algorithm)."""
+  chosen = [p for p in policies if in_group(p, group) and has_ground_truth(p)
+            and not math.isnan(statistic_value(p, critic, key))]
+  stat = np.array([statistic_value(p, critic, key) for p in chosen])
+  actual = np.array([float(p['actual_value']) for p in chosen])
+  up = higher_is_better(key)
+  entry = {
+      'critic': critic, 'statistic': key, 'algorithm': group,
+      'base_statistic': base_statistic(key), 'higher_is_better': up,
+      'n_policies': len(chosen)}
+  if base_statistic(key) == SOFT_OPC:
+    entry['threshold'] = key[len(SOFT_OPC) + 1:]
+    entry['threshold_value'] = soft_opc_threshold(policies, critic, key)
+  if chosen:
+    ci = metrics.bootstrap_intervals(stat, actual, ks, up, num_resamples,
+                                     confidence, seed)
+    entry.update({
+        'spearman': _nan_to_none(metrics.spearman(stat, actual, up)),
+        'spearman_ci': _nan_to_none(ci['spearman']),
+        'regret_at_k': {str(k): _nan_to_none(
+            metrics.regret_at_k(stat, actual, k, up)) for k in ks},
+        'normalized_regret_at_k': {str(k): _nan_to_none(
+            metrics.normalized_regret_at_k(stat, actual, k, up)) for k in ks},
+        'normalized_regret_at_k_ci': {
+            str(k): _nan_to_none(ci['normalized_regret_at_k'][k])
+            for k in ks},
+        'median_regret': _nan_to_none(metrics.median_regret(actual)),
+        'normalized_median_regret': _nan_to_none(
+            metrics.normalized_median_regret(actual)),
+    })
+  else:
+    entry.update({
+        'spearman': None, 'spearman_ci': [None, None],
+        'regret_at_k': {str(k): None for k in ks},
+        'normalized_regret_at_k': {str(k): None for k in ks},
+        'normalized_regret_at_k_ci': {str(k): [None, None] for k in ks},
+        'median_regret': None, 'normalized_median_regret': None})
+  is_value = key == 'v_s0' and chosen
+  entry['abs_error'] = (_nan_to_none(metrics.abs_error(stat, actual))
+                        if is_value else None)
+  entry['overestimation'] = (_nan_to_none(metrics.overestimation(stat, actual))
+                             if is_value else None)
+  return entry
+
+
+def metrics_table(policies, ks: Sequence[int] = metrics.DEFAULT_K,
+                  num_resamples: int = metrics.BOOTSTRAP_RESAMPLES,
+                  confidence: float = metrics.CONFIDENCE,
+                  seed: int = 0) -> List[Dict[str, Any]]:
+  """Metrics of every (critic, statistic, algorithm), [] without ground truth."""
+  if not any(has_ground_truth(p) for p in policies):
+    return []
+  return [metric_entry(policies, critic, key, group, ks, num_resamples,
+                       confidence, seed)
+          for critic in CRITICS for key in statistic_keys(policies)
+          for group in groups(policies)]
+
+
+def best_soft_opc(metric_rows, policies) -> Dict[str, Optional[str]]:
+  """Per critic, the Soft OPC key with the highest Spearman over all policies.
+
+  This is how the paper reports Soft OPC ("we try different values for this
+  threshold and pick the best one"); it uses ground truth, so the figures
+  label it. Without ground truth (or all NaN) the first threshold is used.
+  """
+  keys = [f'{SOFT_OPC}_{k}' for k in soft_opc_keys(policies)]
+  out = {}
+  for critic in CRITICS:
+    scores = {m['statistic']: m['spearman'] for m in metric_rows
+              if m['critic'] == critic and m['algorithm'] == ALL
+              and m['statistic'] in keys and m['spearman'] is not None}
+    best = None
+    for key in keys:  # First key wins ties.
+      if key in scores and (best is None or scores[key] > scores[best]):
+        best = key
+    out[critic] = best or (keys[0] if keys else None)
+  return out
+
+
+def ranking(policies, critic: str, key: str) -> List[int]:
+  """Indices of the policies that have the statistic, preferred first."""
+  values = np.array([statistic_value(p, critic, key) for p in policies])
+  order = metrics.selection_order(values, higher_is_better(key))
+  return [int(i) for i in order if not math.isnan(values[i])]
+
+
+def best_policy(policies) -> Optional[Mapping[str, Any]]:
+  """The policy with the highest actual value (the first of ties)."""
+  with_gt = [p for p in policies if has_ground_truth(p)]
+  return max(with_gt, key=lambda p: p['actual_value']) if with_gt else None
+
+
+def _pick_entry(policy, critic, key, best_value):
+  actual = policy.get('actual_value') if has_ground_truth(policy) else None
+  regret = (best_value - actual
+            if actual is not None and best_value is not None else None)
+  return {
+      'policy_id': policy['policy_id'], 'algorithm': policy['algorithm'],
+      'estimate': _nan_to_none(statistic_value(policy, critic, key)),
+      'actual_value': actual, 'regret': regret,
+      'normalized_regret': (regret / abs(best_value)
+                            if regret is not None and best_value else None)}
+
+
+def selection(policies) -> List[Dict[str, Any]]:
+  """For every (critic, statistic), the policy it picks and its actual value."""
+  best = best_policy(policies)
+  best_value = best['actual_value'] if best else None
+  out = []
+  for critic in CRITICS:
+    for key in statistic_keys(policies):
+      order = ranking(policies, critic, key)
+      entry = {'critic': critic, 'statistic': key}
+      if order:
+        entry.update(_pick_entry(policies[order[0]], critic, key, best_value))
+      else:
+        entry.update({'policy_id': None, 'algorithm': None, 'estimate': None,
+                      'actual_value': None, 'regret': None,
+                      'normalized_regret': None})
+      out.append(entry)
+  return out
+
+
+def recommendation(policies, k: int = 5) -> Optional[Dict[str, Any]]:
+  """The pick of OPE V(s0) (ORL V(s0) when no FQE finished) and its top k."""
+  best = best_policy(policies)
+  best_value = best['actual_value'] if best else None
+  for critic, key in (RECOMMENDED, FALLBACK):
+    order = ranking(policies, critic, key)
+    if order:
+      top = [dict(_pick_entry(policies[i], critic, key, best_value),
+                  rank=r + 1, hparams=policies[i].get('hparams'),
+                  learner_steps=policies[i].get('learner_steps'))
+             for r, i in enumerate(order[:k])]
+      return {'critic': critic, 'statistic': key,
+              'fallback': (critic, key) != RECOMMENDED,
+              'policy': top[0], 'top_k': top,
+              'n_ranked': len(order)}
+  return None
+
+
+def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
+  """Spearman of OPE V(s0) against actual value at each FQE step count."""
+  if not fqe_curves:
+    return []
+  by_id = {p['policy_id']: p for p in policies if has_ground_truth(p)}
+  by_steps: Dict[int, Dict[str, float]] = {}
+  for point in fqe_curves:
+    value = (point.get('statistics') or {}).get('v_s0')
+    if point.get('policy_id') in by_id and _finite(value):
+      by_steps.setdefault(int(point['fqe_steps']), {})[
+          point['policy_id']] = float(value)
+  out = []
+  for steps in sorted(by_steps):
+    for group in groups(list(by_id.values())):
+      ids = [i for i in by_steps[steps] if in_group(by_id[i], group)]
+      stat = [by_steps[steps][i] for i in ids]
+      actual = [by_id[i]['actual_value'] for i in ids]
+      out.append({'fqe_steps': steps, 'algorithm': group,
+                  'statistic': 'v_s0', 'n_policies': len(ids),
+                  'spearman': _nan_to_none(metrics.spearman(stat, actual))})
+  return out

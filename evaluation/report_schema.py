@@ -1,0 +1,100 @@
+"""The report.json contract, checked: `validate_report(report)` raises on drift.
+
+Other tools read report.json; this module is its executable definition (no
+jsonschema dependency). Extra keys anywhere are allowed (extend, never break);
+the keys listed here must be present with the types given. A policy's
+`statistics` may lack a critic source (FQE not finished yet) but a source
+that is present has all four statistics.
+"""
+
+import numbers
+from typing import Any, Mapping
+
+TOP_LEVEL = ('task', 'grid', 'discount', 'dataset', 'created', 'policies',
+             'metrics', 'selection')
+POLICY = ('policy_id', 'algorithm', 'hparams', 'learner_steps',
+          'actual_value', 'actual_value_stderr', 'gt_episodes', 'statistics')
+STATISTICS = ('v_s0', 'soft_opc', 'avg_q', 'td_err')
+METRIC = ('critic', 'statistic', 'algorithm', 'spearman', 'spearman_ci',
+          'regret_at_k', 'normalized_regret_at_k', 'median_regret',
+          'abs_error', 'overestimation')
+SELECTION = ('critic', 'statistic', 'policy_id', 'actual_value')
+CRITICS = ('orl', 'ope')
+
+
+class ReportSchemaError(ValueError):
+  """report.json does not follow its contract."""
+
+
+def _number_or_none(x) -> bool:
+  return x is None or (isinstance(x, numbers.Real) and
+                       not isinstance(x, bool))
+
+
+def _need(obj: Any, keys, where: str) -> None:
+  if not isinstance(obj, Mapping):
+    raise ReportSchemaError(f'{where} must be an object, got '
+                            f'{type(obj).__name__}.')
+  missing = [k for k in keys if k not in obj]
+  if missing:
+    raise ReportSchemaError(f'{where} lacks {", ".join(missing)}.')
+
+
+def _numbers(obj, keys, where):
+  for key in keys:
+    if not _number_or_none(obj[key]):
+      raise ReportSchemaError(f'{where}.{key} must be a number or null, got '
+                              f'{obj[key]!r}.')
+
+
+def _statistics(stats, where):
+  _need(stats, STATISTICS, where)
+  _numbers(stats, ('v_s0', 'avg_q', 'td_err'), where)
+  if not isinstance(stats['soft_opc'], Mapping):
+    raise ReportSchemaError(f'{where}.soft_opc must map thresholds to '
+                            '{threshold, value}.')
+  for key, entry in stats['soft_opc'].items():
+    _need(entry, ('threshold', 'value'), f'{where}.soft_opc.{key}')
+    _numbers(entry, ('threshold', 'value'), f'{where}.soft_opc.{key}')
+
+
+def validate_report(report: Mapping[str, Any]) -> None:
+  """Raises ReportSchemaError naming the first part that breaks the contract."""
+  _need(report, TOP_LEVEL, 'report')
+  _need(report['dataset'], ('path', 'summary'), 'report.dataset')
+  _numbers(report, ('discount',), 'report')
+  for name in ('policies', 'metrics', 'selection'):
+    if not isinstance(report[name], list):
+      raise ReportSchemaError(f'report.{name} must be a list.')
+  for i, policy in enumerate(report['policies']):
+    where = f'policies[{i}]'
+    _need(policy, POLICY, where)
+    _numbers(policy, ('actual_value', 'actual_value_stderr'), where)
+    if not isinstance(policy['statistics'], Mapping):
+      raise ReportSchemaError(f'{where}.statistics must be an object.')
+    for critic, stats in policy['statistics'].items():
+      if critic not in CRITICS:
+        raise ReportSchemaError(f'{where}.statistics has source {critic!r}; '
+                                'sources are orl and ope.')
+      if stats:
+        _statistics(stats, f'{where}.statistics.{critic}')
+  for i, m in enumerate(report['metrics']):
+    where = f'metrics[{i}]'
+    _need(m, METRIC, where)
+    if m['critic'] not in CRITICS:
+      raise ReportSchemaError(f'{where}.critic is {m["critic"]!r}.')
+    _numbers(m, ('spearman', 'median_regret', 'abs_error', 'overestimation'),
+             where)
+    if not (isinstance(m['spearman_ci'], list) and len(m['spearman_ci']) == 2
+            and all(_number_or_none(x) for x in m['spearman_ci'])):
+      raise ReportSchemaError(f'{where}.spearman_ci must be [low, high].')
+    for key in ('regret_at_k', 'normalized_regret_at_k'):
+      if not isinstance(m[key], Mapping) or not m[key]:
+        raise ReportSchemaError(f'{where}.{key} must be an object keyed by k.')
+      for k, v in m[key].items():
+        if not str(k).isdigit() or not _number_or_none(v):
+          raise ReportSchemaError(f'{where}.{key}[{k!r}] must be a number or '
+                                  'null keyed by an integer k.')
+  for i, s in enumerate(report['selection']):
+    _need(s, SELECTION, f'selection[{i}]')
+    _numbers(s, ('actual_value',), f'selection[{i}]')

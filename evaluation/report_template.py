@@ -1,0 +1,232 @@
+"""The jinja2 template of report/index.html: one file, no network, sortable."""
+
+# Kept as a module (not a data file) so it installs with the package as is.
+TEMPLATE = r"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>OHS report: {{ r.task or 'unknown task' }}</title>
+<style>
+body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif;
+  margin: 24px auto; max-width: 1180px; color: #212121; font-size: 14px;
+  line-height: 1.45; padding: 0 16px; }
+h1 { font-size: 22px; margin-bottom: 4px; }
+h2 { font-size: 18px; margin-top: 34px; border-bottom: 1px solid #e0e0e0;
+  padding-bottom: 4px; }
+.meta { color: #616161; font-size: 13px; }
+.card { border: 1px solid #c8e6c9; background: #f1f8e9; border-radius: 6px;
+  padding: 12px 16px; margin: 16px 0; }
+.card.warn { border-color: #ffe0b2; background: #fff8e1; }
+.card .pick { font-size: 17px; }
+code { background: #f5f5f5; padding: 1px 4px; border-radius: 3px; }
+table { border-collapse: collapse; margin: 8px 0 4px; font-size: 12.5px; }
+th, td { border-bottom: 1px solid #eeeeee; padding: 3px 8px; text-align: right;
+  white-space: nowrap; }
+th { background: #fafafa; position: sticky; top: 0; }
+th.l, td.l { text-align: left; }
+table.sortable th { cursor: pointer; user-select: none; }
+table.sortable th:hover { background: #eeeeee; }
+th.asc::after { content: " \25B2"; font-size: 9px; }
+th.desc::after { content: " \25BC"; font-size: 9px; }
+tr.best td { font-weight: 600; }
+.scroll { overflow-x: auto; max-height: 640px; overflow-y: auto; }
+.figs { display: flex; flex-wrap: wrap; gap: 10px 28px;
+  align-items: flex-start; }
+.fig { margin: 12px 0 18px; max-width: 100%; }
+.fig img { max-width: 100%; border: 1px solid #f0f0f0; display: block; }
+.caption { color: #424242; font-size: 13px; max-width: 900px; }
+.fig .caption { max-width: var(--w, 900px); }
+.swatch { display: inline-block; width: 10px; height: 10px;
+  margin-right: 4px; border-radius: 2px; }
+.muted { color: #9e9e9e; }
+</style>
+</head>
+<body>
+<h1>Offline hyperparameter selection: {{ r.task or 'unknown task' }}</h1>
+<div class="meta">
+grid <code>{{ r.grid }}</code> &middot; discount {{ r.discount }} &middot;
+dataset <code>{{ r.dataset_path }}</code> &middot; created {{ r.created }}<br>
+{{ r.counts.policies }} policies, {{ r.counts.with_orl }} with ORL statistics,
+{{ r.counts.with_ope }} with OPE (FQE) statistics,
+{{ r.counts.with_ground_truth }} with ground truth.
+{% if r.failed_tasks %}<b>{{ r.failed_tasks|length }} task(s) failed</b>
+(see report.json).{% endif %}
+</div>
+
+{% if rec %}
+<div class="card">
+<div class="pick">Recommended policy: <b><code>{{ rec.policy.policy_id }}</code></b>
+(<span class="swatch" style="background: {{ colours[rec.policy.algorithm] }}"></span>{{ name(rec.policy.algorithm) }},
+{{ rec.policy.learner_steps }} learner steps),
+picked by <b>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</b> = {{ fmt(rec.policy.estimate) }}.
+</div>
+{% if rec.fallback %}
+<div>FQE has not finished for any policy yet, so this pick uses the learners'
+own critics (ORL V(s0)); the paper's best strategy, OPE V(s0), needs FQE.</div>
+{% else %}
+<div>OPE V(s0), the value of pi_e at the dataset's initial states under the
+FQE critic, ranked policies best in the paper. Run the top {{ rec.top_k|length }}
+online, if you can, and keep the best.</div>
+{% endif %}
+<div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>
+{% if r.best_policy %}
+<div>With ground truth: its actual value is {{ fmt(rec.policy.actual_value) }};
+the best policy, <code>{{ r.best_policy.policy_id }}</code>, has
+{{ fmt(r.best_policy.actual_value) }} (regret {{ fmt(rec.policy.regret) }},
+normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
+{% endif %}
+<table class="sortable">
+<thead><tr><th>rank</th><th class="l">policy</th><th class="l">algorithm</th>
+<th class="l">hyperparameters</th><th>learner steps</th>
+<th>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</th>
+{% if r.best_policy %}<th>actual value</th><th>regret</th>{% endif %}</tr></thead>
+<tbody>
+{% for t in rec.top_k %}
+<tr><td data-v="{{ t.rank }}">{{ t.rank }}</td><td class="l"><code>{{ t.policy_id }}</code></td>
+<td class="l"><span class="swatch" style="background: {{ colours[t.algorithm] }}"></span>{{ name(t.algorithm) }}</td>
+<td class="l">{{ hp(t.hparams) }}</td><td>{{ t.learner_steps }}</td>
+{{ num(t.estimate) }}
+{% if r.best_policy %}{{ num(t.actual_value) }}{{ num(t.regret) }}{% endif %}</tr>
+{% endfor %}
+</tbody></table>
+</div>
+{% else %}
+<div class="card warn">No policy has statistics yet, so none can be
+recommended; render the report again when learners have written snapshots.</div>
+{% endif %}
+
+{% if r.mode == 'selection_only' %}
+<div class="card warn"><b>Selection only.</b> No policy has an actual value
+(ground truth from running it in the environment), so no metric (Spearman rank
+correlation, regret@k, absolute error, over-estimation) can be computed. The
+policies are ranked below by every statistic; the recommended pick is the one
+the paper found best.</div>
+{% else %}
+<h2>How far each strategy's pick is from the best policy</h2>
+<p class="caption">Each (critic, statistic) picks the policy it ranks first.
+Regret is the best actual value ({{ fmt(r.best_policy.actual_value) }}, policy
+<code>{{ r.best_policy.policy_id }}</code>) minus the pick's actual value;
+normalised regret divides by the best value. Metrics use the
+{{ r.counts.with_ground_truth }} policies with ground truth.</p>
+<div class="scroll"><table class="sortable">
+<thead><tr><th class="l">critic</th><th class="l">statistic</th>
+<th class="l">pick</th><th class="l">algorithm</th><th>estimate</th>
+<th>actual value</th><th>regret</th><th>normalised regret</th>
+<th>Spearman (all)</th><th>norm. regret@5 (all)</th></tr></thead>
+<tbody>
+{% for s in r.selection %}
+<tr{% if s.critic == rec.critic and s.statistic == rec.statistic %} class="best"{% endif %}>
+<td class="l">{{ critic_name(s.critic) }}</td><td class="l">{{ label(s.statistic) }}</td>
+<td class="l"><code>{{ s.policy_id or '-' }}</code></td>
+<td class="l">{% if s.algorithm %}<span class="swatch" style="background: {{ colours[s.algorithm] }}"></span>{{ name(s.algorithm) }}{% endif %}</td>
+{{ num(s.estimate) }}{{ num(s.actual_value) }}{{ num(s.regret) }}{{ num(s.normalized_regret) }}
+{{ num(s.spearman_all) }}{{ num(s.regret5_all) }}</tr>
+{% endfor %}
+</tbody></table></div>
+{% endif %}
+
+{% if figures %}
+<h2>Figures</h2>
+<div class="figs">
+{% for f in figures %}
+<div class="fig" id="{{ f.name }}" style="--w: {{ f.width }}px">
+<img alt="{{ f.title }}" width="{{ f.width }}" src="data:image/png;base64,{{ f.data }}">
+<div class="caption"><b>{{ f.title }}.</b> {{ f.caption }}
+<span class="muted">({{ f.file }})</span></div>
+</div>
+{% endfor %}
+</div>
+{% endif %}
+
+{% if r.metrics %}
+<h2>Metrics</h2>
+<p class="caption">Per critic, statistic and algorithm ("all" ranks every
+policy together). Intervals are {{ (100 * r.bootstrap.confidence)|round|int }}%
+bootstrap percentile intervals over the policy set
+({{ r.bootstrap.resamples }} resamples). td_err ranks ascending (lower is
+better). Click a column to sort.</p>
+<div class="scroll"><table class="sortable">
+<thead><tr><th class="l">critic</th><th class="l">statistic</th>
+<th class="l">algorithm</th><th>n</th><th>Spearman</th><th>CI low</th>
+<th>CI high</th>
+{% for k in r.k %}<th>regret@{{ k }}</th><th>norm. regret@{{ k }}</th>{% endfor %}
+<th>norm. median regret</th><th>abs error</th><th>over-estimation</th></tr></thead>
+<tbody>
+{% for m in r.metrics %}
+<tr><td class="l">{{ critic_name(m.critic) }}</td><td class="l">{{ label(m.statistic) }}</td>
+<td class="l">{{ name(m.algorithm) }}</td><td>{{ m.n_policies }}</td>
+{{ num(m.spearman) }}{{ num(m.spearman_ci[0]) }}{{ num(m.spearman_ci[1]) }}
+{% for k in r.k %}{{ num(m.regret_at_k[k|string]) }}{{ num(m.normalized_regret_at_k[k|string]) }}{% endfor %}
+{{ num(m.normalized_median_regret) }}{{ num(m.abs_error) }}{{ num(m.overestimation) }}</tr>
+{% endfor %}
+</tbody></table></div>
+{% endif %}
+
+<h2>Policies</h2>
+<p class="caption">Every policy found so far, with its statistics from both
+critics and, where run, its actual value (mean discounted return over
+ground-truth episodes, &plusmn; standard error). Also in policies.csv.</p>
+<div class="scroll"><table class="sortable">
+<thead><tr><th class="l">policy</th><th class="l">algorithm</th>
+<th class="l">hyperparameters</th><th>learner steps</th><th>actual value</th>
+<th>&plusmn;</th><th>episodes</th>
+{% for c, k in columns %}<th>{{ critic_name(c) }} {{ label(k) }}</th>{% endfor %}</tr></thead>
+<tbody>
+{% for p in r.policies %}
+<tr><td class="l"><code>{{ p.policy_id }}</code></td>
+<td class="l"><span class="swatch" style="background: {{ colours[p.algorithm] }}"></span>{{ name(p.algorithm) }}</td>
+<td class="l">{{ hp(p.hparams) }}</td><td>{{ p.learner_steps }}</td>
+{{ num(p.actual_value) }}{{ num(p.actual_value_stderr) }}<td>{{ p.gt_episodes or 0 }}</td>
+{% for c, k in columns %}{{ num(value(p, c, k)) }}{% endfor %}</tr>
+{% endfor %}
+</tbody></table></div>
+
+<h2>Rank of each policy by every statistic</h2>
+<p class="caption">1 is the policy the statistic would pick; blank where the
+statistic is missing (for example FQE not finished).</p>
+<div class="scroll"><table class="sortable">
+<thead><tr><th class="l">policy</th><th class="l">algorithm</th>
+{% if r.mode != 'selection_only' %}<th>actual rank</th>{% endif %}
+{% for c, k in columns %}<th>{{ critic_name(c) }} {{ label(k) }}</th>{% endfor %}</tr></thead>
+<tbody>
+{% for p in r.policies %}
+<tr><td class="l"><code>{{ p.policy_id }}</code></td><td class="l">{{ name(p.algorithm) }}</td>
+{% if r.mode != 'selection_only' %}{{ num(actual_ranks.get(p.policy_id)) }}{% endif %}
+{% for c, k in columns %}{{ num(ranks[c][k].get(p.policy_id)) }}{% endfor %}</tr>
+{% endfor %}
+</tbody></table></div>
+
+<p class="meta">Files beside this page: report.json (the contract other tools
+read), policies.csv, metrics.csv and the figures as PNGs.</p>
+
+<script>
+(function () {
+  function key(cell) {
+    var v = cell.getAttribute('data-v');
+    if (v === null) { v = cell.textContent.trim(); }
+    var x = parseFloat(v);
+    return (v !== '' && !isNaN(x) && isFinite(v)) ? x : v.toLowerCase();
+  }
+  document.querySelectorAll('table.sortable th').forEach(function (th) {
+    th.addEventListener('click', function () {
+      var table = th.closest('table'), body = table.tBodies[0];
+      var col = th.cellIndex, asc = !th.classList.contains('asc');
+      table.querySelectorAll('th').forEach(function (h) {
+        h.classList.remove('asc', 'desc'); });
+      th.classList.add(asc ? 'asc' : 'desc');
+      var rows = Array.prototype.slice.call(body.rows);
+      rows.sort(function (a, b) {
+        var x = key(a.cells[col]), y = key(b.cells[col]);
+        if (x === '' || y === '') { return (x === '') - (y === ''); }
+        var d = (typeof x === 'number' && typeof y === 'number') ? x - y :
+            String(x).localeCompare(String(y));
+        return asc ? d : -d;
+      });
+      rows.forEach(function (row) { body.appendChild(row); });
+    });
+  });
+})();
+</script>
+</body>
+</html>
+"""
