@@ -4,6 +4,7 @@ import json
 import sys
 import types
 
+from acme.wrappers import canonical_spec
 import dm_env
 from dm_env import specs as dm_specs
 import numpy as np
@@ -150,23 +151,34 @@ def test_batched_equals_one_at_a_time_and_the_naive_loop():
   assert batched.undiscounted_mean > 0.1  # Real rewards, not zeros.
 
 
-def test_policy_sees_flat_sorted_observations_and_clipped_actions():
+def test_policy_sees_flat_sorted_float32_observations():
   seen = []
 
   def policy(observations):
     seen.append(observations.copy())
-    return np.full((len(observations), 1), 5.0)  # Clipped to 1.
+    return np.zeros((len(observations), 1))
 
-  clipped = ground_truth.ground_truth_return(
-      policy, CARTPOLE, num_episodes=1, time_limit=0.1)
-  ones = ground_truth.ground_truth_return(
-      lambda o: np.ones((len(o), 1)), CARTPOLE, num_episodes=1,
-      time_limit=0.1)
-  assert clipped.discounted_returns[0] == ones.discounted_returns[0]
+  ground_truth.ground_truth_return(policy, CARTPOLE, num_episodes=1,
+                                   time_limit=0.1)
   env = specs.make_environment(CARTPOLE, SEED, 0.1)
   first = specs.flatten_observation(env.reset().observation)
   assert seen[0].dtype == np.float32 and seen[0].shape == (1, 5)
   np.testing.assert_array_equal(seen[0][0], first)
+  assert len(seen) == 10  # One call per step of the 10-step episode.
+
+
+def test_batched_action_mapping_is_the_canonical_wrappers():
+  # Bounds other than [-1, 1] (every suite task's), so scaling shows.
+  spec = dm_specs.BoundedArray((3,), np.float32, [-2.0, 0.0, 0.5],
+                               [2.0, 3.0, 0.75])
+  actions = np.random.RandomState(0).uniform(-1.5, 1.5, (7, 3)).astype(
+      np.float32)
+  got = ground_truth._CanonicalActions(spec)(actions)
+  want = np.stack([canonical_spec._scale_nested_action(a, spec, clip=True)
+                   for a in actions])
+  assert got.dtype == np.float32
+  np.testing.assert_array_equal(got, want)
+  assert got[:, 0].min() >= -2.0 and got[:, 2].max() <= 0.75  # Clipped.
 
 
 def test_wrong_action_size_is_refused():
