@@ -152,10 +152,11 @@ def ground_truth_return(
 ) -> GroundTruth:
   """Runs a policy for `num_episodes` episodes and returns their returns.
 
-  Episode i uses environment seed `seed + i`. With a policy whose output row
-  depends only on its input row (numpy elementwise code, say; a TF matmul may
-  differ in the last bit between batch sizes), any `num_envs` gives the same
-  returns bit for bit.
+  Episode i uses environment seed `seed + i`, and the same arguments give the
+  same returns. The policy is always called on all `num_envs` rows; with a
+  policy whose output row depends only on its input row (numpy elementwise
+  code, say; a TF matmul may differ in the last bit between batch sizes),
+  any `num_envs` gives the same returns bit for bit.
 
   Args:
     policy_fn: numpy callable, flat observations [B, obs] float32 -> actions
@@ -319,14 +320,17 @@ def _run_episodes(slots, seeds, policy_fn, to_env_actions, discount, task,
     active = [j for j in range(num_slots) if running[j] is not None]
     if not active:
       break
-    batch = observations if len(active) == num_slots else observations[active]
+    # Always all M rows (finished slots keep their last observation): a
+    # fixed batch shape keeps a TF policy's per-row arithmetic, and so the
+    # returns, independent of which episodes happen to share a batch.
     tic = time.perf_counter()
-    actions = _call_policy(policy_fn, batch, action_size, task, first_call)
+    actions = _call_policy(policy_fn, observations, action_size, task,
+                           first_call)
     policy_time += time.perf_counter() - tic
     first_call = False
     env_actions = to_env_actions(actions)
-    for row, j in enumerate(active):
-      reward, last = slots[j].step(env_actions[row], observations[j])
+    for j in active:
+      reward, last = slots[j].step(env_actions[j], observations[j])
       episode = running[j]
       episode.discounted += episode.weight * reward
       episode.undiscounted += reward

@@ -300,3 +300,18 @@ def test_snapshot_of_another_task_is_refused(fake_snapshots):
   assert message.startswith('Snapshot p/1 takes observations of size 17')
   assert 'task cartpole_swingup has observations of size 5' in message
   assert message.endswith('trained on.') and message.count('. ') == 0
+
+
+def test_tf_policy_same_seed_same_returns():
+  tf = pytest.importorskip('tensorflow')
+  snt = pytest.importorskip('sonnet')
+  tf.random.set_seed(1)
+  net = snt.nets.MLP([16, 1], activation=tf.tanh, activate_final=True)
+  pi_e = tf.function(net, input_signature=[tf.TensorSpec([None, 5])])
+  policy = lambda o: pi_e(o).numpy()
+  run = lambda: ground_truth.ground_truth_return(
+      policy, CARTPOLE, num_episodes=5, num_envs=3, time_limit=0.3)
+  a, b = run(), run()
+  np.testing.assert_array_equal(a.discounted_returns, b.discounted_returns)
+  assert a.policy_time_s > 0.0 and a.wall_time_s > a.policy_time_s
+  assert np.all(a.discounted_returns > 0.0)
