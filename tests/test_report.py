@@ -1,0 +1,335 @@
+"""The report: hand-checked metrics, files, selection-only and mid-run modes."""
+
+import base64
+import copy
+import csv
+import json
+import os
+import shutil
+import tempfile
+
+from absl.testing import absltest
+import numpy as np
+from scipy import stats as scipy_stats
+
+from evaluation import figures
+from evaluation import report
+from evaluation import report_data
+from evaluation import report_demo
+from evaluation import report_schema
+
+RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
+       'dataset': {'path': '/data/cartpole', 'summary': {'episodes': 3}}}
+
+
+def _stats(v, td=1.0, opc=None):
+  return {'v_s0': v, 'avg_q': v, 'td_err': td,
+          'soft_opc': {'p50': {'threshold': 1.0,
+                               'value': v if opc is None else opc}}}
+
+
+def _policy(pid, algorithm, actual, orl, ope, td=1.0):
+  return {'policy_id': pid, 'algorithm': algorithm, 'hparams': {'lr': 1e-3},
+          'learner_steps': 100, 'actual_value': actual,
+          'actual_value_stderr': None if actual is None else 0.1,
+          'gt_episodes': 0 if actual is None else 10,
+          'statistics': {'orl': _stats(orl, td), 'ope': _stats(ope, td)}}
+
+
+def _hand_policies():
+  return [_policy('a', 'bc', 10.0, orl=20.0, ope=9.0, td=3.0),
+          _policy('b', 'bc', 5.0, orl=30.0, ope=6.0, td=1.0),
+          _policy('c', 'crr', 8.0, orl=9.0, ope=8.5, td=2.0),
+          _policy('d', 'crr', None, orl=1.0, ope=100.0, td=0.5)]
+
+
+def _tempdir(test):
+  path = tempfile.mkdtemp(prefix='ohs_report_')
+  test.addCleanup(shutil.rmtree, path, ignore_errors=True)
+  return path
+
+
+def _metric(rep, critic, statistic, algorithm):
+  [m] = [m for m in rep['metrics'] if (m['critic'], m['statistic'],
+                                       m['algorithm']) ==
+         (critic, statistic, algorithm)]
+  return m
+
+
+def _selection(rep, critic, statistic):
+  [s] = [s for s in rep['selection']
+         if (s['critic'], s['statistic']) == (critic, statistic)]
+  return s
+
+
+class HandBuiltReportTest(absltest.TestCase):
+
+  def setUp(self):
+    super().setUp()
+    self.rep = report.build_report(RUN, _hand_policies(), num_resamples=50)
+
+  def test_metrics_use_the_policies_with_ground_truth(self):
+    rep = self.rep
+    report_schema.validate_report(rep)
+    self.assertEqual(rep['mode'], 'full')
+    # 2 critics x (v_s0, soft_opc_p50, avg_q, td_err) x (bc, crr, all).
+    self.assertLen(rep['metrics'], 2 * 4 * 3)
+    ope = _metric(rep, 'ope', 'v_s0', 'all')
+    self.assertEqual(ope['n_policies'], 3)
+    self.assertAlmostEqual(ope['spearman'], 1.0)
+    self.assertAlmostEqual(ope['abs_error'], 2.5 / 3)
+    self.assertAlmostEqual(ope['overestimation'], 0.5 / 3)
+    orl = _metric(rep, 'orl', 'v_s0', 'all')
+    # Ranks [2, 3, 1] vs [3, 1, 2]: 1 - 6 * 6 / (3 * 8) = -0.5.
+    self.assertAlmostEqual(orl['spearman'], -0.5)
+    self.assertEqual(orl['regret_at_k'], {'1': 5.0, '3': 0.0, '5': 0.0})
+    self.assertAlmostEqual(orl['normalized_regret_at_k']['1'], 0.5)
+    self.assertAlmostEqual(orl['median_regret'], 2.0)
+    self.assertAlmostEqual(orl['normalized_median_regret'], 0.2)
+    self.assertIsNone(_metric(rep, 'orl', 'avg_q', 'all')['abs_error'])
+
+  def test_td_err_ranks_ascending(self):
+    m = _metric(self.rep, 'orl', 'td_err', 'all')
+    # td_err [3, 1, 2] against actual [10, 5, 8]: ascending ranks reversed.
+    self.assertAlmostEqual(m['spearman'], -1.0)
+    self.assertEqual(m['regret_at_k']['1'], 5.0)
+    self.assertEqual(_selection(self.rep, 'orl', 'td_err')['policy_id'], 'd')
+
+  def test_per_algorithm_groups(self):
+    bc = _metric(self.rep, 'ope', 'v_s0', 'bc')
+    self.assertEqual(bc['n_policies'], 2)
+    self.assertAlmostEqual(bc['spearman'], 1.0)
+    crr = _metric(self.rep, 'ope', 'v_s0', 'crr')
+    self.assertEqual(crr['n_policies'], 1)
+    self.assertIsNone(crr['spearman'])
+    self.assertEqual(crr['regret_at_k']['1'], 0.0)
+
+  def test_selection_and_recommendation_rank_every_policy(self):
+    pick = _selection(self.rep, 'ope', 'v_s0')
+    self.assertEqual(pick['policy_id'], 'd')  # No ground truth, still picked.
+    self.assertIsNone(pick['regret'])
+    pick = _selection(self.rep, 'orl', 'v_s0')
+    self.assertEqual((pick['policy_id'], pick['actual_value'],
+                      pick['regret']), ('b', 5.0, 5.0))
+    self.assertAlmostEqual(pick['normalized_regret'], 0.5)
+    rec = self.rep['recommendation']
+    self.assertEqual((rec['critic'], rec['statistic'], rec['fallback']),
+                     ('ope', 'v_s0', False))
+    self.assertEqual([t['policy_id'] for t in rec['top_k']],
+                     ['d', 'a', 'c', 'b'])
+    self.assertEqual(self.rep['best_policy']['policy_id'], 'a')
+    self.assertEqual(self.rep['rankings']['orl']['v_s0'],
+                     ['b', 'a', 'c', 'd'])
+
+  def test_best_soft_opc_threshold_is_the_best_correlated(self):
+    policies = _hand_policies()
+    for p, good, bad in zip(policies, (3, 1, 2, 0), (1, 3, 2, 0)):
+      for critic in ('orl', 'ope'):
+        p['statistics'][critic]['soft_opc'] = {
+            'p50': {'threshold': 1.0, 'value': bad},
+            'p90': {'threshold': 2.0, 'value': good}}
+    rep = report.build_report(RUN, policies, num_resamples=10)
+    self.assertEqual(rep['soft_opc_best_threshold'],
+                     {'orl': 'soft_opc_p90', 'ope': 'soft_opc_p90'})
+    self.assertAlmostEqual(
+        _metric(rep, 'ope', 'soft_opc_p90', 'all')['spearman'], 1.0)
+    self.assertAlmostEqual(
+        _metric(rep, 'ope', 'soft_opc_p50', 'all')['spearman'], -1.0)
+    self.assertEqual(_metric(rep, 'ope', 'soft_opc_p90', 'all')[
+        'threshold_value'], 2.0)
+
+  def test_fqe_rank_correlation_per_step_count(self):
+    curves = [{'policy_id': pid, 'fqe_steps': steps,
+               'statistics': _stats(v)}
+              for steps, values in ((10, (1, 3, 2)), (20, (3, 1, 2)))
+              for pid, v in zip('abc', values)]
+    rows = report_data.fqe_rank_correlation(_hand_policies(), curves)
+    got = {(r['fqe_steps'], r['algorithm']): r['spearman'] for r in rows}
+    self.assertAlmostEqual(got[(10, 'all')], -1.0)
+    self.assertAlmostEqual(got[(20, 'all')], 1.0)
+    self.assertAlmostEqual(got[(20, 'bc')], 1.0)
+    self.assertIsNone(got[(20, 'crr')])  # One policy: undefined.
+
+  def test_bad_input_is_one_clear_error(self):
+    policies = _hand_policies()
+    del policies[1]['algorithm']
+    with self.assertRaisesRegex(ValueError, r"policies\[1\] has no "
+                                r"'algorithm'"):
+      report.build_report(RUN, policies)
+    policies = _hand_policies() + _hand_policies()[:1]
+    with self.assertRaisesRegex(ValueError, "'a' appears twice"):
+      report.build_report(RUN, policies)
+
+  def test_schema_names_what_is_broken(self):
+    broken = copy.deepcopy(self.rep)
+    del broken['metrics'][3]['spearman_ci']
+    with self.assertRaisesRegex(ValueError, r'metrics\[3\] lacks spearman_ci'):
+      report_schema.validate_report(broken)
+    broken = copy.deepcopy(self.rep)
+    del broken['policies'][0]['statistics']['ope']['td_err']
+    with self.assertRaisesRegex(ValueError, 'statistics.ope lacks td_err'):
+      report_schema.validate_report(broken)
+    broken = copy.deepcopy(self.rep)
+    broken['policies'][0]['actual_value'] = 'high'
+    with self.assertRaisesRegex(ValueError, 'actual_value must be a number'):
+      report_schema.validate_report(broken)
+
+
+class MidRunTest(absltest.TestCase):
+
+  def test_missing_fqe_and_ground_truth_are_left_out(self):
+    policies = _hand_policies()
+    del policies[0]['statistics']['ope']
+    rep = report.build_report(RUN, policies, num_resamples=10)
+    report_schema.validate_report(rep)
+    self.assertEqual(rep['counts'], {'policies': 4, 'with_ground_truth': 3,
+                                     'with_orl': 4, 'with_ope': 3})
+    self.assertEqual(_metric(rep, 'ope', 'v_s0', 'all')['n_policies'], 2)
+    self.assertEqual(_metric(rep, 'orl', 'v_s0', 'all')['n_policies'], 3)
+    self.assertEqual(rep['rankings']['ope']['v_s0'], ['d', 'c', 'b'])
+
+  def test_without_any_fqe_the_pick_falls_back_to_orl(self):
+    policies = _hand_policies()
+    for p in policies:
+      p['statistics'].pop('ope')
+    rec = report.build_report(RUN, policies, num_resamples=10)[
+        'recommendation']
+    self.assertEqual((rec['critic'], rec['fallback']), ('orl', True))
+    self.assertEqual(rec['policy']['policy_id'], 'b')
+
+
+class ColourTest(absltest.TestCase):
+
+  def test_paper_colours_and_a_new_algorithm(self):
+    colours = figures.algorithm_colours(['bc', 'crr', 'd4pg', 'iql', 'td3bc'])
+    self.assertEqual(
+        [colours[a] for a in ('bc', 'crr', 'd4pg')],
+        ['#e53935', '#44a047', '#1e88e5'])
+    self.assertIn(colours['iql'], figures.FALLBACK_PALETTE)
+    self.assertNotEqual(colours['iql'], colours['td3bc'])
+    policies = _hand_policies()
+    policies[2]['algorithm'] = policies[3]['algorithm'] = 'iql'
+    rep = report.build_report(RUN, policies, num_resamples=10)
+    self.assertEqual(rep['algorithms'], ['bc', 'iql'])
+    self.assertEqual(_metric(rep, 'ope', 'v_s0', 'iql')['n_policies'], 1)
+
+
+class WrittenReportTest(absltest.TestCase):
+
+  def test_full_report_files_agree(self):
+    run, policies, fqe_curves, curves = report_demo.synthetic_sweep(
+        cells_per_algorithm=2)
+    out = _tempdir(self)
+    paths = report.write_report(out, run, policies, fqe_curves, curves,
+                                num_resamples=100)
+    for name in ('index_html', 'report_json', 'policies_csv', 'metrics_csv',
+                 'estimates_vs_actual', 'overestimation', 'rank_correlation',
+                 'regret_at_5', 'rank_vs_fqe_steps', 'learner_curves'):
+      self.assertTrue(os.path.getsize(paths[name]) > 0, name)
+    with open(paths['report_json']) as f:
+      rep = json.load(f)
+    report_schema.validate_report(rep)
+    # Spearman and regret@1 of OPE V(s0) over all policies, by hand.
+    ope = np.array([p['statistics']['ope']['v_s0'] for p in policies])
+    actual = np.array([p['actual_value'] for p in policies])
+    m = _metric(rep, 'ope', 'v_s0', 'all')
+    self.assertAlmostEqual(m['spearman'],
+                           scipy_stats.spearmanr(ope, actual).correlation)
+    self.assertAlmostEqual(m['regret_at_k']['1'],
+                           actual.max() - actual[np.argmax(ope)])
+    low, high = m['spearman_ci']
+    self.assertLessEqual(low, m['spearman'])
+    self.assertLessEqual(m['spearman'], high)
+    # CSVs hold the same content.
+    with open(paths['policies_csv']) as f:
+      rows = list(csv.DictReader(f))
+    self.assertEqual([r['policy_id'] for r in rows],
+                     [p['policy_id'] for p in policies])
+    self.assertAlmostEqual(float(rows[0]['ope_v_s0']), ope[0], places=6)
+    self.assertEqual(rows[0]['hparams.hidden_size'], '64')
+    with open(paths['metrics_csv']) as f:
+      rows = list(csv.DictReader(f))
+    self.assertLen(rows, len(rep['metrics']))
+    [row] = [r for r in rows if (r['critic'], r['statistic'],
+                                 r['algorithm']) == ('ope', 'v_s0', 'all')]
+    self.assertAlmostEqual(float(row['spearman']), m['spearman'])
+    # The page embeds every PNG it lists, byte for byte.
+    with open(paths['index_html']) as f:
+      page = f.read()
+    self.assertEqual(page.count('src="data:image/png;base64,'),
+                     len(rep['figures']))
+    with open(paths['rank_correlation'], 'rb') as f:
+      self.assertIn(base64.b64encode(f.read()).decode(), page)
+    self.assertIn(rep['recommendation']['policy']['policy_id'], page)
+    self.assertIn('Recommended policy', page)
+    self.assertNotIn('Selection only', page)
+
+  def test_selection_only_report(self):
+    run, policies, _, _ = report_demo.synthetic_sweep(
+        cells_per_algorithm=2, ground_truth=False)
+    out = _tempdir(self)
+    paths = report.write_report(out, run, policies, num_resamples=100)
+    with open(paths['report_json']) as f:
+      rep = json.load(f)
+    report_schema.validate_report(rep)
+    self.assertEqual(rep['mode'], 'selection_only')
+    self.assertEqual(rep['metrics'], [])
+    self.assertIsNone(rep['best_policy'])
+    self.assertNotIn('estimates_vs_actual', paths)
+    self.assertIn('orl_vs_ope', paths)
+    ope = [p['statistics']['ope']['v_s0'] for p in policies]
+    self.assertEqual(rep['recommendation']['policy']['policy_id'],
+                     policies[int(np.argmax(ope))]['policy_id'])
+    for critic in ('orl', 'ope'):
+      for key in rep['statistic_keys']:
+        self.assertLen(rep['rankings'][critic][key], len(policies))
+    with open(paths['metrics_csv']) as f:
+      self.assertLen(list(csv.reader(f)), 1)  # Header only.
+    with open(paths['index_html']) as f:
+      page = f.read()
+    self.assertIn('no metric', page)
+    self.assertIn('Rank of each policy by every statistic', page)
+
+
+class ResultsDatabaseTest(absltest.TestCase):
+  """Renders from a synthetic results.sqlite the way `ohs-report` does."""
+
+  def test_workdir_report_with_and_without_ground_truth(self):
+    from launch import coordinator  # pylint: disable=g-import-not-at-top
+    from launch import results_store  # pylint: disable=g-import-not-at-top
+    run, policies, fqe_curves, _ = report_demo.synthetic_sweep(
+        cells_per_algorithm=1)
+    workdir = _tempdir(self)
+    store = results_store.ResultsStore(coordinator.results_path(workdir))
+    store.init_run({'task': run['task'], 'grid': {'name': 'tiny'},
+                    'discount': 0.99, 'dataset': run['dataset']})
+    for p in policies:
+      store.add_policy(p['policy_id'], p['cell_id'], p['algorithm'],
+                       p['hparams'], p['learner_steps'], '/nowhere')
+      store.add_statistics(p['policy_id'], 'orl', 0, p['statistics']['orl'])
+    for point in fqe_curves:
+      store.add_statistics(point['policy_id'], 'ope', point['fqe_steps'],
+                           point['statistics'])
+    paths = coordinator.write_workdir_report(workdir, store)
+    with open(paths['report_json']) as f:
+      rep = json.load(f)
+    self.assertEqual(rep['mode'], 'selection_only')
+    self.assertEqual((rep['task'], rep['grid']), (run['task'], 'tiny'))
+    for p in policies:
+      store.add_ground_truth(p['policy_id'], {
+          'mean': p['actual_value'], 'stderr': 1.0,
+          'discounted_returns': [p['actual_value']] * 4})
+    paths = coordinator.write_workdir_report(workdir, store)
+    with open(paths['report_json']) as f:
+      rep = json.load(f)
+    report_schema.validate_report(rep)
+    self.assertEqual(rep['mode'], 'full')
+    self.assertEqual(rep['counts']['with_ground_truth'], len(policies))
+    steps = sorted({r['fqe_steps'] for r in rep['fqe_rank_correlation']})
+    self.assertEqual(steps, [250, 500, 1000])
+    self.assertIn('rank_vs_fqe_steps', paths)
+    store.close()
+
+
+if __name__ == '__main__':
+  absltest.main()
