@@ -1,4 +1,4 @@
-"""Ground truth on every task: the fast path equals fresh wrapped environments."""
+"""Ground truth on every task: the fast path equals fresh wrapped envs."""
 
 import numpy as np
 import pytest
