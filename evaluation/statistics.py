@@ -14,7 +14,9 @@ and the dataset's transition and episode views:
 
 Higher means predicted better for all but `td_err`. `compute_statistics` makes
 one pass over the dataset in chunks, with one policy call and one critic call
-per chunk, and returns all four.
+per chunk, and returns all four; it evaluates Q(s', pi_e(s')) and Q(s0,
+pi_e(s0)) only where they are not already among the Q(s, pi_e(s)) of the
+dataset's states (episode ends), so a critic sees about 2N rows, not 4N.
 """
 
 from typing import Callable, Dict, Sequence
@@ -25,8 +27,10 @@ QFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 SOFT_OPC_PERCENTILES = (50, 75, 90)
-# Transitions per chunk: a critic call sees up to 3 * CHUNK_SIZE rows.
-CHUNK_SIZE = 4096
+# Transitions per chunk: a critic call sees up to 2 * CHUNK_SIZE rows. Measured
+# on one CPU thread (benchmarks/statistics_speed.py): 512 to 1024 is fastest;
+# 4096 is a third slower (activations leave the cache), 128 pays call overhead.
+CHUNK_SIZE = 1024
 # Statistics for which lower is better; all others rank descending.
 LOWER_IS_BETTER = frozenset({'td_err'})
 
@@ -120,24 +124,53 @@ def td_err(q_sa: np.ndarray, q_next: np.ndarray, reward: np.ndarray,
 
 
 def _transition_values(q_fn, policy_fn, transitions, chunk_size):
-  """Q(s,a), Q(s,pi(s)) and Q(s',pi(s')) of every transition in one pass."""
+  """Q(s,a), Q(s,pi(s)) and Q(s',pi(s')) of every transition.
+
+  Within an episode s'_t is s_{t+1}, so Q(s'_t, pi_e(s'_t)) is the
+  Q(s_{t+1}, pi_e(s_{t+1})) already computed for avg_q: only the next states
+  that are not the following row's state (episode ends) are evaluated again.
+  Rows are matched by exact equality, never assumed, and pi_e is
+  deterministic, so the numbers are those of a direct evaluation.
+  """
   observation = np.asarray(transitions.observation, np.float32)
   next_observation = np.asarray(transitions.next_observation, np.float32)
   action = np.asarray(transitions.action, np.float32)
-  q_sa, q_s_pi, q_next = [], [], []
+  q_sa, q_s_pi = [], []
   for start in range(0, observation.shape[0], chunk_size):
     obs = observation[start:start + chunk_size]
-    next_obs = next_observation[start:start + chunk_size]
     n = obs.shape[0]
-    both = np.concatenate([obs, next_obs], axis=0)
-    pi = _evaluate_policy(policy_fn, both)
+    pi = _evaluate_policy(policy_fn, obs)
     values = _evaluate_q(
-        q_fn, np.concatenate([obs, both], axis=0),
+        q_fn, np.concatenate([obs, obs], axis=0),
         np.concatenate([action[start:start + n].astype(pi.dtype), pi], axis=0))
     q_sa.append(values[:n])
-    q_s_pi.append(values[n:2 * n])
-    q_next.append(values[2 * n:])
-  return np.concatenate(q_sa), np.concatenate(q_s_pi), np.concatenate(q_next)
+    q_s_pi.append(values[n:])
+  q_sa, q_s_pi = np.concatenate(q_sa), np.concatenate(q_s_pi)
+  continues = np.zeros(observation.shape[0], dtype=bool)
+  continues[:-1] = np.all(next_observation[:-1] == observation[1:], axis=1)
+  q_next = np.empty_like(q_s_pi)
+  q_next[continues] = q_s_pi[1:][continues[:-1]]
+  q_next[~continues] = policy_values(q_fn, policy_fn,
+                                     next_observation[~continues], chunk_size)
+  return q_sa, q_s_pi, q_next
+
+
+def _initial_values(q_fn, policy_fn, episodes, observation, q_s_pi,
+                    chunk_size):
+  """Q(s0, pi_e(s0)), reusing the rows where s0 is an episode's first state."""
+  initial = np.asarray(episodes.initial_observations, np.float32)
+  num_episodes = initial.shape[0]
+  ids, first_rows = np.unique(np.asarray(episodes.transition_episode),
+                              return_index=True)
+  keep = (ids >= 0) & (ids < num_episodes)
+  row = np.full(num_episodes, -1)
+  row[ids[keep]] = first_rows[keep]
+  same = (row >= 0) & np.all(initial == observation[np.maximum(row, 0)],
+                             axis=1)
+  values = np.empty(num_episodes)
+  values[same] = q_s_pi[row[same]]
+  values[~same] = policy_values(q_fn, policy_fn, initial[~same], chunk_size)
+  return values
 
 
 def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
@@ -169,10 +202,12 @@ def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
                      'least one episode.')
   q_sa, q_s_pi, q_next = _transition_values(q_fn, policy_fn, transitions,
                                             chunk_size)
-  initial = np.asarray(episodes.initial_observations, np.float32)
+  initial_values = _initial_values(
+      q_fn, policy_fn, episodes, np.asarray(transitions.observation,
+                                            np.float32), q_s_pi, chunk_size)
   thresholds = soft_opc_thresholds(episodes.returns, soft_opc_percentiles)
   return {
-      'v_s0': v_s0(q_fn, policy_fn, initial, chunk_size),
+      'v_s0': float(initial_values.mean()),
       'avg_q': float(q_s_pi.mean()),
       'td_err': td_err(q_sa, q_next, transitions.reward, transitions.discount,
                        discount),

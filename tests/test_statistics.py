@@ -101,7 +101,9 @@ class StatisticsTest(absltest.TestCase):
 
     whole = statistics.compute_statistics(critic, policy, data, 0.99,
                                           chunk_size=1000)
-    self.assertEqual(calls, [3 * n, e])  # One critic call per chunk.
+    # One critic call per chunk; next states that do not continue into the
+    # next row (all, here) get their own pass; s0 are rows, reused.
+    self.assertEqual(calls, [2 * n, n])
     chunked = statistics.compute_statistics(critic, policy, data, 0.99,
                                             chunk_size=10)
     for key in ('v_s0', 'avg_q', 'td_err'):
@@ -113,6 +115,44 @@ class StatisticsTest(absltest.TestCase):
     s0 = data.episodes.initial_observations
     self.assertAlmostEqual(whole['v_s0'],
                            float(np.mean(critic(s0, policy(s0)))), places=5)
+
+  def test_next_states_of_continuing_episodes_are_reused(self):
+    rng = np.random.default_rng(1)
+    lengths = np.array([5, 1, 7, 3])
+    n, e = lengths.sum(), lengths.size
+    episode = np.repeat(np.arange(e), lengths)
+    states = rng.normal(size=[n + e, 2]).astype(np.float32)
+    # Episode i owns states[start + i : start + i + length + 1].
+    begin = np.concatenate([[0], np.cumsum(lengths)[:-1]]) + np.arange(e)
+    rows = np.concatenate([b + np.arange(l) for b, l in zip(begin, lengths)])
+    data = Dataset('toy', '', Transitions(
+        states[rows], rng.uniform(-1, 1, size=[n, 1]).astype(np.float32),
+        rng.normal(size=[n]).astype(np.float32),
+        np.where(np.arange(n) == n - 1, 0., 1.).astype(np.float32),
+        states[rows + 1]), Episodes(
+            states[begin], rng.normal(size=[e]).astype(np.float32), lengths,
+            episode))
+    calls = []
+
+    def critic(o, a):
+      calls.append(o.shape[0])
+      return o[:, 0] * a[:, 0] + o[:, 1] ** 2
+
+    def policy(o):
+      return np.tanh(o[:, :1] - o[:, 1:])
+
+    got = statistics.compute_statistics(critic, policy, data, 0.9)
+    self.assertEqual(calls, [2 * n, e])  # Only the e episode ends again.
+    t = data.transitions
+    q_sa = critic(t.observation, t.action)
+    q_next = critic(t.next_observation, policy(t.next_observation))
+    s0 = data.episodes.initial_observations
+    self.assertAlmostEqual(got['v_s0'], np.mean(critic(s0, policy(s0))),
+                           places=5)
+    self.assertAlmostEqual(got['avg_q'], np.mean(critic(
+        t.observation, policy(t.observation))), places=5)
+    self.assertAlmostEqual(got['td_err'], np.mean(
+        (t.reward + 0.9 * t.discount * q_next - q_sa) ** 2), places=5)
 
   def test_soft_opc_without_successful_episode_is_nan(self):
     value = statistics.soft_opc(np.array([1., 2.]), np.array([0, 1]),
