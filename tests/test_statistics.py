@@ -60,6 +60,18 @@ class StatisticsTest(absltest.TestCase):
     self.assertAlmostEqual(stats['soft_opc']['p50']['threshold'], 1.0)
     self.assertAlmostEqual(stats['soft_opc']['p50']['value'], 5.0 - 1.0)
 
+  def test_the_offline_dataset_class_works_as_is(self):
+    from acme import types  # pylint: disable=g-import-not-at-top
+    from offline import dataset  # pylint: disable=g-import-not-at-top
+    toy = _tiny_dataset()
+    data = dataset.OfflineDataset(
+        task='toy', path='/nowhere',
+        transitions=types.Transition(*toy.transitions, extras=()),
+        episodes=dataset.EpisodeView(*toy.episodes))
+    stats = statistics.compute_statistics(q_fn, policy_fn, data, 0.9)
+    self.assertAlmostEqual(stats['v_s0'], 1.0)
+    self.assertAlmostEqual(stats['td_err'], 10.405 / 5, places=5)
+
   def test_default_percentiles_follow_the_contract(self):
     stats = statistics.compute_statistics(q_fn, policy_fn, _tiny_dataset(),
                                           discount=0.9)
