@@ -99,8 +99,9 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'task': run.get('task'),
       'grid': run.get('grid'),
       'discount': run.get('discount'),
-      'dataset': dataset if isinstance(dataset, Mapping) else {
-          'path': dataset, 'summary': None},
+      'dataset': dict({'path': None, 'summary': None}, **dataset)
+                 if isinstance(dataset, Mapping) else {
+                     'path': dataset, 'summary': None},
       'created': datetime.datetime.now(datetime.timezone.utc).isoformat(
           timespec='seconds'),
       'run': {k: v for k, v in run.items() if k not in known},
@@ -384,8 +385,14 @@ def render_html(report, figure_entries, figures) -> str:
                  failed_tasks=report['run'].get('failed_tasks') or [])
   env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
   template = env.from_string(report_template.TEMPLATE)
+  summary = dataset.get('summary') if isinstance(dataset, Mapping) else None
+  summary = ', '.join(
+      f'{k.replace("_", " ")} {fmt(summary[k])}'
+      for k in ('episodes', 'transitions', 'mean_episode_return',
+                'max_episode_return')
+      if isinstance(summary, Mapping) and summary.get(k) is not None)
   return template.render(
-      r=context, rec=report['recommendation'],
+      r=context, rec=report['recommendation'], summary=summary,
       figures=figure_entries, columns=columns, ranks=ranks,
       actual_ranks=actual_ranks,
       colours=figures.algorithm_colours(report['algorithms']),

@@ -158,7 +158,7 @@ def metrics_table(policies, ks: Sequence[int] = metrics.DEFAULT_K,
                   num_resamples: int = metrics.BOOTSTRAP_RESAMPLES,
                   confidence: float = metrics.CONFIDENCE,
                   seed: int = 0) -> List[Dict[str, Any]]:
-  """Metrics of every (critic, statistic, algorithm), [] without ground truth."""
+  """Metrics of every (critic, statistic, algorithm); [] without any truth."""
   if not any(has_ground_truth(p) for p in policies):
     return []
   return [metric_entry(policies, critic, key, group, ks, num_resamples,

@@ -42,10 +42,14 @@ tr.best td { font-weight: 600; }
 </style>
 </head>
 <body>
+{% macro algo(a) -%}
+<span class="swatch" style="background: {{ colours[a] }}"></span>{{ name(a) }}
+{%- endmacro %}
 <h1>Offline hyperparameter selection: {{ r.task or 'unknown task' }}</h1>
 <div class="meta">
 grid <code>{{ r.grid }}</code> &middot; discount {{ r.discount }} &middot;
-dataset <code>{{ r.dataset_path }}</code> &middot; created {{ r.created }}<br>
+dataset <code>{{ r.dataset_path }}</code>{% if summary %} ({{ summary }}){% endif %}
+&middot; created {{ r.created }}<br>
 {{ r.counts.policies }} policies, {{ r.counts.with_orl }} with ORL statistics,
 {{ r.counts.with_ope }} with OPE (FQE) statistics,
 {{ r.counts.with_ground_truth }} with ground truth.
@@ -56,7 +60,7 @@ dataset <code>{{ r.dataset_path }}</code> &middot; created {{ r.created }}<br>
 {% if rec %}
 <div class="card">
 <div class="pick">Recommended policy: <b><code>{{ rec.policy.policy_id }}</code></b>
-(<span class="swatch" style="background: {{ colours[rec.policy.algorithm] }}"></span>{{ name(rec.policy.algorithm) }},
+({{ algo(rec.policy.algorithm) }},
 {{ rec.policy.learner_steps }} learner steps),
 picked by <b>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</b> = {{ fmt(rec.policy.estimate) }}.
 </div>
@@ -83,7 +87,7 @@ normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 <tbody>
 {% for t in rec.top_k %}
 <tr><td data-v="{{ t.rank }}">{{ t.rank }}</td><td class="l"><code>{{ t.policy_id }}</code></td>
-<td class="l"><span class="swatch" style="background: {{ colours[t.algorithm] }}"></span>{{ name(t.algorithm) }}</td>
+<td class="l">{{ algo(t.algorithm) }}</td>
 <td class="l">{{ hp(t.hparams) }}</td><td>{{ t.learner_steps }}</td>
 {{ num(t.estimate) }}
 {% if r.best_policy %}{{ num(t.actual_value) }}{{ num(t.regret) }}{% endif %}</tr>
@@ -118,7 +122,7 @@ normalised regret divides by the best value. Metrics use the
 <tr{% if s.critic == rec.critic and s.statistic == rec.statistic %} class="best"{% endif %}>
 <td class="l">{{ critic_name(s.critic) }}</td><td class="l">{{ label(s.statistic) }}</td>
 <td class="l"><code>{{ s.policy_id or '-' }}</code></td>
-<td class="l">{% if s.algorithm %}<span class="swatch" style="background: {{ colours[s.algorithm] }}"></span>{{ name(s.algorithm) }}{% endif %}</td>
+<td class="l">{% if s.algorithm %}{{ algo(s.algorithm) }}{% endif %}</td>
 {{ num(s.estimate) }}{{ num(s.actual_value) }}{{ num(s.regret) }}{{ num(s.normalized_regret) }}
 {{ num(s.spearman_all) }}{{ num(s.regret5_all) }}</tr>
 {% endfor %}
@@ -174,7 +178,7 @@ ground-truth episodes, &plusmn; standard error). Also in policies.csv.</p>
 <tbody>
 {% for p in r.policies %}
 <tr><td class="l"><code>{{ p.policy_id }}</code></td>
-<td class="l"><span class="swatch" style="background: {{ colours[p.algorithm] }}"></span>{{ name(p.algorithm) }}</td>
+<td class="l">{{ algo(p.algorithm) }}</td>
 <td class="l">{{ hp(p.hparams) }}</td><td>{{ p.learner_steps }}</td>
 {{ num(p.actual_value) }}{{ num(p.actual_value_stderr) }}<td>{{ p.gt_episodes or 0 }}</td>
 {% for c, k in columns %}{{ num(value(p, c, k)) }}{% endfor %}</tr>

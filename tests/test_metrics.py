@@ -139,7 +139,8 @@ class BootstrapTest(absltest.TestCase):
     rng = np.random.default_rng(5)
     statistic = rng.integers(0, 4, size=[6, 9]).astype(float)
     actual = rng.normal(size=[6, 9])
-    got = metrics._rowwise_spearman(statistic, actual)  # pylint: disable=protected-access
+    # pylint: disable=protected-access
+    got = metrics._rowwise_spearman(statistic, actual)
     want = [scipy_stats.spearmanr(s, a).correlation
             for s, a in zip(statistic, actual)]
     np.testing.assert_allclose(got, want)
