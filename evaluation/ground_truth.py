@@ -34,7 +34,7 @@ from offline import specs
 
 GT_SEED_BASE = 1_000_000_000
 DATASET_SEED_LIMIT = 1_000_000  # Dataset generation uses seeds below this.
-DEFAULT_NUM_ENVS = 20  # Up to ~14 MiB of MuJoCo memory per environment.
+DEFAULT_NUM_ENVS = 20  # Each holds 12 to 14 MiB of MuJoCo data (its arena).
 DEFAULT_DISCOUNT = 0.99
 _MAX_SEED = 2**32 - 1  # numpy.random.RandomState accepts seeds below 2**32.
 
