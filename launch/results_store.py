@@ -33,7 +33,7 @@ CREATE TABLE IF NOT EXISTS statistics (
   policy_id TEXT NOT NULL, source TEXT NOT NULL, fqe_steps INTEGER NOT NULL,
   stats TEXT NOT NULL, PRIMARY KEY (policy_id, source, fqe_steps));
 CREATE TABLE IF NOT EXISTS ground_truth (
-  policy_id TEXT PRIMARY KEY, mean REAL NOT NULL, stderr REAL NOT NULL,
+  policy_id TEXT PRIMARY KEY, mean REAL NOT NULL, stderr REAL,
   episodes INTEGER NOT NULL, result TEXT NOT NULL);
 """
 
@@ -244,7 +244,8 @@ class ResultsStore:
     with self._transaction() as db:
       db.execute(
           'INSERT OR REPLACE INTO ground_truth VALUES (?, ?, ?, ?, ?)',
-          (policy_id, float(result['mean']), float(result['stderr']),
+          (policy_id, float(result['mean']),
+           None if result.get('stderr') is None else float(result['stderr']),
            int(len(result['discounted_returns'])), json.dumps(result)))
 
   def report_policies(self) -> List[Dict[str, Any]]:
