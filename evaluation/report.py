@@ -66,8 +66,11 @@ def _check_policies(policies) -> List[Dict[str, Any]]:
       raise ReportError(f'policy_id {policy["policy_id"]!r} appears twice; '
                         'give each policy a unique id.')
     seen.add(policy['policy_id'])
-  return [dict(_json_safe(p), statistics=_json_safe(p.get('statistics') or {}))
-          for p in policies]
+  # Sorted by id: the tie rule (first listed wins) then does not depend on
+  # the order the caller happened to pass.
+  return sorted((dict(_json_safe(p),
+                      statistics=_json_safe(p.get('statistics') or {}))
+                 for p in policies), key=lambda p: p['policy_id'])
 
 
 def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],

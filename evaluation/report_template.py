@@ -79,7 +79,7 @@ the best policy, <code>{{ r.best_policy.policy_id }}</code>, has
 {{ fmt(r.best_policy.actual_value) }} (regret {{ fmt(rec.policy.regret) }},
 normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 {% endif %}
-<table class="sortable">
+<table class="sortable" id="top_k_table">
 <thead><tr><th>rank</th><th class="l">policy</th><th class="l">algorithm</th>
 <th class="l">hyperparameters</th><th>learner steps</th>
 <th>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</th>
@@ -112,7 +112,7 @@ Regret is the best actual value ({{ fmt(r.best_policy.actual_value) }}, policy
 <code>{{ r.best_policy.policy_id }}</code>) minus the pick's actual value;
 normalised regret divides by the best value. Metrics use the
 {{ r.counts.with_ground_truth }} policies with ground truth.</p>
-<div class="scroll"><table class="sortable">
+<div class="scroll"><table class="sortable" id="picks_table">
 <thead><tr><th class="l">critic</th><th class="l">statistic</th>
 <th class="l">pick</th><th class="l">algorithm</th><th>estimate</th>
 <th>actual value</th><th>regret</th><th>normalised regret</th>
@@ -148,8 +148,13 @@ normalised regret divides by the best value. Metrics use the
 policy together). Intervals are {{ (100 * r.bootstrap.confidence)|round|int }}%
 bootstrap percentile intervals over the policy set
 ({{ r.bootstrap.resamples }} resamples). td_err ranks ascending (lower is
-better). Click a column to sort.</p>
-<div class="scroll"><table class="sortable">
+better). Ties: Spearman gives tied policies their average rank; top-k and
+picks take the policy listed first (by policy id). Soft OPC's best threshold
+(used in the figures) is {% for c, k in r.soft_opc_best_threshold.items() %}
+{{ critic_name(c) }} {{ label(k) if k else '-' }}{{ ', ' if not loop.last }}
+{% endfor %} by Spearman over all policies, a choice that needs ground truth.
+Click a column to sort.</p>
+<div class="scroll"><table class="sortable" id="metrics_table">
 <thead><tr><th class="l">critic</th><th class="l">statistic</th>
 <th class="l">algorithm</th><th>n</th><th>Spearman</th><th>CI low</th>
 <th>CI high</th>
@@ -170,7 +175,7 @@ better). Click a column to sort.</p>
 <p class="caption">Every policy found so far, with its statistics from both
 critics and, where run, its actual value (mean discounted return over
 ground-truth episodes, &plusmn; standard error). Also in policies.csv.</p>
-<div class="scroll"><table class="sortable">
+<div class="scroll"><table class="sortable" id="policies_table">
 <thead><tr><th class="l">policy</th><th class="l">algorithm</th>
 <th class="l">hyperparameters</th><th>learner steps</th><th>actual value</th>
 <th>&plusmn;</th><th>episodes</th>
@@ -188,7 +193,7 @@ ground-truth episodes, &plusmn; standard error). Also in policies.csv.</p>
 <h2>Rank of each policy by every statistic</h2>
 <p class="caption">1 is the policy the statistic would pick; blank where the
 statistic is missing (for example FQE not finished).</p>
-<div class="scroll"><table class="sortable">
+<div class="scroll"><table class="sortable" id="ranks_table">
 <thead><tr><th class="l">policy</th><th class="l">algorithm</th>
 {% if r.mode != 'selection_only' %}<th>actual rank</th>{% endif %}
 {% for c, k in columns %}<th>{{ critic_name(c) }} {{ label(k) }}</th>{% endfor %}</tr></thead>

@@ -121,6 +121,17 @@ class HandBuiltReportTest(absltest.TestCase):
     self.assertEqual(self.rep['rankings']['orl']['v_s0'],
                      ['b', 'a', 'c', 'd'])
 
+  def test_ties_go_to_the_smaller_id_whatever_the_input_order(self):
+    policies = _hand_policies()
+    policies[1]['statistics']['ope']['v_s0'] = 100.0  # b ties with d.
+    picks = []
+    for order in (policies, policies[::-1]):
+      rep = report.build_report(RUN, order, num_resamples=10)
+      picks.append(_selection(rep, 'ope', 'v_s0')['policy_id'])
+      self.assertEqual([p['policy_id'] for p in rep['policies']],
+                       ['a', 'b', 'c', 'd'])
+    self.assertEqual(picks, ['b', 'b'])
+
   def test_best_soft_opc_threshold_is_the_best_correlated(self):
     policies = _hand_policies()
     for p, good, bad in zip(policies, (3, 1, 2, 0), (1, 3, 2, 0)):
