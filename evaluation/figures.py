@@ -39,12 +39,14 @@ _BASE_STATISTICS = ('v_s0', report_data.SOFT_OPC, 'avg_q', 'td_err')
 
 def algorithm_colours(names: Sequence[str]) -> Dict[str, str]:
   """Colour of each algorithm name, the paper's where it has one."""
-  colours, spare = {report_data.ALL: ALL_COLOUR}, list(FALLBACK_PALETTE)
-  for i, name in enumerate(n for n in names if n != report_data.ALL):
-    known = ALGORITHM_COLOURS.get(name.lower())
-    colours[name] = known or spare[i % len(spare)]
-    if known is None:
-      spare.append(spare.pop(i % len(spare)))  # Keep cycling fairly.
+  colours, unknown = {report_data.ALL: ALL_COLOUR}, 0
+  for name in names:
+    if name in colours:
+      continue
+    colours[name] = ALGORITHM_COLOURS.get(name.lower())
+    if colours[name] is None:
+      colours[name] = FALLBACK_PALETTE[unknown % len(FALLBACK_PALETTE)]
+      unknown += 1
   return colours
 
 

@@ -216,8 +216,9 @@ class ColourTest(absltest.TestCase):
     self.assertEqual(
         [colours[a] for a in ('bc', 'crr', 'd4pg')],
         ['#e53935', '#44a047', '#1e88e5'])
-    self.assertIn(colours['iql'], figures.FALLBACK_PALETTE)
-    self.assertNotEqual(colours['iql'], colours['td3bc'])
+    self.assertEqual([colours['iql'], colours['td3bc']],
+                     list(figures.FALLBACK_PALETTE[:2]))
+    self.assertEqual(figures.algorithm_colours(['BC'])['BC'], '#e53935')
     policies = _hand_policies()
     policies[2]['algorithm'] = policies[3]['algorithm'] = 'iql'
     rep = report.build_report(RUN, policies, num_resamples=10)
