@@ -109,8 +109,28 @@ def periodic_hard_copy(num_steps: tf.Variable, period: int,
     return
   source = networks.variables_of([online for online, _ in pairs])
   target = networks.variables_of([tgt for _, tgt in pairs])
-  if tf.math.equal(tf.math.floormod(num_steps, period), 0):
-    trfl.update_target_variables(target, source)
+
+  def copy():
+    with tf.control_dependencies([trfl.update_target_variables(target,
+                                                               source)]):
+      return tf.constant(True)
+
+  # An explicit cond (not autograph) so callers may trace with autograph off.
+  tf.cond(tf.math.equal(tf.math.floormod(num_steps, period), 0), copy,
+          lambda: tf.constant(False))
+
+
+def create_optimizer_state(optimizer: snt.Optimizer,
+                           variables: Sequence[tf.Variable]) -> None:
+  """Creates a Sonnet optimiser's slots now, not inside the first graph.
+
+  Slots created while tracing make `tf.function` trace twice (seconds for
+  these graphs) and cannot be created inside a while_loop; creating them
+  eagerly up front avoids both. No-op for optimisers without slots.
+  """
+  initialize = getattr(optimizer, '_initialize', None)
+  if initialize is not None:
+    initialize(variables)  # Sonnet 2 optimisers: creates m, v, etc. once.
 
 
 class CriticUpdate(snt.Module):
@@ -152,6 +172,7 @@ class CriticUpdate(snt.Module):
     self.critic_network = critic_network
     self.target_critic_network = target_critic_network
     self.optimizer = optimizer or snt.optimizers.Adam(learning_rate)
+    create_optimizer_state(self.optimizer, critic_network.trainable_variables)
     self.num_steps = tf.Variable(0, dtype=tf.int64, trainable=False,
                                  name='num_steps')
     self._discount = float(discount)

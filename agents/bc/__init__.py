@@ -1,0 +1,4 @@
+"""Behaviour cloning learner."""
+
+from agents.bc.learning import BCConfig
+from agents.bc.learning import BCLearner

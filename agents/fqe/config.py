@@ -1,0 +1,94 @@
+"""FQEConfig: every hyperparameter of Fitted Q Evaluation, named and defaulted."""
+
+import dataclasses
+from typing import Optional, Tuple
+
+# Curve points recorded by default: statistics at 1/4, 2/4, 3/4 and all steps.
+DEFAULT_NUM_EVALUATIONS = 4
+
+
+class FQEConfigError(ValueError):
+  """An FQE setting outside its valid range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FQEConfig:
+  """Settings of Fitted Q Evaluation (paper Algorithm 1, Appendix E).
+
+  The defaults are the CPU ones: a small critic that still converges. With a
+  hard target copy every `target_update_period` updates, `num_steps` updates
+  give num_steps / period Bellman backups; the error of V(s0) shrinks like
+  gamma ** backups at best (0.99 ** 300 = 5%), so the defaults give 400
+  backups (tests/test_fqe_closed_form.py checks the fixed points they reach).
+  `FQEConfig.paper()` has the paper's settings.
+
+  Attributes:
+    hidden_size: width of the critic's layers.
+    num_blocks: residual blocks of the critic torso.
+    learning_rate: Adam learning rate.
+    num_steps: FQE updates (learner steps).
+    batch_size: transitions per update.
+    target_update_period: hard copy of the critic into its target every this
+      many updates.
+    distributional: distributional critic (the paper's); False gives the MSE
+      critic of Appendix C.
+    discount: gamma; the data's per-transition discount multiplies it.
+    eval_every: statistics are recorded every this many updates, and always
+      at `num_steps` (None: num_steps / 4, four points).
+    seed: seeds the critic's initial weights and the batch sampling. Every
+      evaluated policy's critic starts from the same weights and sees the
+      same batches, vectorised or not.
+    clip_norm: per-critic global-norm gradient clipping (None: none).
+    steps_per_call: most updates run inside one compiled call.
+    jit_compile: compile the updates with XLA.
+  """
+  hidden_size: int = 64
+  num_blocks: int = 1
+  learning_rate: float = 3e-4
+  num_steps: int = 40_000
+  batch_size: int = 256
+  target_update_period: int = 100
+  distributional: bool = True
+  discount: float = 0.99
+  eval_every: Optional[int] = None
+  seed: int = 0
+  clip_norm: Optional[float] = 40.0
+  steps_per_call: int = 500
+  jit_compile: bool = True
+
+  def __post_init__(self):
+    positive = ('hidden_size', 'num_blocks', 'num_steps', 'batch_size',
+                'target_update_period', 'steps_per_call')
+    for name in positive:
+      value = getattr(self, name)
+      if not isinstance(value, int) or value < 1:
+        raise FQEConfigError(
+            f'FQEConfig.{name} must be a positive integer, got {value!r}.')
+    if not self.learning_rate > 0:
+      raise FQEConfigError('FQEConfig.learning_rate must be positive, got '
+                           f'{self.learning_rate!r}.')
+    if not 0.0 <= self.discount < 1.0:
+      raise FQEConfigError(
+          f'FQEConfig.discount must lie in [0, 1), got {self.discount!r}.')
+    if self.eval_every is not None and (not isinstance(self.eval_every, int)
+                                        or self.eval_every < 1):
+      raise FQEConfigError('FQEConfig.eval_every must be a positive integer '
+                           f'or None, got {self.eval_every!r}.')
+
+  @classmethod
+  def paper(cls, **overrides) -> 'FQEConfig':
+    """The paper's FQE: hidden 1024, 4 blocks, lr 1e-4, 250k steps."""
+    settings = dict(hidden_size=1024, num_blocks=4, learning_rate=1e-4,
+                    num_steps=250_000, steps_per_call=100)
+    settings.update(overrides)
+    return cls(**settings)
+
+  def replace(self, **changes) -> 'FQEConfig':
+    return dataclasses.replace(self, **changes)
+
+  @property
+  def eval_steps(self) -> Tuple[int, ...]:
+    """The FQE step counts at which statistics are recorded (ascending)."""
+    every = self.eval_every or max(1, self.num_steps // DEFAULT_NUM_EVALUATIONS)
+    steps = list(range(every, self.num_steps, every))
+    return tuple(steps + [self.num_steps])

@@ -1,0 +1,249 @@
+"""The offline learner all algorithms share: critic update, graphs, bookkeeping.
+
+An algorithm is a subclass that builds its policy optimiser and writes one
+`_policy_update(transitions)`; everything else lives here once:
+
+- the critic is trained by `critic.CriticUpdate` (Eq. 1), with a target policy
+  and target critic copied every `target_update_period` updates;
+- `step()` pulls `steps_per_call` batches, runs that many updates inside ONE
+  `tf.function` (XLA-compiled when `jit_compile`), counts them with the Acme
+  counter, logs the mean fetches through the Acme logger and checkpoints with
+  `acme.tf.savers.Checkpointer` in the cell's own directory;
+- `get_variables(['policy', 'critic'])` makes it an `acme.VariableSource`.
+
+See agents/bc/learning.py for the smallest complete algorithm.
+"""
+
+import dataclasses
+import os
+import time
+from typing import Dict, Iterator, List, Optional
+
+import acme
+from acme import types
+from acme.tf import savers as tf2_savers
+from acme.tf import utils as tf2_utils
+from acme.utils import counting
+from acme.utils import loggers
+import numpy as np
+import sonnet as snt
+import tensorflow as tf
+import tree
+
+from agents import critic
+from agents import networks
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig:
+  """Settings every learner shares.
+
+  Attributes:
+    learning_rate: Adam learning rate of the policy and the critic.
+    discount: gamma (the data's per-transition discount multiplies it).
+    target_update_period: hard target copy every this many updates.
+    clip_norm: global-norm gradient clipping (None: none).
+    steps_per_call: updates run inside one tf.function call by `step()`.
+    jit_compile: compile the updates with XLA.
+    num_td_samples: actions sampled from a stochastic target policy for the
+      expectation E_{a'~pi(s')} Q'(s', a') of the critic target.
+    checkpoint_minutes: `step()` checkpoints at most this often (train_cell
+      also forces a checkpoint at every snapshot).
+  """
+  learning_rate: float = 1e-4
+  discount: float = 0.99
+  target_update_period: int = critic.DEFAULT_TARGET_UPDATE_PERIOD
+  clip_norm: Optional[float] = critic.DEFAULT_CLIP_NORM
+  steps_per_call: int = 10
+  jit_compile: bool = True
+  num_td_samples: int = 1
+  checkpoint_minutes: float = 5.0
+
+
+_FIELDS = ('observation', 'action', 'reward', 'discount', 'next_observation')
+
+
+def as_transition(sample) -> types.Transition:
+  """A Transition of float32 tensors from a Transition or a Reverb sample."""
+  data = getattr(sample, 'data', sample)
+  return types.Transition(
+      *[tf.cast(getattr(data, f), tf.float32) for f in _FIELDS], extras=())
+
+
+class OfflineLearner(acme.Learner):
+  """Base learner: subclasses define `_policy_update(transitions)`."""
+
+  # Name of the subdirectory of the cell's checkpoints; subclasses override.
+  _checkpoint_name = 'learner'
+
+  def __init__(self,
+               policy_network: snt.Module,
+               critic_network: networks.Critic,
+               iterator: Iterator[types.Transition],
+               config: LearnerConfig,
+               counter: Optional[counting.Counter] = None,
+               logger: Optional[loggers.Logger] = None,
+               checkpoint_dir: Optional[str] = None):
+    """Initializes the learner.
+
+    Args:
+      policy_network: the policy, variables created (see
+        `networks.create_variables`).
+      critic_network: the critic, variables created.
+      iterator: yields `Transition` batches (or Reverb samples of them).
+      config: the algorithm's config dataclass (a `LearnerConfig`).
+      counter: counts learner steps ('steps'); a fresh one if None.
+      logger: Acme logger for the fetches; a terminal-less CSV-free no-op if
+        None.
+      checkpoint_dir: the cell's directory; checkpoints go to
+        checkpoint_dir/checkpoints/<name> and are restored from there. None
+        disables checkpointing.
+    """
+    self._config = config
+    self._policy_network = policy_network
+    self._critic_network = critic_network
+    self._target_policy_network = critic.make_target(policy_network)
+    self._target_critic_network = critic.make_target(critic_network)
+    self._iterator = iterator
+    self._counter = counter or counting.Counter()
+    self._logger = logger or loggers.NoOpLogger()
+    self._policy_optimizer = snt.optimizers.Adam(config.learning_rate)
+    critic.create_optimizer_state(self._policy_optimizer,
+                                  policy_network.trainable_variables)
+    self._critic_update = critic.CriticUpdate(
+        critic_network, self._target_critic_network,
+        optimizer=snt.optimizers.Adam(config.learning_rate),
+        discount=config.discount,
+        target_update_period=config.target_update_period,
+        clip_norm=config.clip_norm,
+        extra_target_pairs=[(policy_network, self._target_policy_network)])
+
+    self._checkpointer = None
+    if checkpoint_dir is not None:
+      self._checkpointer = tf2_savers.Checkpointer(
+          objects_to_save=self.checkpoint_objects(),
+          directory=checkpoint_dir,
+          subdirectory=self._checkpoint_name,
+          time_delta_minutes=config.checkpoint_minutes,
+          add_uid=False)
+    self._update_many = tf.function(self._update_many_impl,
+                                    jit_compile=config.jit_compile,
+                                    autograph=False)
+    self._timestamp = None
+    self._fetch_specs = None
+
+  # --- What a subclass writes. -------------------------------------------
+
+  def _policy_update(self, transitions: types.Transition
+                     ) -> Dict[str, tf.Tensor]:
+    """One policy step on a batch; returns scalar fetches (e.g. policy_loss)."""
+    raise NotImplementedError
+
+  # --- Shared machinery. --------------------------------------------------
+
+  def checkpoint_objects(self) -> Dict[str, object]:
+    """Everything a resumed cell needs, for `tf.train.Checkpoint`."""
+    return {
+        'counter': self._counter,
+        'policy': self._policy_network,
+        'critic': self._critic_network,
+        'target_policy': self._target_policy_network,
+        'target_critic': self._target_critic_network,
+        'policy_optimizer': self._policy_optimizer,
+        'critic_update': self._critic_update,
+    }
+
+  def _next_actions(self, next_observation: tf.Tensor) -> tf.Tensor:
+    """a' ~ target pi(s'): [N, B, A] for stochastic, [B, A] deterministic."""
+    policy = self._target_policy_network
+    if hasattr(policy, 'sample'):
+      return policy.sample(next_observation, self._config.num_td_samples)
+    return policy(next_observation)
+
+  def _update(self, transitions: types.Transition) -> Dict[str, tf.Tensor]:
+    """One learner step: the shared critic update, then the policy update."""
+    next_actions = self._next_actions(transitions.next_observation)
+    fetches = self._critic_update(transitions, next_actions)
+    fetches.update(self._policy_update(transitions))
+    return fetches
+
+  def _fetch_structure(self, batch_spec) -> Dict[str, tf.TensorSpec]:
+    """Names, shapes and dtypes of `_update`'s fetches (one cheap trace)."""
+    if self._fetch_specs is None:
+      traced = tf.function(self._update, autograph=False).get_concrete_function(
+          batch_spec)
+      self._fetch_specs = {k: tf.TensorSpec(v.shape, v.dtype)
+                           for k, v in traced.structured_outputs.items()}
+    return self._fetch_specs
+
+  def _update_many_impl(self, batches: types.Transition
+                        ) -> Dict[str, tf.Tensor]:
+    """`_update` on each of K stacked batches [K, B, ...]; mean fetches."""
+    num_updates = batches.reward.shape[0]
+    if num_updates == 1:
+      return self._update(tree.map_structure(lambda x: x[0], batches))
+    batch_spec = tree.map_structure(
+        lambda x: tf.TensorSpec(x.shape[1:], x.dtype), batches)
+    zeros = {k: tf.zeros(s.shape, s.dtype)
+             for k, s in self._fetch_structure(batch_spec).items()}
+
+    def body(i, totals):
+      fetches = self._update(tree.map_structure(lambda x: x[i], batches))
+      return i + 1, {k: totals[k] + fetches[k] for k in totals}
+
+    # An explicit while_loop, its body traced and compiled once: autograph is
+    # off, as it would spend seconds converting Sonnet and TFP code.
+    _, totals = tf.while_loop(lambda i, _: i < num_updates, body,
+                              (tf.constant(0), zeros))
+    return {k: v / num_updates for k, v in totals.items()}
+
+  def _next_batches(self, num_updates: int) -> types.Transition:
+    samples = [as_transition(next(self._iterator)) for _ in range(num_updates)]
+    return tree.map_structure(lambda *xs: tf.stack(xs), *samples)
+
+  def step(self, num_updates: Optional[int] = None) -> Dict[str, float]:
+    """Runs `num_updates` (default `steps_per_call`) updates in one graph.
+
+    Returns:
+      The logged fetches: mean losses over the updates plus the counts.
+    """
+    num_updates = num_updates or self._config.steps_per_call
+    fetches = self._update_many(self._next_batches(num_updates))
+    timestamp = time.time()
+    elapsed = timestamp - self._timestamp if self._timestamp else 0
+    self._timestamp = timestamp
+    result = {k: float(v) for k, v in fetches.items()}
+    result.update(self._counter.increment(steps=num_updates,
+                                          walltime=elapsed))
+    if self._checkpointer is not None:
+      self._checkpointer.save()
+    self._logger.write(result)
+    return result
+
+  def save_checkpoint(self) -> None:
+    """Checkpoints now (no-op without a checkpoint_dir)."""
+    if self._checkpointer is not None:
+      self._checkpointer.save(force=True)
+
+  @property
+  def num_steps(self) -> int:
+    """Learner steps (updates) taken, restored with the checkpoint."""
+    return int(self._critic_update.num_steps.numpy())
+
+  @property
+  def policy_network(self) -> snt.Module:
+    return self._policy_network
+
+  @property
+  def critic_network(self) -> networks.Critic:
+    return self._critic_network
+
+  def get_variables(self, names: List[str]) -> List[List[np.ndarray]]:
+    variables = {'policy': self._policy_network.variables,
+                 'critic': self._critic_network.variables}
+    return [tf2_utils.to_numpy(variables[name]) for name in names]
+
+
+def checkpoint_directory(cell_dir: str, name: str) -> str:
+  """Where `OfflineLearner` keeps the checkpoints of a cell."""
+  return os.path.join(cell_dir, 'checkpoints', name)

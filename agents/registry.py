@@ -1,0 +1,188 @@
+"""Algorithm registry: name -> learner builder and hyperparameter axes.
+
+launch/ and evaluation/ never name an algorithm; they ask this registry.
+BC, CRR and D4PG are registered here with the paper's axes (Table 3). A user
+adds one with
+
+  registry.register('my_alg', build_my_alg, axes={'hidden_size': (64, 1024)},
+                    defaults={'my_weight': 0.5})
+
+where `build_my_alg(task_spec, hparams, iterator, discount, counter, logger,
+checkpoint_dir)` returns a learner (usually an `agents.learning.OfflineLearner`
+subclass; see docs/extending.md). Importing this module does not import
+TensorFlow; builders import it when called.
+"""
+
+import dataclasses
+from typing import Any, Callable, Dict, List, Mapping, Sequence, Tuple
+
+# Learner-building function: (task_spec, hparams, iterator, discount, counter,
+# logger, checkpoint_dir) -> learner with step(num_updates), num_steps,
+# policy_network, critic_network and save_checkpoint().
+Builder = Callable[..., Any]
+
+DEFAULT_BATCH_SIZE = 256
+
+# Settings every algorithm accepts. Axes of the paper's grid (Table 3) are
+# hidden_size, num_blocks and learning_rate; the rest are engineering knobs.
+COMMON_DEFAULTS: Mapping[str, Any] = {
+    'hidden_size': 256,
+    'num_blocks': 1,
+    'learning_rate': 1e-4,
+    'batch_size': DEFAULT_BATCH_SIZE,
+    'steps_per_call': 10,
+    'jit_compile': True,
+}
+COMMON_AXES: Mapping[str, Tuple[Any, ...]] = {
+    'hidden_size': (64, 1024),
+    'num_blocks': (1, 5),
+    'learning_rate': (1e-3, 1e-5),
+}
+
+
+class UnknownAlgorithmError(ValueError):
+  """An algorithm name that is not registered."""
+
+
+@dataclasses.dataclass(frozen=True)
+class AlgorithmSpec:
+  """A registered algorithm.
+
+  Attributes:
+    name: registry name, e.g. 'crr'.
+    builder: builds networks and learner (see `Builder`).
+    axes: hyperparameter name -> the paper's grid values.
+    defaults: every accepted hyperparameter -> its default.
+  """
+  name: str
+  builder: Builder
+  axes: Mapping[str, Tuple[Any, ...]]
+  defaults: Mapping[str, Any]
+
+  def resolve(self, hparams: Mapping[str, Any]) -> Dict[str, Any]:
+    """The defaults overridden by `hparams`; unknown names are an error."""
+    unknown = sorted(set(hparams) - set(self.defaults))
+    if unknown:
+      raise ValueError(
+          f'Unknown hyperparameter(s) {", ".join(unknown)} for algorithm '
+          f'{self.name!r}; known ones are: {", ".join(sorted(self.defaults))}.')
+    resolved = dict(self.defaults)
+    resolved.update(hparams)
+    return resolved
+
+
+_REGISTRY: Dict[str, AlgorithmSpec] = {}
+
+
+def register(name: str, builder: Builder,
+             axes: Mapping[str, Sequence[Any]] = COMMON_AXES,
+             defaults: Mapping[str, Any] = None,
+             replace: bool = False) -> AlgorithmSpec:
+  """Registers an algorithm.
+
+  Args:
+    name: its name in grids, policy ids and reports.
+    builder: (task_spec, hparams, iterator, discount, counter, logger,
+      checkpoint_dir) -> learner.
+    axes: hyperparameter name -> grid values (the paper's, for its grid).
+    defaults: extra hyperparameters and defaults beyond COMMON_DEFAULTS.
+    replace: allow replacing an existing registration.
+
+  Returns:
+    The AlgorithmSpec.
+  """
+  if name in _REGISTRY and not replace:
+    raise ValueError(f'Algorithm {name!r} is already registered; pass '
+                     'replace=True to replace it.')
+  all_defaults = dict(COMMON_DEFAULTS)
+  all_defaults.update(defaults or {})
+  for axis in axes:
+    if axis not in all_defaults:
+      raise ValueError(f'Axis {axis!r} of algorithm {name!r} has no default; '
+                       'add it to defaults.')
+  spec = AlgorithmSpec(name=name, builder=builder,
+                       axes={k: tuple(v) for k, v in axes.items()},
+                       defaults=all_defaults)
+  _REGISTRY[name] = spec
+  return spec
+
+
+def unregister(name: str) -> None:
+  """Removes an algorithm (tests and notebooks)."""
+  _REGISTRY.pop(name, None)
+
+
+def get(name: str) -> AlgorithmSpec:
+  """The spec of a registered algorithm, or a one-sentence error."""
+  try:
+    return _REGISTRY[name]
+  except KeyError:
+    raise UnknownAlgorithmError(
+        f'Unknown algorithm {name!r}; registered algorithms are: '
+        f'{", ".join(names())}.') from None
+
+
+def names() -> List[str]:
+  """Registered algorithm names, in registration order."""
+  return list(_REGISTRY)
+
+
+# --- Built-in algorithms. ----------------------------------------------------
+
+
+def _networks(policy_kind, task_spec, hparams, discount):
+  from agents import networks  # pylint: disable=g-import-not-at-top
+  support = networks.value_support(task_spec.reward_range, discount)
+  return networks.make_networks(
+      policy_kind, task_spec.observation_size, task_spec.action_size,
+      int(hparams['hidden_size']), int(hparams['num_blocks']), support)
+
+
+def _common_config(hparams, discount) -> Dict[str, Any]:
+  return dict(learning_rate=float(hparams['learning_rate']),
+              discount=float(discount),
+              steps_per_call=int(hparams['steps_per_call']),
+              jit_compile=bool(hparams['jit_compile']))
+
+
+def build_bc(task_spec, hparams, iterator, discount, counter, logger,
+             checkpoint_dir):
+  """BC learner with a Gaussian policy and the shared critic."""
+  from agents import bc  # pylint: disable=g-import-not-at-top
+  policy, critic_network = _networks('gaussian', task_spec, hparams, discount)
+  return bc.BCLearner(policy, critic_network, iterator,
+                      bc.BCConfig(**_common_config(hparams, discount)),
+                      counter=counter, logger=logger,
+                      checkpoint_dir=checkpoint_dir)
+
+
+def build_crr(task_spec, hparams, iterator, discount, counter, logger,
+              checkpoint_dir):
+  """CRR learner (exp or binary weights) with a Gaussian policy."""
+  from agents import crr  # pylint: disable=g-import-not-at-top
+  policy, critic_network = _networks('gaussian', task_spec, hparams, discount)
+  config = crr.CRRConfig(beta=float(hparams['beta']),
+                         crr_mode=str(hparams['crr_mode']),
+                         **_common_config(hparams, discount))
+  return crr.CRRLearner(policy, critic_network, iterator, config,
+                        counter=counter, logger=logger,
+                        checkpoint_dir=checkpoint_dir)
+
+
+def build_d4pg(task_spec, hparams, iterator, discount, counter, logger,
+               checkpoint_dir):
+  """Offline D4PG learner with a deterministic tanh policy."""
+  from agents import d4pg  # pylint: disable=g-import-not-at-top
+  policy, critic_network = _networks('deterministic', task_spec, hparams,
+                                     discount)
+  return d4pg.D4PGLearner(policy, critic_network, iterator,
+                          d4pg.D4PGConfig(**_common_config(hparams, discount)),
+                          counter=counter, logger=logger,
+                          checkpoint_dir=checkpoint_dir)
+
+
+register('bc', build_bc)
+register('crr', build_crr,
+         axes=dict(COMMON_AXES, beta=(0.1, 10.0)),
+         defaults={'beta': 1.0, 'crr_mode': 'exp'})
+register('d4pg', build_d4pg)

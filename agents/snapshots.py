@@ -1,0 +1,181 @@
+"""Policy snapshots on disk: pi_e and critic SavedModels plus snapshot.json.
+
+Layout of a snapshot directory (docs/contracts.md), `WORKDIR/policies/<id>/`:
+
+  policy/         SavedModel of pi_e: observation [B, obs] float32 -> [B, A]
+  critic/         SavedModel: (observation, action) -> mean Q [B] float32;
+                  `logits(observation, action)` -> [B, atoms] if distributional
+  snapshot.json   task, algorithm, hparams, learner_steps, observation_size,
+                  action_size, discount, cell_id (+ critic_distributional,
+                  critic_support)
+
+`save_snapshot` writes everything into a temporary sibling directory and
+renames it into place, so a directory that exists is complete.
+"""
+
+import dataclasses
+import json
+import os
+import shutil
+import uuid
+from typing import Any, Callable, Dict, Optional
+
+import numpy as np
+import sonnet as snt
+import tensorflow as tf
+
+from agents import networks
+
+SNAPSHOT_JSON = 'snapshot.json'
+POLICY_DIR = 'policy'
+CRITIC_DIR = 'critic'
+FQE_CRITIC_DIR = 'fqe_critic'
+
+
+class SnapshotError(ValueError):
+  """A snapshot directory that is missing or incomplete."""
+
+
+class _PolicyExport(tf.Module):
+  """pi_e with a fixed signature, for tf.saved_model.save."""
+
+  def __init__(self, policy: snt.Module, observation_size: int):
+    super().__init__(name='policy_export')
+    self._policy = policy
+    self.__call__ = tf.function(
+        lambda observation: self._policy.pi_e(observation),
+        input_signature=[tf.TensorSpec([None, observation_size], tf.float32,
+                                       name='observation')])
+
+
+class _CriticExport(tf.Module):
+  """Mean Q (and logits, when distributional) with fixed signatures."""
+
+  def __init__(self, critic_network: snt.Module, observation_size: int,
+               action_size: int):
+    super().__init__(name='critic_export')
+    self._critic = critic_network
+    signature = [tf.TensorSpec([None, observation_size], tf.float32,
+                               name='observation'),
+                 tf.TensorSpec([None, action_size], tf.float32, name='action')]
+    self.__call__ = tf.function(
+        lambda o, a: networks.output_mean(self._critic(o, a)),
+        input_signature=signature)
+    if getattr(critic_network, 'distributional', True):
+      self.logits = tf.function(lambda o, a: self._critic(o, a).logits,
+                                input_signature=signature)
+
+
+def is_complete(path: str) -> bool:
+  """Whether `path` holds a complete snapshot (its json is written last)."""
+  return os.path.isfile(os.path.join(path, SNAPSHOT_JSON))
+
+
+def save_critic(path: str, critic_network: snt.Module, observation_size: int,
+                action_size: int) -> None:
+  """Writes a critic SavedModel with the snapshot's critic signature."""
+  tf.saved_model.save(
+      _CriticExport(critic_network, observation_size, action_size), path)
+
+
+def save_snapshot(path: str, policy_network: snt.Module,
+                  critic_network: snt.Module, meta: Dict[str, Any]) -> str:
+  """Writes a snapshot atomically (temp directory, then rename).
+
+  Args:
+    path: the snapshot directory, e.g. WORKDIR/policies/<policy_id>.
+    policy_network: a policy with `pi_e` (see agents.networks).
+    critic_network: a critic (see agents.networks.Critic).
+    meta: the snapshot.json fields; must hold observation_size and
+      action_size.
+
+  Returns:
+    `path`.
+  """
+  for key in ('observation_size', 'action_size'):
+    if key not in meta:
+      raise ValueError(f'Snapshot meta lacks {key!r}; pass it in meta.')
+  observation_size = int(meta['observation_size'])
+  action_size = int(meta['action_size'])
+  meta = dict(meta)
+  if isinstance(critic_network, networks.Critic):
+    meta.setdefault('critic_distributional', critic_network.distributional)
+    meta.setdefault('critic_support',
+                    dataclasses.asdict(critic_network.support))
+
+  parent = os.path.dirname(os.path.abspath(path))
+  os.makedirs(parent, exist_ok=True)
+  tmp = os.path.join(parent,
+                     f'.tmp-{os.path.basename(path)}-{uuid.uuid4().hex[:8]}')
+  try:
+    tf.saved_model.save(_PolicyExport(policy_network, observation_size),
+                        os.path.join(tmp, POLICY_DIR))
+    save_critic(os.path.join(tmp, CRITIC_DIR), critic_network,
+                observation_size, action_size)
+    with open(os.path.join(tmp, SNAPSHOT_JSON), 'w') as f:
+      json.dump(meta, f, indent=2, sort_keys=True)
+    if os.path.exists(path):  # An older, incomplete or replaced snapshot.
+      shutil.rmtree(path)
+    os.rename(tmp, path)
+  finally:
+    if os.path.exists(tmp):
+      shutil.rmtree(tmp, ignore_errors=True)
+  return path
+
+
+@dataclasses.dataclass
+class Snapshot:
+  """A loaded snapshot.
+
+  Attributes:
+    policy_fn: numpy pi_e, observation [B, obs] -> action [B, A].
+    critic_fn: numpy mean Q, (observation [B, obs], action [B, A]) -> [B].
+    meta: the snapshot.json contents.
+    policy_tf: the TF pi_e (callable inside tf.function graphs).
+    critic_tf: the TF mean-Q callable.
+    critic_logits_tf: the TF logits callable, None for a scalar critic.
+    path: the snapshot directory.
+  """
+  policy_fn: Callable[[np.ndarray], np.ndarray]
+  critic_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
+  meta: Dict[str, Any]
+  policy_tf: Callable[[tf.Tensor], tf.Tensor]
+  critic_tf: Callable[[tf.Tensor, tf.Tensor], tf.Tensor]
+  critic_logits_tf: Optional[Callable[[tf.Tensor, tf.Tensor], tf.Tensor]]
+  path: str
+
+
+def load_critic(path: str):
+  """(critic_tf, critic_logits_tf or None) of a critic SavedModel."""
+  module = tf.saved_model.load(path)
+  return module, getattr(module, 'logits', None)
+
+
+def load_snapshot(path: str) -> Snapshot:
+  """Loads a snapshot written by `save_snapshot`.
+
+  Raises:
+    SnapshotError: if `path` is not a complete snapshot directory.
+  """
+  if not is_complete(path):
+    raise SnapshotError(
+        f'{path} is not a complete policy snapshot (no {SNAPSHOT_JSON}); '
+        'train its cell again or point to a directory under WORKDIR/policies.')
+  with open(os.path.join(path, SNAPSHOT_JSON)) as f:
+    meta = json.load(f)
+  policy_module = tf.saved_model.load(os.path.join(path, POLICY_DIR))
+  critic_module, critic_logits = load_critic(os.path.join(path, CRITIC_DIR))
+
+  def policy_fn(observation: np.ndarray) -> np.ndarray:
+    return policy_module(tf.convert_to_tensor(observation, tf.float32)).numpy()
+
+  def critic_fn(observation: np.ndarray, action: np.ndarray) -> np.ndarray:
+    return critic_module(tf.convert_to_tensor(observation, tf.float32),
+                         tf.convert_to_tensor(action, tf.float32)).numpy()
+
+  snapshot = Snapshot(policy_fn=policy_fn, critic_fn=critic_fn, meta=meta,
+                      policy_tf=policy_module, critic_tf=critic_module,
+                      critic_logits_tf=critic_logits, path=path)
+  # Keep the loaded modules (and so their variables) alive with the snapshot.
+  snapshot._modules = (policy_module, critic_module)  # pylint: disable=protected-access
+  return snapshot

@@ -1,0 +1,170 @@
+"""Learner throughput: our BC, CRR, D4PG against Acme 0.4.0's D4PGLearner.
+
+Learner steps (updates) per second at batch 256 on cartpole_swingup-sized data
+(5 observation dims, 1 action), for each (hidden size, num blocks). Acme's
+own `acme.agents.tf.d4pg.learning.D4PGLearner` runs on the SAME networks (our
+DeterministicPolicy and distributional Critic, CRR torso) and the same
+in-memory tf.data pipeline, in the same process. Learners are timed in
+interleaved rounds (every learner once per round, median over rounds), so
+load from other processes falls on all alike. Compilation is excluded: each
+learner steps once before timing.
+
+ratio = our D4PG / Acme D4PG at hidden 256, 2 blocks (also reported per
+configuration, e.g. at hidden 64, 2 blocks).
+
+Usage: python benchmarks/learner_throughput.py [--quick] [--rounds N]
+Writes benchmarks/results/learner_throughput.json.
+"""
+
+import argparse
+import collections
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, _ROOT)
+
+from agents import critic  # pylint: disable=g-import-not-at-top
+from agents import networks  # pylint: disable=g-import-not-at-top
+from agents.bc import learning as bc_learning  # pylint: disable=g-import-not-at-top
+from agents.crr import learning as crr_learning  # pylint: disable=g-import-not-at-top
+from agents.d4pg import learning as d4pg_learning  # pylint: disable=g-import-not-at-top
+
+RESULT = os.path.join(_ROOT, 'benchmarks', 'results',
+                      'learner_throughput.json')
+BATCH_SIZE = 256
+OBSERVATION_SIZE = 5
+ACTION_SIZE = 1
+DATASET_SIZE = 10_000
+
+_Sample = collections.namedtuple('_Sample', ['data'])
+
+
+def make_dataset():
+  """A fixed in-memory dataset of random transitions, batched to 256."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  from acme import types  # pylint: disable=g-import-not-at-top
+  rng = np.random.RandomState(0)
+  n, o, a = DATASET_SIZE, OBSERVATION_SIZE, ACTION_SIZE
+  data = types.Transition(
+      observation=rng.randn(n, o).astype(np.float32),
+      action=rng.uniform(-1, 1, (n, a)).astype(np.float32),
+      reward=rng.rand(n).astype(np.float32),
+      discount=np.ones(n, np.float32),
+      next_observation=rng.randn(n, o).astype(np.float32), extras=())
+  return (tf.data.Dataset.from_tensor_slices(data).repeat()
+          .shuffle(n, seed=0).batch(BATCH_SIZE, drop_remainder=True)
+          .prefetch(8))
+
+
+def build(kind, hidden, blocks, dataset, steps_per_call, jit_compile):
+  """A learner and the number of updates one `step()` performs."""
+  support = networks.value_support((0.0, 1.0), 0.99)
+  policy_kind = 'gaussian' if kind in ('bc', 'crr') else 'deterministic'
+  policy, q = networks.make_networks(policy_kind, OBSERVATION_SIZE,
+                                     ACTION_SIZE, hidden, blocks, support)
+  if kind == 'acme_d4pg':
+    # pylint: disable=g-import-not-at-top
+    from acme.agents.tf.d4pg import learning as acme_d4pg
+    from acme.utils import loggers
+    # pylint: enable=g-import-not-at-top
+    learner = acme_d4pg.D4PGLearner(
+        policy_network=policy, critic_network=q,
+        target_policy_network=critic.make_target(policy),
+        target_critic_network=critic.make_target(q),
+        discount=0.99, target_update_period=100,
+        dataset_iterator=iter(dataset.map(_Sample)),
+        logger=loggers.NoOpLogger(), checkpoint=False)
+    return learner, 1
+  learner_cls, config_cls = {
+      'bc': (bc_learning.BCLearner, bc_learning.BCConfig),
+      'crr': (crr_learning.CRRLearner, crr_learning.CRRConfig),
+      'd4pg': (d4pg_learning.D4PGLearner, d4pg_learning.D4PGConfig),
+  }[kind]
+  config = config_cls(learning_rate=1e-4, steps_per_call=steps_per_call,
+                      jit_compile=jit_compile)
+  return learner_cls(policy, q, iter(dataset), config), steps_per_call
+
+
+def main(argv=None):
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--quick', action='store_true',
+                      help='D4PG and Acme only, hidden 64 and 256, 2 blocks.')
+  parser.add_argument('--rounds', type=int, default=None)
+  parser.add_argument('--updates', type=int, default=None,
+                      help='updates per learner per round')
+  parser.add_argument('--steps_per_call', type=int, default=10)
+  parser.add_argument('--no_jit', action='store_true')
+  args = parser.parse_args(argv)
+
+  if args.quick:
+    kinds = ('acme_d4pg', 'd4pg')
+    configs = [(64, 2), (256, 2)]
+    rounds, updates = args.rounds or 3, args.updates or 100
+  else:
+    kinds = ('acme_d4pg', 'd4pg', 'bc', 'crr')
+    configs = [(64, 1), (64, 2), (256, 1), (256, 2)]
+    rounds, updates = args.rounds or 5, args.updates or 200
+  command = 'python benchmarks/learner_throughput.py' + (
+      ' --quick' if args.quick else '')
+
+  dataset = make_dataset()
+  start = time.time()
+  learners = {}
+  for hidden, blocks in configs:
+    for kind in kinds:
+      learner, per_step = build(kind, hidden, blocks, dataset,
+                                args.steps_per_call, not args.no_jit)
+      t = time.time()
+      learner.step()  # Trace and compile outside the timing.
+      print(f'{kind} {hidden}x{blocks}: compiled in {time.time() - t:.1f} s',
+            flush=True)
+      learners[(kind, hidden, blocks)] = (learner, per_step)
+
+  rates = collections.defaultdict(list)
+  for _ in range(rounds):
+    for key, (learner, per_step) in learners.items():
+      calls = max(1, updates // per_step)
+      t = time.time()
+      for _ in range(calls):
+        learner.step()
+      rates[key].append(calls * per_step / (time.time() - t))
+
+  table = {}
+  for (kind, hidden, blocks), values in rates.items():
+    table.setdefault(f'{hidden}x{blocks}', {})[kind] = round(
+        float(np.median(values)), 1)
+  for name, row in table.items():
+    row['d4pg_ratio'] = round(row['d4pg'] / row['acme_d4pg'], 2)
+    print(name, row, flush=True)
+
+  headline = table['256x2']
+  result = {
+      'name': 'learner_throughput',
+      'metric': 'learner steps/s, D4PG, hidden 256, 2 blocks, batch 256',
+      'ours': headline['d4pg'],
+      'baseline': headline['acme_d4pg'],
+      'ratio': headline['d4pg_ratio'],
+      'unit': 'steps/s',
+      'command': command,
+      'per_config': table,
+      'config_key': 'hidden x num_blocks (CRR residual blocks)',
+      'batch_size': BATCH_SIZE,
+      'steps_per_call': args.steps_per_call,
+      'jit_compile': not args.no_jit,
+      'rounds': rounds,
+      'updates_per_round': updates,
+      'seconds': round(time.time() - start, 1),
+  }
+  os.makedirs(os.path.dirname(RESULT), exist_ok=True)
+  with open(RESULT, 'w') as f:
+    json.dump(result, f, indent=2)
+  print(json.dumps(result, indent=2))
+
+
+if __name__ == '__main__':
+  main()
