@@ -17,10 +17,13 @@ class FQEConfig:
 
   The defaults are the CPU ones: a small critic that still converges. With a
   hard target copy every `target_update_period` updates, `num_steps` updates
-  give num_steps / period Bellman backups; the error of V(s0) shrinks like
-  gamma ** backups at best (0.99 ** 300 = 5%), so the defaults give 400
-  backups (tests/test_fqe_closed_form.py checks the fixed points they reach).
-  `FQEConfig.paper()` has the paper's settings.
+  give num_steps / period Bellman backups, and the error of V(s0) shrinks
+  like gamma ** backups at best (0.99 ** 300 = 5%). The paper's period of 100
+  would need 30k+ updates for that (minutes per critic on a CPU), so the CPU
+  default copies every 10 updates: 4000 updates give 400 backups and reach
+  the closed-form fixed points within 2% (tests/test_fqe_closed_form.py;
+  benchmarks/fqe_vectorized.py records V(s0) against the period).
+  `FQEConfig.paper()` has the paper's settings, period 100.
 
   Attributes:
     hidden_size: width of the critic's layers.
@@ -45,9 +48,9 @@ class FQEConfig:
   hidden_size: int = 64
   num_blocks: int = 1
   learning_rate: float = 3e-4
-  num_steps: int = 40_000
+  num_steps: int = 4_000
   batch_size: int = 256
-  target_update_period: int = 100
+  target_update_period: int = 10
   distributional: bool = True
   discount: float = 0.99
   eval_every: Optional[int] = None
@@ -79,7 +82,8 @@ class FQEConfig:
   def paper(cls, **overrides) -> 'FQEConfig':
     """The paper's FQE: hidden 1024, 4 blocks, lr 1e-4, 250k steps."""
     settings = dict(hidden_size=1024, num_blocks=4, learning_rate=1e-4,
-                    num_steps=250_000, steps_per_call=100)
+                    num_steps=250_000, target_update_period=100,
+                    steps_per_call=100)
     settings.update(overrides)
     return cls(**settings)
 

@@ -80,6 +80,8 @@ class FQEResult:
     config: the FQEConfig used.
     error: the FQEDivergedError if the loss became NaN, else None.
     policy_name: the snapshot path or a given name, for messages.
+    observation_size: the critic's observation size.
+    action_size: the critic's action size.
   """
   critic: networks.Critic
   q_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -89,6 +91,8 @@ class FQEResult:
   config: config_lib.FQEConfig
   error: Optional[FQEDivergedError] = None
   policy_name: Optional[str] = None
+  observation_size: int = 0
+  action_size: int = 0
 
   @property
   def v_s0(self) -> float:
@@ -409,7 +413,7 @@ class FQELearner(acme.Learner):
 def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
             iterator: Optional[Iterator[types.Transition]] = None,
             logger: Optional[loggers.Logger] = None,
-            names: Optional[Sequence[str]] = None) -> List[FQEResult]:
+            first_index: int = 0) -> List[FQEResult]:
   """FQE of K policies at once, with statistics along `config.eval_steps`.
 
   A policy whose loss becomes NaN stops being evaluated (its result carries
@@ -421,15 +425,13 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
     config: FQE settings.
     iterator: optional batch source instead of in-graph sampling.
     logger: Acme logger for the training fetches.
-    names: optional names for messages.
+    first_index: position of policies[0] in the caller's list (messages).
 
   Returns:
     One FQEResult per policy, in order.
   """
-  evaluated = [as_evaluated_policy(p, i) for i, p in enumerate(policies)]
-  if names is not None:
-    for policy, name in zip(evaluated, names):
-      policy.name = name
+  evaluated = [as_evaluated_policy(p, first_index + i)
+               for i, p in enumerate(policies)]
   learner = FQELearner(evaluated, dataset, config, iterator=iterator,
                        logger=logger)
   num_members = len(evaluated)
@@ -451,7 +453,7 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
   for k, policy in enumerate(evaluated):
     error = None
     if diverged[k]:
-      error = FQEDivergedError(diverged[k], k, policy.name)
+      error = FQEDivergedError(diverged[k], first_index + k, policy.name)
     critic = learner.critic.member(k)
     results.append(FQEResult(
         critic=critic,
@@ -459,7 +461,8 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
                          learner.action_size),
         statistics=None if error else final[k], curve=curves[k],
         fqe_steps=learner.num_steps, config=config, error=error,
-        policy_name=policy.name))
+        policy_name=policy.name, observation_size=learner.observation_size,
+        action_size=learner.action_size))
   return results
 
 

@@ -18,9 +18,9 @@ the per-op overhead that dominates small networks is paid once, not K times.
   another's gradients). With K = 1 it takes the same step as
   `critic.CriticUpdate` (tests/test_fqe_stacked.py checks this).
 - `categorical_loss` is `acme.tf.losses.categorical` for a uniform support,
-  computed in O(B * atoms) with a scatter instead of Acme's O(B * atoms^2)
-  projection; the two agree to float precision (tested). On this CPU the
-  projection is most of a small critic's step, and Acme's version grows
+  computed in O(B * atoms) with cumulative sums instead of Acme's
+  O(B * atoms^2) projection; the two agree to float precision (tested). On
+  this CPU Acme's projection is most of a small critic's step and grows
   faster than linearly with the rows, which would cancel vectorisation.
 """
 
@@ -37,34 +37,60 @@ from agents import networks
 _LAYER_NORM_EPS = 1e-5  # snt.LayerNorm's default, used by Acme's torso.
 
 
-def project_categorical(z: tf.Tensor, probs: tf.Tensor,
-                        values: tf.Tensor) -> tf.Tensor:
-  """L2 projection of atoms z [B, n] with probabilities [B, n] on `values`.
+def project_categorical(reward: tf.Tensor, discount: tf.Tensor,
+                        probs: tf.Tensor, values: tf.Tensor) -> tf.Tensor:
+  """L2 projection of the atoms r + d * values (probabilities probs) on values.
 
-  `values` must be a uniform support (linspace); atoms outside it are clipped
-  to its ends, and each atom's mass is split between its two neighbouring
-  support points in proportion to proximity (Bellemare et al., 2017).
+  The same projection as Acme's `l2_project` (each atom's mass split between
+  its two neighbouring support points in proportion to proximity, atoms
+  outside the support clipped to its ends) for a uniform support and d >= 0,
+  in O(B * atoms) instead of O(B * atoms^2). With d >= 0 the atom positions
+  x_j = clip((r + d v_j - vmin) / delta) rise with j, so the atoms falling in
+  support cell [c, c + 1) are a contiguous run j < e_c, counted in closed form;
+  the cell sums of p and p * x are then differences of cumulative sums, and
+  the cell [c, c + 1) gives p (c + 1 - x) to point c and p (x - c) to c + 1.
+
+  Args:
+    reward: r, [B].
+    discount: d >= 0 (gamma times the data's discount), [B].
+    probs: probabilities of the target atoms, [B, n].
+    values: the uniform support (a linspace), [n].
 
   Returns:
-    The projected probabilities [B, len(values)].
+    The projected probabilities [B, n].
   """
-  num_atoms = values.shape[0]
+  n = values.shape[0]
+  dtype = probs.dtype
   vmin, vmax = values[0], values[-1]
-  delta = (vmax - vmin) / (num_atoms - 1)
-  position = (tf.clip_by_value(z, vmin, vmax) - vmin) / delta
-  lower = tf.floor(position)
-  upper_weight = position - lower
-  lower_index = tf.cast(lower, tf.int32)
-  upper_index = tf.minimum(lower_index + 1, num_atoms - 1)
-  batch_size = tf.shape(z)[0]
-  row = tf.range(batch_size)[:, None] * num_atoms
-  segments = tf.concat([tf.reshape(row + lower_index, [-1]),
-                        tf.reshape(row + upper_index, [-1])], 0)
-  mass = tf.concat([tf.reshape(probs * (1. - upper_weight), [-1]),
-                    tf.reshape(probs * upper_weight, [-1])], 0)
-  projected = tf.math.unsorted_segment_sum(mass, segments,
-                                           batch_size * num_atoms)
-  return tf.reshape(projected, [batch_size, num_atoms])
+  delta = (vmax - vmin) / (n - 1)
+  reward = tf.reshape(tf.cast(reward, dtype), [-1, 1])
+  discount = tf.reshape(tf.cast(discount, dtype), [-1, 1])
+  first = (reward + discount * vmin - vmin) / delta  # x_0 before clipping.
+  atoms = tf.range(n, dtype=dtype)[None]
+  position = tf.clip_by_value(first + discount * atoms, 0., n - 1.)
+  # e_c = #{j : x_j < c} for the inner cell edges c = 1 .. n - 2.
+  edges = tf.range(1, n - 1, dtype=dtype)[None]
+  safe_discount = tf.where(discount > 0, discount, tf.ones_like(discount))
+  below = tf.where(discount > 0,
+                   tf.math.ceil((edges - first) / safe_discount),
+                   tf.where(first < edges, float(n), 0.))
+  below = tf.cast(tf.clip_by_value(below, 0., float(n)), tf.int32)
+  batch_size = tf.shape(probs)[0]
+  ends = tf.ones([batch_size, 1], tf.int32)
+  below = tf.concat([0 * ends, below, n * ends], 1)  # [B, n] edges 0 .. n-1.
+  zero = tf.zeros([batch_size, 1], dtype)
+  cum_p = tf.concat([zero, tf.cumsum(probs, 1)], 1)
+  cum_px = tf.concat([zero, tf.cumsum(probs * position, 1)], 1)
+  at_p = tf.gather(cum_p, below, batch_dims=1)
+  at_px = tf.gather(cum_px, below, batch_dims=1)
+  cell_p = at_p[:, 1:] - at_p[:, :-1]  # [B, n - 1], cells 0 .. n - 2.
+  cell_px = at_px[:, 1:] - at_px[:, :-1]
+  cell = tf.range(n - 1, dtype=dtype)[None]
+  to_lower = (cell + 1.) * cell_p - cell_px
+  to_upper = cell_px - cell * cell_p
+  projected = (tf.concat([to_lower, zero], 1) +
+               tf.concat([zero, to_upper], 1))
+  return tf.maximum(projected, 0.)
 
 
 def categorical_loss(q_tm1: acme_distributions.DiscreteValuedDistribution,
@@ -72,9 +98,8 @@ def categorical_loss(q_tm1: acme_distributions.DiscreteValuedDistribution,
                      q_t: acme_distributions.DiscreteValuedDistribution
                      ) -> tf.Tensor:
   """`acme.tf.losses.categorical` for a uniform support, in O(B * atoms)."""
-  values = q_t.values
-  z_t = tf.reshape(r_t, (-1, 1)) + tf.reshape(d_t, (-1, 1)) * values[None]
-  target = project_categorical(z_t, tf.nn.softmax(q_t.logits), values)
+  target = project_categorical(r_t, d_t, tf.nn.softmax(q_t.logits),
+                               q_t.values)
   return tf.nn.softmax_cross_entropy_with_logits(
       logits=q_tm1.logits, labels=tf.stop_gradient(target))
 

@@ -1,0 +1,63 @@
+"""Vectorised FQE: critics for K policies fitted at once on the same batches.
+
+One `learning.FQELearner` holds the K critics as one `stacked.StackedCritic`
+(weights stacked on a leading axis, every layer one batched matmul), takes
+every update for all K in one XLA-compiled graph and shares the sampled
+batches, the compilation and the per-call overhead among them. Every critic
+starts from the same weights and sees the same batches as a single-policy
+run with the same FQEConfig, so a policy's result does not depend on which
+policies it was batched with (tests/test_fqe_vectorized.py).
+
+A policy whose loss becomes NaN gets an FQEResult with `error` set and
+`statistics` None; the other policies of the batch are unaffected.
+"""
+
+from typing import Any, Iterator, List, Optional, Sequence
+
+from acme import types
+from acme.utils import loggers
+
+from agents.fqe import config as config_lib
+from agents.fqe import learning
+
+# Most policies fitted in one graph; longer lists run in groups of this size.
+DEFAULT_MAX_POLICIES = 16
+
+
+def vectorized_fitted_q_evaluation(
+    policies: Sequence[Any],
+    dataset,
+    config: Optional[config_lib.FQEConfig] = None,
+    iterator: Optional[Iterator[types.Transition]] = None,
+    logger: Optional[loggers.Logger] = None,
+    max_policies: int = DEFAULT_MAX_POLICIES) -> List[learning.FQEResult]:
+  """Fitted Q Evaluation of many policies, K at a time in one graph.
+
+  Args:
+    policies: Snapshots (`agents.snapshots.load_snapshot`), policy modules
+      with `pi_e`, or TF callables observation [B, O] -> action [B, A].
+    dataset: the `offline.dataset.OfflineDataset` to evaluate on.
+    config: FQE settings (FQEConfig() if None).
+    iterator: optional source of Transition batches (for example Reverb)
+      instead of sampling the in-memory dataset inside the graph.
+    logger: Acme logger for the training fetches.
+    max_policies: policies per graph; memory grows with it.
+
+  Returns:
+    One FQEResult per policy, in order; check `result.error` (an
+    FQEDivergedError naming the step) before using `result.statistics`.
+
+  Raises:
+    learning.PolicySpecError: a policy does not fit the dataset's sizes.
+  """
+  config = config or config_lib.FQEConfig()
+  if max_policies < 1:
+    raise ValueError(f'max_policies must be positive, got {max_policies}.')
+  policies = list(policies)
+  results = []
+  for start in range(0, len(policies), max_policies):
+    group = policies[start:start + max_policies]
+    results.extend(learning.run_fqe(group, dataset, config,
+                                    iterator=iterator, logger=logger,
+                                    first_index=start))
+  return results
