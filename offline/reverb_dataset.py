@@ -214,10 +214,6 @@ class DatasetLoader:
       self._num_transitions = dataset.num_transitions
     return self._num_transitions
 
-  def num_transitions(self) -> Optional[int]:
-    """None until `load` has finished."""
-    return self._num_transitions
-
   def run(self):
     self.load()
 
