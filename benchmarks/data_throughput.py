@@ -34,8 +34,10 @@ import time
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
-from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
-from offline import make_dataset  # pylint: disable=g-import-not-at-top
+# pylint: disable=g-import-not-at-top,wrong-import-position
+from offline import dataset as dataset_lib
+from offline import make_dataset
+# pylint: enable=g-import-not-at-top,wrong-import-position
 
 TASK = 'cartpole_swingup'
 BATCH = 256

@@ -1,4 +1,4 @@
-"""`ohs-dataset-info`: validate a dataset and print its summary as one JSON object.
+"""`ohs-dataset-info`: validate a dataset, print its summary as one JSON object.
 
   ohs-dataset-info --dataset=/path/to/shards --task=cartpole_swingup
 """
@@ -28,7 +28,8 @@ def main(argv: Sequence[str]) -> int:
   f = flags.FLAGS
   if not f.dataset:
     raise ValueError('--dataset is required: the directory of the shards.')
-  from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
+  # pylint: disable=g-import-not-at-top
+  from offline import dataset as dataset_lib
   dataset = dataset_lib.load_dataset(f.dataset, f.task)
   summary = dataset.summary()
   metadata = summary.pop('metadata')

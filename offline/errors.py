@@ -1,4 +1,4 @@
-"""Errors about datasets that the user can fix: one sentence, naming the input."""
+"""Dataset errors the user can fix: one sentence naming the input."""
 
 
 class DatasetError(ValueError):

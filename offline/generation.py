@@ -96,7 +96,8 @@ def run_episodes(task: str,
                  num_episodes: int,
                  seed: int,
                  time_limit: Optional[float] = None,
-                 on_episode: Optional[Callable[[int, float, int, float], None]] = None
+                 on_episode: Optional[Callable[[int, float, int, float],
+                                               None]] = None
                 ) -> List[rlu_format.Episode]:
   """Plays one whole behaviour run and returns all its episodes.
 

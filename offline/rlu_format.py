@@ -72,8 +72,10 @@ def find_shards(directory: str, task: Optional[str] = None) -> List[str]:
     Paths of the shards, sorted by shard index.
   """
   if not os.path.isdir(directory):
+    what = 'is not a directory' if os.path.exists(directory) else (
+        'does not exist')
     raise errors.DatasetError(
-        f'Dataset directory {directory!r} does not exist; pass the directory '
+        f'Dataset directory {directory!r} {what}; pass the directory '
         'that holds the train-XXXXX-of-YYYYY shards (or make one with '
         'ohs-make-dataset).')
   candidates = [directory]
@@ -93,7 +95,7 @@ def find_shards(directory: str, task: Optional[str] = None) -> List[str]:
 def episode_windows(episode: Episode,
                     episodic_reward: Optional[float] = None
                    ) -> Iterator[Dict[str, np.ndarray]]:
-  """Yields the T + 1 windows of an episode as key -> [length, *shape] arrays."""
+  """Yields the T + 1 windows of an episode: key -> [length, *shape]."""
   num = episode.num_transitions
   action_size = episode.actions.shape[-1]
   total = episode.episode_return if episodic_reward is None else episodic_reward

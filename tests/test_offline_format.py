@@ -1,4 +1,4 @@
-"""RL Unplugged format: write then read, reference-layout fixtures, bad input."""
+"""RL Unplugged format: write then read, reference layout, bad input."""
 
 import gzip
 import os
@@ -233,7 +233,8 @@ class BadInputTest(_TempDirTest):
 
   def test_shuffled_windows_are_refused(self):
     self._write([self._episode(6)])
-    records = list(tf.data.TFRecordDataset(self.shard, 'GZIP').as_numpy_iterator())
+    records = list(
+        tf.data.TFRecordDataset(self.shard, 'GZIP').as_numpy_iterator())
     records[2], records[4] = records[4], records[2]
     with tf.io.TFRecordWriter(self.shard, 'GZIP') as w:
       for r in records:

@@ -1,4 +1,4 @@
-"""Serving: in-process tf.data batches, Reverb tables, a test_mt dataset program."""
+"""Serving: in-process batches, Reverb tables, a test_mt dataset program."""
 
 import shutil
 import tempfile
