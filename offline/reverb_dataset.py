@@ -78,19 +78,30 @@ def make_tables_fn(dataset: dataset_lib.OfflineDataset):
 
 
 def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
-         whole: bool = True) -> int:
+         whole: Optional[bool] = None) -> int:
   """Inserts every transition as one item of TABLE (and all as WHOLE_TABLE).
 
   Args:
     client: a client of the server holding `make_tables`' tables.
     dataset: the dataset to serve.
-    whole: also insert the whole dataset as the single item of WHOLE_TABLE.
+    whole: also insert the whole dataset as the single item of WHOLE_TABLE;
+      None to do so when it fits in one item (`fits_one_item`).
 
   Returns:
     The number of transition items inserted.
   """
   t = dataset.transitions
   columns = [np.asarray(getattr(t, name)) for name in _FIELDS]
+  # The whole item goes first: once TABLE is full, it is there if ever.
+  if whole or (whole is None and fits_one_item(dataset)):
+    with client.trajectory_writer(num_keep_alive_refs=1) as writer:
+      writer.append(dict(zip(_FIELDS, columns)))
+      step = writer.history
+      writer.create_item(
+          WHOLE_TABLE, 1.0,
+          types.Transition(**{name: step[name][-1] for name in _FIELDS},
+                           extras=()))
+      writer.flush()
   with client.trajectory_writer(num_keep_alive_refs=1) as writer:
     for i in range(dataset.num_transitions):
       writer.append({name: col[i] for name, col in zip(_FIELDS, columns)})
@@ -100,15 +111,6 @@ def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
           types.Transition(**{name: step[name][-1] for name in _FIELDS},
                            extras=()))
     writer.flush()
-  if whole:
-    with client.trajectory_writer(num_keep_alive_refs=1) as writer:
-      writer.append(dict(zip(_FIELDS, columns)))
-      step = writer.history
-      writer.create_item(
-          WHOLE_TABLE, 1.0,
-          types.Transition(**{name: step[name][-1] for name in _FIELDS},
-                           extras=()))
-      writer.flush()
   return dataset.num_transitions
 
 
@@ -117,14 +119,18 @@ def table_size(client: reverb.Client, table: str = TABLE) -> int:
 
 
 def wait_until_filled(client: reverb.Client, num_transitions: int,
-                      timeout: float = 600., poll: float = 0.2) -> None:
-  """Blocks until TABLE holds the whole dataset and WHOLE_TABLE its item."""
+                      whole: bool = True, timeout: float = 600.,
+                      poll: float = 0.2) -> None:
+  """Blocks until TABLE holds the dataset (and WHOLE_TABLE its item)."""
   deadline = time.time() + timeout
   while True:
     info = client.server_info()
-    if (info[TABLE].current_size >= num_transitions and
-        info[WHOLE_TABLE].current_size >= 1):
-      return
+    if info[TABLE].current_size >= num_transitions:
+      if not whole or info[WHOLE_TABLE].current_size >= 1:
+        return
+      raise errors.DatasetError(
+          f'The served dataset ({num_transitions} transitions) has no '
+          f'{WHOLE_TABLE!r} item (too large for one); use mode="stream".')
     if time.time() > deadline:
       raise TimeoutError(
           f'Reverb table {TABLE!r} holds {info[TABLE].current_size} of '
@@ -185,7 +191,7 @@ def make_iterator(server_address: str,
     raise ValueError(f'Unknown mode {mode!r}; use one of {", ".join(MODES)}.')
   client = reverb.Client(server_address)
   if num_transitions is not None:
-    wait_until_filled(client, num_transitions)
+    wait_until_filled(client, num_transitions, whole=mode == 'local')
   if mode == 'local':
     return iter(tf_dataset.transitions_dataset(fetch_whole(client), batch_size,
                                                seed))
@@ -218,15 +224,11 @@ class DatasetLoader:
     self.load()
 
 
-def check_fits(dataset: dataset_lib.OfflineDataset,
-               max_bytes: int = 2 ** 31) -> None:
-  """Raises when the dataset is too large for one WHOLE_TABLE item."""
-  size = sum(np.asarray(getattr(dataset.transitions, n)).nbytes
-             for n in _FIELDS)
-  if size > max_bytes:
-    raise errors.DatasetError(
-        f'Dataset {dataset.path!r} is {size / 2**30:.1f} GiB, too large to '
-        'serve as one Reverb item; use mode="stream".')
+def fits_one_item(dataset: dataset_lib.OfflineDataset,
+                  max_bytes: int = 2 ** 30) -> bool:
+  """Whether the whole dataset is small enough for one WHOLE_TABLE item."""
+  return sum(np.asarray(getattr(dataset.transitions, n)).nbytes
+             for n in _FIELDS) <= max_bytes
 
 
 def add_dataset_nodes(program, dataset: dataset_lib.OfflineDataset):

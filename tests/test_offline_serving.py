@@ -9,6 +9,7 @@ import numpy as np
 import reverb
 
 from offline import dataset as dataset_lib
+from offline import errors
 from offline import make_dataset
 from offline import reverb_dataset
 from offline import tf_dataset
@@ -102,6 +103,18 @@ class ReverbTest(_DatasetTest):
                                         num_transitions=30)
       for _ in range(3):  # sampling never stalls once inserts have stopped
         self.assert_batch_from_dataset(next(it), 8)
+
+  def test_without_the_whole_item_local_mode_says_to_stream(self):
+    server = reverb.Server(reverb_dataset.make_tables_fn(self.data)(),
+                           port=None)
+    self.addCleanup(server.stop)
+    address = f'localhost:{server.port}'
+    reverb_dataset.fill(reverb.Client(address), self.data, whole=False)
+    with self.assertRaisesRegex(errors.DatasetError, 'use mode="stream"'):
+      reverb_dataset.make_iterator(address, mode='local', num_transitions=30)
+    it = reverb_dataset.make_iterator(address, batch_size=4, mode='stream',
+                                      num_transitions=30)
+    self.assert_batch_from_dataset(next(it), 4)
 
   def test_unknown_mode(self):
     with self.assertRaisesRegex(ValueError, "mode 'fast'"):
