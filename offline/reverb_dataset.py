@@ -8,9 +8,10 @@ A dataset program has one `lp.ReverbNode(make_tables_fn(...))` and one
   stream batches from it (`make_iterator(..., mode='stream')`).
 - `WHOLE_TABLE`: a single item holding the whole dataset, so a learner can
   fetch it once and sample locally (`mode='local'`, the default when the data
-  fits in memory). Streaming over loopback gives about 70-100 batches/s of 256
-  (benchmarks/data_throughput.py), which starves a small learner; local
-  sampling gives thousands.
+  fits in memory). Streaming from another process gives 47 to 84 batches/s
+  of 256 here (benchmarks/data_throughput.py), which would starve a small
+  learner (500-800 steps/s); fetching once and sampling locally gives about
+  5,000, as fast as the in-process path.
 
 Note for local runs: a Reverb 0.7 server listens on all interfaces without
 authentication, and its Python API takes no bind address.
