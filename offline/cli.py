@@ -37,7 +37,24 @@ def run_main(main: Callable[[Sequence[str]], int]) -> None:
       print('interrupted', file=sys.stderr)
       return 130
 
+  _show_module_in_help(main.__module__)
   app.run(_main, flags_parser=_parse_flags)
+
+
+def _show_module_in_help(module_name: str) -> None:
+  """Makes --help list the CLI module's flags and print its docstring.
+
+  A console script's __main__ is the setuptools wrapper, which defines no
+  flags and has no docstring, so absl's --help would show neither.
+  """
+  main_name = sys.argv[0]
+  for name in (module_name, __name__):
+    for flag in flags.FLAGS.get_key_flags_for_module(name):
+      flags.FLAGS.register_key_flag_for_module(main_name, flag)
+  main_module = sys.modules.get('__main__')
+  module = sys.modules.get(module_name)
+  if main_module is not None and not main_module.__doc__ and module:
+    main_module.__doc__ = (module.__doc__ or '').replace('%', '%%')
 
 
 def _parse_flags(argv):

@@ -8,8 +8,8 @@ directory under `<output>.runs/`, so an interrupted generation resumes at the
 first unfinished run and a finished run is never played again.
 
   ohs-make-dataset --task=cartpole_swingup --output=/tmp/cartpole
-  ohs-make-dataset --task=cartpole_swingup --output=/tmp/tiny \
-      --behaviour=random --episodes=6 --runs=2 --time_limit=0.2
+  ohs-make-dataset --output=/tmp/tiny --behaviour=random --episodes=6 \\
+      --runs=2 --time_limit=0.2
 """
 
 import dataclasses

@@ -253,6 +253,15 @@ class BadInputTest(_TempDirTest):
     self.assertTrue(last.startswith('error: Shard '), last)
     self.assertIn('train-00000-of-00001', last)
 
+  def test_console_script_help_lists_its_flags(self):
+    script = os.path.join(os.path.dirname(sys.executable), 'ohs-dataset-info')
+    if not os.path.exists(script):
+      self.skipTest('console scripts are not installed')
+    result = subprocess.run([script, '--help'], capture_output=True,
+                            text=True, check=False, timeout=60)
+    self.assertIn('--dataset: Directory of RL Unplugged', result.stdout)
+    self.assertIn('validate a dataset', result.stdout)
+
 
 if __name__ == '__main__':
   absltest.main()
