@@ -54,7 +54,7 @@ class LearnerConfig:
   discount: float = 0.99
   target_update_period: int = critic.DEFAULT_TARGET_UPDATE_PERIOD
   clip_norm: Optional[float] = critic.DEFAULT_CLIP_NORM
-  steps_per_call: int = 10
+  steps_per_call: int = 50
   jit_compile: bool = True
   num_td_samples: int = 1
   checkpoint_minutes: float = 5.0
@@ -131,6 +131,7 @@ class OfflineLearner(acme.Learner):
                                     autograph=False)
     self._timestamp = None
     self._fetch_specs = None
+    self._fetch_and_update = {}
 
   # --- What a subclass writes. -------------------------------------------
 
@@ -197,9 +198,40 @@ class OfflineLearner(acme.Learner):
                               (tf.constant(0), zeros))
     return {k: v / num_updates for k, v in totals.items()}
 
-  def _next_batches(self, num_updates: int) -> types.Transition:
+  def _stack_batches(self, num_updates: int) -> types.Transition:
     samples = [as_transition(next(self._iterator)) for _ in range(num_updates)]
     return tree.map_structure(lambda *xs: tf.stack(xs), *samples)
+
+  def _run(self, num_updates: int) -> Dict[str, tf.Tensor]:
+    """Fetches `num_updates` batches and runs the updates on them."""
+    if not isinstance(self._iterator, tf.data.Iterator):
+      # Any Python iterator: batches are pulled eagerly, then one graph call.
+      return self._update_many(self._stack_batches(num_updates))
+    # A tf.data iterator: fetching happens inside the same graph call, which
+    # saves the eager overhead of K next() calls (most of a small step).
+    graph = self._fetch_and_update.get(num_updates)
+    if graph is None:
+      graph = tf.function(
+          lambda: self._update_many(self._fetch_in_graph(num_updates)),
+          autograph=False)
+      self._fetch_and_update[num_updates] = graph
+    return graph()
+
+  def _fetch_in_graph(self, num_updates: int) -> types.Transition:
+    """K batches from a tf.data iterator, stacked [K, B, ...], as graph ops."""
+    first = as_transition(self._iterator.get_next())
+    arrays = tree.map_structure(
+        lambda x: tf.TensorArray(x.dtype, size=num_updates,
+                                 element_shape=x.shape).write(0, x), first)
+
+    def body(i, arrays):
+      sample = as_transition(self._iterator.get_next())
+      return i + 1, tree.map_structure(lambda ta, x: ta.write(i, x), arrays,
+                                       sample)
+
+    _, arrays = tf.while_loop(lambda i, _: i < num_updates, body,
+                              (tf.constant(1), arrays))
+    return tree.map_structure(lambda ta: ta.stack(), arrays)
 
   def step(self, num_updates: Optional[int] = None) -> Dict[str, float]:
     """Runs `num_updates` (default `steps_per_call`) updates in one graph.
@@ -208,7 +240,7 @@ class OfflineLearner(acme.Learner):
       The logged fetches: mean losses over the updates plus the counts.
     """
     num_updates = num_updates or self._config.steps_per_call
-    fetches = self._update_many(self._next_batches(num_updates))
+    fetches = self._run(num_updates)
     timestamp = time.time()
     elapsed = timestamp - self._timestamp if self._timestamp else 0
     self._timestamp = timestamp

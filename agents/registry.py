@@ -30,7 +30,7 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
     'num_blocks': 1,
     'learning_rate': 1e-4,
     'batch_size': DEFAULT_BATCH_SIZE,
-    'steps_per_call': 10,
+    'steps_per_call': 50,
     'jit_compile': True,
 }
 COMMON_AXES: Mapping[str, Tuple[Any, ...]] = {

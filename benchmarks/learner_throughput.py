@@ -4,7 +4,8 @@ Learner steps (updates) per second at batch 256 on cartpole_swingup-sized data
 (5 observation dims, 1 action), for each (hidden size, num blocks). Acme's
 own `acme.agents.tf.d4pg.learning.D4PGLearner` runs on the SAME networks (our
 DeterministicPolicy and distributional Critic, CRR torso) and the same
-in-memory tf.data pipeline, in the same process. Learners are timed in
+in-memory tf.data pipeline (offline.tf_dataset, the sweep's local path), in
+the same process. Learners are timed in
 interleaved rounds (every learner once per round, median over rounds), so
 load from other processes falls on all alike. Compilation is excluded: each
 learner steps once before timing.
@@ -45,9 +46,9 @@ _Sample = collections.namedtuple('_Sample', ['data'])
 
 
 def make_dataset():
-  """A fixed in-memory dataset of random transitions, batched to 256."""
-  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  """Random transitions sampled by offline.tf_dataset, batched to 256."""
   from acme import types  # pylint: disable=g-import-not-at-top
+  from offline import tf_dataset  # pylint: disable=g-import-not-at-top
   rng = np.random.RandomState(0)
   n, o, a = DATASET_SIZE, OBSERVATION_SIZE, ACTION_SIZE
   data = types.Transition(
@@ -56,9 +57,7 @@ def make_dataset():
       reward=rng.rand(n).astype(np.float32),
       discount=np.ones(n, np.float32),
       next_observation=rng.randn(n, o).astype(np.float32), extras=())
-  return (tf.data.Dataset.from_tensor_slices(data).repeat()
-          .shuffle(n, seed=0).batch(BATCH_SIZE, drop_remainder=True)
-          .prefetch(8))
+  return tf_dataset.transitions_dataset(data, BATCH_SIZE, seed=0)
 
 
 def build(kind, hidden, blocks, dataset, steps_per_call, jit_compile):
@@ -97,7 +96,7 @@ def main(argv=None):
   parser.add_argument('--rounds', type=int, default=None)
   parser.add_argument('--updates', type=int, default=None,
                       help='updates per learner per round')
-  parser.add_argument('--steps_per_call', type=int, default=10)
+  parser.add_argument('--steps_per_call', type=int, default=50)
   parser.add_argument('--no_jit', action='store_true')
   args = parser.parse_args(argv)
 
