@@ -1,7 +1,7 @@
 """`ohs-fqe`: Fitted Q Evaluation of one saved policy snapshot on a dataset.
 
-  ohs-fqe --policy=WORKDIR/policies/<id> --dataset=/path/to/shards \
-      [--task=cartpole_swingup] [--output=DIR] [--num_steps=N ...]
+  ohs-fqe --policy=WORKDIR/policies/<id> --dataset=/path/to/shards
+          [--task=cartpole_swingup] [--output=DIR] [--num_steps=N ...]
 
 Fits a critic for the snapshot's pi_e with the FQEConfig defaults (or
 --paper, or the flags given), prints one JSON object with the statistics

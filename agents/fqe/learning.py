@@ -405,9 +405,8 @@ class FQELearner(acme.Learner):
     return q
 
   def get_variables(self, names: Sequence[str]) -> List[List[np.ndarray]]:
-    """acme.VariableSource: 'critic' gives the stacked critic's weights."""
-    del names
-    return [[v.numpy() for v in self.critic.variables]]
+    """acme.VariableSource: the stacked critic's weights for every name."""
+    return [[v.numpy() for v in self.critic.variables] for _ in names]
 
 
 def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
@@ -416,8 +415,9 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
             first_index: int = 0) -> List[FQEResult]:
   """FQE of K policies at once, with statistics along `config.eval_steps`.
 
-  A policy whose loss becomes NaN stops being evaluated (its result carries
-  the FQEDivergedError); the others continue.
+  A policy whose loss becomes NaN gets no further statistics (its result
+  carries the FQEDivergedError); the others are unaffected, since the K
+  critics share no weights, gradients or clipping.
 
   Args:
     policies: Snapshots, policy modules with `pi_e`, or TF callables.

@@ -28,6 +28,7 @@ from typing import Dict, List, Sequence, Tuple
 
 from acme import types
 from acme.tf.networks import distributions as acme_distributions
+import numpy as np
 import sonnet as snt
 import tensorflow as tf
 
@@ -78,9 +79,12 @@ def project_categorical(reward: tf.Tensor, discount: tf.Tensor,
   batch_size = tf.shape(probs)[0]
   ends = tf.ones([batch_size, 1], tf.int32)
   below = tf.concat([0 * ends, below, n * ends], 1)  # [B, n] edges 0 .. n-1.
+  # Cumulative sums over j < e, e = 0 .. n, as one matmul with a triangular
+  # matrix (XLA's CPU cumsum is a quadratic reduce-window, 4x slower here).
+  upto = tf.constant(np.triu(np.ones([n, n + 1]), k=1), dtype)
+  cumulative = tf.matmul(tf.concat([probs, probs * position], 0), upto)
+  cum_p, cum_px = cumulative[:batch_size], cumulative[batch_size:]
   zero = tf.zeros([batch_size, 1], dtype)
-  cum_p = tf.concat([zero, tf.cumsum(probs, 1)], 1)
-  cum_px = tf.concat([zero, tf.cumsum(probs * position, 1)], 1)
   at_p = tf.gather(cum_p, below, batch_dims=1)
   at_px = tf.gather(cum_px, below, batch_dims=1)
   cell_p = at_p[:, 1:] - at_p[:, :-1]  # [B, n - 1], cells 0 .. n - 2.

@@ -1,0 +1,210 @@
+"""Vectorised FQE: wall time of K policies at once vs K single-policy runs.
+
+For 16 policies (D4PG-style deterministic networks with different weights) on
+a cartpole_swingup-shaped dataset (observation 5, action 1, random
+behaviour), FQE runs two ways in the same process, same FQEConfig:
+
+  sequential   16 calls of agents.fqe.fitted_q_evaluation, one per policy
+               (the baseline: our own single-policy FQE)
+  vectorised   one agents.fqe.vectorized_fitted_q_evaluation of all 16
+
+Both include everything a caller waits for: building, XLA compilation,
+pi_e(s') precomputation, the updates and the statistics at every curve point.
+ratio = sequential time / vectorised time, at 2x64 (hidden 64, one residual
+block: the CPU default) and 2x256. Also reported: steady-state updates/s of
+single-policy FQE and of the vectorised learner (critic updates/s = K times
+its updates/s), an Acme-style reference (critic.CriticUpdate with Acme's
+categorical loss, one update per tf.function call fed by
+offline.tf_dataset.make_iterator, no XLA), and V(s0) on constant reward 1
+with time-limit ends (true value 100) after the default num_steps for target
+periods 10 (the CPU default) and 100 (the paper's), the evidence for the CPU
+default's period.
+
+Usage: python benchmarks/fqe_vectorized.py [--quick]
+Writes benchmarks/results/fqe_vectorized.json.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, _ROOT)
+
+# pylint: disable=g-import-not-at-top,wrong-import-position
+from agents import critic as critic_lib  # First: quiets TensorFlow's logs.
+from agents import fqe
+from agents import networks
+from agents.fqe import learning
+from agents.fqe import synthetic
+import numpy as np
+from offline import tf_dataset
+import tensorflow as tf
+# pylint: enable=g-import-not-at-top,wrong-import-position
+
+OUT = os.path.join(_ROOT, 'benchmarks', 'results', 'fqe_vectorized.json')
+
+
+def make_dataset(num_episodes, length, seed=0):
+  rng = np.random.default_rng(seed)
+  observations = rng.normal(size=[num_episodes, length + 1, 5])
+  actions = rng.uniform(-1, 1, size=[num_episodes, length, 1])
+  rewards = rng.uniform(0, 1, size=[num_episodes, length]).astype(np.float32)
+  return synthetic.from_episodes(observations, actions, rewards,
+                                 terminal=False)
+
+
+def make_policies(num_policies, seed=0):
+  tf.random.set_seed(seed)
+  policies = []
+  for _ in range(num_policies):
+    policy = networks.DeterministicPolicy(1, 64, 1)
+    networks.create_variables(policy, None, 5, 1)
+    policies.append(policy)
+  return policies
+
+
+def timed(fn):
+  start = time.perf_counter()
+  out = fn()
+  return time.perf_counter() - start, out
+
+
+def steady_rate(policies, dataset, config, seconds):
+  """Updates/s of an FQELearner after its first (compiling) call."""
+  evaluated = [learning.as_evaluated_policy(p, i)
+               for i, p in enumerate(policies)]
+  learner = learning.FQELearner(evaluated, dataset, config)
+  learner.step(config.steps_per_call)
+  count, start = 0, time.perf_counter()
+  while time.perf_counter() - start < seconds:
+    learner.step(config.steps_per_call)
+    count += config.steps_per_call
+  return count / (time.perf_counter() - start)
+
+
+def acme_style_rate(dataset, hidden_size, seconds, batch_size=256):
+  """Updates/s of the plain shape: one CriticUpdate per call, Acme's loss."""
+  support = learning.critic_support(dataset, 0.99)
+  critic = networks.Critic(hidden_size, 1, support)
+  networks.create_variables(None, critic, 5, 1)
+  update = critic_lib.CriticUpdate(critic, critic_lib.make_target(critic),
+                                   learning_rate=3e-4,
+                                   target_update_period=10)
+  policy = make_policies(1)[0]
+  iterator = tf_dataset.make_iterator(dataset, batch_size)
+
+  @tf.function
+  def step(batch):
+    return update(batch, policy.pi_e(batch.next_observation))
+
+  step(next(iterator))
+  count, start = 0, time.perf_counter()
+  while time.perf_counter() - start < seconds:
+    step(next(iterator))
+    count += 1
+  return count / (time.perf_counter() - start)
+
+
+def compare(policies, dataset, config, sequential_policies):
+  """Sequential and vectorised wall times and their agreement.
+
+  The sequential runs are independent and cost the same, so --quick times
+  the first `sequential_policies` of them and scales to all (the JSON says
+  how many were timed).
+  """
+  measured, singles = timed(lambda: [
+      fqe.fitted_q_evaluation(p, dataset, config)
+      for p in policies[:sequential_policies]])
+  sequential_time = measured * len(policies) / sequential_policies
+  vectorised_time, together = timed(
+      lambda: fqe.vectorized_fitted_q_evaluation(policies, dataset, config))
+  gap = max(abs(a.statistics['v_s0'] - b.statistics['v_s0'])
+            for a, b in zip(singles, together))
+  return {
+      'policies': len(policies),
+      'num_steps': config.num_steps,
+      'sequential_s': round(sequential_time, 2),
+      'sequential_timed_policies': sequential_policies,
+      'sequential_timed_s': round(measured, 2),
+      'vectorised_s': round(vectorised_time, 2),
+      'ratio': round(sequential_time / vectorised_time, 2),
+      'max_v_s0_difference_vs_single': float(gap),
+  }
+
+
+def convergence(num_steps):
+  """V(s0) (true value 100) after num_steps for target periods 10 and 100."""
+  dataset = synthetic.constant_reward_dataset(1.0, 20, 100, terminal=False)
+  zero = lambda o: tf.zeros([tf.shape(o)[0], 1])
+  out = {}
+  for period in (10, 100):
+    config = fqe.FQEConfig(num_steps=num_steps, target_update_period=period)
+    result = fqe.fitted_q_evaluation(zero, dataset, config)
+    out[f'period_{period}'] = [
+        {'fqe_steps': p['fqe_steps'],
+         'v_s0': round(p['statistics']['v_s0'], 2)} for p in result.curve]
+  return out
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--quick', action='store_true',
+                      help='Fewer steps and transitions (under 2 minutes).')
+  parser.add_argument('--output', default=OUT, help='Where the JSON goes.')
+  args = parser.parse_args()
+  command = 'python benchmarks/fqe_vectorized.py' + (
+      ' --quick' if args.quick else '')
+  if args.quick:
+    dataset = make_dataset(20, 500)
+    seconds = 1.5
+    # size: (num_steps, sequential runs timed)
+    plan = {'2x64': (500, 4), '2x256': (100, 1)}
+  else:
+    dataset = make_dataset(100, 1000)
+    seconds = 10.0
+    default_steps = fqe.FQEConfig().num_steps
+    plan = {'2x64': (default_steps, 16), '2x256': (default_steps, 16)}
+  policies = make_policies(16)
+  results = {}
+  for size, (num_steps, sequential_policies) in plan.items():
+    hidden = int(size.split('x')[1])
+    config = fqe.FQEConfig(hidden_size=hidden, num_steps=num_steps,
+                           steps_per_call=min(500, num_steps))
+    entry = compare(policies, dataset, config, sequential_policies)
+    entry['single_updates_per_s'] = round(
+        steady_rate(policies[:1], dataset, config, seconds), 1)
+    rate = steady_rate(policies, dataset, config.replace(steps_per_call=50),
+                       seconds)
+    entry['vectorised_updates_per_s'] = round(rate, 1)
+    entry['vectorised_critic_updates_per_s'] = round(rate * len(policies), 1)
+    if size == '2x64' or not args.quick:
+      entry['acme_style_single_updates_per_s'] = round(
+          acme_style_rate(dataset, hidden, seconds), 1)
+    results[size] = entry
+    print(size, json.dumps(entry), flush=True)
+  main_entry = results['2x64']
+  report = {
+      'name': 'fqe_vectorized',
+      'metric': 'wall time of FQE for 16 policies, 2x64 critics, '
+                f'{main_entry["num_steps"]} steps each',
+      'ours': main_entry['vectorised_s'],
+      'baseline': main_entry['sequential_s'],
+      'ratio': main_entry['ratio'],
+      'unit': 's (ratio = sequential / vectorised)',
+      'command': command,
+      'dataset_transitions': int(dataset.num_transitions),
+      'sizes': results,
+      'convergence_v_s0_true_100': convergence(fqe.FQEConfig().num_steps),
+      'cpu_count': os.cpu_count(),
+  }
+  os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
+  with open(args.output, 'w') as f:
+    json.dump(report, f, indent=1)
+  print(json.dumps(report, indent=1))
+
+
+if __name__ == '__main__':
+  main()
