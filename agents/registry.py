@@ -9,12 +9,19 @@ adds one with
 
 where `build_my_alg(task_spec, hparams, iterator, discount, counter, logger,
 checkpoint_dir)` returns a learner (usually an `agents.learning.OfflineLearner`
-subclass; see docs/extending.md). Importing this module does not import
+subclass; see docs/extending.md). Sweep workers are fresh processes, so put
+the `register` call in a module and name it in the environment variable
+OHS_ALGORITHMS (comma-separated module names); every process imports those
+modules when it imports this one. Importing this module does not import
 TensorFlow; builders import it when called.
 """
 
 import dataclasses
+import importlib
+import os
 from typing import Any, Callable, Dict, List, Mapping, Sequence, Tuple
+
+ALGORITHMS_ENV = 'OHS_ALGORITHMS'
 
 # Learner-building function: (task_spec, hparams, iterator, discount, counter,
 # logger, checkpoint_dir) -> learner with step(num_updates), num_steps,
@@ -32,6 +39,7 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
     'batch_size': DEFAULT_BATCH_SIZE,
     'steps_per_call': 50,
     'jit_compile': True,
+    'distributional_critic': True,  # False: the MSE critic of Appendix C.
 }
 COMMON_AXES: Mapping[str, Tuple[Any, ...]] = {
     'hidden_size': (64, 1024),
@@ -135,7 +143,8 @@ def _networks(policy_kind, task_spec, hparams, discount):
   support = networks.value_support(task_spec.reward_range, discount)
   return networks.make_networks(
       policy_kind, task_spec.observation_size, task_spec.action_size,
-      int(hparams['hidden_size']), int(hparams['num_blocks']), support)
+      int(hparams['hidden_size']), int(hparams['num_blocks']), support,
+      distributional=bool(hparams['distributional_critic']))
 
 
 def _common_config(hparams, discount) -> Dict[str, Any]:
@@ -186,3 +195,18 @@ register('crr', build_crr,
          axes=dict(COMMON_AXES, beta=(0.1, 10.0)),
          defaults={'beta': 1.0, 'crr_mode': 'exp'})
 register('d4pg', build_d4pg)
+
+
+def load_plugins(modules: str = None) -> None:
+  """Imports the modules named in OHS_ALGORITHMS (they call `register`)."""
+  modules = os.environ.get(ALGORITHMS_ENV, '') if modules is None else modules
+  for module in filter(None, (m.strip() for m in modules.split(','))):
+    try:
+      importlib.import_module(module)
+    except ImportError as e:
+      raise ImportError(
+          f'{ALGORITHMS_ENV} names module {module!r}, which cannot be '
+          f'imported ({e}); fix the variable or the module path.') from e
+
+
+load_plugins()

@@ -180,3 +180,33 @@ def test_registered_algorithm_runs_through_train_cell(tmp_path):
   row, = _read_log(str(tmp_path / 'cell'))
   np.testing.assert_allclose(float(row['scaled_loss']),
                              0.25 * float(row['policy_loss']), rtol=1e-5)
+
+
+def test_plugin_module_registers_the_worked_example(tmp_path):
+  with pytest.raises(ImportError, match='OHS_ALGORITHMS'):
+    registry.load_plugins('agents.examples.no_such_module')
+  registry.load_plugins('agents.examples.td3_bc')
+  try:
+    assert registry.get('td3_bc').axes['alpha'] == (1.0, 2.5)
+    records = training.train_cell(
+        TASK, 'td3_bc', HPARAMS, [4], _iterator(), 'td3_bc-0',
+        str(tmp_path / 'cell'), str(tmp_path / 'policies'))
+  finally:
+    registry.unregister('td3_bc')
+  loaded = snapshots.load_snapshot(records[0][1])
+  assert loaded.meta['hparams']['alpha'] == 2.5
+  row, = _read_log(str(tmp_path / 'cell'))
+  assert float(row['bc_loss']) > 0.0
+  assert int(row['steps']) == 4
+
+
+def test_mse_critic_option_reaches_the_snapshot(tmp_path):
+  records = training.train_cell(
+      TASK, 'crr', dict(HPARAMS, distributional_critic=False), [2],
+      _iterator(), 'crr-mse', str(tmp_path / 'cell'),
+      str(tmp_path / 'policies'))
+  loaded = snapshots.load_snapshot(records[0][1])
+  assert loaded.meta['critic_distributional'] is False
+  assert loaded.critic_logits_tf is None
+  obs = _transitions(4).observation
+  assert loaded.critic_fn(obs, loaded.policy_fn(obs)).shape == (4,)

@@ -57,7 +57,8 @@ def define_flags() -> None:
 
 def _config(f, snapshot_meta):
   """The FQEConfig from --paper, the flags and the snapshot's discount."""
-  from agents.fqe import config as config_lib  # pylint: disable=g-import-not-at-top
+  # pylint: disable-next=g-import-not-at-top
+  from agents.fqe import config as config_lib
   base = config_lib.FQEConfig.paper() if f.paper else config_lib.FQEConfig()
   changes = {}
   if 'discount' in snapshot_meta:

@@ -1,4 +1,4 @@
-"""FQEConfig: every hyperparameter of Fitted Q Evaluation, named and defaulted."""
+"""FQEConfig: every hyperparameter of Fitted Q Evaluation, with defaults."""
 
 import dataclasses
 from typing import Optional, Tuple

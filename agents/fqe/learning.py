@@ -2,7 +2,8 @@
 
 Fitted Q Evaluation (Le et al., 2019; paper Algorithm 1 and Appendix E) is
 Eq. 1 with the policy fixed: a' = pi_e(s') of the evaluated policy in the
-target r + gamma d Q'(s', a'), a hard target copy every 100 updates. The
+target r + gamma d Q'(s', a'), a hard target copy every
+`target_update_period` updates (the paper's 100; 10 in the CPU default). The
 `FQELearner` fits one critic per evaluated policy, all K in one
 `stacked.StackedCritic`, on the same batches:
 
@@ -189,13 +190,15 @@ def policy_actions(policy: EvaluatedPolicy,
 
 
 def critic_support(dataset, discount: float) -> networks.ValueSupport:
-  """The value support of the dataset's task (its reward range, gamma)."""
+  """The value support: the task's reward range, widened to the data's."""
+  reward = np.asarray(dataset.transitions.reward)
+  low, high = float(reward.min()), float(reward.max())
   try:
-    reward_range = specs.task_spec(dataset.task).reward_range
+    task_low, task_high = specs.task_spec(dataset.task).reward_range
+    low, high = min(low, task_low), max(high, task_high)
   except specs.UnknownTaskError:
-    reward = np.asarray(dataset.transitions.reward)
-    reward_range = (min(0.0, float(reward.min())), float(reward.max()))
-  return networks.value_support(reward_range, discount)
+    low = min(low, 0.0)
+  return networks.value_support((low, high), discount)
 
 
 def make_initial_critic(config: config_lib.FQEConfig,
@@ -308,7 +311,8 @@ class FQELearner(acme.Learner):
         target_update_period=config.target_update_period,
         clip_norm=config.clip_norm)
     # Adam's slots now, so that the compiled loop creates no variables.
-    self._update.optimizer._initialize(self.critic.trainable_variables)  # pylint: disable=protected-access
+    # pylint: disable-next=protected-access
+    self._update.optimizer._initialize(self.critic.trainable_variables)
     self._diverged_at = tf.Variable(tf.zeros([num_members], tf.int64),
                                     trainable=False)
     if iterator is None:

@@ -1,7 +1,7 @@
 """Small in-memory datasets whose true values are known, for checking FQE.
 
-`from_episodes` turns per-episode arrays into an `offline.dataset.OfflineDataset`
-(time-limit ends keep discount 1, true terminals get 0), and
+`from_episodes` turns per-episode arrays into an `OfflineDataset` (time-limit
+ends keep discount 1, true terminals get 0), and
 `constant_reward_dataset` builds the closed-form cases: constant reward r has
 value r / (1 - gamma) when episodes end by time limit and r (1 - gamma^k) /
 (1 - gamma) with k steps to go when they end in a terminal.

@@ -1,0 +1,1 @@
+"""Worked examples of extending the agents package (see docs/extending.md)."""
