@@ -22,7 +22,9 @@ With a non-distributional critic (`networks.Critic(distributional=False)`,
 Appendix C) the same call minimises the squared TD error instead.
 
 The update holds all its state in variables (`num_steps`, the optimiser's
-slots), so it is checkpointable and several updates can run in one graph.
+slots, created eagerly in the constructor), so it is checkpointable and
+several updates can run in one graph, also one traced with autograph=False
+inside a tf.while_loop (how `agents.learning` runs 50 updates per call).
 """
 
 import copy
@@ -110,13 +112,13 @@ def periodic_hard_copy(num_steps: tf.Variable, period: int,
   source = networks.variables_of([online for online, _ in pairs])
   target = networks.variables_of([tgt for _, tgt in pairs])
 
-  def copy():
+  def hard_copy():
     with tf.control_dependencies([trfl.update_target_variables(target,
                                                                source)]):
       return tf.constant(True)
 
   # An explicit cond (not autograph) so callers may trace with autograph off.
-  tf.cond(tf.math.equal(tf.math.floormod(num_steps, period), 0), copy,
+  tf.cond(tf.math.equal(tf.math.floormod(num_steps, period), 0), hard_copy,
           lambda: tf.constant(False))
 
 

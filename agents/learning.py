@@ -93,8 +93,7 @@ class OfflineLearner(acme.Learner):
       iterator: yields `Transition` batches (or Reverb samples of them).
       config: the algorithm's config dataclass (a `LearnerConfig`).
       counter: counts learner steps ('steps'); a fresh one if None.
-      logger: Acme logger for the fetches; a terminal-less CSV-free no-op if
-        None.
+      logger: Acme logger for the fetches; a no-op logger if None.
       checkpoint_dir: the cell's directory; checkpoints go to
         checkpoint_dir/checkpoints/<name> and are restored from there. None
         disables checkpointing.
@@ -238,6 +237,9 @@ class OfflineLearner(acme.Learner):
 
     Returns:
       The logged fetches: mean losses over the updates plus the counts.
+
+    Raises:
+      FloatingPointError: if a loss became NaN or infinite.
     """
     num_updates = num_updates or self._config.steps_per_call
     fetches = self._run(num_updates)
@@ -245,6 +247,11 @@ class OfflineLearner(acme.Learner):
     elapsed = timestamp - self._timestamp if self._timestamp else 0
     self._timestamp = timestamp
     result = {k: float(v) for k, v in fetches.items()}
+    diverged = sorted(k for k, v in result.items() if not np.isfinite(v))
+    if diverged:
+      raise FloatingPointError(
+          f'Learner diverged ({", ".join(diverged)} not finite) in the '
+          f'updates ending at step {self.num_steps}; lower the learning rate.')
     result.update(self._counter.increment(steps=num_updates,
                                           walltime=elapsed))
     if self._checkpointer is not None:

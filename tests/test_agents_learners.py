@@ -140,3 +140,12 @@ def test_xla_multi_step_learner_matches_single_steps():
                   multi.get_variables(['policy', 'critic'])):
     for x, y in zip(a, b):
       np.testing.assert_allclose(x, y, rtol=2e-3, atol=2e-4)
+
+
+def test_diverged_learner_raises_floating_point_error():
+  data = _two_action_data()
+  data = data._replace(reward=np.full_like(data.reward, np.nan))
+  learner = _learner(bc_learning.BCLearner, bc_learning.BCConfig, data,
+                     'gaussian', steps_per_call=2)
+  with pytest.raises(FloatingPointError, match='critic_loss'):
+    learner.step()
