@@ -117,13 +117,21 @@ class Coordinator:
 
   def report_statistics(self, worker: str, task_id: str, policy_id: str,
                         orl: Dict[str, Any],
-                        ope_curve: List[Dict[str, Any]]) -> None:
-    """An FQE worker's ORL statistics and OPE statistics along FQE steps."""
+                        ope_curve: List[Dict[str, Any]],
+                        error: Optional[str] = None) -> None:
+    """An FQE worker's ORL statistics and OPE statistics along FQE steps.
+
+    With `error` (FQE diverged) the task is recorded as failed with its cause,
+    keeping the statistics recorded before the failure.
+    """
     self._store.add_statistics(policy_id, 'orl', 0, orl)
     for point in ope_curve:
       self._store.add_statistics(policy_id, 'ope', int(point['fqe_steps']),
                                  point['statistics'])
-    self.complete(worker, task_id)
+    if error is None:
+      self.complete(worker, task_id)
+    else:
+      self.fail(worker, task_id, error)
 
   def report_ground_truth(self, worker: str, task_id: str, policy_id: str,
                           result: Dict[str, Any]) -> None:

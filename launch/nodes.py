@@ -54,6 +54,12 @@ def heartbeats(coordinator, worker: str, task_ids: Sequence[str],
     thread.join()
 
 
+def _stopping(seconds: float) -> bool:
+  """Waits up to `seconds`; True if the program is being stopped."""
+  import launchpad as lp  # pylint: disable=g-import-not-at-top
+  return lp.wait_for_stop(seconds)
+
+
 def _worker_name(role: str, index: int) -> str:
   return f'{role}-{index}@{socket.gethostname()}:{os.getpid()}'
 
@@ -85,7 +91,8 @@ class _Worker:
         return
       tasks = reply['tasks']
       if not tasks:
-        time.sleep(_IDLE_SECONDS)
+        if _stopping(_IDLE_SECONDS):
+          return
         continue
       ids = [t['task_id'] for t in tasks]
       with heartbeats(self._coordinator, self._name, ids,
@@ -178,10 +185,14 @@ class FQEWorker(_Worker):
     results = fqe.vectorized_fitted_q_evaluation(loaded, self._dataset,
                                                  fqe_config)
     for task, snapshot_stats, result in zip(tasks, orl, results):
-      fqe.save_fqe_critic(result, task['payload']['path'])
+      error = None
+      if result.error is None:
+        fqe.save_fqe_critic(result, task['payload']['path'])
+      else:  # the loss became NaN: keep what was recorded before, and why
+        error = f'{type(result.error).__name__}: {result.error}'
       self._coordinator.report_statistics(
           self._name, task['task_id'], task['payload']['policy_id'],
-          snapshot_stats, result.curve)
+          snapshot_stats, result.curve, error=error)
 
 
 class ActorWorker(_Worker):

@@ -1,0 +1,91 @@
+"""The whole sweep as one Launchpad program under test_mt, on a tiny grid."""
+
+import json
+import os
+import shutil
+import tempfile
+import time
+
+from absl.testing import absltest
+import launchpad as lp
+import pytest
+
+from launch import grids
+from launch import program as program_lib
+from launch import results_store
+from offline import dataset as dataset_lib
+from offline import make_dataset
+
+_TIMEOUT = 420
+
+
+def tiny_dataset(directory: str) -> str:
+  """Random-behaviour cartpole episodes, 50 steps each."""
+  path = os.path.join(directory, 'dataset')
+  make_dataset.make_dataset(
+      make_dataset.GenerationConfig(task='cartpole_swingup', episodes=4,
+                                    runs=1, behaviour='random',
+                                    time_limit=0.5, num_shards=2),
+      path, progress=False)
+  return path
+
+
+def run_until_finished(test_case, config, dataset, timeout=_TIMEOUT):
+  program = program_lib.make_program(config, dataset, stop_program=False)
+  (coordinator_node,) = program.groups['coordinator']
+  coordinator_node.disable_run()
+  lp.launch(program, launch_type='test_mt', test_case=test_case,
+            serialize_py_nodes=False)
+  coordinator = coordinator_node.create_handle().dereference()
+  deadline = time.time() + timeout
+  while not coordinator.is_finished():
+    test_case.assertLess(time.time(), deadline, coordinator.counts())
+    time.sleep(1.0)
+  # Let idle workers receive `done` and return before the test's cleanup
+  # stops the coordinator's server.
+  time.sleep(3.0)
+  return coordinator
+
+
+@pytest.mark.slow
+class SweepProgramTest(absltest.TestCase):
+
+  def test_tiny_sweep_end_to_end(self):
+    tmp = tempfile.mkdtemp(prefix='ohs-test-sweep-')
+    self.addCleanup(shutil.rmtree, tmp, ignore_errors=True)
+    dataset = dataset_lib.load_dataset(tiny_dataset(tmp), 'cartpole_swingup')
+    grid = grids.tiny_grid()
+    config = program_lib.SweepConfig(
+        task='cartpole_swingup', dataset_path=dataset.path, grid=grid,
+        workdir=os.path.join(tmp, 'work'), fqe_batch_size=4)
+    coordinator = run_until_finished(self, config, dataset)
+
+    store = results_store.ResultsStore(
+        os.path.join(config.workdir, 'results.sqlite'), readonly=True)
+    counts = store.counts()
+    self.assertEqual(counts['train'], {'done': len(grid.cells)})
+    self.assertEqual(counts['fqe'], {'done': grid.num_policies})
+    self.assertEqual(counts['gt'], {'done': grid.num_policies})
+    policies = store.report_policies()
+    self.assertLen(policies, grid.num_policies)
+    self.assertEqual({p['algorithm'] for p in policies}, {'bc', 'crr', 'd4pg'})
+    for p in policies:
+      self.assertEqual(p['gt_episodes'], grid.gt_episodes)
+      # 50 steps of rewards in [0, 1]: the discounted return lies in [0, 50).
+      self.assertBetween(p['actual_value'], 0.0, 50.0)
+      for source in ('orl', 'ope'):
+        self.assertCountEqual(
+            p['statistics'][source], ['v_s0', 'soft_opc', 'avg_q', 'td_err'])
+      self.assertTrue(os.path.isdir(os.path.join(p['path'], 'fqe_critic')))
+    # Every task ran exactly once.
+    self.assertEqual({t['runs'] for t in store.tasks()}, {1})
+    # The coordinator wrote the report at the end.
+    paths = coordinator.report_paths()
+    self.assertIsNotNone(paths)
+    with open(os.path.join(config.workdir, 'report', 'report.json')) as f:
+      report = json.load(f)
+    self.assertLen(report['policies'], grid.num_policies)
+
+
+if __name__ == '__main__':
+  absltest.main()
