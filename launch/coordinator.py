@@ -69,6 +69,9 @@ class Coordinator:
           'cell_id': cell.cell_id, 'algorithm': cell.algorithm,
           'hparams': cell.hparams_dict,
           'snapshot_steps': list(cell.snapshot_steps)})
+    # Worker name -> time of its last call; workers told the sweep is over.
+    self._last_contact: Dict[str, float] = {}
+    self._released = set()
     self._finished = threading.Event()
     self._finish_lock = threading.Lock()
     self._report_paths: Optional[Dict[str, str]] = None
@@ -86,7 +89,9 @@ class Coordinator:
     FQE tasks are handed out in batches of fqe_batch_size while training still
     produces policies, so vectorised FQE fits many critics at once.
     """
+    self._last_contact[worker] = time.time()
     if self._finished.is_set():
+      self._released.add(worker)
       return {'tasks': [], 'done': True}
     kinds = list(kinds)
     if kinds == [FQE] and limit > 1 and not self._training_finished():
@@ -98,6 +103,7 @@ class Coordinator:
     return {'tasks': tasks, 'done': False}
 
   def heartbeat(self, worker: str, task_ids: Sequence[str]) -> None:
+    self._last_contact[worker] = time.time()
     self._store.heartbeat(task_ids, worker, self._lease_seconds)
 
   def report_snapshot(self, worker: str, task_id: str, policy_id: str,
@@ -169,11 +175,27 @@ class Coordinator:
         logging.info('progress: %s', counts)
         last = counts
     logging.info('Sweep finished; report: %s', self._report_paths)
+    self._wait_for_workers_to_leave()
     if self._stop_program:
       import launchpad as lp  # pylint: disable=g-import-not-at-top
       lp.stop()
 
   # Internals.
+
+  def _wait_for_workers_to_leave(self, grace: float = 30.0) -> None:
+    """Lets live workers hear `done` and exit before the program is stopped.
+
+    A worker stopped mid-call would wait for this server forever; one that
+    returned from run() exits cleanly. Workers silent for a while (dead, or
+    idle in another group's long task) are not waited for.
+    """
+    deadline = time.time() + grace
+    while time.time() < deadline:
+      recent = {w for w, t in list(self._last_contact.items())
+                if time.time() - t < 10.0}
+      if recent <= self._released:
+        return
+      time.sleep(0.5)
 
   def _training_finished(self) -> bool:
     counts = self._store.counts().get(TRAIN, {})
