@@ -132,17 +132,20 @@ def paper_grid() -> Grid:
 def cpu_grid() -> Grid:
   """The default: Table 3's axes scaled to finish on a 2-core machine.
 
-  64 policies: 32 cells (8 BC, 16 CRR, 8 D4PG) snapshotted twice. Ground truth uses
-  20 episodes per policy, below the paper's 100, to fit the 30-minute budget; pass
-  --gt_episodes=100 to match the paper (about 4x the ground-truth time).
+  64 policies: 32 cells (8 BC, 16 CRR, 8 D4PG) snapshotted twice. Hidden sizes
+  32/128 (a 4x ratio; the paper's 64/1024 is 16x), blocks 1/2,
+  learning rates as in the paper, 1k and 3k learner steps (the paper: 50k-225k).
+  Ground truth uses 20 episodes per policy, below the paper's 100, to fit the
+  30-minute budget; pass --gt_episodes=100 to match the paper (5x the
+  ground-truth time).
   """
   return Grid(
       name='cpu',
       cells=make_cells(
           algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
-          shared={'hidden_size': (64, 256), 'num_blocks': (1, 2),
+          shared={'hidden_size': (32, 128), 'num_blocks': (1, 2),
                   'learning_rate': (1e-3, 1e-5)},
-          snapshot_steps=(2_000, 6_000)),
+          snapshot_steps=(1_000, 3_000)),
       fqe=(),  # agents.fqe.FQEConfig's CPU defaults.
       gt_episodes=20)
 

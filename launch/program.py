@@ -51,7 +51,7 @@ class SweepConfig:
   gt_episodes: Optional[int] = None
   lease_seconds: float = 120.0
   heartbeat_seconds: float = 10.0
-  fqe_batch_size: int = 8
+  fqe_batch_size: int = 16
   new_run: bool = False
   seed: int = 0
 

@@ -37,7 +37,7 @@ _GT_EPISODES = flags.DEFINE_integer(
     'gt_episodes', None, 'Ground-truth episodes per policy (default: the '
     "grid's; 0 skips ground truth, the real-world case).")
 _FQE_BATCH = flags.DEFINE_integer(
-    'fqe_batch_size', 8, 'Policies fitted at once by one vectorised FQE task.')
+    'fqe_batch_size', 16, 'Policies fitted at once by one vectorised FQE task.')
 _LEASE = flags.DEFINE_float(
     'lease_seconds', 120.0,
     'A task whose worker is silent this long is handed to another worker.')
