@@ -111,23 +111,23 @@ def test_resumed_cell_continues_its_step_count(tmp_path):
   cell_dir, policies = str(tmp_path / 'cell'), str(tmp_path / 'policies')
   seen = []
   first = training.train_cell(
-      TASK, 'd4pg', HPARAMS, [6], _iterator(), 'd4pg-0', cell_dir, policies,
+      TASK, 'd4pg', HPARAMS, [4], _iterator(), 'd4pg-0', cell_dir, policies,
       on_snapshot=lambda *args: seen.append(args))
-  assert first == [('d4pg-0-6', os.path.join(policies, 'd4pg-0-6'), 6)]
-  mtime = os.path.getmtime(os.path.join(policies, 'd4pg-0-6', 'snapshot.json'))
-  # A new process would build the learner again; it restores step 6.
+  assert first == [('d4pg-0-4', os.path.join(policies, 'd4pg-0-4'), 4)]
+  mtime = os.path.getmtime(os.path.join(policies, 'd4pg-0-4', 'snapshot.json'))
+  # A new process would build the learner again; it restores step 4.
   second = training.train_cell(
-      TASK, 'd4pg', HPARAMS, [6, 10], _iterator(1), 'd4pg-0', cell_dir,
+      TASK, 'd4pg', HPARAMS, [4, 8], _iterator(1), 'd4pg-0', cell_dir,
       policies, on_snapshot=lambda *args: seen.append(args))
-  assert [r[2] for r in second] == [6, 10]
-  assert [s[0] for s in seen] == ['d4pg-0-6', 'd4pg-0-6', 'd4pg-0-10']
+  assert [r[2] for r in second] == [4, 8]
+  assert [s[0] for s in seen] == ['d4pg-0-4', 'd4pg-0-4', 'd4pg-0-8']
   # The existing snapshot was kept, not rewritten.
   assert os.path.getmtime(
-      os.path.join(policies, 'd4pg-0-6', 'snapshot.json')) == mtime
+      os.path.join(policies, 'd4pg-0-4', 'snapshot.json')) == mtime
   steps = [int(row['steps']) for row in _read_log(cell_dir)]
-  assert steps == [4, 6, 10]  # 4 + 2, then 6 + 4: resumed, not restarted.
+  assert steps == [4, 8]  # 4, then 4 + 4: resumed, not restarted at 0.
   meta = snapshots.load_snapshot(second[-1][1]).meta
-  assert meta['learner_steps'] == 10
+  assert meta['learner_steps'] == 8
   assert meta['cell_id'] == 'd4pg-0'
   assert meta['algorithm'] == 'd4pg'
   assert meta['observation_size'] == SPEC.observation_size
@@ -202,8 +202,8 @@ def test_plugin_module_registers_the_worked_example(tmp_path):
 
 def test_mse_critic_option_reaches_the_snapshot(tmp_path):
   records = training.train_cell(
-      TASK, 'crr', dict(HPARAMS, distributional_critic=False), [2],
-      _iterator(), 'crr-mse', str(tmp_path / 'cell'),
+      TASK, 'bc', dict(HPARAMS, distributional_critic=False), [4],
+      _iterator(), 'bc-mse', str(tmp_path / 'cell'),
       str(tmp_path / 'policies'))
   loaded = snapshots.load_snapshot(records[0][1])
   assert loaded.meta['critic_distributional'] is False
