@@ -22,6 +22,7 @@ import os
 from typing import Any, Callable, Dict, List, Mapping, Sequence, Tuple
 
 ALGORITHMS_ENV = 'OHS_ALGORITHMS'
+AUTO_JIT_MIN_STEPS = 500
 
 # Learner-building function: (task_spec, hparams, iterator, discount, counter,
 # logger, checkpoint_dir) -> learner with step(num_updates), num_steps,
@@ -38,7 +39,10 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
     'learning_rate': 1e-4,
     'batch_size': DEFAULT_BATCH_SIZE,
     'steps_per_call': 50,
-    'jit_compile': True,
+    # True, False or 'auto' (train_cell: XLA when the cell trains at least
+    # AUTO_JIT_MIN_STEPS steps; compiling costs seconds, and pays off after a
+    # few hundred small-network steps).
+    'jit_compile': 'auto',
     'distributional_critic': True,  # False: the MSE critic of Appendix C.
 }
 COMMON_AXES: Mapping[str, Tuple[Any, ...]] = {
@@ -138,6 +142,16 @@ def names() -> List[str]:
 # --- Built-in algorithms. ----------------------------------------------------
 
 
+def resolve_jit(jit_compile, num_steps: int = None) -> bool:
+  """The jit_compile hparam as a bool ('auto': XLA unless the run is short)."""
+  if jit_compile == 'auto':
+    return num_steps is None or num_steps >= AUTO_JIT_MIN_STEPS
+  if isinstance(jit_compile, str):
+    raise ValueError(f"jit_compile must be true, false or 'auto', got "
+                     f'{jit_compile!r}.')
+  return bool(jit_compile)
+
+
 def _networks(policy_kind, task_spec, hparams, discount):
   from agents import networks  # pylint: disable=g-import-not-at-top
   support = networks.value_support(task_spec.reward_range, discount)
@@ -151,7 +165,7 @@ def _common_config(hparams, discount) -> Dict[str, Any]:
   return dict(learning_rate=float(hparams['learning_rate']),
               discount=float(discount),
               steps_per_call=int(hparams['steps_per_call']),
-              jit_compile=bool(hparams['jit_compile']))
+              jit_compile=resolve_jit(hparams['jit_compile']))
 
 
 def build_bc(task_spec, hparams, iterator, discount, counter, logger,

@@ -101,6 +101,8 @@ def train_cell(task: str,
   algorithm_spec = registry.get(algorithm)
   resolved = algorithm_spec.resolve(hparams)
   steps = _check_steps(snapshot_steps)
+  resolved['jit_compile'] = registry.resolve_jit(resolved['jit_compile'],
+                                                 steps[-1])
 
   os.makedirs(cell_dir, exist_ok=True)
   tf.random.set_seed(seed)

@@ -19,9 +19,9 @@ from offline import tf_dataset
 
 TASK = 'cartpole_swingup'
 SPEC = specs.task_spec(TASK)
-# Small and fast: no XLA (compiling costs more than these few steps).
-HPARAMS = dict(hidden_size=16, num_blocks=1, jit_compile=False,
-               steps_per_call=4)
+# Small and fast; jit_compile 'auto' (the default) leaves these short runs
+# without XLA, whose compiling costs more than a few steps.
+HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=4)
 
 
 def _transitions(n=512, seed=0):
@@ -100,6 +100,12 @@ def test_registry_has_paper_axes_and_clear_errors():
     registry.get('bc').resolve({'beta': 1.0})
   with pytest.raises(registry.UnknownAlgorithmError, match='bc, crr, d4pg'):
     registry.get('sac')
+  assert resolved['jit_compile'] == 'auto'
+  assert registry.resolve_jit('auto', registry.AUTO_JIT_MIN_STEPS) is True
+  assert registry.resolve_jit('auto', 40) is False
+  assert registry.resolve_jit(False, 10**6) is False
+  with pytest.raises(ValueError, match='jit_compile'):
+    registry.resolve_jit('yes', 10)
 
 
 def _read_log(cell_dir):
@@ -132,6 +138,7 @@ def test_resumed_cell_continues_its_step_count(tmp_path):
   assert meta['algorithm'] == 'd4pg'
   assert meta['observation_size'] == SPEC.observation_size
   assert meta['hparams']['hidden_size'] == 16
+  assert meta['hparams']['jit_compile'] is False  # 'auto' for 8 steps.
   with open(os.path.join(second[-1][1], 'snapshot.json')) as f:
     assert json.load(f)['discount'] == 0.99
 

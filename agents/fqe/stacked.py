@@ -147,7 +147,6 @@ def _critic_variables(critic: networks.Critic) -> List[tf.Variable]:
 
 def _batched_linear(x: tf.Tensor, w: tf.Tensor, b: tf.Tensor) -> tf.Tensor:
   """x [K, B, i] times w [K, i, o] plus b [K, o], one batched dot."""
-  # An einsum lowers to a faster XLA CPU dot here than tf.matmul's.
   return tf.einsum('kbi,kio->kbo', x, w) + b[:, None]
 
 
