@@ -52,6 +52,8 @@ def test_bc_recovers_linear_behaviour_policy():
   logs = _train(learner, 16)
   assert learner.num_steps == 400
   assert logs[-1]['policy_loss'] < logs[0]['policy_loss']
+  # Its critic trains alongside (rewards 0 at terminals: Q -> 0).
+  assert logs[-1]['critic_loss'] < 0.5 * logs[0]['critic_loss']
   obs = np.random.RandomState(1).uniform(-1, 1, (256, OBS)).astype(np.float32)
   error = np.abs(learner.policy_network.pi_e(obs).numpy()[:, 0] - obs @ weights)
   assert error.mean() < 0.08
