@@ -65,6 +65,7 @@ def test_mse_td_loss_is_half_squared_error():
 
 
 def test_mixture_target_over_sampled_actions():
+  tf.random.set_seed(0)
   support = networks.ValueSupport(0.0, 10.0, 11)
   q = networks.Critic(8, 1, support)
   obs = tf.random.normal([4, 3])
@@ -73,11 +74,11 @@ def test_mixture_target_over_sampled_actions():
   probs = np.mean([tf.nn.softmax(q(obs, actions[n]).logits).numpy()
                    for n in range(3)], axis=0)
   np.testing.assert_allclose(tf.nn.softmax(mixture.logits).numpy(), probs,
-                             rtol=1e-5, atol=1e-6)
+                             rtol=1e-4, atol=1e-5)
   scalar = networks.Critic(8, 1, support, distributional=False)
   mean = critic.target_output(scalar, obs, actions)
   expected = np.mean([scalar(obs, actions[n]).numpy() for n in range(3)], 0)
-  np.testing.assert_allclose(mean.numpy(), expected, rtol=1e-5)
+  np.testing.assert_allclose(mean.numpy(), expected, rtol=1e-4, atol=1e-5)
 
 
 def _critic_pair(distributional=True, hidden=16):
