@@ -82,6 +82,7 @@ def test_mixture_target_over_sampled_actions():
 
 
 def _critic_pair(distributional=True, hidden=16):
+  tf.random.set_seed(0)
   support = networks.ValueSupport(-0.5, 2.0, 51)
   q = networks.Critic(hidden, 1, support, distributional)
   networks.create_variables(None, q, 3, 1)
