@@ -3,7 +3,9 @@
 What to call:
 
   torso = networks.make_torso(hidden_size, num_blocks)
-  policy = networks.GaussianPolicy(action_size, hidden_size, num_blocks)  # BC/CRR
+  # BC and CRR:
+  policy = networks.GaussianPolicy(action_size, hidden_size, num_blocks)
+  # D4PG:
   policy = networks.DeterministicPolicy(action_size, hidden_size, num_blocks)
   critic = networks.Critic(hidden_size, num_blocks,
                            networks.value_support(reward_range, discount))

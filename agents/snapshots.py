@@ -173,9 +173,7 @@ def load_snapshot(path: str) -> Snapshot:
     return critic_module(tf.convert_to_tensor(observation, tf.float32),
                          tf.convert_to_tensor(action, tf.float32)).numpy()
 
-  snapshot = Snapshot(policy_fn=policy_fn, critic_fn=critic_fn, meta=meta,
-                      policy_tf=policy_module, critic_tf=critic_module,
-                      critic_logits_tf=critic_logits, path=path)
-  # Keep the loaded modules (and so their variables) alive with the snapshot.
-  snapshot._modules = (policy_module, critic_module)  # pylint: disable=protected-access
-  return snapshot
+  # policy_tf and critic_tf are the loaded modules: they keep the variables.
+  return Snapshot(policy_fn=policy_fn, critic_fn=critic_fn, meta=meta,
+                  policy_tf=policy_module, critic_tf=critic_module,
+                  critic_logits_tf=critic_logits, path=path)

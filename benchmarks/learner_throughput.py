@@ -33,11 +33,13 @@ import numpy as np
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
-from agents import critic  # pylint: disable=g-import-not-at-top
-from agents import networks  # pylint: disable=g-import-not-at-top
-from agents.bc import learning as bc_learning  # pylint: disable=g-import-not-at-top
-from agents.crr import learning as crr_learning  # pylint: disable=g-import-not-at-top
-from agents.d4pg import learning as d4pg_learning  # pylint: disable=g-import-not-at-top
+# pylint: disable=g-import-not-at-top
+from agents import critic
+from agents import networks
+from agents.bc import learning as bc_learning
+from agents.crr import learning as crr_learning
+from agents.d4pg import learning as d4pg_learning
+# pylint: enable=g-import-not-at-top
 
 RESULT = os.path.join(_ROOT, 'benchmarks', 'results',
                       'learner_throughput.json')

@@ -32,8 +32,9 @@ def _learner(learner_cls, config_cls, data, policy_kind, steps_per_call=25,
              hidden=32, learning_rate=3e-3, **config):
   tf.random.set_seed(0)
   policy, q = networks.make_networks(policy_kind, OBS, 1, hidden, 1, SUPPORT)
-  config = config_cls(learning_rate=learning_rate, discount=0.5, jit_compile=False,
-                      steps_per_call=steps_per_call, **config)
+  config = config_cls(learning_rate=learning_rate, discount=0.5,
+                      jit_compile=False, steps_per_call=steps_per_call,
+                      **config)
   iterator = tf_dataset.make_iterator(data, batch_size=128, seed=0)
   return learner_cls(policy, q, iterator, config)
 
