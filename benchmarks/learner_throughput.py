@@ -8,7 +8,10 @@ in-memory tf.data pipeline (offline.tf_dataset, the sweep's local path), in
 the same process. Learners are timed in
 interleaved rounds (every learner once per round, median over rounds), so
 load from other processes falls on all alike. Compilation is excluded: each
-learner steps once before timing.
+learner steps once before timing. TF runs on `--threads` threads (default 1,
+intra- and inter-op), as a sweep learner node sized to one core does
+(launch.nodes.LearnerWorker's default), which also keeps the comparison
+independent of how busy the shared machine's other core is.
 
 ratio = our D4PG / Acme D4PG at hidden 256, 1 block (the torso closest to
 Acme's default 2x256 LayerNormMLP: two 256x256 layers per pass), also reported
@@ -121,7 +124,13 @@ def main(argv=None):
                       help='updates per learner per round')
   parser.add_argument('--steps_per_call', type=int, default=50)
   parser.add_argument('--no_jit', action='store_true')
+  parser.add_argument('--threads', type=int, default=1,
+                      help='TF intra- and inter-op threads (0: TF default)')
   args = parser.parse_args(argv)
+  if args.threads:
+    import tensorflow as tf  # pylint: disable=g-import-not-at-top
+    tf.config.threading.set_intra_op_parallelism_threads(args.threads)
+    tf.config.threading.set_inter_op_parallelism_threads(args.threads)
 
   if args.quick:
     kinds = ('acme_d4pg', 'd4pg')
@@ -178,6 +187,7 @@ def main(argv=None):
       'batch_size': BATCH_SIZE,
       'steps_per_call': args.steps_per_call,
       'jit_compile': not args.no_jit,
+      'tf_threads': args.threads or 'default',
       'rounds': rounds,
       'updates_per_round': updates,
       'xla_matmul_gflops': matmul_gflops(),
