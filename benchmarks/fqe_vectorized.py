@@ -18,7 +18,8 @@ categorical loss, one update per tf.function call fed by
 offline.tf_dataset.make_iterator, no XLA), and V(s0) on constant reward 1
 with time-limit ends (true value 100) after the default num_steps for target
 periods 10 (the CPU default) and 100 (the paper's), the evidence for the CPU
-default's period.
+default's period; without --quick also off-policy V(s0) of 4 policies with the
+CPU default against period 100 run ten times longer (`stability()`).
 
 Usage: python benchmarks/fqe_vectorized.py [--quick]
 Writes benchmarks/results/fqe_vectorized.json.
@@ -48,10 +49,11 @@ OUT = os.path.join(_ROOT, 'benchmarks', 'results', 'fqe_vectorized.json')
 
 
 def make_dataset(num_episodes, length, seed=0):
+  """Random states and actions; reward (1 + tanh(s_0 - a)) / 2 in [0, 1]."""
   rng = np.random.default_rng(seed)
   observations = rng.normal(size=[num_episodes, length + 1, 5])
   actions = rng.uniform(-1, 1, size=[num_episodes, length, 1])
-  rewards = rng.uniform(0, 1, size=[num_episodes, length]).astype(np.float32)
+  rewards = (1 + np.tanh(observations[:, :-1, 0] - actions[..., 0])) / 2
   return synthetic.from_episodes(observations, actions, rewards,
                                  terminal=False)
 
@@ -149,6 +151,30 @@ def convergence(num_steps):
   return out
 
 
+def stability(dataset, policies):
+  """Off-policy V(s0): CPU default (period 10) vs the paper's period, 10x long.
+
+  The policies are not the data's behaviour (random actions), so this is the
+  off-policy case where a short target period could destabilise FQE; the
+  reference is period 100 run for ten times the updates (the same number of
+  backups as the default, each fitted ten times longer).
+  """
+  default = fqe.FQEConfig()
+  reference = default.replace(
+      target_update_period=100, num_steps=10 * default.num_steps)
+  short = fqe.vectorized_fitted_q_evaluation(policies, dataset, default)
+  long = fqe.vectorized_fitted_q_evaluation(policies, dataset, reference)
+  pairs = [(a.statistics['v_s0'], b.statistics['v_s0'])
+           for a, b in zip(short, long)]
+  return {
+      'policies': len(policies),
+      'default_v_s0': [round(a, 3) for a, _ in pairs],
+      'period_100_10x_steps_v_s0': [round(b, 3) for _, b in pairs],
+      'max_relative_difference': round(
+          max(abs(a - b) / abs(b) for a, b in pairs), 4),
+  }
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--quick', action='store_true',
@@ -168,6 +194,10 @@ def main():
     default_steps = fqe.FQEConfig().num_steps
     plan = {'2x64': (default_steps, 16), '2x256': (default_steps, 16)}
   policies = make_policies(16)
+  # TF converts the update's Python code once per process (autograph); pay
+  # that before timing, so that it does not count against the first run.
+  fqe.fitted_q_evaluation(policies[0], dataset,
+                          fqe.FQEConfig(num_steps=2, steps_per_call=2))
   results = {}
   for size, (num_steps, sequential_policies) in plan.items():
     hidden = int(size.split('x')[1])
@@ -198,6 +228,8 @@ def main():
       'dataset_transitions': int(dataset.num_transitions),
       'sizes': results,
       'convergence_v_s0_true_100': convergence(fqe.FQEConfig().num_steps),
+      'stability_off_policy': (
+          None if args.quick else stability(dataset, policies[:4])),
       'cpu_count': os.cpu_count(),
   }
   os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)

@@ -46,6 +46,9 @@ def files(tmp_path_factory):
 
 def _run(*args):
   env = dict(os.environ, PYTHONPATH=os.getcwd())
+  # As a user runs it: TensorFlow imported first in this process set its own
+  # log level, which would otherwise override the CLI's quiet default.
+  env.pop('TF_CPP_MIN_LOG_LEVEL', None)
   return subprocess.run(
       [sys.executable, '-m', 'agents.fqe.cli', *args], capture_output=True,
       text=True, env=env, timeout=300, check=False)
