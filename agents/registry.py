@@ -44,6 +44,9 @@ COMMON_DEFAULTS: Mapping[str, Any] = {
     # few hundred small-network steps).
     'jit_compile': 'auto',
     'distributional_critic': True,  # False: the MSE critic of Appendix C.
+    # Hard target copy every this many updates (the paper's 100). Short CPU
+    # runs lower it so the critic gets enough Bellman backups (launch/grids).
+    'target_update_period': 100,
 }
 COMMON_AXES: Mapping[str, Tuple[Any, ...]] = {
     'hidden_size': (64, 1024),
@@ -165,7 +168,8 @@ def _common_config(hparams, discount) -> Dict[str, Any]:
   return dict(learning_rate=float(hparams['learning_rate']),
               discount=float(discount),
               steps_per_call=int(hparams['steps_per_call']),
-              jit_compile=resolve_jit(hparams['jit_compile']))
+              jit_compile=resolve_jit(hparams['jit_compile']),
+              target_update_period=int(hparams['target_update_period']))
 
 
 def build_bc(task_spec, hparams, iterator, discount, counter, logger,

@@ -51,7 +51,8 @@ class Cell:
 
 def _short(key: str) -> str:
   return {'hidden_size': 'h', 'num_blocks': 'b', 'learning_rate': 'lr',
-          'beta': 'beta', 'crr_mode': '', 'batch_size': 'bs'}.get(key, key)
+          'beta': 'beta', 'crr_mode': '', 'batch_size': 'bs',
+          'target_update_period': 'tu'}.get(key, key)
 
 
 def _fmt(value: Any) -> str:
@@ -135,6 +136,10 @@ def cpu_grid() -> Grid:
   64 policies: 32 cells (8 BC, 16 CRR, 8 D4PG) snapshotted twice. Hidden sizes
   32/128 (a 4x ratio; the paper's 64/1024 is 16x), blocks 1/2,
   learning rates as in the paper, 1k and 3k learner steps (the paper: 50k-225k).
+  With so few steps the learners copy their target critic every 10 updates
+  instead of 100, so their own (ORL) critics get the 100-300 Bellman backups
+  that gamma 0.99 needs (the paper's runs had 500-2250); FQE's CPU default does
+  the same.
   Ground truth uses 20 episodes per policy, below the paper's 100, to fit the
   30-minute budget; pass --gt_episodes=100 to match the paper (5x the
   ground-truth time).
@@ -144,7 +149,8 @@ def cpu_grid() -> Grid:
       cells=make_cells(
           algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
           shared={'hidden_size': (32, 128), 'num_blocks': (1, 2),
-                  'learning_rate': (1e-3, 1e-5)},
+                  'learning_rate': (1e-3, 1e-5),
+                  'target_update_period': (10,)},
           snapshot_steps=(1_000, 3_000)),
       fqe=(),  # agents.fqe.FQEConfig's CPU defaults.
       gt_episodes=20)
