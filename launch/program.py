@@ -34,8 +34,8 @@ class SweepConfig:
     num_learners, num_fqe, num_actors: worker group sizes.
     threads_per_worker: TF intra-op threads of each worker.
     gt_episodes: ground-truth episodes per policy (None: the grid's).
-    lease_seconds: heartbeat-less time after which a task is handed out again.
-    heartbeat_seconds: how often workers renew their leases.
+    lease_seconds: heartbeat-less time after which a task is handed out again
+      (workers renew their leases every lease_seconds / 4, at most every 10 s).
     fqe_batch_size: policies per vectorised FQE task.
     new_run: discard a different run found in the workdir.
     seed: base seed of the learners.
@@ -50,7 +50,6 @@ class SweepConfig:
   threads_per_worker: int = 1
   gt_episodes: Optional[int] = None
   lease_seconds: float = 120.0
-  heartbeat_seconds: float = 10.0
   fqe_batch_size: int = 16
   new_run: bool = False
   seed: int = 0
@@ -89,6 +88,8 @@ def make_program(config: SweepConfig, dataset,
   program = lp.Program('ohs_sweep')
   run_config = config.run_config(dataset.summary())
 
+  heartbeat_seconds = min(10.0, config.lease_seconds / 4)
+
   # The dataset node (a ReverbNode) and the loader node that fills it.
   replay = reverb_dataset.add_dataset_nodes(program, dataset)
 
@@ -104,14 +105,14 @@ def make_program(config: SweepConfig, dataset,
       program.add_node(lp.CourierNode(
           nodes.LearnerWorker, coordinator, replay, index=i,
           threads=config.threads_per_worker,
-          heartbeat_seconds=config.heartbeat_seconds))
+          heartbeat_seconds=heartbeat_seconds))
 
   with program.group('fqe'):
     for i in range(config.num_fqe):
       program.add_node(lp.CourierNode(
           nodes.FQEWorker, coordinator, index=i,
           threads=config.threads_per_worker,
-          heartbeat_seconds=config.heartbeat_seconds,
+          heartbeat_seconds=heartbeat_seconds,
           batch_size=config.fqe_batch_size))
 
   with program.group('actor'):
@@ -119,6 +120,6 @@ def make_program(config: SweepConfig, dataset,
       program.add_node(lp.CourierNode(
           nodes.ActorWorker, coordinator, index=i,
           threads=config.threads_per_worker,
-          heartbeat_seconds=config.heartbeat_seconds))
+          heartbeat_seconds=heartbeat_seconds))
 
   return program
