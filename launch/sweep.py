@@ -1,9 +1,10 @@
 """`ohs-sweep`: the whole sweep as a Launchpad program, with progress and resume.
 
-With no flags it runs the embedded default: cartpole_swingup, a dataset made in the
-workdir if none is given, the `cpu` grid, the report at the end. Started again on the
-same workdir it resumes: finished tasks are kept, interrupted cells continue from
-their checkpoints.
+With no flags it runs the embedded default: cartpole_swingup, the task's default
+dataset (made on first use and cached) unless --dataset is given, the `cpu` grid,
+and the report at the end. Started again on the same workdir it resumes: finished
+tasks are kept, interrupted cells continue from their checkpoints.
+Launchpad's own --lp_launch_type (default here: local_mp) picks the launch type.
 """
 
 import os
