@@ -49,11 +49,15 @@ OUT = os.path.join(_ROOT, 'benchmarks', 'results', 'fqe_vectorized.json')
 
 
 def make_dataset(num_episodes, length, seed=0):
-  """Random states and actions; reward (1 + tanh(s_0 - a)) / 2 in [0, 1]."""
+  """Random states and actions; reward 0.8 + 0.2 tanh(s_0 - a) in [0.6, 1].
+
+  Values (about 80) lie far from the critic's initial value (the support's
+  middle, 50), so agreement means convergence, not the starting point.
+  """
   rng = np.random.default_rng(seed)
   observations = rng.normal(size=[num_episodes, length + 1, 5])
   actions = rng.uniform(-1, 1, size=[num_episodes, length, 1])
-  rewards = (1 + np.tanh(observations[:, :-1, 0] - actions[..., 0])) / 2
+  rewards = 0.8 + 0.2 * np.tanh(observations[:, :-1, 0] - actions[..., 0])
   return synthetic.from_episodes(observations, actions, rewards,
                                  terminal=False)
 
@@ -225,6 +229,15 @@ def main():
       'ratio': main_entry['ratio'],
       'unit': 's (ratio = sequential / vectorised)',
       'command': command,
+      'note': (
+          'quick: few updates per policy, so the fixed costs that '
+          'vectorising shares (compilation, pi_e(s\') precomputation, '
+          'per-run setup) dominate; run without --quick for the CPU '
+          'default length, where the updates themselves dominate and are '
+          'FLOP-bound for both ways' if args.quick else
+          'CPU default length: the updates dominate; single-policy FQE is '
+          'already one XLA loop per call, so vectorising shares fixed costs '
+          'and per-op overhead but not FLOPs'),
       'dataset_transitions': int(dataset.num_transitions),
       'sizes': results,
       'convergence_v_s0_true_100': convergence(fqe.FQEConfig().num_steps),
