@@ -24,8 +24,10 @@ def configure(verbose: bool = False) -> None:
     os.environ['TF_CPP_MIN_LOG_LEVEL'] = '0'
     logging.getLogger('tensorflow').setLevel(logging.INFO)
     return
-  # Set before TensorFlow's C++ runtime starts; later changes are ignored by it.
-  os.environ.setdefault('TF_CPP_MIN_LOG_LEVEL', '3')
+  # Read by each process's TensorFlow runtime when it starts, so this reaches
+  # the Launchpad workers. Set, not defaulted: importing TensorFlow first sets
+  # it to '1' itself, which would otherwise be inherited by every worker.
+  os.environ['TF_CPP_MIN_LOG_LEVEL'] = '3'
   os.environ.setdefault('TF_ENABLE_ONEDNN_OPTS', '0')
   # No GPU here: stop TensorFlow probing for CUDA libraries.
   os.environ.setdefault('CUDA_VISIBLE_DEVICES', '')

@@ -121,10 +121,13 @@ def test_whole_program_killed_and_restarted_redoes_nothing_finished(dataset,
   proc.communicate()
   before = {t['task_id']: t for t in _tasks(workdir)}
   done_before = {k for k, t in before.items() if t['status'] == 'done'}
+  # A complete snapshot has snapshot.json; FQE later adds files beside it.
   snapshots_before = {
-      name: os.path.getmtime(os.path.join(workdir, 'policies', name))
+      name: os.path.getmtime(os.path.join(workdir, 'policies', name,
+                                          'snapshot.json'))
       for name in os.listdir(os.path.join(workdir, 'policies'))
-      if not name.startswith('.')}
+      if os.path.exists(os.path.join(workdir, 'policies', name,
+                                     'snapshot.json'))}
 
   proc = _start(dataset, workdir)
   out = _finish(proc)
@@ -133,9 +136,10 @@ def test_whole_program_killed_and_restarted_redoes_nothing_finished(dataset,
   assert {t['status'] for t in after.values()} == {'done'}
   for task_id in done_before:  # no finished task ran again
     assert after[task_id]['runs'] == 1, after[task_id]
+  assert snapshots_before
   for name, mtime in snapshots_before.items():  # nor was a snapshot remade
-    if os.path.exists(os.path.join(workdir, 'policies', name, 'snapshot.json')):
-      assert os.path.getmtime(os.path.join(workdir, 'policies', name)) == mtime
+    assert os.path.getmtime(os.path.join(workdir, 'policies', name,
+                                         'snapshot.json')) == mtime
   assert _report_policy_ids(workdir) == _grid_policy_ids()
 
 

@@ -2,6 +2,8 @@
 
 import os
 import pathlib
+import subprocess
+import sys
 import tempfile
 
 from absl.testing import absltest
@@ -22,6 +24,21 @@ class StackTest(absltest.TestCase):
     import trfl  # pylint: disable=g-import-not-at-top,unused-import
     self.assertEqual(acme.__version__, '0.4.0')
     self.assertEqual(tf.__version__, '2.8.0')
+
+  def test_quiet_logs_even_when_tensorflow_is_imported_first(self):
+    # TensorFlow sets TF_CPP_MIN_LOG_LEVEL=1 on import; the project's packages
+    # must still pass the quiet level on to the processes they start.
+    code = ('import os, subprocess, sys; import tensorflow; import offline; '
+            'child = subprocess.run([sys.executable, "-c", "import tensorflow '
+            'as tf; tf.constant(1.0)"], capture_output=True, text=True); '
+            'print(os.environ["TF_CPP_MIN_LOG_LEVEL"]); print(child.stderr)')
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('TF_CPP_MIN_LOG_LEVEL', 'OHS_VERBOSE')}
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True,
+                          text=True, env=env, timeout=300, check=True)
+    level, child_stderr = proc.stdout.split('\n', 1)
+    self.assertEqual(level, '3')
+    self.assertNotIn('libcudart', child_stderr)
 
   def test_cartpole_swingup_steps(self):
     env = specs.make_environment('cartpole_swingup', seed=0)
