@@ -10,9 +10,8 @@ import contextlib
 import os
 import socket
 import threading
-import time
 import traceback
-from typing import Any, Dict, Iterator, List, Optional, Sequence
+from typing import Any, Dict, Iterator, List, Sequence
 
 from absl import logging
 

@@ -1,7 +1,6 @@
 """The coordinator's task flow, driven directly (no Launchpad): pipelining, batching,
 failures, resume and the end-of-sweep report."""
 
-import json
 
 import pytest
 

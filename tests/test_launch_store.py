@@ -1,7 +1,6 @@
 """Grids and the results store: leases, resume, config checks."""
 
 import json
-import os
 import time
 
 import pytest
