@@ -94,10 +94,10 @@ class Coordinator:
       self._released.add(worker)
       return {'tasks': [], 'done': True}
     kinds = list(kinds)
-    if kinds == [FQE] and limit > 1 and not self._training_finished():
-      counts = self._store.counts().get(FQE, {})
-      if counts.get(results_store.PENDING, 0) < min(limit,
-                                                    self._fqe_batch_size):
+    if kinds == [FQE] and limit > 1:
+      counts = self._store.counts()
+      if not _training_finished(counts) and counts.get(FQE, {}).get(
+          results_store.PENDING, 0) < min(limit, self._fqe_batch_size):
         return {'tasks': [], 'done': False}
     tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit)
     return {'tasks': tasks, 'done': False}
@@ -110,10 +110,10 @@ class Coordinator:
                       path: str, learner_steps: int) -> None:
     """A learner saved a policy: record it and queue its evaluation."""
     del worker
-    payload = self._store.task(task_id)
-    if payload is None:
+    task = self._store.task(task_id)
+    if task is None:
       raise ValueError(f'Unknown task {task_id!r}.')
-    cell = _task_payload(payload)
+    cell = task['payload']
     self._store.add_policy(policy_id, cell['cell_id'], cell['algorithm'],
                            cell['hparams'], learner_steps, path)
     evaluation = {'policy_id': policy_id, 'path': path}
@@ -197,11 +197,6 @@ class Coordinator:
         return
       time.sleep(0.5)
 
-  def _training_finished(self) -> bool:
-    counts = self._store.counts().get(TRAIN, {})
-    return not (counts.get(results_store.PENDING, 0) or
-                counts.get(results_store.LEASED, 0))
-
   def _check_finished(self) -> None:
     if self._finished.is_set() or not self._store.all_finished():
       return
@@ -219,10 +214,11 @@ class Coordinator:
       self._finished.set()
 
 
-def _task_payload(task: Dict[str, Any]) -> Dict[str, Any]:
-  import json  # pylint: disable=g-import-not-at-top
-  payload = task['payload']
-  return json.loads(payload) if isinstance(payload, str) else payload
+def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
+  """No train task is pending or leased, given the store's counts()."""
+  train = counts.get(TRAIN, {})
+  return not (train.get(results_store.PENDING, 0) or
+              train.get(results_store.LEASED, 0))
 
 
 def write_workdir_report(

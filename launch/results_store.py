@@ -194,8 +194,13 @@ class ResultsStore:
           'WHERE task_id=?', (FAILED, time.time(), error, task_id))
 
   def task(self, task_id: str) -> Optional[Dict[str, Any]]:
+    """The task's row, its payload decoded as `lease` hands it out."""
     rows = self._query('SELECT * FROM tasks WHERE task_id=?', (task_id,))
-    return dict(rows[0]) if rows else None
+    if not rows:
+      return None
+    task = dict(rows[0])
+    task['payload'] = json.loads(task['payload'])
+    return task
 
   def tasks(self, kind: Optional[str] = None) -> List[Dict[str, Any]]:
     if kind is None:
