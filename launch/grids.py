@@ -134,8 +134,13 @@ def cpu_grid() -> Grid:
   """The default: Table 3's axes scaled to finish on a 2-core machine.
 
   64 policies: 32 cells (8 BC, 16 CRR, 8 D4PG) snapshotted twice. Hidden sizes
-  32/128 (a 4x ratio; the paper's 64/1024 is 16x), blocks 1/2,
-  learning rates as in the paper, 1k and 3k learner steps (the paper: 50k-225k).
+  32/128 (a 4x ratio; the paper's 64/1024 is 16x), blocks 1/2, 1k and 3k
+  learner steps (the paper: 50k-225k).
+  Learning rates 1e-3/1e-4 instead of the paper's 1e-3/1e-5: with 75x fewer
+  steps, lr 1e-5 leaves the learners' critics at their initial value (the
+  middle of the support), which says nothing about ORL critics (RESULTS.md,
+  first cartpole run); 1e-4 for 3k steps moves the weights about as far as
+  1e-5 for the paper's 25k-225k.
   With so few steps the learners copy their target critic every 10 updates
   instead of 100, so their own (ORL) critics get the 100-300 Bellman backups
   that gamma 0.99 needs (the paper's runs had 500-2250); FQE's CPU default does
@@ -149,7 +154,7 @@ def cpu_grid() -> Grid:
       cells=make_cells(
           algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
           shared={'hidden_size': (32, 128), 'num_blocks': (1, 2),
-                  'learning_rate': (1e-3, 1e-5),
+                  'learning_rate': (1e-3, 1e-4),
                   'target_update_period': (10,)},
           snapshot_steps=(1_000, 3_000)),
       fqe=(),  # agents.fqe.FQEConfig's CPU defaults.
