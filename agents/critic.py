@@ -14,7 +14,8 @@ What to call (FQE included):
 target every `target_update_period` calls (a hard copy, with
 `trfl.update_target_variables`, on calls 0, 100, 200, ...), then takes one
 optimiser step on the cross-entropy between Q(s, a) and the projected target
-r + gamma * d * E_{a'} Q'(s', a') (`acme.tf.losses.categorical`), where d is
+r + gamma * d * E_{a'} Q'(s', a') (`acme.tf.losses.categorical`'s loss, with
+the projection computed in O(B * atoms), `project_categorical`), where d is
 the data's discount (0 at true terminals, 1 otherwise). `next_actions` is
 [B, A] (one action per next state: D4PG, FQE's pi_e) or [N, B, A] (N samples
 from a stochastic pi: the target is then the mixture of the N distributions).
@@ -31,8 +32,8 @@ import copy
 from typing import Dict, Optional, Sequence, Tuple
 
 from acme import types
-from acme.tf import losses as acme_losses
 from acme.tf.networks import distributions as acme_distributions
+import numpy as np
 import sonnet as snt
 import tensorflow as tf
 import trfl
@@ -75,13 +76,76 @@ def target_output(target_critic: networks.Critic, next_observation: tf.Tensor,
   return tf.reduce_mean(tf.reshape(output, [num_samples, batch_size]), 0)
 
 
+def project_categorical(reward: tf.Tensor, discount: tf.Tensor,
+                        probs: tf.Tensor, values: tf.Tensor) -> tf.Tensor:
+  """L2 projection of the atoms r + d * values (probabilities probs) on values.
+
+  The projection of Acme's `l2_project` (each atom's mass split between its
+  two neighbouring support points in proportion to proximity, atoms outside
+  the support clipped to its ends) for a uniform support (`networks.Critic`'s
+  is a linspace) and d >= 0, in O(B * atoms) instead of O(B * atoms^2): on
+  this CPU Acme's projection is a large part of a small critic's step.
+  With d >= 0 the atom positions x_j = clip((r + d v_j - vmin) / delta) rise
+  with j, so the atoms falling in support cell [c, c + 1) are a contiguous run
+  j < e_c, counted in closed form; the cell sums of p and p * x are then
+  differences of cumulative sums, and the cell [c, c + 1) gives p (c + 1 - x)
+  to point c and p (x - c) to c + 1.
+
+  Args:
+    reward: r, [B].
+    discount: d >= 0 (gamma times the data's discount), [B].
+    probs: probabilities of the target atoms, [B, n].
+    values: the uniform support (a linspace), [n].
+
+  Returns:
+    The projected probabilities [B, n].
+  """
+  values = tf.reshape(values, [-1])
+  n = values.shape[0]
+  dtype = probs.dtype
+  vmin, vmax = values[0], values[-1]
+  delta = (vmax - vmin) / (n - 1)
+  reward = tf.reshape(tf.cast(reward, dtype), [-1, 1])
+  discount = tf.reshape(tf.cast(discount, dtype), [-1, 1])
+  first = (reward + discount * vmin - vmin) / delta  # x_0 before clipping.
+  atoms = tf.range(n, dtype=dtype)[None]
+  position = tf.clip_by_value(first + discount * atoms, 0., n - 1.)
+  # e_c = #{j : x_j < c} for the inner cell edges c = 1 .. n - 2.
+  edges = tf.range(1, n - 1, dtype=dtype)[None]
+  safe_discount = tf.where(discount > 0, discount, tf.ones_like(discount))
+  below = tf.where(discount > 0,
+                   tf.math.ceil((edges - first) / safe_discount),
+                   tf.where(first < edges, float(n), 0.))
+  below = tf.cast(tf.clip_by_value(below, 0., float(n)), tf.int32)
+  batch_size = tf.shape(probs)[0]
+  ends = tf.ones([batch_size, 1], tf.int32)
+  below = tf.concat([0 * ends, below, n * ends], 1)  # [B, n] edges 0 .. n-1.
+  # Cumulative sums over j < e, e = 0 .. n, as one matmul with a triangular
+  # matrix (XLA's CPU cumsum is a quadratic reduce-window, 4x slower here).
+  upto = tf.constant(np.triu(np.ones([n, n + 1]), k=1), dtype)
+  cumulative = tf.matmul(tf.concat([probs, probs * position], 0), upto)
+  cum_p, cum_px = cumulative[:batch_size], cumulative[batch_size:]
+  zero = tf.zeros([batch_size, 1], dtype)
+  at_p = tf.gather(cum_p, below, batch_dims=1)
+  at_px = tf.gather(cum_px, below, batch_dims=1)
+  cell_p = at_p[:, 1:] - at_p[:, :-1]  # [B, n - 1], cells 0 .. n - 2.
+  cell_px = at_px[:, 1:] - at_px[:, :-1]
+  cell = tf.range(n - 1, dtype=dtype)[None]
+  to_lower = (cell + 1.) * cell_p - cell_px
+  to_upper = cell_px - cell * cell_p
+  projected = (tf.concat([to_lower, zero], 1) +
+               tf.concat([zero, to_upper], 1))
+  return tf.maximum(projected, 0.)
+
+
 def td_loss(q_tm1, reward: tf.Tensor, discount_t: tf.Tensor,
             q_t) -> tf.Tensor:
   """Per-transition loss d(Q(s, a), r + discount_t * Q'(s', a')), [B].
 
   Distributional outputs: cross-entropy to the target projected on the
-  support (`acme.tf.losses.categorical`). Scalar outputs: half the squared TD
-  error. The target never carries gradients.
+  support (`acme.tf.losses.categorical`'s loss; `project_categorical`).
+  Scalar outputs: half the squared TD error. The target never carries
+  gradients.
 
   Args:
     q_tm1: online critic output at (s, a).
@@ -93,7 +157,10 @@ def td_loss(q_tm1, reward: tf.Tensor, discount_t: tf.Tensor,
     The loss per transition, [B].
   """
   if isinstance(q_tm1, acme_distributions.DiscreteValuedDistribution):
-    return acme_losses.categorical(q_tm1, reward, discount_t, q_t)
+    target = project_categorical(reward, discount_t,
+                                 tf.nn.softmax(q_t.logits), q_t.values)
+    return tf.nn.softmax_cross_entropy_with_logits(
+        logits=q_tm1.logits, labels=tf.stop_gradient(target))
   target = tf.stop_gradient(reward + discount_t * q_t)
   return 0.5 * tf.square(q_tm1 - target)
 
@@ -188,6 +255,18 @@ class CriticUpdate(snt.Module):
     periodic_hard_copy(self.num_steps, self._target_update_period,
                        self._target_pairs)
 
+  def transition_losses(self, transitions: types.Transition,
+                        next_actions: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
+    """The loss and Q(s, a) of every transition, [B] each (see `loss`)."""
+    next_actions = tf.stop_gradient(next_actions)
+    q_t = target_output(self.target_critic_network,
+                        transitions.next_observation, next_actions)
+    q_tm1 = self.critic_network(transitions.observation, transitions.action)
+    discount_t = self._discount * tf.cast(transitions.discount, tf.float32)
+    loss = td_loss(q_tm1, tf.cast(transitions.reward, tf.float32), discount_t,
+                   q_t)
+    return loss, networks.output_mean(q_tm1)
+
   def loss(self, transitions: types.Transition,
            next_actions: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
     """Mean critic loss over the batch and the mean Q(s, a), both scalars.
@@ -199,14 +278,23 @@ class CriticUpdate(snt.Module):
         next_observation.
       next_actions: a' for s', [B, A] or [N, B, A] (see `target_output`).
     """
-    next_actions = tf.stop_gradient(next_actions)
-    q_t = target_output(self.target_critic_network,
-                        transitions.next_observation, next_actions)
-    q_tm1 = self.critic_network(transitions.observation, transitions.action)
-    discount_t = self._discount * tf.cast(transitions.discount, tf.float32)
-    loss = td_loss(q_tm1, tf.cast(transitions.reward, tf.float32), discount_t,
-                   q_t)
-    return tf.reduce_mean(loss), tf.reduce_mean(networks.output_mean(q_tm1))
+    loss, q_mean = self.transition_losses(transitions, next_actions)
+    return tf.reduce_mean(loss), tf.reduce_mean(q_mean)
+
+  def objective(self, transitions: types.Transition, next_actions: tf.Tensor
+                ) -> Tuple[tf.Tensor, Dict[str, tf.Tensor]]:
+    """(scalar to minimise, fetches); subclasses with several critics
+    (agents.fqe.stacked) sum their members' losses here."""
+    loss, q_mean = self.loss(transitions, next_actions)
+    return loss, {'critic_loss': loss, 'q_mean': q_mean}
+
+  def clip_gradients(self, gradients: Sequence[tf.Tensor]
+                     ) -> Sequence[tf.Tensor]:
+    """Global-norm clipping to `clip_norm` (no-op when it is None)."""
+    if self._clip_norm is None:
+      return gradients
+    clipped, _ = tf.clip_by_global_norm(gradients, self._clip_norm)
+    return clipped
 
   def __call__(self, transitions: types.Transition,
                next_actions: tf.Tensor) -> Dict[str, tf.Tensor]:
@@ -223,13 +311,11 @@ class CriticUpdate(snt.Module):
     self.update_targets()
     variables = self.critic_network.trainable_variables
     with tf.GradientTape() as tape:
-      loss, q_mean = self.loss(transitions, next_actions)
-    gradients = tape.gradient(loss, variables)
-    if self._clip_norm is not None:
-      gradients, _ = tf.clip_by_global_norm(gradients, self._clip_norm)
+      objective, fetches = self.objective(transitions, next_actions)
+    gradients = self.clip_gradients(tape.gradient(objective, variables))
     self.optimizer.apply(gradients, variables)
     self.num_steps.assign_add(1)
-    return {'critic_loss': loss, 'q_mean': q_mean}
+    return fetches
 
 
 def make_target(network: snt.Module) -> snt.Module:

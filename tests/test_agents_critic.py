@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 import tensorflow as tf
 from acme import types
+from acme.tf import losses as acme_losses
+from acme.tf.losses import distributional as acme_distributional
 from acme.tf.networks import distributions as acme_distributions
 
 from agents import critic
@@ -56,6 +58,41 @@ def test_categorical_projection_matches_hand_computation():
   # Targets beyond the support land on its end atom: 3 -> all on atom 2.
   loss = critic.td_loss(q_tm1, tf.constant([3.0]), tf.constant([0.0]), q_t)
   np.testing.assert_allclose(loss.numpy(), [-np.log(0.3)], rtol=1e-5)
+
+
+def test_projection_equals_acme_l2_project():
+  rng = np.random.default_rng(0)
+  support = networks.value_support((0.0, 1.0), 0.99)
+  values = tf.linspace(support.vmin, support.vmax, support.num_atoms)
+  size = 64
+  # Rewards inside, below and above the support's reach; d = 0, gamma, 1.
+  reward = rng.uniform(-20, 30, size).astype(np.float32)
+  reward[::9] = np.round(reward[::9])
+  discount = rng.choice([0.0, 0.99, 1.0, 0.5], size).astype(np.float32)
+  probs = tf.nn.softmax(rng.normal(size=[size, 51]) * 3).numpy()
+  probs = tf.constant(probs, tf.float32)
+  z = reward[:, None] + discount[:, None] * values.numpy()[None]
+  want = acme_distributional.l2_project(tf.constant(z), probs, values)
+  got = critic.project_categorical(reward, discount, probs, values)
+  np.testing.assert_allclose(got.numpy(), want.numpy(), atol=2e-5)
+  np.testing.assert_allclose(got.numpy().sum(1), 1.0, atol=1e-5)
+
+
+def test_td_loss_equals_acme_categorical_loss():
+  rng = np.random.default_rng(1)
+  values = tf.linspace(-5.0, 105.0, 51)
+  size = 32
+  q_tm1 = acme_distributions.DiscreteValuedDistribution(
+      values=values, logits=tf.constant(rng.normal(size=[size, 51]) * 2,
+                                        tf.float32))
+  q_t = acme_distributions.DiscreteValuedDistribution(
+      values=values, logits=tf.constant(rng.normal(size=[size, 51]) * 2,
+                                        tf.float32))
+  reward = tf.constant(rng.uniform(-3, 3, size), tf.float32)
+  discount = tf.constant(rng.choice([0.0, 0.99], size), tf.float32)
+  want = acme_losses.categorical(q_tm1, reward, discount, q_t)
+  got = critic.td_loss(q_tm1, reward, discount, q_t)
+  np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-4, atol=1e-5)
 
 
 def test_mse_td_loss_is_half_squared_error():
@@ -147,7 +184,10 @@ def test_several_updates_in_one_xla_graph_equal_separate_updates():
 
   three_updates()
   assert int(update_b.num_steps.numpy()) == 3
+  # Adam at lr 1e-2 moves a weight by up to 1e-2 a step whatever its gradient's
+  # size, so rounding differences (XLA vs eager) on near-zero gradient entries
+  # show up to ~1e-4; a missed or extra step or target copy would be ~1e-2.
   for a, b in zip(q_a.variables, q_b.variables):
-    np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-4, atol=1e-4)
   for a, b in zip(t_a.variables, t_b.variables):
-    np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-4, atol=1e-4)

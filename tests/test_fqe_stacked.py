@@ -1,7 +1,6 @@
 """The stacked critics and their update equal the plain critic and Eq. 1."""
 
 from acme import types
-from acme.tf.losses import distributional as acme_distributional
 import numpy as np
 import pytest
 import tensorflow as tf
@@ -30,23 +29,6 @@ def _batch(size, seed=0):
       discount=tf.constant(rng.uniform(size=size) > 0.2, tf.float32),
       next_observation=tf.constant(rng.normal(size=[size, OBS]), tf.float32),
       extras=())
-
-
-def test_projection_equals_acme_l2_project():
-  rng = np.random.default_rng(0)
-  values = tf.linspace(SUPPORT.vmin, SUPPORT.vmax, SUPPORT.num_atoms)
-  size = 64
-  # Rewards inside, below and above the support's reach; d = 0, gamma, 1.
-  reward = rng.uniform(-20, 30, size).astype(np.float32)
-  reward[::9] = np.round(reward[::9])
-  discount = rng.choice([0.0, 0.99, 1.0, 0.5], size).astype(np.float32)
-  probs = tf.nn.softmax(rng.normal(size=[size, 51]) * 3).numpy()
-  probs = tf.constant(probs, tf.float32)
-  z = reward[:, None] + discount[:, None] * values.numpy()[None]
-  want = acme_distributional.l2_project(tf.constant(z), probs, values)
-  got = stacked.project_categorical(reward, discount, probs, values)
-  np.testing.assert_allclose(got.numpy(), want.numpy(), atol=2e-5)
-  np.testing.assert_allclose(got.numpy().sum(1), 1.0, atol=1e-5)
 
 
 def test_members_compute_what_their_critics_compute():

@@ -17,18 +17,14 @@ the per-op overhead that dominates small networks is paid once, not K times.
   and gradients are clipped per member (a member's clipping never depends on
   another's gradients). With K = 1 it takes the same step as
   `critic.CriticUpdate` (tests/test_fqe_stacked.py checks this).
-- `categorical_loss` is `acme.tf.losses.categorical` for a uniform support,
-  computed in O(B * atoms) with cumulative sums instead of Acme's
-  O(B * atoms^2) projection; the two agree to float precision (tested). On
-  this CPU Acme's projection is most of a small critic's step and grows
-  faster than linearly with the rows, which would cancel vectorisation.
+- The loss is `critic.td_loss`, whose O(B * atoms) projection
+  (`critic.project_categorical`) keeps the cost linear in the K * B rows.
 """
 
 from typing import Dict, List, Sequence, Tuple
 
 from acme import types
 from acme.tf.networks import distributions as acme_distributions
-import numpy as np
 import sonnet as snt
 import tensorflow as tf
 
@@ -36,84 +32,6 @@ from agents import critic as critic_lib
 from agents import networks
 
 _LAYER_NORM_EPS = 1e-5  # snt.LayerNorm's default, used by Acme's torso.
-
-
-def project_categorical(reward: tf.Tensor, discount: tf.Tensor,
-                        probs: tf.Tensor, values: tf.Tensor) -> tf.Tensor:
-  """L2 projection of the atoms r + d * values (probabilities probs) on values.
-
-  The same projection as Acme's `l2_project` (each atom's mass split between
-  its two neighbouring support points in proportion to proximity, atoms
-  outside the support clipped to its ends) for a uniform support and d >= 0,
-  in O(B * atoms) instead of O(B * atoms^2). With d >= 0 the atom positions
-  x_j = clip((r + d v_j - vmin) / delta) rise with j, so the atoms falling in
-  support cell [c, c + 1) are a contiguous run j < e_c, counted in closed form;
-  the cell sums of p and p * x are then differences of cumulative sums, and
-  the cell [c, c + 1) gives p (c + 1 - x) to point c and p (x - c) to c + 1.
-
-  Args:
-    reward: r, [B].
-    discount: d >= 0 (gamma times the data's discount), [B].
-    probs: probabilities of the target atoms, [B, n].
-    values: the uniform support (a linspace), [n].
-
-  Returns:
-    The projected probabilities [B, n].
-  """
-  n = values.shape[0]
-  dtype = probs.dtype
-  vmin, vmax = values[0], values[-1]
-  delta = (vmax - vmin) / (n - 1)
-  reward = tf.reshape(tf.cast(reward, dtype), [-1, 1])
-  discount = tf.reshape(tf.cast(discount, dtype), [-1, 1])
-  first = (reward + discount * vmin - vmin) / delta  # x_0 before clipping.
-  atoms = tf.range(n, dtype=dtype)[None]
-  position = tf.clip_by_value(first + discount * atoms, 0., n - 1.)
-  # e_c = #{j : x_j < c} for the inner cell edges c = 1 .. n - 2.
-  edges = tf.range(1, n - 1, dtype=dtype)[None]
-  safe_discount = tf.where(discount > 0, discount, tf.ones_like(discount))
-  below = tf.where(discount > 0,
-                   tf.math.ceil((edges - first) / safe_discount),
-                   tf.where(first < edges, float(n), 0.))
-  below = tf.cast(tf.clip_by_value(below, 0., float(n)), tf.int32)
-  batch_size = tf.shape(probs)[0]
-  ends = tf.ones([batch_size, 1], tf.int32)
-  below = tf.concat([0 * ends, below, n * ends], 1)  # [B, n] edges 0 .. n-1.
-  # Cumulative sums over j < e, e = 0 .. n, as one matmul with a triangular
-  # matrix (XLA's CPU cumsum is a quadratic reduce-window, 4x slower here).
-  upto = tf.constant(np.triu(np.ones([n, n + 1]), k=1), dtype)
-  cumulative = tf.matmul(tf.concat([probs, probs * position], 0), upto)
-  cum_p, cum_px = cumulative[:batch_size], cumulative[batch_size:]
-  zero = tf.zeros([batch_size, 1], dtype)
-  at_p = tf.gather(cum_p, below, batch_dims=1)
-  at_px = tf.gather(cum_px, below, batch_dims=1)
-  cell_p = at_p[:, 1:] - at_p[:, :-1]  # [B, n - 1], cells 0 .. n - 2.
-  cell_px = at_px[:, 1:] - at_px[:, :-1]
-  cell = tf.range(n - 1, dtype=dtype)[None]
-  to_lower = (cell + 1.) * cell_p - cell_px
-  to_upper = cell_px - cell * cell_p
-  projected = (tf.concat([to_lower, zero], 1) +
-               tf.concat([zero, to_upper], 1))
-  return tf.maximum(projected, 0.)
-
-
-def categorical_loss(q_tm1: acme_distributions.DiscreteValuedDistribution,
-                     r_t: tf.Tensor, d_t: tf.Tensor,
-                     q_t: acme_distributions.DiscreteValuedDistribution
-                     ) -> tf.Tensor:
-  """`acme.tf.losses.categorical` for a uniform support, in O(B * atoms)."""
-  target = project_categorical(r_t, d_t, tf.nn.softmax(q_t.logits),
-                               q_t.values)
-  return tf.nn.softmax_cross_entropy_with_logits(
-      logits=q_tm1.logits, labels=tf.stop_gradient(target))
-
-
-def td_loss(q_tm1, reward: tf.Tensor, discount_t: tf.Tensor,
-            q_t) -> tf.Tensor:
-  """`critic.td_loss` with the O(B * atoms) projection, [B]."""
-  if isinstance(q_tm1, acme_distributions.DiscreteValuedDistribution):
-    return categorical_loss(q_tm1, reward, discount_t, q_t)
-  return critic_lib.td_loss(q_tm1, reward, discount_t, q_t)
 
 
 def _critic_layers(critic: networks.Critic):
@@ -277,36 +195,21 @@ class StackedCriticUpdate(critic_lib.CriticUpdate):
   fetches are per member, [K].
   """
 
-  def member_losses(self, transitions: types.Transition,
-                    next_actions: tf.Tensor) -> Tuple[tf.Tensor, tf.Tensor]:
-    """Each member's mean loss and mean Q(s, a) over its batch, [K] each."""
-    num_members = self.critic_network.num_members
-    next_actions = tf.stop_gradient(next_actions)
-    q_t = critic_lib.target_output(self.target_critic_network,
-                                   transitions.next_observation, next_actions)
-    q_tm1 = self.critic_network(transitions.observation, transitions.action)
-    discount_t = self._discount * tf.cast(transitions.discount, tf.float32)
-    loss = td_loss(q_tm1, tf.cast(transitions.reward, tf.float32), discount_t,
-                   q_t)
-    q_mean = networks.output_mean(q_tm1)
-    return (tf.reduce_mean(tf.reshape(loss, [num_members, -1]), 1),
-            tf.reduce_mean(tf.reshape(q_mean, [num_members, -1]), 1))
+  def objective(self, transitions: types.Transition, next_actions: tf.Tensor
+                ) -> Tuple[tf.Tensor, Dict[str, tf.Tensor]]:
+    """The sum of the members' mean losses; fetches per member, [K].
 
-  def __call__(self, transitions: types.Transition,
-               next_actions: tf.Tensor) -> Dict[str, tf.Tensor]:
-    """Copies targets if due, takes one optimiser step for every member.
-
-    Returns:
-      {'critic_loss': [K], 'q_mean': [K]} before the step.
+    Each member's gradient is then exactly its single-critic gradient.
     """
-    self.update_targets()
-    variables = self.critic_network.trainable_variables
-    with tf.GradientTape() as tape:
-      losses, q_mean = self.member_losses(transitions, next_actions)
-      total = tf.reduce_sum(losses)
-    gradients = tape.gradient(total, variables)
-    if self._clip_norm is not None:
-      gradients = _per_member_clip(gradients, self._clip_norm)
-    self.optimizer.apply(gradients, variables)
-    self.num_steps.assign_add(1)
-    return {'critic_loss': losses, 'q_mean': q_mean}
+    num_members = self.critic_network.num_members
+    loss, q_mean = self.transition_losses(transitions, next_actions)
+    losses = tf.reduce_mean(tf.reshape(loss, [num_members, -1]), 1)
+    q_means = tf.reduce_mean(tf.reshape(q_mean, [num_members, -1]), 1)
+    return tf.reduce_sum(losses), {'critic_loss': losses, 'q_mean': q_means}
+
+  def clip_gradients(self, gradients: Sequence[tf.Tensor]
+                     ) -> Sequence[tf.Tensor]:
+    """Per-member global-norm clipping (no member depends on another)."""
+    if self._clip_norm is None:
+      return gradients
+    return _per_member_clip(gradients, self._clip_norm)
