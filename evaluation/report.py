@@ -385,7 +385,8 @@ def render_html(report, figure_entries, figures) -> str:
   actual_ranks = {p['policy_id']: i + 1 for i, p in enumerate(with_gt)}
   dataset = report.get('dataset') or {}
   context = dict(report, dataset_path=dataset.get('path'),
-                 failed_tasks=report['run'].get('failed_tasks') or [])
+                 failed_tasks=report['run'].get('failed_tasks') or [],
+                 stages=report['run'].get('stages') or [])
   env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
   template = env.from_string(report_template.TEMPLATE)
   summary = dataset.get('summary') if isinstance(dataset, Mapping) else None

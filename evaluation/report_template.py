@@ -55,6 +55,9 @@ dataset <code>{{ r.dataset_path }}</code>{% if summary %} ({{ summary }}){% endi
 {{ r.counts.with_ground_truth }} with ground truth.
 {% if r.failed_tasks %}<b>{{ r.failed_tasks|length }} task(s) failed</b>
 (see report.json).{% endif %}
+{% if r.stages %}<br>Wall time per stage (first start to last finish; stages
+overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) }} min
+({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
 </div>
 
 {% if rec %}

@@ -11,7 +11,7 @@ import os
 import threading
 import time
 import traceback
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from absl import logging
 
@@ -221,6 +221,34 @@ def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
               train.get(results_store.LEASED, 0))
 
 
+STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth'}
+
+
+def stage_times(tasks: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
+  """Per task kind: how many finished, the span and the mean task time.
+
+  The span runs from the kind's first start to its last finish (stages
+  overlap: FQE and ground truth of a snapshot start as soon as it exists).
+  Times are those of each task's last run, so a resumed run counts the
+  finished tasks of earlier runs with their own times.
+  """
+  out = []
+  for kind in (TRAIN, FQE, GT):
+    done = [t for t in tasks if t['kind'] == kind and t['started'] is not None
+            and t['finished'] is not None]
+    if not done:
+      continue
+    first = min(t['started'] for t in done)
+    last = max(t['finished'] for t in done)
+    out.append({
+        'kind': kind, 'stage': STAGE_NAMES[kind], 'tasks': len(done),
+        'span_minutes': round((last - first) / 60, 2),
+        'mean_task_seconds': round(
+            sum(t['finished'] - t['started'] for t in done) / len(done), 1),
+        'first_start': first, 'last_finish': last})
+  return out
+
+
 def write_workdir_report(
     workdir: str,
     store: Optional[results_store.ResultsStore] = None,
@@ -233,6 +261,7 @@ def write_workdir_report(
   if store is None:
     store = results_store.ResultsStore(results_path(workdir), readonly=True)
   config = store.run_config() or {}
+  tasks = store.tasks()
   run = {
       'task': config.get('task'),
       'grid': config.get('grid', {}).get('name'),
@@ -241,7 +270,8 @@ def write_workdir_report(
       'workdir': workdir,
       'failed_tasks': [
           {'task_id': t['task_id'], 'error': t['error']}
-          for t in store.tasks() if t['status'] == results_store.FAILED],
+          for t in tasks if t['status'] == results_store.FAILED],
+      'stages': stage_times(tasks),
   }
   return writer(os.path.join(workdir, 'report'), run, store.report_policies(),
                 fqe_curves=store.fqe_curves(),

@@ -123,3 +123,20 @@ def test_restart_redoes_nothing_finished(tmp_path):
   with pytest.raises(ValueError, match='different run'):
     coordinator_lib.Coordinator(str(tmp_path), config=_config(gt_episodes=5),
                                 stop_program=False, write_report=False)
+
+
+def test_stage_times_span_first_start_to_last_finish():
+  tasks = [
+      {'kind': 'train', 'started': 100.0, 'finished': 160.0},
+      {'kind': 'train', 'started': 150.0, 'finished': 400.0},
+      {'kind': 'gt', 'started': 170.0, 'finished': 180.0},
+      {'kind': 'gt', 'started': 181.0, 'finished': None},  # still running
+      {'kind': 'fqe', 'started': None, 'finished': None},  # pending
+  ]
+  stages = coordinator_lib.stage_times(tasks)
+  assert [s['kind'] for s in stages] == ['train', 'gt']
+  train, gt = stages
+  assert train['span_minutes'] == 5.0  # 100 s .. 400 s
+  assert train['mean_task_seconds'] == 155.0  # (60 + 250) / 2
+  assert (gt['tasks'], gt['span_minutes'], gt['stage']) == (
+      1, round(10 / 60, 2), 'ground truth')

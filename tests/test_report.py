@@ -231,6 +231,9 @@ class WrittenReportTest(absltest.TestCase):
   def test_full_report_files_agree(self):
     run, policies, fqe_curves, curves = report_demo.synthetic_sweep(
         cells_per_algorithm=2)
+    run = dict(run, stages=[{'kind': 'train', 'stage': 'training',
+                             'tasks': 6, 'span_minutes': 12.25,
+                             'mean_task_seconds': 40.0}])
     out = _tempdir(self)
     paths = report.write_report(out, run, policies, fqe_curves, curves,
                                 num_resamples=100)
@@ -275,6 +278,7 @@ class WrittenReportTest(absltest.TestCase):
     self.assertIn(rep['recommendation']['policy']['policy_id'], page)
     self.assertIn('Recommended policy', page)
     self.assertNotIn('Selection only', page)
+    self.assertIn('training 12.2 min\n(6 tasks, 40 s each).', page)
 
   def test_selection_only_report(self):
     run, policies, _, _ = report_demo.synthetic_sweep(
