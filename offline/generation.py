@@ -44,8 +44,14 @@ class RandomActor:
     pass
 
 
-def make_d4pg_agent(environment, seed: int):
-  """Acme's single-process TF D4PG agent with the measured settings."""
+def make_d4pg_agent(environment, seed: int,
+                    samples_per_insert: float = D4PG_SAMPLES_PER_INSERT):
+  """Acme's single-process TF D4PG agent with the measured settings.
+
+  `samples_per_insert` / 256 (Acme's batch size) is the learner updates per
+  environment step: 32 learns cartpole_swingup within 100 episodes; harder
+  tasks need more updates per step.
+  """
   # pylint: disable=g-import-not-at-top
   import acme
   from acme.agents.tf import d4pg
@@ -78,7 +84,7 @@ def make_d4pg_agent(environment, seed: int):
       policy_optimizer=policy_optimizer,
       critic_optimizer=critic_optimizer,
       sigma=D4PG_SIGMA,
-      samples_per_insert=D4PG_SAMPLES_PER_INSERT,
+      samples_per_insert=samples_per_insert,
       min_replay_size=D4PG_MIN_REPLAY,
       logger=loggers.NoOpLogger(),
       checkpoint=False)
@@ -97,7 +103,8 @@ def run_episodes(task: str,
                  seed: int,
                  time_limit: Optional[float] = None,
                  on_episode: Optional[Callable[[int, float, int, float],
-                                               None]] = None
+                                               None]] = None,
+                 samples_per_insert: float = D4PG_SAMPLES_PER_INSERT
                 ) -> List[rlu_format.Episode]:
   """Plays one whole behaviour run and returns all its episodes.
 
@@ -109,6 +116,7 @@ def run_episodes(task: str,
     time_limit: episode length in seconds (None: the task's 1000 steps).
     on_episode: called after each episode with (index, return, number of
       transitions, seconds).
+    samples_per_insert: D4PG's replay ratio (see `make_d4pg_agent`).
 
   Returns:
     The episodes in the order played.
@@ -119,7 +127,7 @@ def run_episodes(task: str,
   environment = specs.make_environment(task, seed=seed, time_limit=time_limit)
   spec = specs.task_spec(task)
   if behaviour == 'd4pg':
-    agent = make_d4pg_agent(environment, seed)
+    agent = make_d4pg_agent(environment, seed, samples_per_insert)
   else:
     agent = RandomActor(spec.action_size, seed)
   episodes = []

@@ -13,11 +13,13 @@ first unfinished run and a finished run is never played again.
 """
 
 import dataclasses
+import glob
 import datetime
 import json
 import os
 import shutil
 import sys
+import time
 from typing import Any, Dict, List, Optional, Sequence
 
 from absl import flags
@@ -25,6 +27,7 @@ import numpy as np
 
 from offline import cli
 from offline import errors
+from offline import generation
 from offline import rlu_format
 from offline import specs
 
@@ -51,6 +54,8 @@ class GenerationConfig:
     time_limit: episode length in seconds (None: the task's 1000 steps).
     seed: base seed; run i uses seed + i.
     num_shards: shard files in the dataset.
+    samples_per_insert: D4PG's replay ratio; samples_per_insert / 256 learner
+      updates per environment step (32: enough for cartpole_swingup).
   """
   task: str
   episodes: int = DEFAULT_EPISODES
@@ -60,6 +65,7 @@ class GenerationConfig:
   time_limit: Optional[float] = None
   seed: int = 0
   num_shards: int = 10
+  samples_per_insert: float = generation.D4PG_SAMPLES_PER_INSERT
 
   def run_episodes(self) -> int:
     needed = -(-self.episodes // self.runs)
@@ -77,11 +83,13 @@ class GenerationConfig:
             f'{self.run_episodes()}ep')
     if self.time_limit is not None:
       name += f'-tl{self.time_limit:g}'
+    if (self.behaviour == 'd4pg' and
+        self.samples_per_insert != generation.D4PG_SAMPLES_PER_INSERT):
+      name += f'-spi{self.samples_per_insert:g}'
     return name
 
   def validate(self) -> None:
     specs.task_spec(self.task)
-    from offline import generation  # pylint: disable=g-import-not-at-top
     if self.behaviour not in generation.BEHAVIOURS:
       raise ValueError(f'--behaviour={self.behaviour!r} is unknown; use one '
                        f'of {", ".join(generation.BEHAVIOURS)}.')
@@ -98,6 +106,9 @@ class GenerationConfig:
                        f'from 1e9 up).')
     if self.time_limit is not None and self.time_limit <= 0:
       raise ValueError(f'--time_limit={self.time_limit} must be positive.')
+    if not self.samples_per_insert > 0:
+      raise ValueError(f'--samples_per_insert={self.samples_per_insert} must '
+                       'be positive.')
 
 
 def cache_root() -> str:
@@ -149,7 +160,8 @@ def runs_dir(output: str) -> str:
 def make_dataset(config: GenerationConfig,
                  output: str,
                  progress: bool = True,
-                 overwrite: bool = False) -> Dict[str, Any]:
+                 overwrite: bool = False,
+                 jobs: int = 1) -> Dict[str, Any]:
   """Plays (or reuses) every run, subsamples them and writes the dataset.
 
   Args:
@@ -157,6 +169,7 @@ def make_dataset(config: GenerationConfig,
     output: the dataset directory (must not exist unless `overwrite`).
     progress: show a tqdm bar with episodes done and the latest return.
     overwrite: replace an existing dataset at `output`.
+    jobs: runs played side by side, each in its own process.
 
   Returns:
     The metadata written beside the shards.
@@ -170,13 +183,19 @@ def make_dataset(config: GenerationConfig,
   bar = _progress_bar(config, output, progress)
   run_infos, selected = [], []
   keep = _split(config.episodes, config.runs)
+  run_dirs = [os.path.join(runs_dir(output), config.run_name(run))
+              for run in range(config.runs)]
+  missing = [run for run, run_dir in enumerate(run_dirs)
+             if not os.path.exists(os.path.join(run_dir, RUN_FILE))]
   try:
-    for run in range(config.runs):
-      run_dir = os.path.join(runs_dir(output), config.run_name(run))
-      if not os.path.exists(os.path.join(run_dir, RUN_FILE)):
-        _play_run(config, run, run_dir, bar)
-      elif bar is not None:
-        bar.update(per_run)
+    if bar is not None:
+      bar.update(per_run * (config.runs - len(missing)))
+    if jobs > 1 and len(missing) > 1:
+      _play_runs_in_parallel(config, missing, run_dirs, bar, jobs)
+    else:
+      for run in missing:
+        _play_run(config, run, run_dirs[run], bar)
+    for run, run_dir in enumerate(run_dirs):
       info, episodes = load_run(run_dir)
       index = np.linspace(0, len(episodes) - 1, keep[run]).round().astype(int)
       info['kept_episodes'] = index.tolist()
@@ -241,7 +260,7 @@ def _play_run(config: GenerationConfig, run: int, run_dir: str, bar) -> None:
   episodes = generation.run_episodes(
       config.task, config.behaviour, config.run_episodes(),
       seed=config.run_seed(run), time_limit=config.time_limit,
-      on_episode=on_episode)
+      on_episode=on_episode, samples_per_insert=config.samples_per_insert)
   log.close()
   save_run(tmp, episodes, {
       'run': run, 'seed': config.run_seed(run), 'task': config.task,
@@ -249,6 +268,41 @@ def _play_run(config: GenerationConfig, run: int, run_dir: str, bar) -> None:
       'episode_returns': [e.episode_return for e in episodes],
   })
   rlu_format.publish(tmp, run_dir, overwrite=True)
+
+
+def _play_runs_in_parallel(config: GenerationConfig, runs: Sequence[int],
+                           run_dirs: Sequence[str], bar, jobs: int) -> None:
+  """Plays `runs` in up to `jobs` processes; the bar follows their logs."""
+  import multiprocessing  # pylint: disable=g-import-not-at-top
+  context = multiprocessing.get_context('spawn')  # TF does not survive fork.
+  with context.Pool(min(jobs, len(runs))) as pool:
+    pending = [pool.apply_async(_play_run, (config, run, run_dirs[run], None))
+               for run in runs]
+    shown = 0
+    while not all(p.ready() for p in pending):
+      time.sleep(1.0)
+      done = sum(_episodes_logged(run_dirs[run]) for run in runs)
+      if bar is not None and done > shown:
+        bar.update(done - shown)
+        shown = done
+    for p in pending:
+      p.get()  # Re-raises a run's error here.
+    if bar is not None:
+      bar.update(config.run_episodes() * len(runs) - shown)
+
+
+def _episodes_logged(run_dir: str) -> int:
+  """Episodes a run has finished so far: its published or temporary log."""
+  logs = glob.glob(run_dir + '.tmp-*/episodes.csv') + glob.glob(
+      os.path.join(run_dir, 'episodes.csv'))
+  count = 0
+  for path in logs:
+    try:
+      with open(path) as f:
+        count = max(count, sum(1 for _ in f) - 1)
+    except OSError:
+      pass
+  return count
 
 
 def save_run(directory: str, episodes: Sequence[rlu_format.Episode],
@@ -325,6 +379,14 @@ def define_flags() -> None:
                      'steps); shorter for tests.')
   flags.DEFINE_integer('seed', 0, 'Base seed; run i uses seed + i (< 1e6).')
   flags.DEFINE_integer('shards', 10, 'Shard files in the dataset.')
+  flags.DEFINE_float('samples_per_insert',
+                     generation.D4PG_SAMPLES_PER_INSERT,
+                     'D4PG replay ratio: samples_per_insert / 256 learner '
+                     'updates per environment step (32 learns '
+                     'cartpole_swingup in 100 episodes; cheetah_run needs '
+                     'more).')
+  flags.DEFINE_integer('jobs', 1, 'Runs played side by side, one process '
+                       'each.')
   flags.DEFINE_bool('overwrite', False, 'Replace an existing dataset.')
   flags.DEFINE_bool('progress', True, 'Show a progress bar.')
 
@@ -336,11 +398,14 @@ def main(argv: Sequence[str]) -> int:
   config = GenerationConfig(
       task=f.task, episodes=f.episodes, runs=f.runs, behaviour=f.behaviour,
       episodes_per_run=f.episodes_per_run, time_limit=f.time_limit,
-      seed=f.seed, num_shards=f.shards)
+      seed=f.seed, num_shards=f.shards,
+      samples_per_insert=f.samples_per_insert)
   config.validate()
+  if f.jobs < 1:
+    raise ValueError(f'--jobs={f.jobs} must be at least 1.')
   output = f.output or default_dataset_path(f.task)
   metadata = make_dataset(config, output, progress=f.progress,
-                          overwrite=f.overwrite)
+                          overwrite=f.overwrite, jobs=f.jobs)
   print(json.dumps({
       'output': os.path.abspath(output),
       'episodes': metadata['episodes'],
