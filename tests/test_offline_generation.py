@@ -67,6 +67,32 @@ class GenerationTest(absltest.TestCase):
         ev.initial_observations[0],
         specs.flatten_observation(env.reset().observation), rtol=1e-6)
 
+  def test_runs_in_parallel_processes_make_the_same_dataset(self):
+    serial = make_dataset.make_dataset(_tiny(), self.out, progress=False)
+    parallel = make_dataset.make_dataset(
+        _tiny(), os.path.join(self.tmp, 'parallel'), progress=True, jobs=2)
+    np.testing.assert_allclose(parallel['episode_returns'],
+                               serial['episode_returns'], rtol=1e-6)
+    self.assertEqual([r['seed'] for r in parallel['runs']], [7, 8])
+
+  def test_replay_ratio_names_the_run_and_reaches_the_agent(self):
+    self.assertEqual(_tiny(behaviour='d4pg').run_name(0),
+                     'run00-d4pg-seed7-4ep-tl0.1')
+    config = _tiny(behaviour='d4pg', samples_per_insert=64.0)
+    self.assertEqual(config.run_name(0), 'run00-d4pg-seed7-4ep-tl0.1-spi64')
+    with self.assertRaisesRegex(ValueError, 'samples_per_insert'):
+      _tiny(samples_per_insert=0.0).validate()
+    seen, real = [], generation.run_episodes
+
+    def random_instead(task, behaviour, num_episodes, samples_per_insert,
+                       **kwargs):
+      seen.append((behaviour, samples_per_insert))
+      return real(task, 'random', num_episodes, **kwargs)
+
+    with mock.patch.object(generation, 'run_episodes', random_instead):
+      make_dataset.make_dataset(config, self.out, progress=False)
+    self.assertEqual(seen, [('d4pg', 64.0)] * 2)
+
   def test_finished_runs_are_reused_after_a_crash(self):
     real = generation.run_episodes
     calls = []
