@@ -1,0 +1,177 @@
+#!/usr/bin/env python3
+"""RESULTS.md's tables and claim checks from a sweep's report.json.
+
+  scripts/results_tables.py WORKDIR/report/report.json
+
+Prints, in Markdown: Spearman and normalised regret@5 with their bootstrap
+intervals per critic, statistic and algorithm; V(s0) over-estimation and
+absolute error; the spread of actual values; the wall time per stage; and the
+numbers behind each of the paper's claims (issue 9), each with a held / not
+held verdict computed from the same numbers.
+"""
+
+import json
+import sys
+from typing import Any, Dict, List, Optional
+
+STATISTICS = ('v_s0', 'soft_opc_p50', 'soft_opc_p75', 'soft_opc_p90',
+              'avg_q', 'td_err')
+
+
+def _f(x: Optional[float], digits: int = 2) -> str:
+  return '-' if x is None else f'{x:.{digits}f}'
+
+
+def _index(report) -> Dict[Any, Dict[str, Any]]:
+  return {(m['critic'], m['statistic'], m['algorithm']): m
+          for m in report['metrics']}
+
+
+def ranking_table(report) -> List[str]:
+  by = _index(report)
+  groups = report['algorithms'] + ['all']
+  lines = ['| critic | statistic | ' + ' | '.join(
+      f'{g} Spearman [CI]' for g in groups) + ' | ' + ' | '.join(
+          f'{g} nregret@5 [CI]' for g in groups) + ' |',
+           '|' + ' --- |' * (2 + 2 * len(groups))]
+  for critic in ('orl', 'ope'):
+    for statistic in STATISTICS:
+      cells = []
+      for g in groups:
+        m = by.get((critic, statistic, g))
+        cells.append('-' if m is None else
+                     f"{_f(m['spearman'])} [{_f(m['spearman_ci'][0])}, "
+                     f"{_f(m['spearman_ci'][1])}]")
+      for g in groups:
+        m = by.get((critic, statistic, g))
+        if m is None:
+          cells.append('-')
+          continue
+        ci = m['normalized_regret_at_k_ci']['5']
+        cells.append(f"{_f(m['normalized_regret_at_k']['5'])} "
+                     f"[{_f(ci[0])}, {_f(ci[1])}] "
+                     f"(median {_f(m['normalized_median_regret'])})")
+      lines.append(f'| {critic.upper()} | {statistic} | ' +
+                   ' | '.join(cells) + ' |')
+  return lines
+
+
+def error_table(report) -> List[str]:
+  by = _index(report)
+  lines = ['| critic | algorithm | mean over-estimation of V(s0) | '
+           'mean abs error |', '| --- | --- | --- | --- |']
+  for critic in ('orl', 'ope'):
+    for g in report['algorithms'] + ['all']:
+      m = by.get((critic, 'v_s0', g))
+      if m:
+        lines.append(f"| {critic.upper()} | {g} | {_f(m['overestimation'])} "
+                     f"| {_f(m['abs_error'])} |")
+  return lines
+
+
+def spread(report) -> List[str]:
+  lines = []
+  for g in report['algorithms'] + ['all']:
+    values = sorted(p['actual_value'] for p in report['policies']
+                    if p['actual_value'] is not None and
+                    (g == 'all' or p['algorithm'] == g))
+    if values:
+      lines.append(f'- {g}: {len(values)} policies, actual value '
+                   f'{values[0]:.2f} to {values[-1]:.2f} '
+                   f'(median {values[len(values) // 2]:.2f})')
+  return lines
+
+
+def stages(report) -> List[str]:
+  lines = ['| stage | tasks | span (first start to last finish) | '
+           'mean task time |', '| --- | --- | --- | --- |']
+  for s in report.get('run', {}).get('stages') or []:
+    lines.append(f"| {s['stage']} | {s['tasks']} | {s['span_minutes']:.1f} min"
+                 f" | {s['mean_task_seconds']:.0f} s |")
+  return lines
+
+
+def claims(report) -> List[str]:
+  """The paper's claims (issue 9) with this run's numbers and verdicts."""
+  by = _index(report)
+
+  def value(critic, statistic, group, key='spearman'):
+    m = by.get((critic, statistic, group))
+    return None if m is None else m[key]
+
+  def regret5(critic, statistic, group):
+    m = by.get((critic, statistic, group))
+    return (None, None) if m is None else (
+        m['normalized_regret_at_k']['5'], m['normalized_median_regret'])
+
+  lines = ['| claim | held? | numbers |', '| --- | --- | --- |']
+  over = {a: value('orl', 'v_s0', a, 'overestimation')
+          for a in ('d4pg', 'crr', 'bc')}
+  held = over['d4pg'] > over['crr'] > over['bc'] > 0
+  lines.append(
+      '| ORL critics over-estimate, most for D4PG, then CRR, then BC | '
+      f"{'yes' if held else 'no'} | mean over-estimation D4PG "
+      f"{_f(over['d4pg'])}, CRR {_f(over['crr'])}, BC {_f(over['bc'])} |")
+  pairs = {a: (value('orl', 'v_s0', a, 'overestimation'),
+               value('ope', 'v_s0', a, 'overestimation'))
+           for a in ('bc', 'crr', 'd4pg')}
+  held = all(abs(o) < abs(r) for r, o in pairs.values())
+  lines.append(
+      '| FQE re-evaluation reduces over-estimation for every algorithm | '
+      f"{'yes' if held else 'no'} | " + ', '.join(
+          f'{a.upper()} {_f(r)} -> {_f(o)}' for a, (r, o) in pairs.items())
+      + ' |')
+  soft = max((value('orl', k, 'all') or -1, k) for k in STATISTICS
+             if k.startswith('soft_opc'))
+  ope_v, orl_v = value('ope', 'v_s0', 'all'), value('orl', 'v_s0', 'all')
+  held = ope_v > orl_v > soft[0]
+  lines.append(
+      '| OPE V(s0) ranks best, then ORL V(s0), then Soft OPC | '
+      f"{'yes' if held else 'no'} | Spearman over all: OPE V(s0) "
+      f'{_f(ope_v)}, ORL V(s0) {_f(orl_v)}, best ORL Soft OPC ({soft[1]}) '
+      f'{_f(soft[0])} |')
+  per = {a: value('ope', 'v_s0', a) for a in ('bc', 'crr', 'd4pg')}
+  best_cell = max((m['spearman'], m['critic'], m['statistic'], m['algorithm'])
+                  for m in report['metrics']
+                  if m['algorithm'] != 'all' and m['spearman'] is not None)
+  held = (min(per['bc'], per['crr']) > per['d4pg'] and
+          best_cell[1:] == ('ope', 'v_s0', 'crr'))
+  lines.append(
+      '| BC and CRR rank better than D4PG; CRR with FQE and V(s0) ranks best '
+      f"of all | {'yes' if held else 'no'} | OPE V(s0) Spearman BC "
+      f"{_f(per['bc'])}, CRR {_f(per['crr'])}, D4PG {_f(per['d4pg'])}; best "
+      f'cell {best_cell[1].upper()} {best_cell[2]} {best_cell[3].upper()} '
+      f'({_f(best_cell[0])}) |')
+  held = per['bc'] > 0.9 and per['crr'] > 0.9
+  lines.append(
+      '| OPE V(s0) Spearman above 0.9 for BC and CRR | '
+      f"{'yes' if held else 'no'} | BC {_f(per['bc'])}, CRR "
+      f"{_f(per['crr'])} |")
+  regrets = {a: regret5('ope', 'v_s0', a) for a in ('bc', 'crr')}
+  held = all(r is not None and r < 0.5 * m for r, m in regrets.values())
+  lines.append(
+      '| regret@5 of BC and CRR well below the median-policy regret | '
+      f"{'yes' if held else 'no'} | OPE V(s0) normalised regret@5: " +
+      ', '.join(f'{a.upper()} {_f(r)} (median policy {_f(m)})'
+                for a, (r, m) in regrets.items()) + ' |')
+  return lines
+
+
+def main(argv) -> int:
+  if len(argv) != 2:
+    print(__doc__.strip().splitlines()[2], file=sys.stderr)
+    return 2
+  with open(argv[1]) as f:
+    report = json.load(f)
+  sections = [('Ranking', ranking_table), ('Errors', error_table),
+              ('Actual values', spread), ('Wall time', stages),
+              ('Claims', claims)]
+  for title, fn in sections:
+    print(f'### {title}\n')
+    print('\n'.join(fn(report)))
+    print()
+  return 0
+
+
+if __name__ == '__main__':
+  sys.exit(main(sys.argv))
