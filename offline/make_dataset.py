@@ -36,6 +36,12 @@ DEFAULT_EPISODES = 100  # Paper Table 4 for cartpole_swingup.
 DEFAULT_RUNS = 3
 # A D4PG run on cartpole_swingup learns within about 100 episodes.
 DEFAULT_D4PG_EPISODES_PER_RUN = 100
+# Tasks where D4PG needs longer runs or more updates per step to learn (so
+# that the data spans poor to good behaviour): measured here, RESULTS.md.
+TASK_D4PG_DEFAULTS = {
+    # At samples_per_insert 32, 70 episodes kept returns near 3 (no running).
+    'cheetah_run': {'episodes_per_run': 150, 'samples_per_insert': 64.0},
+}
 RUN_FILE = 'run.json'
 EPISODES_FILE = 'episodes.npz'
 
@@ -55,7 +61,8 @@ class GenerationConfig:
     seed: base seed; run i uses seed + i.
     num_shards: shard files in the dataset.
     samples_per_insert: D4PG's replay ratio; samples_per_insert / 256 learner
-      updates per environment step (32: enough for cartpole_swingup).
+      updates per environment step; None for the task's default (32, enough
+      for cartpole_swingup, or TASK_D4PG_DEFAULTS).
   """
   task: str
   episodes: int = DEFAULT_EPISODES
@@ -65,14 +72,21 @@ class GenerationConfig:
   time_limit: Optional[float] = None
   seed: int = 0
   num_shards: int = 10
-  samples_per_insert: float = generation.D4PG_SAMPLES_PER_INSERT
+  samples_per_insert: Optional[float] = None
+
+  def __post_init__(self):
+    if self.samples_per_insert is None:
+      object.__setattr__(self, 'samples_per_insert', float(
+          TASK_D4PG_DEFAULTS.get(self.task, {}).get(
+              'samples_per_insert', generation.D4PG_SAMPLES_PER_INSERT)))
 
   def run_episodes(self) -> int:
     needed = -(-self.episodes // self.runs)
     if self.episodes_per_run is not None:
       return self.episodes_per_run
     if self.behaviour == 'd4pg':
-      return max(needed, DEFAULT_D4PG_EPISODES_PER_RUN)
+      return max(needed, TASK_D4PG_DEFAULTS.get(self.task, {}).get(
+          'episodes_per_run', DEFAULT_D4PG_EPISODES_PER_RUN))
     return needed
 
   def run_seed(self, run: int) -> int:
@@ -371,7 +385,8 @@ def define_flags() -> None:
   flags.DEFINE_integer('runs', DEFAULT_RUNS, 'Independent behaviour runs.')
   flags.DEFINE_integer('episodes_per_run', None,
                        'Episodes each run plays (default: 100 for d4pg, so it '
-                       'learns; just enough for --episodes for random).')
+                       'learns, 150 for cheetah_run; just enough for '
+                       '--episodes for random).')
   flags.DEFINE_enum('behaviour', 'd4pg', ['d4pg', 'random'],
                     'Behaviour policy: online D4PG or uniform random actions.')
   flags.DEFINE_float('time_limit', None,
@@ -379,12 +394,11 @@ def define_flags() -> None:
                      'steps); shorter for tests.')
   flags.DEFINE_integer('seed', 0, 'Base seed; run i uses seed + i (< 1e6).')
   flags.DEFINE_integer('shards', 10, 'Shard files in the dataset.')
-  flags.DEFINE_float('samples_per_insert',
-                     generation.D4PG_SAMPLES_PER_INSERT,
+  flags.DEFINE_float('samples_per_insert', None,
                      'D4PG replay ratio: samples_per_insert / 256 learner '
-                     'updates per environment step (32 learns '
-                     'cartpole_swingup in 100 episodes; cheetah_run needs '
-                     'more).')
+                     'updates per environment step (default: the task\'s; 32, '
+                     'which learns cartpole_swingup in 100 episodes; 64 for '
+                     'cheetah_run).')
   flags.DEFINE_integer('jobs', 1, 'Runs played side by side, one process '
                        'each.')
   flags.DEFINE_bool('overwrite', False, 'Replace an existing dataset.')

@@ -80,6 +80,10 @@ class GenerationTest(absltest.TestCase):
                      'run00-d4pg-seed7-4ep-tl0.1')
     config = _tiny(behaviour='d4pg', samples_per_insert=64.0)
     self.assertEqual(config.run_name(0), 'run00-d4pg-seed7-4ep-tl0.1-spi64')
+    # cheetah_run's defaults: longer runs, twice the updates per step.
+    self.assertEqual(
+        make_dataset.GenerationConfig(task='cheetah_run').run_name(2),
+        'run02-d4pg-seed2-150ep-spi64')
     with self.assertRaisesRegex(ValueError, 'samples_per_insert'):
       _tiny(samples_per_insert=0.0).validate()
     seen, real = [], generation.run_episodes
