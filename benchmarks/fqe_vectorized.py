@@ -13,13 +13,22 @@ pi_e(s') precomputation, the updates and the statistics at every curve point.
 ratio = sequential time / vectorised time, at 2x64 (hidden 64, one residual
 block: the CPU default) and 2x256. Also reported: steady-state updates/s of
 single-policy FQE and of the vectorised learner (critic updates/s = K times
-its updates/s), an Acme-style reference (critic.CriticUpdate with Acme's
-categorical loss, one update per tf.function call fed by
+its updates/s), an Acme-style reference (critic.CriticUpdate, one update
+per tf.function call fed by
 offline.tf_dataset.make_iterator, no XLA), and V(s0) on constant reward 1
 with time-limit ends (true value 100) after the default num_steps for target
 periods 10 (the CPU default) and 100 (the paper's), the evidence for the CPU
 default's period; without --quick also off-policy V(s0) of 4 policies with the
 CPU default against period 100 run ten times longer (`stability()`).
+
+Where the time goes (`flops`): the matmul FLOPs of one critic update
+(forward and backward of the online critic, forward of the target) times the
+measured updates/s gives the GFLOP/s each way reaches; the same run measures
+XLA's own rate on the vectorised update's hidden-layer matmul
+([16, 256, h] x [16, h, h]). Their quotient bounds what any vectorisation can
+gain on the updates themselves, and with the per-run fixed cost it bounds the
+whole ratio (`amdahl_bound`). TF runs on --threads threads (default 1, as an
+FQE node sized to one core does).
 
 Usage: python benchmarks/fqe_vectorized.py [--quick]
 Writes benchmarks/results/fqe_vectorized.json.
@@ -141,6 +150,69 @@ def compare(policies, dataset, config, sequential_policies):
   }
 
 
+def update_matmul_flops(config, input_size, num_atoms=51):
+  """Matmul FLOPs of one single-critic FQE update (batch config.batch_size).
+
+  Forward MACs per row: input layer, two per residual block, the head. The
+  online critic costs forward + weight gradients + input gradients (none for
+  the input layer), the target critic one forward.
+  """
+  h = config.hidden_size
+  first, blocks, head = input_size * h, 2 * h * h * config.num_blocks, \
+      h * num_atoms
+  forward = first + blocks + head
+  per_row = forward + forward + (blocks + head) + forward
+  return 2 * config.batch_size * per_row
+
+
+def xla_matmul_gflops(members, batch_size, hidden, seconds):
+  """XLA's rate on [members, batch, hidden] x [members, hidden, hidden]."""
+  x = tf.random.normal([members, batch_size, hidden])
+  w = tf.random.normal([members, hidden, hidden]) / hidden
+
+  @tf.function(jit_compile=True)
+  def chain(x):
+    for _ in range(20):
+      x = tf.matmul(x, w)
+    return x
+
+  chain(x).numpy()
+  count, start = 0, time.perf_counter()
+  while time.perf_counter() - start < seconds:
+    chain(x).numpy()
+    count += 20
+  elapsed = time.perf_counter() - start
+  return 2 * members * batch_size * hidden * hidden * count / elapsed / 1e9
+
+
+def flops(entry, config, input_size, members, seconds):
+  """GFLOP/s of single and vectorised updates, XLA's rate, the bounds."""
+  per_update = update_matmul_flops(config, input_size)
+  single = entry['single_updates_per_s'] * per_update / 1e9
+  vectorised = entry['vectorised_critic_updates_per_s'] * per_update / 1e9
+  peak = xla_matmul_gflops(members, config.batch_size, config.hidden_size,
+                           seconds)
+  update_bound = peak / single
+  # Fixed cost of one run: what a sequential run spends beyond its updates.
+  single_run = entry['sequential_s'] / members
+  updates = config.num_steps / entry['single_updates_per_s']
+  fixed = max(single_run - updates, 0.0)
+  # Best case: the vectorised run pays one run's fixed cost and its updates
+  # reach XLA's matmul rate.
+  best_vectorised = fixed + members * updates / update_bound
+  return {
+      'matmul_mflop_per_critic_update': round(per_update / 1e6, 2),
+      'single_gflops': round(single, 1),
+      'vectorised_gflops': round(vectorised, 1),
+      'xla_matmul_gflops': round(peak, 1),
+      'single_fraction_of_xla_rate': round(single / peak, 2),
+      'update_speedup_bound': round(update_bound, 2),
+      'fixed_s_per_run': round(fixed, 2),
+      'updates_s_per_run': round(updates, 2),
+      'amdahl_bound': round(entry['sequential_s'] / best_vectorised, 2),
+  }
+
+
 def convergence(num_steps):
   """V(s0) (true value 100) after num_steps for target periods 10 and 100."""
   dataset = synthetic.constant_reward_dataset(1.0, 20, 100, terminal=False)
@@ -184,9 +256,17 @@ def main():
   parser.add_argument('--quick', action='store_true',
                       help='Fewer steps and transitions (under 2 minutes).')
   parser.add_argument('--output', default=OUT, help='Where the JSON goes.')
+  parser.add_argument('--sizes', default='2x64,2x256',
+                      help='Critic sizes to run, comma-separated (2x64 first '
+                           'is the headline).')
+  parser.add_argument('--skip_stability', action='store_true',
+                      help='Leave out the off-policy stability check.')
+  parser.add_argument('--threads', type=int, default=1,
+                      help='TensorFlow intra- and inter-op threads.')
   args = parser.parse_args()
-  command = 'python benchmarks/fqe_vectorized.py' + (
-      ' --quick' if args.quick else '')
+  tf.config.threading.set_intra_op_parallelism_threads(args.threads)
+  tf.config.threading.set_inter_op_parallelism_threads(args.threads)
+  command = ' '.join(['python benchmarks/fqe_vectorized.py'] + sys.argv[1:])
   if args.quick:
     dataset = make_dataset(20, 500)
     seconds = 1.5
@@ -197,6 +277,12 @@ def main():
     seconds = 10.0
     default_steps = fqe.FQEConfig().num_steps
     plan = {'2x64': (default_steps, 16), '2x256': (default_steps, 16)}
+  sizes = args.sizes.split(',')
+  unknown = [size for size in sizes if size not in plan]
+  if unknown or sizes[0] != '2x64':
+    parser.error(f'--sizes={args.sizes}: give 2x64 first, then optionally '
+                 '2x256.')
+  plan = {size: plan[size] for size in sizes}
   policies = make_policies(16)
   # TF converts the update's Python code once per process (autograph); pay
   # that before timing, so that it does not count against the first run.
@@ -217,6 +303,9 @@ def main():
     if size == '2x64' or not args.quick:
       entry['acme_style_single_updates_per_s'] = round(
           acme_style_rate(dataset, hidden, seconds), 1)
+    input_size = (int(dataset.transitions.observation.shape[1]) +
+                  int(dataset.transitions.action.shape[1]))
+    entry['flops'] = flops(entry, config, input_size, len(policies), seconds)
     results[size] = entry
     print(size, json.dumps(entry), flush=True)
   main_entry = results['2x64']
@@ -242,8 +331,10 @@ def main():
       'sizes': results,
       'convergence_v_s0_true_100': convergence(fqe.FQEConfig().num_steps),
       'stability_off_policy': (
-          None if args.quick else stability(dataset, policies[:4])),
+          None if args.quick or args.skip_stability else
+          stability(dataset, policies[:4])),
       'cpu_count': os.cpu_count(),
+      'tf_threads': args.threads,
   }
   os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
   with open(args.output, 'w') as f:
