@@ -142,11 +142,11 @@ def claims(report) -> List[str]:
       f"{_f(per['bc'])}, CRR {_f(per['crr'])}, D4PG {_f(per['d4pg'])}; best "
       f'cell {best_cell[1].upper()} {best_cell[2]} {best_cell[3].upper()} '
       f'({_f(best_cell[0])}) |')
-  held = per['bc'] > 0.9 and per['crr'] > 0.9
+  above = [a.upper() for a in ('bc', 'crr') if per[a] > 0.9]
+  verdict = {2: 'yes', 1: f'for {above[0]} only', 0: 'no'}[len(above)]
   lines.append(
-      '| OPE V(s0) Spearman above 0.9 for BC and CRR | '
-      f"{'yes' if held else 'no'} | BC {_f(per['bc'])}, CRR "
-      f"{_f(per['crr'])} |")
+      f'| OPE V(s0) Spearman above 0.9 for BC and CRR | {verdict} | BC '
+      f"{_f(per['bc'], 3)}, CRR {_f(per['crr'], 3)} |")
   regrets = {a: regret5('ope', 'v_s0', a) for a in ('bc', 'crr')}
   held = all(r is not None and r < 0.5 * m for r, m in regrets.values())
   lines.append(
