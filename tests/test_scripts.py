@@ -1,0 +1,67 @@
+"""The measurement scripts behind RESULTS.md: peak memory and the claim checks."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+
+_SCRIPTS = os.path.join(os.path.dirname(os.path.dirname(__file__)), 'scripts')
+
+
+def _load(name):
+  spec = importlib.util.spec_from_file_location(
+      name, os.path.join(_SCRIPTS, f'{name}.py'))
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+def test_peak_memory_counts_every_process_of_the_tree(tmp_path):
+  out = tmp_path / 'mem.json'
+  # A parent holding 100 MiB starts a child holding 200 MiB: the tree's
+  # peak is their sum, more than either process alone.
+  child = 'import time; x = bytearray(200 * 2**20); time.sleep(2.5)'
+  parent = ('import subprocess, sys; x = bytearray(100 * 2**20); '
+            f'subprocess.run([sys.executable, "-c", {child!r}])')
+  result = subprocess.run(
+      [sys.executable, os.path.join(_SCRIPTS, 'measure_memory.py'),
+       f'--out={out}', '--interval=0.2', '--', sys.executable, '-c', parent],
+      capture_output=True, check=False)
+  assert result.returncode == 0, result.stderr
+  record = json.loads(out.read_text())
+  assert record['processes_at_peak'] >= 2
+  assert 300 <= record['rss_sum_at_peak_mib'] < 450
+  assert 200 <= record['largest_process_rss_mib'] < 300
+  assert record['returncode'] == 0
+
+
+def _metric(critic, statistic, algorithm, spearman, over=0.0, regret5=0.0,
+            median=0.5):
+  return {'critic': critic, 'statistic': statistic, 'algorithm': algorithm,
+          'spearman': spearman, 'spearman_ci': [spearman - 0.1, spearman],
+          'overestimation': over, 'abs_error': abs(over),
+          'normalized_regret_at_k': {'5': regret5},
+          'normalized_regret_at_k_ci': {'5': [0.0, regret5]},
+          'normalized_median_regret': median}
+
+
+def test_claim_verdicts_follow_the_numbers():
+  tables = _load('results_tables')
+  metrics = []
+  for algorithm, ope, orl_over, ope_over in [('bc', 0.95, 5.0, -1.0),
+                                             ('crr', 0.85, 8.0, 0.5),
+                                             ('d4pg', 0.3, 12.0, 3.0)]:
+    metrics.append(_metric('ope', 'v_s0', algorithm, ope, ope_over,
+                           regret5=0.1))
+    metrics.append(_metric('orl', 'v_s0', algorithm, 0.2, orl_over))
+  metrics += [_metric('ope', 'v_s0', 'all', 0.7),
+              _metric('orl', 'v_s0', 'all', 0.4),
+              _metric('orl', 'soft_opc_p50', 'all', 0.1)]
+  report = {'metrics': metrics, 'algorithms': ['bc', 'crr', 'd4pg'],
+            'policies': []}
+  verdicts = [line.split(' | ')[1] for line in tables.claims(report)[2:]]
+  # Over-estimation 12 > 8 > 5; FQE shrinks each; 0.7 > 0.4 > 0.1; BC and
+  # CRR above D4PG but the best cell is OPE V(s0) of BC, not CRR; only BC
+  # above 0.9; regrets 0.1 < half the median regret 0.5.
+  assert verdicts == ['yes', 'yes', 'yes', 'no', 'for BC only', 'yes']
