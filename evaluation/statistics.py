@@ -123,6 +123,44 @@ def td_err(q_sa: np.ndarray, q_next: np.ndarray, reward: np.ndarray,
   return float(np.mean(np.square(target - np.asarray(q_sa))))
 
 
+def continuing(transitions) -> np.ndarray:
+  """[N] bool: row t's next state is row t + 1's state (exact equality)."""
+  observation = np.asarray(transitions.observation, np.float32)
+  next_observation = np.asarray(transitions.next_observation, np.float32)
+  out = np.zeros(observation.shape[0], dtype=bool)
+  out[:-1] = np.all(next_observation[:-1] == observation[1:], axis=1)
+  return out
+
+
+def next_values(q_s_pi: np.ndarray, continues: np.ndarray,
+                end_values: np.ndarray) -> np.ndarray:
+  """Q(s', pi_e(s')) of every row from Q(s, pi_e(s)) of the following row.
+
+  Args:
+    q_s_pi: [N] Q(s, pi_e(s)) of each row's state.
+    continues: [N] `continuing(transitions)`.
+    end_values: Q(s', pi_e(s')) of the rows that do not continue, in order.
+  """
+  q_next = np.empty_like(q_s_pi)
+  q_next[continues] = q_s_pi[1:][continues[:-1]]
+  q_next[~continues] = end_values
+  return q_next
+
+
+def initial_rows(episodes, observation: np.ndarray) -> np.ndarray:
+  """[E] per episode the row holding its initial state, -1 where none does."""
+  initial = np.asarray(episodes.initial_observations, np.float32)
+  num_episodes = initial.shape[0]
+  ids, first_rows = np.unique(np.asarray(episodes.transition_episode),
+                              return_index=True)
+  keep = (ids >= 0) & (ids < num_episodes)
+  row = np.full(num_episodes, -1)
+  row[ids[keep]] = first_rows[keep]
+  same = (row >= 0) & np.all(initial == observation[np.maximum(row, 0)],
+                             axis=1)
+  return np.where(same, row, -1)
+
+
 def _transition_values(q_fn, policy_fn, transitions, chunk_size):
   """Q(s,a), Q(s,pi(s)) and Q(s',pi(s')) of every transition.
 
@@ -146,12 +184,9 @@ def _transition_values(q_fn, policy_fn, transitions, chunk_size):
     q_sa.append(values[:n])
     q_s_pi.append(values[n:])
   q_sa, q_s_pi = np.concatenate(q_sa), np.concatenate(q_s_pi)
-  continues = np.zeros(observation.shape[0], dtype=bool)
-  continues[:-1] = np.all(next_observation[:-1] == observation[1:], axis=1)
-  q_next = np.empty_like(q_s_pi)
-  q_next[continues] = q_s_pi[1:][continues[:-1]]
-  q_next[~continues] = policy_values(q_fn, policy_fn,
-                                     next_observation[~continues], chunk_size)
+  continues = continuing(transitions)
+  q_next = next_values(q_s_pi, continues, policy_values(
+      q_fn, policy_fn, next_observation[~continues], chunk_size))
   return q_sa, q_s_pi, q_next
 
 
@@ -159,18 +194,46 @@ def _initial_values(q_fn, policy_fn, episodes, observation, q_s_pi,
                     chunk_size):
   """Q(s0, pi_e(s0)), reusing the rows where s0 is an episode's first state."""
   initial = np.asarray(episodes.initial_observations, np.float32)
-  num_episodes = initial.shape[0]
-  ids, first_rows = np.unique(np.asarray(episodes.transition_episode),
-                              return_index=True)
-  keep = (ids >= 0) & (ids < num_episodes)
-  row = np.full(num_episodes, -1)
-  row[ids[keep]] = first_rows[keep]
-  same = (row >= 0) & np.all(initial == observation[np.maximum(row, 0)],
-                             axis=1)
-  values = np.empty(num_episodes)
+  row = initial_rows(episodes, observation)
+  same = row >= 0
+  values = np.empty(initial.shape[0])
   values[same] = q_s_pi[row[same]]
   values[~same] = policy_values(q_fn, policy_fn, initial[~same], chunk_size)
   return values
+
+
+def statistics_from_values(q_sa: np.ndarray, q_s_pi: np.ndarray,
+                           q_next: np.ndarray, q_s0: np.ndarray, dataset,
+                           discount: float,
+                           soft_opc_percentiles: Sequence[float] = (
+                               SOFT_OPC_PERCENTILES)) -> dict:
+  """The four statistics from a critic's values on the dataset.
+
+  Args:
+    q_sa: [N] Q(s, a) of every transition (the dataset's actions).
+    q_s_pi: [N] Q(s, pi_e(s)) of every transition's state.
+    q_next: [N] Q(s', pi_e(s')) of every transition's next state.
+    q_s0: [E] Q(s0, pi_e(s0)) of every episode's initial state.
+    dataset: the `OfflineDataset` the values are of.
+    discount: gamma.
+    soft_opc_percentiles: Soft OPC success thresholds (return percentiles).
+
+  Returns:
+    The dict of `compute_statistics`.
+  """
+  transitions, episodes = dataset.transitions, dataset.episodes
+  thresholds = soft_opc_thresholds(episodes.returns, soft_opc_percentiles)
+  return {
+      'v_s0': float(np.mean(q_s0)),
+      'avg_q': float(np.mean(q_s_pi)),
+      'td_err': td_err(q_sa, q_next, transitions.reward, transitions.discount,
+                       discount),
+      'soft_opc': {
+          key: {'threshold': threshold,
+                'value': soft_opc(q_sa, episodes.transition_episode,
+                                  episodes.returns, threshold)}
+          for key, threshold in thresholds.items()},
+  }
 
 
 def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
@@ -205,15 +268,5 @@ def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
   initial_values = _initial_values(
       q_fn, policy_fn, episodes, np.asarray(transitions.observation,
                                             np.float32), q_s_pi, chunk_size)
-  thresholds = soft_opc_thresholds(episodes.returns, soft_opc_percentiles)
-  return {
-      'v_s0': float(initial_values.mean()),
-      'avg_q': float(q_s_pi.mean()),
-      'td_err': td_err(q_sa, q_next, transitions.reward, transitions.discount,
-                       discount),
-      'soft_opc': {
-          key: {'threshold': threshold,
-                'value': soft_opc(q_sa, episodes.transition_episode,
-                                  episodes.returns, threshold)}
-          for key, threshold in thresholds.items()},
-  }
+  return statistics_from_values(q_sa, q_s_pi, q_next, initial_values, dataset,
+                                discount, soft_opc_percentiles)

@@ -107,3 +107,44 @@ def test_saved_fqe_critic_has_the_snapshot_signature(dataset, tmp_path):
                              result.q_fn(obs, act), rtol=1e-5)
   assert logits_tf(obs, act).shape == (7, 51)
   assert (tmp_path / 'fqe.json').exists()
+
+
+def _irregular(dataset):
+  """The dataset with one initial state that is no row and rows reordered,
+  so that the batched statistics take their fallback paths too."""
+  import dataclasses  # pylint: disable=g-import-not-at-top
+  episodes = dataset.episodes
+  initial = np.array(episodes.initial_observations)
+  initial[2] += 0.5
+  order = np.random.default_rng(1).permutation(
+      dataset.transitions.reward.shape[0])
+  transitions = type(dataset.transitions)(*[
+      np.asarray(getattr(dataset.transitions, f))[order]
+      for f in ('observation', 'action', 'reward', 'discount',
+                'next_observation')], extras=())
+  episodes = dataclasses.replace(
+      episodes, initial_observations=initial,
+      transition_episode=np.asarray(episodes.transition_episode)[order])
+  return dataclasses.replace(dataset, transitions=transitions,
+                             episodes=episodes)
+
+
+@pytest.mark.parametrize('irregular', [False, True])
+def test_all_members_statistics_equal_each_members_own(dataset, irregular):
+  from agents.fqe import learning  # pylint: disable=g-import-not-at-top
+  from evaluation import statistics  # pylint: disable=g-import-not-at-top
+  data = _irregular(dataset) if irregular else dataset
+  policies = [learning.as_evaluated_policy(p, i)
+              for i, p in enumerate([policy_a, policy_b])]
+  learner = learning.FQELearner(policies, data, TINY)
+  learner.step(100)
+  batched = learner.member_statistics([0, 1])
+  for k, policy in enumerate(policies):
+    own = statistics.compute_statistics(learner.q_fn(k), policy.numpy_fn,
+                                        data, TINY.discount)
+    for key in ('v_s0', 'avg_q', 'td_err'):
+      assert batched[k][key] == pytest.approx(own[key], rel=1e-5, abs=1e-6)
+    for key, entry in own['soft_opc'].items():
+      assert batched[k]['soft_opc'][key]['value'] == pytest.approx(
+          entry['value'], rel=1e-5, abs=1e-6)
+  assert batched[0]['v_s0'] != pytest.approx(batched[1]['v_s0'], rel=1e-3)

@@ -34,6 +34,7 @@ from agents import critic as critic_lib
 from agents import learning as agents_learning
 from agents import networks
 from agents.fqe import config as config_lib
+from agents.fqe import member_statistics
 from agents.fqe import stacked
 from evaluation import statistics as statistics_lib
 from offline import specs
@@ -321,9 +322,12 @@ class FQELearner(acme.Learner):
                                for p in self._policies])
       self._sampler = _InGraphSampler(transitions, next_actions,
                                       config.batch_size, config.seed)
+      self.member_statistics = member_statistics.MemberStatistics(
+          self.critic, self._policies, dataset, next_actions, config.discount)
       self._run = tf.function(self._run_sampled,
                               jit_compile=config.jit_compile)
     else:
+      self.member_statistics = None  # Statistics per member (q_fn) instead.
       self._next_actions = tf.function(self._iterator_next_actions)
       self._run = tf.function(self._run_batch, jit_compile=config.jit_compile)
     self._q_mean = tf.function(
@@ -445,11 +449,14 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
     while learner.num_steps < eval_step:
       learner.step(min(config.steps_per_call, eval_step - learner.num_steps))
     diverged = learner.diverged_at()
-    for k in range(num_members):
-      if diverged[k]:
-        continue
-      stats = statistics_lib.compute_statistics(
+    live = [k for k in range(num_members) if not diverged[k]]
+    if learner.member_statistics is not None:
+      live_stats = learner.member_statistics(live)
+    else:
+      live_stats = [statistics_lib.compute_statistics(
           learner.q_fn(k), evaluated[k].numpy_fn, dataset, config.discount)
+                    for k in live]
+    for k, stats in zip(live, live_stats):
       curves[k].append({'fqe_steps': eval_step, 'statistics': stats})
       final[k] = stats
   diverged = learner.diverged_at()
