@@ -143,7 +143,8 @@ def claims(report) -> List[str]:
       f'cell {best_cell[1].upper()} {best_cell[2]} {best_cell[3].upper()} '
       f'({_f(best_cell[0])}) |')
   above = [a.upper() for a in ('bc', 'crr') if per[a] > 0.9]
-  verdict = {2: 'yes', 1: f'for {above[0]} only', 0: 'no'}[len(above)]
+  verdict = ('yes' if len(above) == 2 else
+             f'for {above[0]} only' if above else 'no')
   lines.append(
       f'| OPE V(s0) Spearman above 0.9 for BC and CRR | {verdict} | BC '
       f"{_f(per['bc'], 3)}, CRR {_f(per['crr'], 3)} |")
