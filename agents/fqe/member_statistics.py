@@ -38,8 +38,7 @@ class MemberStatistics:
       dataset: the `OfflineDataset`.
       next_actions: pi_k(s') of every transition, [K, N, A].
       discount: gamma.
-      chunk_size: transitions per graph call (each call sees 2 * chunk rows
-        per member).
+      chunk_size: half the rows per member of one graph call.
     """
     from agents.fqe import learning  # pylint: disable=g-import-not-at-top
     self._critic = critic
@@ -82,14 +81,8 @@ class MemberStatistics:
   def _member_values(self, observation: tf.Tensor,
                      actions: tf.Tensor) -> tf.Tensor:
     """Mean Q_k(s, a_k) [K, B] for states [B, O] and member actions [K, B, A]."""
-    num_members = self._critic.num_members
-    tiled = tf.tile(observation[None], [num_members, 1, 1])
-    output = self._critic.stacked_logits(tf.concat([tiled, actions], -1))
-    if self._critic.distributional:
-      values = tf.linspace(self._critic.support.vmin, self._critic.support.vmax,
-                           self._critic.support.num_atoms)
-      return tf.reduce_sum(tf.nn.softmax(output) * values, -1)
-    return output[..., 0]
+    tiled = tf.tile(observation[None], [self._critic.num_members, 1, 1])
+    return self._critic.stacked_mean(tf.concat([tiled, actions], -1))
 
   def _evaluate(self, observation: np.ndarray,
                 actions: np.ndarray) -> np.ndarray:
@@ -104,21 +97,10 @@ class MemberStatistics:
   def values(self) -> Dict[str, np.ndarray]:
     """q_sa, q_s_pi, q_next [K, N] and q_s0 [K, E] of every member now."""
     num_members = self._critic.num_members
-    q_sa, q_s_pi = [], []
-    for start in range(0, self._observation.shape[0], self._chunk):
-      obs = self._observation[start:start + self._chunk]
-      n = obs.shape[0]
-      dataset_actions = np.broadcast_to(
-          self._action[start:start + n], (num_members,) + obs.shape[:1] +
-          self._action.shape[1:])
-      both = self._values(
-          tf.constant(np.concatenate([obs, obs], 0)),
-          tf.constant(np.concatenate(
-              [dataset_actions, self._actions[:, start:start + n]], 1))
-      ).numpy().astype(np.float64)
-      q_sa.append(both[:, :n])
-      q_s_pi.append(both[:, n:])
-    q_sa, q_s_pi = np.concatenate(q_sa, 1), np.concatenate(q_s_pi, 1)
+    dataset_actions = np.broadcast_to(self._action,
+                                      (num_members,) + self._action.shape)
+    q_sa = self._evaluate(self._observation, dataset_actions)
+    q_s_pi = self._evaluate(self._observation, self._actions)
     ends = self._evaluate(self._end_observation, self._end_actions)
     q_next = np.stack([statistics_lib.next_values(q_s_pi[k], self._continues,
                                                   ends[k])

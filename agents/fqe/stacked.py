@@ -149,15 +149,19 @@ class StackedCritic(snt.Module):
           values=self._values, logits=logits)
     return tf.reshape(output, [-1])
 
+  def stacked_mean(self, inputs: tf.Tensor, weights=None) -> tf.Tensor:
+    """Mean Q [K, B] for member inputs [K, B, obs + act]."""
+    output = self.stacked_logits(inputs, weights)
+    if self.distributional:
+      return tf.reduce_sum(tf.nn.softmax(output) * self._values, -1)
+    return output[..., 0]
+
   def member_mean(self, member: tf.Tensor, observation: tf.Tensor,
                   action: tf.Tensor) -> tf.Tensor:
     """Mean Q(s, a) [B] of one member (a scalar int tensor) on [B] rows."""
     weights = [tf.gather(w, member)[None] for w in self._weights]
     inputs = tf.concat([observation, tf.cast(action, observation.dtype)], -1)
-    output = self.stacked_logits(inputs[None], weights)[0]
-    if self.distributional:
-      return tf.reduce_sum(tf.nn.softmax(output) * self._values, -1)
-    return output[:, 0]
+    return self.stacked_mean(inputs[None], weights)[0]
 
   def member(self, k: int) -> networks.Critic:
     """A plain `networks.Critic` holding a copy of member k's weights."""
