@@ -13,8 +13,8 @@ first unfinished run and a finished run is never played again.
 """
 
 import dataclasses
-import glob
 import datetime
+import glob
 import json
 import os
 import shutil
