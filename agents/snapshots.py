@@ -145,14 +145,48 @@ class Snapshot:
   path: str
 
 
+class RestoredFunction:
+  """One function of a loaded SavedModel, callable eagerly and inside graphs.
+
+  A SavedModel's `tf.function` comes back as a polymorphic restored function;
+  calling that inside a new `tf.function` re-traces its body, and in TF 2.8 the
+  re-traced body can be missing from the outer graph's function library
+  (`InternalError: Can't find a function ... restored_function_body`; it happens
+  when TensorFlow is first imported inside absl's `app.run`, as in every console
+  script). The exported functions have one fixed input signature, so this calls
+  their one concrete function, which graphs embed as they do any other. It also
+  keeps the loaded module, and with it the variables, alive.
+  """
+
+  def __init__(self, module, function, path: str):
+    concrete = list(getattr(function, 'concrete_functions', ()))
+    if len(concrete) != 1:
+      raise SnapshotError(
+          f'{path} holds {len(concrete)} traces of its function instead of '
+          'one; save it with agents.snapshots.save_snapshot.')
+    self._module = module
+    self._function = concrete[0]
+    self._specs = [spec for spec in
+                   tf.nest.flatten(self._function.structured_input_signature)]
+
+  def __call__(self, *args) -> tf.Tensor:
+    return self._function(*[tf.convert_to_tensor(x, spec.dtype)
+                            for x, spec in zip(args, self._specs)])
+
+
 def load_critic(path: str):
   """(critic_tf, critic_logits_tf or None) of a critic SavedModel."""
   module = tf.saved_model.load(path)
-  return module, getattr(module, 'logits', None)
+  logits = getattr(module, 'logits', None)
+  return (RestoredFunction(module, module.__call__, path),
+          None if logits is None else RestoredFunction(module, logits, path))
 
 
 def load_snapshot(path: str) -> Snapshot:
   """Loads a snapshot written by `save_snapshot`.
+
+  Every consumer of a snapshot (FQE, the statistics, ground truth, ohs-fqe)
+  calls pi_e and the critic through the `RestoredFunction`s returned here.
 
   Raises:
     SnapshotError: if `path` is not a complete snapshot directory.
@@ -163,17 +197,18 @@ def load_snapshot(path: str) -> Snapshot:
         'train its cell again or point to a directory under WORKDIR/policies.')
   with open(os.path.join(path, SNAPSHOT_JSON)) as f:
     meta = json.load(f)
-  policy_module = tf.saved_model.load(os.path.join(path, POLICY_DIR))
-  critic_module, critic_logits = load_critic(os.path.join(path, CRITIC_DIR))
+  policy_dir = os.path.join(path, POLICY_DIR)
+  policy_module = tf.saved_model.load(policy_dir)
+  policy_tf = RestoredFunction(policy_module, policy_module.__call__,
+                               policy_dir)
+  critic_tf, critic_logits = load_critic(os.path.join(path, CRITIC_DIR))
 
   def policy_fn(observation: np.ndarray) -> np.ndarray:
-    return policy_module(tf.convert_to_tensor(observation, tf.float32)).numpy()
+    return policy_tf(observation).numpy()
 
   def critic_fn(observation: np.ndarray, action: np.ndarray) -> np.ndarray:
-    return critic_module(tf.convert_to_tensor(observation, tf.float32),
-                         tf.convert_to_tensor(action, tf.float32)).numpy()
+    return critic_tf(observation, action).numpy()
 
-  # policy_tf and critic_tf are the loaded modules: they keep the variables.
   return Snapshot(policy_fn=policy_fn, critic_fn=critic_fn, meta=meta,
-                  policy_tf=policy_module, critic_tf=critic_module,
+                  policy_tf=policy_tf, critic_tf=critic_tf,
                   critic_logits_tf=critic_logits, path=path)

@@ -108,7 +108,9 @@ class EvaluatedPolicy:
   """A policy in the forms FQE needs.
 
   Attributes:
-    tf_fn: pi_e as a TF callable on [B, O] float32 tensors.
+    tf_fn: pi_e as a TF callable on [B, O] float32 tensors, compiled once per
+      policy (a snapshot's restored function, or a live policy's pi_e in one
+      `tf.function`); usable inside other graphs.
     numpy_fn: pi_e on numpy arrays, memoised per array (statistics evaluate
       the same dataset chunks at every curve point).
     name: for messages (the snapshot path when there is one).
@@ -142,7 +144,7 @@ def as_evaluated_policy(policy, index: int = 0) -> EvaluatedPolicy:
   if hasattr(policy, 'policy_tf'):  # agents.snapshots.Snapshot
     tf_fn = policy.policy_tf
   elif hasattr(policy, 'pi_e'):  # a live networks policy
-    tf_fn = policy.pi_e
+    tf_fn = tf.function(policy.pi_e)
   elif callable(policy):
     tf_fn = policy
   else:
@@ -183,9 +185,8 @@ def check_policy_fits(policy: EvaluatedPolicy, observation_size: int,
 def policy_actions(policy: EvaluatedPolicy,
                    observations: np.ndarray) -> np.ndarray:
   """pi_e(s) [N, A] for every row, computed in chunks."""
-  fn = tf.function(policy.tf_fn)
-  chunks = [np.asarray(fn(tf.constant(observations[i:i + _POLICY_CHUNK])),
-                       np.float32)
+  chunks = [np.asarray(
+      policy.tf_fn(tf.constant(observations[i:i + _POLICY_CHUNK])), np.float32)
             for i in range(0, observations.shape[0], _POLICY_CHUNK)]
   return np.concatenate(chunks)
 
