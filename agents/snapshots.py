@@ -148,14 +148,10 @@ class Snapshot:
 class RestoredFunction:
   """One function of a loaded SavedModel, callable eagerly and inside graphs.
 
-  A SavedModel's `tf.function` comes back as a polymorphic restored function;
-  calling that inside a new `tf.function` re-traces its body, and in TF 2.8 the
-  re-traced body can be missing from the outer graph's function library
-  (`InternalError: Can't find a function ... restored_function_body`; it happens
-  when TensorFlow is first imported inside absl's `app.run`, as in every console
-  script). The exported functions have one fixed input signature, so this calls
-  their one concrete function, which graphs embed as they do any other. It also
-  keeps the loaded module, and with it the variables, alive.
+  The exported functions have one fixed input signature, so this calls their
+  one concrete function: a new graph embeds it as it is, without re-tracing
+  the restored polymorphic function. It keeps the loaded module, and with it
+  the variables, alive.
   """
 
   def __init__(self, module, function, path: str):

@@ -19,23 +19,6 @@ flags.DEFINE_bool('verbose', False,
 
 USER_ERRORS = (ValueError, OSError)
 
-_HELP_FLAGS = ('--help', '-h', '-?', '--helpshort', '--helpfull',
-               '--helpxml')
-
-
-def _import_tensorflow_first(argv: Sequence[str]) -> None:
-  """Imports TensorFlow before absl's app.run (skipped for --help).
-
-  TensorFlow 2.8 first imported inside `app.run`'s main loses functions from
-  its registry: a `tf.function` with a while loop or one that calls a loaded
-  SavedModel fails with `Function while_cond_N is not defined` or `Can't find a
-  function` (tensorflow/tensorflow#55889). Every console script imports its
-  heavy modules inside main, so this runner imports TensorFlow first.
-  """
-  if any(a.split('=')[0] in _HELP_FLAGS for a in argv[1:]):
-    return
-  import tensorflow  # pylint: disable=g-import-not-at-top,unused-import
-
 
 def run_main(main: Callable[[Sequence[str]], int]) -> None:
   """Runs `main(argv)` under absl with the project's error handling."""
@@ -55,7 +38,6 @@ def run_main(main: Callable[[Sequence[str]], int]) -> None:
       return 130
 
   _show_module_in_help(main.__module__)
-  _import_tensorflow_first(sys.argv)
   app.run(_main, flags_parser=_parse_flags)
 
 

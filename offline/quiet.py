@@ -18,6 +18,13 @@ def verbose_requested() -> bool:
 
 def configure(verbose: bool = False) -> None:
   """Sets log levels for TensorFlow, absl and friends; idempotent."""
+  # TensorFlow sets TF2_BEHAVIOR=1 itself when it is imported; imported first
+  # inside absl's app.run (every console script imports it inside main) without
+  # it already set, TF 2.8 loses functions from its registry: `Function
+  # while_cond_N is not defined` or `Can't find a function ...` when a
+  # tf.function runs (tensorflow/tensorflow#55889). Set before any import, it
+  # also reaches every worker process.
+  os.environ['TF2_BEHAVIOR'] = '1'
   if verbose:
     os.environ[_VERBOSE_ENV] = '1'
   if verbose_requested():

@@ -1,0 +1,126 @@
+"""Every consumer of a snapshot, on snapshots written by the training path.
+
+`train_cell` (the sweep's learner code) trains BC, CRR, D4PG and the documented
+plugin example (TD3+BC, registered through OHS_ALGORITHMS) on a small dataset in
+the RL Unplugged format; then `ohs-fqe` runs on each as a user runs it (a
+console-script subprocess), and ground truth and the ORL statistics load the
+same snapshots. A snapshot saved by hand from fresh networks once hid a crash of
+`ohs-fqe` on every trained policy.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agents import registry
+from agents import snapshots
+from agents import training
+from agents.examples import td3_bc  # pylint: disable=unused-import
+from offline import dataset as dataset_lib
+from offline import rlu_format
+from offline import tf_dataset
+
+TASK = 'cartpole_swingup'
+PLUGIN = 'agents.examples.td3_bc'
+ALGORITHMS = ('bc', 'crr', 'd4pg', 'td3_bc')
+HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=10,
+               batch_size=32)
+
+
+def _episode(rng, length=40):
+  return rlu_format.Episode(
+      observations={'position': rng.normal(size=[length + 1, 3]),
+                    'velocity': rng.normal(size=[length + 1, 2])},
+      actions=rng.uniform(-1, 1, size=[length, 1]).astype(np.float32),
+      rewards=rng.uniform(0, 1, size=[length]).astype(np.float32),
+      discounts=np.ones([length], np.float32))
+
+
+@pytest.fixture(scope='module')
+def trained(tmp_path_factory):
+  root = tmp_path_factory.mktemp('trained')
+  rng = np.random.default_rng(0)
+  data = str(root / 'data')
+  rlu_format.write_shards(data, [_episode(rng) for _ in range(6)])
+  dataset = dataset_lib.load_dataset(data, TASK)
+  assert set(ALGORITHMS) <= set(registry.names())
+  paths = {}
+  for algorithm in ALGORITHMS:
+    iterator = tf_dataset.make_iterator(dataset, batch_size=32, seed=0)
+    records = training.train_cell(
+        task=TASK, algorithm=algorithm, hparams=HPARAMS,
+        snapshot_steps=[20], iterator=iterator, cell_id=f'{algorithm}_c',
+        cell_dir=str(root / 'checkpoints' / algorithm),
+        policies_dir=str(root / 'policies'))
+    ((_, path, steps),) = records
+    assert steps == 20
+    paths[algorithm] = path
+  return dict(root=root, data=data, dataset=dataset, paths=paths)
+
+
+def _ohs_fqe(algorithm, *args):
+  env = dict(os.environ, PYTHONPATH=os.getcwd())
+  # As a user's shell has it: this process imported TensorFlow, which set
+  # these two itself.
+  env.pop('TF_CPP_MIN_LOG_LEVEL', None)
+  env.pop('TF2_BEHAVIOR', None)
+  env.pop(registry.ALGORITHMS_ENV, None)
+  if algorithm not in ('bc', 'crr', 'd4pg'):
+    # A plugin's module imports TensorFlow at its top, before absl's app.run.
+    env[registry.ALGORITHMS_ENV] = PLUGIN
+  script = os.path.join(os.path.dirname(sys.executable), 'ohs-fqe')
+  return subprocess.run([script, *args], capture_output=True, text=True,
+                        env=env, timeout=300, check=False)
+
+
+@pytest.mark.parametrize('algorithm', ALGORITHMS)
+def test_ohs_fqe_on_a_trained_snapshot(trained, algorithm):
+  path = trained['paths'][algorithm]
+  out = trained['root'] / 'fqe' / algorithm
+  proc = _ohs_fqe(algorithm, f'--task={TASK}', f'--dataset={trained["data"]}',
+                  f'--policy={path}', f'--output={out}', '--num_steps=60',
+                  '--eval_every=30', '--hidden_size=16', '--batch_size=32')
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  report = json.loads(proc.stdout)
+  values = [report['v_s0'], report['avg_q'], report['td_err']] + [
+      p['value'] for p in report['soft_opc'].values()]
+  assert np.all(np.isfinite(values)), report
+  assert report['fqe_steps'] == 60
+  # The saved FQE critic reloads and evaluates the dataset's transitions.
+  critic_tf, _ = snapshots.load_critic(str(out / snapshots.FQE_CRITIC_DIR))
+  transitions = trained['dataset'].transitions
+  q = critic_tf(transitions.observation[:50], transitions.action[:50]).numpy()
+  assert q.shape == (50,) and np.all(np.isfinite(q))
+
+
+def test_every_consumer_loads_the_trained_snapshots(trained):
+  # pylint: disable=g-import-not-at-top
+  import tensorflow as tf
+  from agents.fqe import learning as fqe_learning
+  from evaluation import ground_truth
+  from evaluation import statistics
+  # pylint: enable=g-import-not-at-top
+  dataset = trained['dataset']
+  for algorithm, path in trained['paths'].items():
+    snapshot = snapshots.load_snapshot(path)
+    assert snapshot.meta['algorithm'] == algorithm
+    orl = statistics.compute_statistics(snapshot.critic_fn, snapshot.policy_fn,
+                                        dataset, 0.99)
+    assert np.isfinite(orl['v_s0']), algorithm
+    # pi_e inside a new graph, as FQE's iterator path calls it.
+    obs = dataset.transitions.observation[:7]
+    in_graph = tf.function(
+        lambda o: snapshot.critic_tf(o, snapshot.policy_tf(o)))  # pylint: disable=cell-var-from-loop
+    np.testing.assert_allclose(
+        in_graph(tf.constant(obs)).numpy(),
+        snapshot.critic_fn(obs, snapshot.policy_fn(obs)), rtol=1e-5, atol=1e-5)
+    evaluated = fqe_learning.as_evaluated_policy(snapshot)
+    actions = fqe_learning.policy_actions(evaluated, obs)
+    assert actions.shape == (7, 1) and np.all(np.abs(actions) <= 1)
+    truth = ground_truth.ground_truth_of_snapshot(
+        path, task=TASK, num_episodes=2, discount=0.99, time_limit=0.5)
+    assert truth.num_episodes == 2 and np.isfinite(truth.mean), algorithm
