@@ -42,8 +42,9 @@ setuptools.setup(
     description=('Offline hyperparameter selection for offline RL: Launchpad '
                  'programs of BC, CRR, D4PG learners, FQE and ground truth.'),
     packages=setuptools.find_packages(
-        include=['agents', 'agents.*', 'offline', 'offline.*', 'launch',
-                 'launch.*', 'evaluation', 'evaluation.*']),
+        include=['common', 'common.*', 'offline', 'offline.*', 'agents',
+                 'agents.*', 'evaluation', 'evaluation.*', 'launch',
+                 'launch.*']),
     python_requires='>=3.10,<3.11',
     install_requires=INSTALL_REQUIRES,
     extras_require={'test': TEST_REQUIRES},

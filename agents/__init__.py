@@ -1,5 +1,5 @@
 """Acme-style offline learners (BC, CRR, D4PG) and FQE sharing one critic update."""
 
-from offline import quiet as _quiet
+from common import quiet as _quiet
 
 _quiet.configure()

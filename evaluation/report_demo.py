@@ -106,7 +106,7 @@ def main(argv):
 
 def run():
   from absl import flags  # pylint: disable=g-import-not-at-top
-  from offline import cli  # pylint: disable=g-import-not-at-top
+  from common import cli  # pylint: disable=g-import-not-at-top
   flags.DEFINE_string('out', 'report_demo', 'Directory to write the report.')
   flags.DEFINE_integer('cells', 6, 'Grid cells per algorithm.')
   flags.DEFINE_bool('no_ground_truth', False,

@@ -1,5 +1,5 @@
 """Launchpad programs of the sweep: grids, coordinator, results store, nodes, CLIs."""
 
-from offline import quiet as _quiet
+from common import quiet as _quiet
 
 _quiet.configure()

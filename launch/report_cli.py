@@ -7,7 +7,7 @@ import os
 
 from absl import flags
 
-from offline import cli
+from common import cli
 
 _WORKDIR = flags.DEFINE_string('workdir', None,
                                'The sweep\'s workdir (holds results.sqlite).')

@@ -15,7 +15,7 @@ from typing import Dict, Optional
 
 from absl import flags
 
-from offline import cli
+from common import cli
 
 _TASK = flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
 _DATASET = flags.DEFINE_string(

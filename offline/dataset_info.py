@@ -8,7 +8,7 @@ from typing import Sequence
 
 from absl import flags
 
-from offline import cli
+from common import cli
 
 
 def define_flags() -> None:

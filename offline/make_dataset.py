@@ -25,7 +25,7 @@ from typing import Any, Dict, List, Optional, Sequence
 from absl import flags
 import numpy as np
 
-from offline import cli
+from common import cli
 from offline import errors
 from offline import generation
 from offline import rlu_format

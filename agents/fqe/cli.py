@@ -15,7 +15,7 @@ from typing import Sequence
 
 from absl import flags
 
-from offline import cli
+from common import cli
 
 # FQEConfig fields a flag may override (None: keep the config's value).
 _INT_FIELDS = ('num_steps', 'hidden_size', 'num_blocks', 'batch_size',

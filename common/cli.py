@@ -12,7 +12,7 @@ from typing import Callable, Sequence
 from absl import app
 from absl import flags
 
-from offline import quiet
+from common import quiet
 
 flags.DEFINE_bool('verbose', False,
                   'Show TensorFlow logs and full tracebacks.')
