@@ -32,6 +32,7 @@ import tree
 
 from agents import critic
 from agents import networks
+from offline import specs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +61,7 @@ class LearnerConfig:
   checkpoint_minutes: float = 5.0
 
 
-_FIELDS = ('observation', 'action', 'reward', 'discount', 'next_observation')
+_FIELDS = specs.TRANSITION_FIELDS
 
 
 def as_transition(sample) -> types.Transition:

@@ -32,8 +32,8 @@ import numpy as np
 
 from offline import specs
 
-GT_SEED_BASE = 1_000_000_000
-DATASET_SEED_LIMIT = 1_000_000  # Dataset generation uses seeds below this.
+GT_SEED_BASE = specs.GROUND_TRUTH_SEED_BASE
+DATASET_SEED_LIMIT = specs.DATASET_SEED_LIMIT
 DEFAULT_NUM_ENVS = 20  # Each holds 12 to 14 MiB of MuJoCo data (its arena).
 DEFAULT_DISCOUNT = 0.99
 _MAX_SEED = 2**32 - 1  # numpy.random.RandomState accepts seeds below 2**32.

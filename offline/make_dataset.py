@@ -31,7 +31,7 @@ from offline import generation
 from offline import rlu_format
 from offline import specs
 
-MAX_SEED = 1_000_000  # Ground truth uses seeds from 1e9 up: never overlap.
+MAX_SEED = specs.DATASET_SEED_LIMIT  # Ground truth's seeds are far above.
 DEFAULT_EPISODES = 100  # Paper Table 4 for cartpole_swingup.
 DEFAULT_RUNS = 3
 # A D4PG run on cartpole_swingup learns within about 100 episodes.

@@ -28,12 +28,13 @@ import tensorflow as tf
 
 from offline import dataset as dataset_lib
 from offline import errors
+from offline import specs
 from offline import tf_dataset
 
 TABLE = 'offline_transitions'
 WHOLE_TABLE = 'offline_dataset'
 MODES = ('local', 'stream')
-_FIELDS = ('observation', 'action', 'reward', 'discount', 'next_observation')
+_FIELDS = specs.TRANSITION_FIELDS
 
 
 def transition_signature(observation_size: int, action_size: int,

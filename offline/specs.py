@@ -12,6 +12,17 @@ from typing import Dict, Mapping, Optional, Tuple
 import numpy as np
 
 
+# The fields of a transition, in the order of acme.types.Transition (extras
+# aside): what the dataset, the Reverb tables, the learners and FQE exchange.
+TRANSITION_FIELDS = ('observation', 'action', 'reward', 'discount',
+                     'next_observation')
+
+# Environment seeds: dataset generation uses seeds below DATASET_SEED_LIMIT and
+# ground truth seeds from GROUND_TRUTH_SEED_BASE up, so they never meet.
+DATASET_SEED_LIMIT = 1_000_000
+GROUND_TRUTH_SEED_BASE = 1_000_000_000
+
+
 class UnknownTaskError(ValueError):
   """A task name outside the table."""
 

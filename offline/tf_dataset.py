@@ -11,6 +11,7 @@ from acme import types
 import tensorflow as tf
 
 from offline import dataset as dataset_lib
+from offline import specs
 
 
 def transitions_dataset(transitions: types.Transition,
@@ -28,8 +29,7 @@ def transitions_dataset(transitions: types.Transition,
     A dataset whose elements are Transitions of [batch_size, ...] tensors.
   """
   fields = {name: tf.convert_to_tensor(getattr(transitions, name))
-            for name in ('observation', 'action', 'reward', 'discount',
-                         'next_observation')}
+            for name in specs.TRANSITION_FIELDS}
   size = tf.shape(fields['reward'], out_type=tf.int64)[0]
 
   def gather(indices):

@@ -230,9 +230,8 @@ class _InGraphSampler:
     """
     def variable(x):
       return tf.Variable(np.asarray(x, np.float32), trainable=False)
-    self._fields = [variable(getattr(transitions, f)) for f in
-                    ('observation', 'action', 'reward', 'discount',
-                     'next_observation')]
+    self._fields = [variable(getattr(transitions, f))
+                    for f in specs.TRANSITION_FIELDS]
     self._next_actions = variable(next_actions)
     self._size = int(self._fields[2].shape[0])
     self._num_members = int(next_actions.shape[0])
@@ -258,8 +257,7 @@ def tile_members(batch: types.Transition,
   def tile(x):
     return tf.tile(x, [num_members] + [1] * (x.shape.rank - 1))
   return types.Transition(*[tile(tf.cast(getattr(batch, f), tf.float32))
-                            for f in ('observation', 'action', 'reward',
-                                      'discount', 'next_observation')],
+                            for f in specs.TRANSITION_FIELDS],
                           extras=())
 
 
