@@ -29,8 +29,8 @@ from offline import make_dataset
 
 
 def stage_split(workdir: str):
-  store = results_store.ResultsStore(
-      os.path.join(workdir, 'results.sqlite'), readonly=True)
+  store = results_store.ResultsStore(results_store.results_path(workdir),
+                                     readonly=True)
   out = {}
   for kind in ('train', 'fqe', 'gt'):
     tasks = [t for t in store.tasks(kind) if t['finished'] and t['started']]
@@ -51,9 +51,9 @@ def time_sweep(task, dataset, grid, workdir, num_learners, **kwargs):
       task=task, dataset_path=dataset, grid=grid, workdir=workdir,
       num_learners=num_learners, **kwargs)
   start = time.time()
-  report = sweep.run_sweep(config)
+  outcome = sweep.run_sweep(config)
   seconds = time.time() - start
-  if report is None:
+  if outcome.report is None:
     raise RuntimeError(f'sweep in {workdir} did not finish')
   return {'seconds': round(seconds, 1), 'num_learners': num_learners,
           'policies': grid.num_policies, 'stages': stage_split(workdir)}

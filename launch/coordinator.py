@@ -21,9 +21,18 @@ from launch import results_store
 TRAIN, FQE, GT = 'train', 'fqe', 'gt'
 KINDS = (TRAIN, FQE, GT)
 
+DEFAULT_FQE_BATCH_SIZE = 16
+# A task handed out this many times, its worker dying each time, fails for good.
+MAX_TASK_RUNS = 3
 
-def results_path(workdir: str) -> str:
-  return os.path.join(workdir, 'results.sqlite')
+results_path = results_store.results_path
+
+
+def node_log(workdir: str, worker: Optional[str]) -> Optional[str]:
+  """The log file of the node a worker ran on: WORKDIR/logs/<group>/<i>."""
+  if not worker:
+    return None
+  return os.path.join(workdir, 'logs', results_store.node_of(worker))
 
 
 class Coordinator:
@@ -33,7 +42,7 @@ class Coordinator:
                workdir: str,
                config: Dict[str, Any],
                lease_seconds: float = 120.0,
-               fqe_batch_size: int = 8,
+               fqe_batch_size: int = DEFAULT_FQE_BATCH_SIZE,
                new_run: bool = False,
                stop_program: bool = True,
                write_report: bool = True):
@@ -82,6 +91,21 @@ class Coordinator:
   def get_config(self) -> Dict[str, Any]:
     return self._config
 
+  def join(self, worker: str) -> int:
+    """A worker process starts: its node's earlier incarnations are dead.
+
+    A replaced worker (a new process on the same node) joins here, and the
+    tasks its dead predecessor held go back to the queue at once instead of
+    when their leases expire. Returns how many were handed back.
+    """
+    self._last_contact[worker] = time.time()
+    released = self._store.release_node_leases(results_store.node_of(worker),
+                                               keep_worker=worker)
+    if released:
+      logging.warning('%s joined; %d task(s) of its dead predecessor handed '
+                      'out again.', worker, released)
+    return released
+
   def request(self, worker: str, kinds: Sequence[str],
               limit: int = 1) -> Dict[str, Any]:
     """Leases up to `limit` tasks of `kinds`; `done` says the sweep is over.
@@ -99,8 +123,11 @@ class Coordinator:
       if not _training_finished(counts) and counts.get(FQE, {}).get(
           results_store.PENDING, 0) < min(limit, self._fqe_batch_size):
         return {'tasks': [], 'done': False}
-    tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit)
-    return {'tasks': tasks, 'done': False}
+    tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit,
+                              max_runs=MAX_TASK_RUNS,
+                              why_failed=self._why_failed)
+    self._check_finished()
+    return {'tasks': tasks, 'done': self._finished.is_set() and not tasks}
 
   def heartbeat(self, worker: str, task_ids: Sequence[str]) -> None:
     self._last_contact[worker] = time.time()
@@ -167,9 +194,17 @@ class Coordinator:
   # The node's own thread.
 
   def run(self) -> None:
-    """Logs progress until every task is done, then stops the program."""
+    """Logs progress until every task is done, then stops the program.
+
+    Returns at once when the program is being stopped from outside (the
+    launcher stopping a run whose node died, Ctrl-C), so the stop is clean.
+    """
+    import launchpad as lp  # pylint: disable=g-import-not-at-top
     last = None
-    while not self._finished.wait(timeout=5.0):
+    while not self._finished.is_set():
+      if lp.wait_for_stop(1.0):
+        logging.info('The program is stopping; results so far are saved.')
+        return
       counts = self._store.counts()
       if counts != last:
         logging.info('progress: %s', counts)
@@ -177,10 +212,14 @@ class Coordinator:
     logging.info('Sweep finished; report: %s', self._report_paths)
     self._wait_for_workers_to_leave()
     if self._stop_program:
-      import launchpad as lp  # pylint: disable=g-import-not-at-top
       lp.stop()
 
   # Internals.
+
+  def _why_failed(self, task: Mapping[str, Any]) -> str:
+    log = node_log(self._workdir, task.get('worker'))
+    return (f'its worker died each of the {task["runs"]} times it ran the '
+            f'task (killed, out of memory or crashed); see {log}')
 
   def _wait_for_workers_to_leave(self, grace: float = 30.0) -> None:
     """Lets live workers hear `done` and exit before the program is stopped.

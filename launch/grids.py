@@ -46,7 +46,8 @@ class Cell:
     return '_'.join(parts + [digest])
 
   def policy_id(self, learner_steps: int) -> str:
-    return f'{self.cell_id}-{learner_steps}'
+    from agents import training  # pylint: disable=g-import-not-at-top
+    return training.policy_id_for(self.cell_id, learner_steps)
 
 
 def _short(key: str) -> str:
@@ -190,7 +191,7 @@ def load_grid(name_or_path: str) -> Grid:
   plus optional "fqe", "gt_episodes", "discount", "time_limit".
   """
   if name_or_path in BUILTIN:
-    return BUILTIN[name_or_path]()
+    return check_grid(BUILTIN[name_or_path]())
   if not os.path.exists(name_or_path):
     raise GridError(
         f'Grid {name_or_path!r} is neither a built-in grid '
@@ -201,8 +202,8 @@ def load_grid(name_or_path: str) -> Grid:
   except json.JSONDecodeError as e:
     raise GridError(f'Grid file {name_or_path} is not valid JSON ({e}); '
                     'fix the file.') from None
-  return grid_from_json(spec, name=os.path.splitext(
-      os.path.basename(name_or_path))[0])
+  return check_grid(grid_from_json(spec, name=os.path.splitext(
+      os.path.basename(name_or_path))[0]))
 
 
 def grid_from_json(spec: Mapping[str, Any], name: str) -> Grid:
@@ -232,6 +233,75 @@ def grid_from_json(spec: Mapping[str, Any], name: str) -> Grid:
       gt_episodes=int(spec.get('gt_episodes', 100)),
       discount=float(spec.get('discount', 0.99)),
       time_limit=spec.get('time_limit'))
+
+
+def _type_error(value: Any, default: Any) -> Optional[str]:
+  """Why `value` cannot stand in for a hyperparameter whose default is
+  `default` (None: it can). Numbers take numbers (an int where a float is
+  expected), flags take true/false, names take strings."""
+  if isinstance(default, bool):
+    return None if isinstance(value, bool) else 'true or false'
+  if isinstance(default, int):
+    ok = isinstance(value, int) and not isinstance(value, bool)
+    return None if ok else 'an integer'
+  if isinstance(default, float):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    return None if ok else 'a number'
+  if isinstance(default, str):
+    return None if isinstance(value, str) else 'a string'
+  return None
+
+
+def check_grid(grid: Grid) -> Grid:
+  """Refuses, in one sentence, a grid the sweep could not run.
+
+  Checked before any node starts: every algorithm is registered (plugins
+  through OHS_ALGORITHMS), every hyperparameter is one its algorithm accepts
+  and of its default's type (`jit_compile` also takes 'auto'), and the FQE
+  settings are FQEConfig fields of the right type and range.
+
+  Returns:
+    The grid, unchanged.
+
+  Raises:
+    GridError: naming the grid, the cell and the bad setting.
+  """
+  # pylint: disable=g-import-not-at-top
+  from agents import registry
+  from agents.fqe import config as fqe_config
+  # pylint: enable=g-import-not-at-top
+  for cell in grid.cells:
+    try:
+      spec = registry.get(cell.algorithm)
+      resolved = spec.resolve(cell.hparams_dict)
+      registry.resolve_jit(resolved['jit_compile'])
+    except ValueError as e:
+      raise GridError(f'Grid {grid.name!r}: {e}') from None
+    for key, value in cell.hparams:
+      if key == 'jit_compile':
+        continue
+      want = _type_error(value, spec.defaults[key])
+      if want:
+        raise GridError(
+            f'Grid {grid.name!r}: {cell.algorithm} hyperparameter {key}='
+            f'{value!r} must be {want} (its default is '
+            f'{spec.defaults[key]!r}); fix the grid.')
+  defaults = fqe_config.FQEConfig()
+  fields = {f.name for f in dataclasses.fields(fqe_config.FQEConfig)}
+  for key, value in grid.fqe:
+    if key not in fields:
+      raise GridError(
+          f'Grid {grid.name!r}: unknown FQE setting {key!r}; known ones are '
+          f'{", ".join(sorted(fields))}.')
+    want = _type_error(value, getattr(defaults, key))
+    if want:
+      raise GridError(f'Grid {grid.name!r}: FQE setting {key}={value!r} must '
+                      f'be {want}; fix the grid.')
+  try:
+    defaults.replace(**grid.fqe_dict)
+  except (ValueError, TypeError) as e:
+    raise GridError(f'Grid {grid.name!r}: {e}') from None
+  return grid
 
 
 def policy_rows(grid: Grid) -> List[Tuple[Cell, int]]:

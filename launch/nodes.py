@@ -81,6 +81,7 @@ class _Worker:
 
   def run(self) -> None:
     configure_threads(self._threads)
+    self._coordinator.join(self._name)
     config = self._coordinator.get_config()
     self.setup(config)
     while True:

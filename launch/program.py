@@ -50,7 +50,7 @@ class SweepConfig:
   threads_per_worker: int = 1
   gt_episodes: Optional[int] = None
   lease_seconds: float = 120.0
-  fqe_batch_size: int = 16
+  fqe_batch_size: int = coordinator_lib.DEFAULT_FQE_BATCH_SIZE
   new_run: bool = False
   seed: int = 0
 

@@ -12,9 +12,23 @@ import os
 import sqlite3
 import threading
 import time
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional
+from typing import Sequence
 
 PENDING, LEASED, DONE, FAILED = 'pending', 'leased', 'done', 'failed'
+
+RESULTS_FILE = 'results.sqlite'
+
+
+def results_path(workdir: str) -> str:
+  """WORKDIR/results.sqlite, the one home of the results database's name."""
+  return os.path.join(workdir, RESULTS_FILE)
+
+
+def node_of(worker: str) -> str:
+  """The node ('fqe/0') of a worker name ('fqe-0@host:pid')."""
+  role, _, index = worker.split('@', 1)[0].rpartition('-')
+  return f'{role}/{index}'
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS run (
@@ -45,8 +59,17 @@ class WorkdirConfigError(ValueError):
 class ResultsStore:
   """The results database of one workdir."""
 
-  def __init__(self, path: str, readonly: bool = False):
+  def __init__(self, path: str, readonly: bool = False,
+               clock: Callable[[], float] = time.time):
+    """Opens (or creates) the database.
+
+    Args:
+      path: the database file, `results_path(workdir)`.
+      readonly: open for reading only (progress bars, `ohs-report`).
+      clock: seconds since the epoch; leases expire by it (tests pass a fake).
+    """
     self._path = path
+    self._clock = clock
     if readonly:
       self._db = sqlite3.connect(f'file:{path}?mode=ro', uri=True,
                                  check_same_thread=False)
@@ -97,7 +120,7 @@ class ResultsStore:
         db.execute(f'DELETE FROM {table}')
       db.execute("INSERT INTO run VALUES ('config', ?)", (encoded,))
       db.execute("INSERT INTO run VALUES ('created', ?)",
-                 (json.dumps(time.time()),))
+                 (json.dumps(self._clock()),))
     return False
 
   def check_run(self, config: Mapping[str, Any], new_run: bool = False) -> bool:
@@ -139,7 +162,7 @@ class ResultsStore:
       db.execute(
           'INSERT OR IGNORE INTO tasks (task_id, kind, payload, status, created)'
           ' VALUES (?, ?, ?, ?, ?)',
-          (task_id, kind, json.dumps(payload), PENDING, time.time()))
+          (task_id, kind, json.dumps(payload), PENDING, self._clock()))
 
   def release_all_leases(self) -> int:
     """At a restart every old worker is gone: their tasks become pending."""
@@ -149,27 +172,62 @@ class ResultsStore:
           'WHERE status=?', (PENDING, LEASED)).rowcount
 
   def lease(self, kinds: Iterable[str], worker: str, lease_seconds: float,
-            limit: int = 1) -> List[Dict[str, Any]]:
+            limit: int = 1, max_runs: Optional[int] = None,
+            why_failed: Callable[[Mapping[str, Any]], str] = None
+            ) -> List[Dict[str, Any]]:
     """Leases up to `limit` runnable tasks of the given kinds to `worker`.
 
-    Runnable: pending, or leased with an expired lease (its worker died).
+    Runnable: pending, or leased with an expired lease (its worker died). A
+    runnable task already handed out `max_runs` times without finishing (each
+    time its worker died) fails for good instead, with `why_failed(row)` as
+    its cause, so a task that kills every worker cannot loop forever.
     """
     kinds = list(kinds)
-    now = time.time()
     marks = ','.join('?' * len(kinds))
     with self._transaction() as db:
-      rows = db.execute(
-          f'SELECT task_id, kind, payload FROM tasks WHERE kind IN ({marks}) '
-          'AND (status=? OR (status=? AND lease_expires<?)) '
-          'ORDER BY created, task_id LIMIT ?',
-          (*kinds, PENDING, LEASED, now, limit)).fetchall()
-      for row in rows:
-        db.execute(
-            'UPDATE tasks SET status=?, worker=?, lease_expires=?, '
-            'runs=runs+1, started=? WHERE task_id=?',
-            (LEASED, worker, now + lease_seconds, now, row['task_id']))
+      now = self._clock()
+      leased = []
+      while len(leased) < limit:
+        rows = db.execute(
+            f'SELECT * FROM tasks WHERE kind IN ({marks}) '
+            'AND (status=? OR (status=? AND lease_expires<?)) '
+            'ORDER BY created, task_id LIMIT ?',
+            (*kinds, PENDING, LEASED, now, limit - len(leased))).fetchall()
+        if not rows:
+          break
+        for row in rows:
+          if max_runs is not None and row['runs'] >= max_runs:
+            error = (why_failed(dict(row)) if why_failed else
+                     f'its worker died {row["runs"]} times while running it')
+            db.execute(
+                'UPDATE tasks SET status=?, finished=?, error=?, '
+                'lease_expires=NULL WHERE task_id=?',
+                (FAILED, now, error, row['task_id']))
+            continue
+          db.execute(
+              'UPDATE tasks SET status=?, worker=?, lease_expires=?, '
+              'runs=runs+1, started=? WHERE task_id=?',
+              (LEASED, worker, now + lease_seconds, now, row['task_id']))
+          leased.append(row)
     return [{'task_id': r['task_id'], 'kind': r['kind'],
-             'payload': json.loads(r['payload'])} for r in rows]
+             'payload': json.loads(r['payload'])} for r in leased]
+
+  def release_node_leases(self, node: str, keep_worker: str) -> int:
+    """Hands back at once the tasks of a node's earlier, dead incarnations.
+
+    A replaced worker process joins under a new name on the same node
+    (`node_of`); its predecessor's leases need not wait to expire.
+    """
+    with self._transaction() as db:
+      rows = db.execute('SELECT task_id, worker FROM tasks WHERE status=?',
+                        (LEASED,)).fetchall()
+      stale = [r['task_id'] for r in rows
+               if r['worker'] and r['worker'] != keep_worker
+               and node_of(r['worker']) == node]
+      for task_id in stale:
+        db.execute('UPDATE tasks SET status=?, lease_expires=NULL '
+                   'WHERE task_id=?', (PENDING, task_id))
+      return len(stale)
 
   def heartbeat(self, task_ids: Iterable[str], worker: str,
                 lease_seconds: float) -> None:
@@ -177,21 +235,21 @@ class ResultsStore:
       for task_id in task_ids:
         db.execute(
             'UPDATE tasks SET lease_expires=? WHERE task_id=? AND worker=? '
-            'AND status=?', (time.time() + lease_seconds, task_id, worker,
+            'AND status=?', (self._clock() + lease_seconds, task_id, worker,
                              LEASED))
 
   def complete(self, task_id: str) -> None:
     with self._transaction() as db:
       db.execute(
           'UPDATE tasks SET status=?, finished=?, lease_expires=NULL '
-          'WHERE task_id=?', (DONE, time.time(), task_id))
+          'WHERE task_id=?', (DONE, self._clock(), task_id))
 
   def fail(self, task_id: str, error: str) -> None:
     """Records a failure with its cause; the task is not retried."""
     with self._transaction() as db:
       db.execute(
           'UPDATE tasks SET status=?, finished=?, error=?, lease_expires=NULL '
-          'WHERE task_id=?', (FAILED, time.time(), error, task_id))
+          'WHERE task_id=?', (FAILED, self._clock(), error, task_id))
 
   def task(self, task_id: str) -> Optional[Dict[str, Any]]:
     """The task's row, its payload decoded as `lease` hands it out."""
@@ -232,11 +290,7 @@ class ResultsStore:
       db.execute(
           'INSERT OR REPLACE INTO policies VALUES (?, ?, ?, ?, ?, ?, ?)',
           (policy_id, cell_id, algorithm, json.dumps(hparams, sort_keys=True),
-           int(learner_steps), path, time.time()))
-
-  def policy(self, policy_id: str) -> Optional[Dict[str, Any]]:
-    rows = self._query('SELECT * FROM policies WHERE policy_id=?', (policy_id,))
-    return dict(rows[0]) if rows else None
+           int(learner_steps), path, self._clock()))
 
   def add_statistics(self, policy_id: str, source: str, fqe_steps: int,
                      stats: Mapping[str, Any]) -> None:

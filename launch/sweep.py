@@ -7,11 +7,14 @@ tasks are kept, interrupted cells continue from their checkpoints.
 Launchpad's own --lp_launch_type (default here: local_mp) picks the launch type.
 """
 
+import collections
+import dataclasses
 import os
+import signal
 import sys
 import threading
 import time
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 from absl import flags
 
@@ -38,7 +41,8 @@ _GT_EPISODES = flags.DEFINE_integer(
     'gt_episodes', None, 'Ground-truth episodes per policy (default: the '
     "grid's; 0 skips ground truth, the real-world case).")
 _FQE_BATCH = flags.DEFINE_integer(
-    'fqe_batch_size', 16, 'Policies fitted at once by one vectorised FQE task.')
+    'fqe_batch_size', 16,
+    'Policies fitted at once by one vectorised FQE task.')
 _LEASE = flags.DEFINE_float(
     'lease_seconds', 120.0,
     'A task whose worker is silent this long is handed to another worker.')
@@ -85,37 +89,146 @@ def _progress_loop(results: str, totals: Dict[str, int],
       bar.close()
 
 
-def _supervise(manager) -> None:
-  """Waits until the coordinator stops the program (or dies).
+# Worker groups whose dead processes are replaced; any other node's death
+# (coordinator, dataset server, a failed loader) stops the run.
+_REPLACEABLE = ('learner', 'fqe', 'actor')
+# A node replaced this many times (each process died) stops the run instead.
+MAX_RESTARTS_PER_NODE = 3
 
-  Launchpad's own wait() stops every node when one exits with an error; a sweep
-  instead outlives a dead worker: its lease expires and another worker of the
-  group takes the task. Only the coordinator's end ends the wait.
+
+def how_it_died(code: int) -> str:
+  """'killed by SIGKILL (...)' or 'exited with code 1', for one sentence."""
+  if code < 0:
+    try:
+      name = signal.Signals(-code).name
+    except ValueError:
+      name = f'signal {-code}'
+    if -code == signal.SIGKILL:
+      return f'was killed by {name} (as the out-of-memory killer does)'
+    return f'was killed by {name}'
+  return f'exited with code {code}'
+
+
+def _node(label: str, proc) -> str:
+  """'fqe/0': the node a Launchpad worker process runs (its log's name).
+
+  local_mp labels its processes by title, 'group/index'; the index is also
+  the process's --lp_task_id.
+  """
+  if '/' in label:
+    return label
+  args = list(getattr(proc, 'args', None) or [])
+  index = args[args.index('--lp_task_id') + 1] if '--lp_task_id' in args else 0
+  return f'{label}/{index}'
+
+
+def _replace(manager, label: str, proc, log: str) -> None:
+  """Starts a new process for the node `proc` ran, appending to its log.
+
+  The new process runs the same command (the node's pickled function), so it
+  joins the same coordinator under a new name; the coordinator hands the
+  tasks of the dead process out again (`Coordinator.join`).
+  """
+  # pylint: disable=protected-access
+  with manager._mutex:
+    if proc in manager._active_workers[label]:
+      manager._active_workers[label].remove(proc)
+  # pylint: enable=protected-access
+  with open(log, 'a') as f:
+    f.write(f'\n--- ohs-sweep: the previous process {how_it_died(proc.poll())}'
+            '; a new one starts ---\n')
+    f.flush()
+    manager.process_worker(label, list(proc.args), env=dict(os.environ),
+                           stdout=f, stderr=f)
+
+
+def _supervise(manager, log_dir: str) -> bool:
+  """Waits until the coordinator stops the program; replaces dead workers.
+
+  Launchpad's own wait() stops every node when one exits with an error. A
+  sweep instead replaces a learner, FQE or actor process that dies (killed,
+  out of memory, crashed) with a new one for the same node, up to
+  MAX_RESTARTS_PER_NODE times; the coordinator gives its task to the next
+  worker that asks. The coordinator's end ends the wait.
+
+  Returns:
+    True if the coordinator ended the program, False if a node's death
+    stopped it (the reason is printed).
   """
   # Launchpad 0.5 exposes no public view of its processes; read the manager's.
   workers = getattr(manager, '_active_workers', {})
-  reported = set()
+  handled = set()
+  restarts = collections.Counter()
   while not manager.wait_for_stop(2.0):
     for label, procs in list(workers.items()):
       for proc in list(procs):
         code = proc.poll() if hasattr(proc, 'poll') else None
-        if code is None or id(proc) in reported:
+        if code is None or id(proc) in handled:
           continue
-        reported.add(id(proc))
-        if label in ('coordinator', 'dataset') or (
-            label == 'dataset_loader' and code):
-          print(f'ohs-sweep: the {label} node exited (code {code}); stopping. '
-                'Run the same command again to resume.', file=sys.stderr)
+        handled.add(id(proc))
+        node = _node(label, proc)
+        group = node.split('/')[0]
+        log = os.path.join(log_dir, node)
+        fatal = group not in _REPLACEABLE and (
+            group != 'dataset_loader' or code)
+        if not fatal and not code:
+          continue  # a worker that finished its work, or the loader
+        if not fatal and restarts[node] >= MAX_RESTARTS_PER_NODE:
+          print(f'ohs-sweep: the {node} node died {restarts[node] + 1} times '
+                f'(the last {how_it_died(code)}); its log is {log}; stopping. '
+                'Run the same command again to resume (finished tasks are '
+                'kept).', file=sys.stderr)
           manager.stop_and_wait()
-          return
-        if code:
-          print(f'ohs-sweep: a {label} node died (code {code}); its task goes '
-                'to another worker when its lease expires.', file=sys.stderr)
+          return False
+        if fatal:
+          print(f'ohs-sweep: the {node} node {how_it_died(code)}; its log is '
+                f'{log}; stopping. Run the same command again to resume '
+                '(finished tasks are kept).', file=sys.stderr)
+          manager.stop_and_wait()
+          return False
+        restarts[node] += 1
+        print(f'ohs-sweep: the {node} node {how_it_died(code)}; a new process '
+              f'takes its place and its task (log: {log}).', file=sys.stderr)
+        _replace(manager, label, proc, log)
   manager.wait(raise_error=False)
+  return True
 
 
-def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
-  """Validates, launches and waits for a sweep; returns the report's path."""
+def _failed_tasks_summary(store, workdir: str) -> List[str]:
+  """One line per task that failed for good: id, cause, the log to read."""
+  from launch import coordinator as coordinator_lib  # pylint: disable=g-import-not-at-top
+  lines = []
+  for task in store.tasks():
+    if task['status'] != 'failed':
+      continue
+    cause = ' '.join(str(task['error'] or 'no cause recorded').split())
+    if len(cause) > 300:
+      cause = cause[:297] + '...'
+    log = coordinator_lib.node_log(workdir, task['worker'])
+    lines.append(f'  {task["task_id"]}: {cause}' +
+                 (f' (log: {log})' if log else ''))
+  return lines
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepOutcome:
+  """How a sweep ended.
+
+  Attributes:
+    report: WORKDIR/report/index.html, or None if the run stopped early.
+    failed: one line per task that failed for good (id, cause, log).
+  """
+  report: Optional[str]
+  failed: List[str]
+
+  @property
+  def exit_code(self) -> int:
+    """0: finished with every task done; 1: stopped early or a task failed."""
+    return 0 if self.report and not self.failed else 1
+
+
+def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
+  """Validates, launches and waits for a sweep."""
   # pylint: disable=g-import-not-at-top
   import launchpad as lp
   from launch import lp_utils
@@ -128,7 +241,7 @@ def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
   summary = dataset.summary()
   workdir = config.workdir
   os.makedirs(workdir, exist_ok=True)
-  results = os.path.join(workdir, 'results.sqlite')
+  results = results_store.results_path(workdir)
   run_config = config.run_config(summary)
   if os.path.exists(results):
     store = results_store.ResultsStore(results)
@@ -136,7 +249,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
       store.check_run(run_config, config.new_run)
     finally:
       store.close()
-  lp_utils.set_logging_dir(os.path.join(workdir, 'logs'))
+  log_dir = os.path.join(workdir, 'logs')
+  lp_utils.set_logging_dir(log_dir)
   program = program_lib.make_program(config, dataset)
   gt = run_config['gt_episodes'] > 0
   totals = {'train': len(config.grid.cells), 'fqe': config.grid.num_policies}
@@ -144,7 +258,7 @@ def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
     totals['gt'] = config.grid.num_policies
   print(f'ohs-sweep: {config.task}, grid {config.grid.name} '
         f'({len(config.grid.cells)} cells, {config.grid.num_policies} '
-        f'policies), workdir {workdir}; node logs in {workdir}/logs')
+        f'policies), workdir {workdir}; node logs in {log_dir}')
   finished = threading.Event()
   bars = threading.Thread(target=_progress_loop,
                           args=(results, totals, finished), daemon=True)
@@ -153,26 +267,26 @@ def run_sweep(config, launch_type: str = 'local_mp') -> Optional[str]:
   manager = lp.launch(program, launch_type=launch_type,
                       terminal='output_to_files')
   try:
-    _supervise(manager)
+    _supervise(manager, log_dir)
   finally:
     finished.set()
     bars.join()
   store = results_store.ResultsStore(results, readonly=True)
   done = store.run_value('finished') is not None
-  failed = [t for t in store.tasks() if t['status'] == 'failed']
+  failed = _failed_tasks_summary(store, workdir)
   report = os.path.join(workdir, 'report', 'index.html')
   minutes = (time.time() - start) / 60
   if not done:
     print(f'ohs-sweep: stopped before the end after {minutes:.1f} min; run the '
           'same command again to resume (finished tasks are kept). Node logs: '
-          f'{workdir}/logs', file=sys.stderr)
-    return None
-  if failed:
-    print(f'ohs-sweep: {len(failed)} tasks failed; their causes are in the '
-          f'report and in {results}.', file=sys.stderr)
+          f'{log_dir}', file=sys.stderr)
+    return SweepOutcome(report=None, failed=failed)
   print(f'ohs-sweep: finished in {minutes:.1f} min; report: {report}')
-  return report
-
+  if failed:
+    print(f'ohs-sweep: {len(failed)} task(s) failed for good (listed at the '
+          'top of the report; the same command retries none of them):\n' +
+          '\n'.join(failed), file=sys.stderr)
+  return SweepOutcome(report=report, failed=failed)
 
 def main(argv):
   del argv
@@ -205,8 +319,7 @@ def main(argv):
     if value < 1:
       raise ValueError(f'--{name}={value}: each worker group needs at least '
                        'one node.')
-  report = run_sweep(config, launch_type)
-  return 0 if report else 1
+  return run_sweep(config, launch_type).exit_code
 
 
 def run():

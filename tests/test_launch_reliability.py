@@ -83,27 +83,88 @@ def _grid_policy_ids():
   return sorted(c.policy_id(s) for c, s in grids.policy_rows(grids.tiny_grid()))
 
 
-@pytest.mark.slow
-def test_killed_worker_loses_its_lease_and_the_sweep_completes(dataset,
-                                                                 tmp_path):
-  workdir = str(tmp_path / 'work')
-  proc = _start(dataset, workdir, '--num_learners=2')
+# Two cells whose second snapshot is far from the first, FQE and ground truth
+# long enough that a kill lands inside a task (the tests check that it did).
+_LONG_GRID = {
+    'algorithms': {'bc': {}, 'd4pg': {}},
+    'shared': {'hidden_size': [16], 'batch_size': [32],
+               'learning_rate': [0.001]},
+    'snapshot_steps': [20, 1500],
+    'fqe': {'hidden_size': 16, 'num_blocks': 1, 'num_steps': 3000,
+            'batch_size': 32},
+    'gt_episodes': 3, 'time_limit': 4.0,
+}
 
-  def leased_train(tasks):
-    return next((t for t in tasks if t['kind'] == 'train'
-                 and t['status'] == 'leased'), None)
 
-  victim = _wait_for(leased_train, workdir)
-  pid = int(victim['worker'].rsplit(':', 1)[1])
+def _kill_worker_of(task, workdir):
+  """SIGKILLs the process that holds `task`; True if it was mid-task."""
+  pid = int(task['worker'].rsplit(':', 1)[1])
   os.kill(pid, signal.SIGKILL)
+  time.sleep(1.0)  # let any RPC the worker sent before dying land
+  now = {t['task_id']: t for t in _tasks(workdir)}[task['task_id']]
+  return now['status'] == 'leased' and now['worker'] == task['worker']
+
+
+@pytest.mark.slow
+def test_the_only_worker_of_each_group_killed_is_replaced(dataset, tmp_path):
+  grid = tmp_path / 'long.json'
+  grid.write_text(json.dumps(_LONG_GRID))
+  workdir = str(tmp_path / 'work')
+  # One node per group (the default) and a lease far longer than the run:
+  # only the replacement of the dead process can finish these tasks.
+  proc = _start(dataset, workdir, f'--grid={grid}', '--lease_seconds=3600')
+  victims = []
+
+  def leased(kind, after_policy=False):
+    def find(tasks):
+      if after_policy and not any(t['kind'] == 'gt' for t in tasks):
+        return None  # the cell has saved its first snapshot
+      return next((t for t in tasks if t['kind'] == kind
+                   and t['status'] == 'leased'
+                   and t['task_id'] not in {v['task_id'] for v in victims}),
+                  None)
+    return find
+
+  for kind in ('train', 'gt', 'fqe'):
+    task = _wait_for(leased(kind, after_policy=kind == 'train'), workdir)
+    assert _kill_worker_of(task, workdir), f'{task["task_id"]} ended first'
+    victims.append(task)
   out = _finish(proc)
   assert proc.returncode == 0, out[-3000:]
   tasks = {t['task_id']: t for t in _tasks(workdir)}
   assert {t['status'] for t in tasks.values()} == {'done'}, out[-3000:]
-  assert tasks[victim['task_id']]['runs'] == 2  # handed out again
-  assert tasks[victim['task_id']]['worker'] != victim['worker']
-  assert _report_policy_ids(workdir) == _grid_policy_ids()
-  assert 'died' in out
+  for victim in victims:  # handed to the new process at once, and finished
+    assert tasks[victim['task_id']]['runs'] == 2
+    assert tasks[victim['task_id']]['worker'] != victim['worker']
+  for node in ('learner/0', 'actor/0', 'fqe/0'):
+    assert (f'the {node} node was killed by SIGKILL (as the out-of-memory '
+            'killer does); a new process takes its place') in out, out[-3000:]
+
+
+@pytest.mark.slow
+def test_a_node_that_keeps_dying_ends_the_run_with_a_sentence(dataset,
+                                                              tmp_path):
+  grid = tmp_path / 'long.json'
+  grid.write_text(json.dumps(_LONG_GRID))
+  workdir = str(tmp_path / 'work')
+  proc = _start(dataset, workdir, f'--grid={grid}', '--lease_seconds=3600')
+  from launch import sweep  # pylint: disable=g-import-not-at-top
+  killed = set()
+  for _ in range(sweep.MAX_RESTARTS_PER_NODE + 1):
+    def fresh_learner(tasks):
+      return next((t for t in tasks if t['kind'] == 'train' and
+                   t['status'] == 'leased' and t['worker'] not in killed),
+                  None)
+    task = _wait_for(fresh_learner, workdir)
+    os.kill(int(task['worker'].rsplit(':', 1)[1]), signal.SIGKILL)
+    killed.add(task['worker'])
+  start = time.time()
+  out = _finish(proc, timeout=120)
+  assert time.time() - start < 60
+  assert proc.returncode == 1, out[-3000:]
+  assert (f'the learner/0 node died {sweep.MAX_RESTARTS_PER_NODE + 1} times '
+          '(the last was killed by SIGKILL') in out, out[-3000:]
+  assert 'logs/learner/0; stopping. Run the same command again to resume' in out
 
 
 @pytest.mark.slow
@@ -190,3 +251,52 @@ def test_bad_flags_are_one_sentence(tmp_path):
     assert proc.returncode == 2, (flag, proc.stderr)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], (flag, proc.stderr)
+
+
+@pytest.mark.parametrize('grid, message', [
+    ({'algorithms': {'nope': {}}, 'snapshot_steps': [10]},
+     "Unknown algorithm 'nope'; registered algorithms are: bc, crr, d4pg"),
+    ({'algorithms': {'bc': {}}, 'shared': {'learning_rate': ['fast']},
+      'snapshot_steps': [10]},
+     "bc hyperparameter learning_rate='fast' must be a number"),
+    ({'algorithms': {'crr': {'hiden_size': [4]}}, 'snapshot_steps': [10]},
+     "Unknown hyperparameter(s) hiden_size for algorithm 'crr'"),
+    ({'algorithms': {'bc': {}}, 'shared': {'num_blocks': [1.5]},
+      'snapshot_steps': [10]}, 'num_blocks=1.5 must be an integer'),
+    ({'algorithms': {'bc': {}}, 'snapshot_steps': [10],
+      'fqe': {'num_stepz': 5}}, "unknown FQE setting 'num_stepz'"),
+])
+def test_a_bad_grid_is_refused_before_any_node_starts(dataset, tmp_path, grid,
+                                                      message):
+  path = tmp_path / 'grid.json'
+  path.write_text(json.dumps(grid))
+  workdir = tmp_path / 'work'
+  proc = subprocess.run(_sweep_command(dataset, str(workdir), f'--grid={path}'),
+                        capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 2, proc.stderr
+  lines = proc.stderr.strip().splitlines()
+  assert len(lines) == 1 and message in lines[0], proc.stderr
+  assert not workdir.exists()  # nothing launched, nothing written
+
+
+@pytest.mark.slow
+def test_a_failed_task_is_named_at_the_end_and_the_exit_code_says_so(
+    dataset, tmp_path):
+  grid = tmp_path / 'diverging.json'
+  grid.write_text(json.dumps({
+      'algorithms': {'bc': {}}, 'snapshot_steps': [20],
+      'shared': {'hidden_size': [16], 'batch_size': [32]},
+      # FQE with this step size turns the loss into NaN within a few updates.
+      'fqe': {'hidden_size': 16, 'num_steps': 200, 'learning_rate': 1e12},
+      'gt_episodes': 0}))
+  workdir = str(tmp_path / 'work')
+  proc = subprocess.run(_sweep_command(dataset, workdir, f'--grid={grid}'),
+                        capture_output=True, text=True, timeout=400)
+  assert proc.returncode == 1, proc.stderr[-3000:]
+  assert 'ohs-sweep: 1 task(s) failed for good' in proc.stderr
+  (line,) = [l for l in proc.stderr.splitlines() if l.startswith('  fqe/')]
+  assert 'FQEDivergedError: The FQE loss of' in line and 'NaN' in line
+  assert line.endswith(f'(log: {workdir}/logs/fqe/0)'), line
+  with open(os.path.join(workdir, 'report', 'report.json')) as f:
+    (failed,) = json.load(f)['run']['failed_tasks']
+  assert failed['task_id'] == line.split(':')[0].strip()
