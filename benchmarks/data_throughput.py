@@ -35,8 +35,10 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
 # pylint: disable=g-import-not-at-top,wrong-import-position
+from offline import assembly
 from offline import dataset as dataset_lib
-from offline import make_dataset
+from offline import dataset_cache
+from offline import generation_config
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 TASK = 'cartpole_swingup'
@@ -74,14 +76,14 @@ def rate(iterator, seconds):
 def dataset_path(args, tmp):
   if args.dataset:
     return args.dataset, 'given'
-  default = make_dataset.default_dataset_path(TASK)
-  if os.path.isdir(default) and make_dataset.is_complete(default):
+  default = dataset_cache.default_dataset_path(TASK)
+  if os.path.isdir(default) and dataset_cache.is_complete(default):
     return default, 'default d4pg dataset'
   episodes = 20 if args.quick else 100
   path = os.path.join(tmp, 'random')
-  make_dataset.make_dataset(make_dataset.GenerationConfig(
+  assembly.make_dataset(generation_config.GenerationConfig(
       task=TASK, episodes=episodes, runs=1, behaviour='random'), path,
-                            progress=False)
+                        progress=False)
   return path, f'random behaviour, {episodes} episodes'
 
 

@@ -6,18 +6,16 @@ statistic relies on, and returns an `OfflineDataset` of numpy arrays.
 """
 
 import dataclasses
-import json
 import os
-from typing import Any, Dict, List, Tuple
+from typing import Any, Dict, List
 
 from acme import types
 import numpy as np
 
+from offline import dataset_metadata
 from offline import errors
 from offline import rlu_format
 from offline import specs
-
-METADATA_FILE = 'metadata.json'
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,11 +52,7 @@ class OfflineDataset:
 
   def metadata(self) -> Dict[str, Any]:
     """The metadata file beside the shards ({} when there is none)."""
-    path = os.path.join(self.path, METADATA_FILE)
-    if not os.path.exists(path):
-      return {}
-    with open(path) as f:
-      return json.load(f)
+    return dataset_metadata.read(self.path)
 
   def summary(self) -> Dict[str, Any]:
     """The `ohs-dataset-info` JSON object."""

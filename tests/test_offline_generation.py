@@ -11,9 +11,12 @@ from unittest import mock
 from absl.testing import absltest
 import numpy as np
 
+from offline import assembly
 from offline import dataset as dataset_lib
+from offline import dataset_cache
 from offline import generation
-from offline import make_dataset
+from offline import generation_config
+from offline import run_cache
 from offline import specs
 
 TASK = 'cartpole_swingup'
@@ -23,7 +26,7 @@ def _tiny(**kwargs):
   config = dict(task=TASK, episodes=4, runs=2, behaviour='random',
                 episodes_per_run=4, time_limit=0.1, seed=7, num_shards=3)
   config.update(kwargs)
-  return make_dataset.GenerationConfig(**config)
+  return generation_config.GenerationConfig(**config)
 
 
 class GenerationTest(absltest.TestCase):
@@ -35,7 +38,7 @@ class GenerationTest(absltest.TestCase):
     self.out = os.path.join(self.tmp, 'data')
 
   def test_runs_are_subsampled_evenly_and_episode_view_matches(self):
-    metadata = make_dataset.make_dataset(_tiny(), self.out, progress=False)
+    metadata = assembly.make_dataset(_tiny(), self.out, progress=False)
     # 4 episodes per run, 2 kept from each: the first and the last.
     self.assertEqual([r['kept_episodes'] for r in metadata['runs']],
                      [[0, 3], [0, 3]])
@@ -52,9 +55,9 @@ class GenerationTest(absltest.TestCase):
     np.testing.assert_allclose(ev.returns, metadata['episode_returns'],
                                rtol=1e-5)
     # The kept episodes are the cached run's episodes 0 and 3.
-    run_dir = os.path.join(make_dataset.runs_dir(self.out),
+    run_dir = os.path.join(run_cache.runs_dir(self.out),
                            _tiny().run_name(1))
-    _, run_episodes = make_dataset.load_run(run_dir)
+    _, run_episodes = run_cache.load_run(run_dir)
     self.assertLen(run_episodes, 4)
     for kept, episode in zip(ev.initial_observations[2:],
                              [run_episodes[0], run_episodes[3]]):
@@ -68,8 +71,8 @@ class GenerationTest(absltest.TestCase):
         specs.flatten_observation(env.reset().observation), rtol=1e-6)
 
   def test_runs_in_parallel_processes_make_the_same_dataset(self):
-    serial = make_dataset.make_dataset(_tiny(), self.out, progress=False)
-    parallel = make_dataset.make_dataset(
+    serial = assembly.make_dataset(_tiny(), self.out, progress=False)
+    parallel = assembly.make_dataset(
         _tiny(), os.path.join(self.tmp, 'parallel'), progress=True, jobs=2)
     np.testing.assert_allclose(parallel['episode_returns'],
                                serial['episode_returns'], rtol=1e-6)
@@ -82,7 +85,7 @@ class GenerationTest(absltest.TestCase):
     self.assertEqual(config.run_name(0), 'run00-d4pg-seed7-4ep-tl0.1-spi64')
     # cheetah_run's defaults: longer runs, twice the updates per step.
     self.assertEqual(
-        make_dataset.GenerationConfig(task='cheetah_run').run_name(2),
+        generation_config.GenerationConfig(task='cheetah_run').run_name(2),
         'run02-d4pg-seed2-150ep-spi64')
     with self.assertRaisesRegex(ValueError, 'samples_per_insert'):
       _tiny(samples_per_insert=0.0).validate()
@@ -94,7 +97,7 @@ class GenerationTest(absltest.TestCase):
       return real(task, 'random', num_episodes, **kwargs)
 
     with mock.patch.object(generation, 'run_episodes', random_instead):
-      make_dataset.make_dataset(config, self.out, progress=False)
+      assembly.make_dataset(config, self.out, progress=False)
     self.assertEqual(seen, [('d4pg', 64.0)] * 2)
 
   def test_finished_runs_are_reused_after_a_crash(self):
@@ -109,9 +112,9 @@ class GenerationTest(absltest.TestCase):
 
     with mock.patch.object(generation, 'run_episodes', crash_on_second_run):
       with self.assertRaises(KeyboardInterrupt):
-        make_dataset.make_dataset(_tiny(), self.out, progress=False)
+        assembly.make_dataset(_tiny(), self.out, progress=False)
     self.assertFalse(os.path.exists(self.out))  # no half dataset
-    finished = os.listdir(make_dataset.runs_dir(self.out))
+    finished = os.listdir(run_cache.runs_dir(self.out))
     self.assertIn(_tiny().run_name(0), finished)
     self.assertNotIn(_tiny().run_name(1), finished)
 
@@ -119,21 +122,21 @@ class GenerationTest(absltest.TestCase):
     with mock.patch.object(generation, 'run_episodes',
                            lambda *a, **k: calls.append(k['seed']) or real(
                                *a, **k)):
-      make_dataset.make_dataset(_tiny(), self.out, progress=False)
+      assembly.make_dataset(_tiny(), self.out, progress=False)
     self.assertEqual(calls, [8])  # only the unfinished run played again
     self.assertEqual(dataset_lib.load_dataset(self.out, TASK)
                      .episodes.num_episodes, 4)
 
   def test_ensure_default_dataset_generates_once(self):
     with mock.patch.dict(os.environ, {'OHS_CACHE': self.tmp}):
-      path = make_dataset.default_dataset_path(TASK)
+      path = dataset_cache.default_dataset_path(TASK)
       self.assertEqual(path, os.path.join(self.tmp, 'datasets', TASK))
-      got = make_dataset.ensure_default_dataset(
+      got = dataset_cache.ensure_default_dataset(
           TASK, progress=False, behaviour='random', episodes=2, runs=1,
           time_limit=0.05)
       self.assertEqual(got, path)
-      with mock.patch.object(make_dataset, 'make_dataset') as make:
-        self.assertEqual(make_dataset.ensure_default_dataset(TASK), path)
+      with mock.patch.object(assembly, 'make_dataset') as make:
+        self.assertEqual(dataset_cache.ensure_default_dataset(TASK), path)
         make.assert_not_called()
     self.assertEqual(dataset_lib.load_dataset(path, TASK).num_transitions, 10)
 

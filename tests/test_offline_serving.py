@@ -8,9 +8,10 @@ import launchpad as lp
 import numpy as np
 import reverb
 
+from offline import assembly
 from offline import dataset as dataset_lib
 from offline import errors
-from offline import make_dataset
+from offline import generation_config
 from offline import reverb_dataset
 from offline import tf_dataset
 
@@ -28,8 +29,8 @@ class _DatasetTest(absltest.TestCase):
     super().setUpClass()
     cls.tmp = tempfile.mkdtemp(prefix='ohs_offline_serving_')
     path = cls.tmp + '/data'
-    make_dataset.make_dataset(
-        make_dataset.GenerationConfig(
+    assembly.make_dataset(
+        generation_config.GenerationConfig(
             task=TASK, episodes=3, runs=1, behaviour='random',
             time_limit=0.1, seed=11, num_shards=2), path, progress=False)
     cls.data = dataset_lib.load_dataset(path, TASK)  # 30 transitions

@@ -1,0 +1,83 @@
+"""Making a dataset from its runs: resume, subsample, write (paper App. F).
+
+Several independent behaviour runs, each long enough to learn; every episode
+of every run is kept in the run cache (`offline.run_cache`), and the dataset
+takes an even subsample of each run (for example every third episode) so it
+spans poor to good behaviour. Finished runs are reused, so an interrupted
+generation resumes at the first unfinished run. The shards and
+`metadata.json` are written to `<output>.writing` and renamed into place.
+"""
+
+import os
+from typing import Any, Dict, List
+
+import numpy as np
+
+from offline import dataset_metadata
+from offline import errors
+from offline import generation_config
+from offline import generation_runs
+from offline import rlu_format
+from offline import run_cache
+
+
+def make_dataset(config: generation_config.GenerationConfig,
+                 output: str,
+                 progress: bool = True,
+                 overwrite: bool = False,
+                 jobs: int = 1) -> Dict[str, Any]:
+  """Plays (or reuses) every run, subsamples them and writes the dataset.
+
+  Args:
+    config: what to generate.
+    output: the dataset directory (must not exist unless `overwrite`).
+    progress: show a tqdm bar with episodes done and the latest return.
+    overwrite: replace an existing dataset at `output`.
+    jobs: runs played side by side, each in its own process.
+
+  Returns:
+    The metadata written beside the shards.
+  """
+  config.validate()
+  if os.path.exists(output) and not overwrite:
+    raise errors.DatasetError(
+        f'{output!r} already exists; remove it, pass --overwrite or choose '
+        'another --output.')
+  per_run = config.run_episodes()
+  bar = generation_runs.progress_bar(config, output, progress)
+  run_infos, selected = [], []
+  keep = split_evenly(config.episodes, config.runs)
+  run_dirs = [os.path.join(run_cache.runs_dir(output), config.run_name(run))
+              for run in range(config.runs)]
+  missing = [run for run, run_dir in enumerate(run_dirs)
+             if not run_cache.is_finished(run_dir)]
+  try:
+    if bar is not None:
+      bar.update(per_run * (config.runs - len(missing)))
+    generation_runs.play_runs(config, missing, run_dirs, bar, jobs)
+    for run, run_dir in enumerate(run_dirs):
+      info, episodes = run_cache.load_run(run_dir)
+      index = subsample(len(episodes), keep[run])
+      info['kept_episodes'] = index.tolist()
+      run_infos.append(info)
+      selected.extend(episodes[i] for i in index)
+  finally:
+    if bar is not None:
+      bar.close()
+  rlu_format.write_shards(output + '.writing', selected, config.num_shards,
+                          overwrite=True)
+  metadata = dataset_metadata.build(config, selected, run_infos)
+  dataset_metadata.write(output + '.writing', metadata)
+  rlu_format.publish(output + '.writing', output, overwrite=overwrite)
+  return metadata
+
+
+def split_evenly(total: int, parts: int) -> List[int]:
+  """`total` split into `parts` counts that differ by at most one."""
+  return [total // parts + (1 if i < total % parts else 0)
+          for i in range(parts)]
+
+
+def subsample(num_episodes: int, keep: int) -> np.ndarray:
+  """Indices of `keep` episodes evenly spread over a run, first and last in."""
+  return np.linspace(0, num_episodes - 1, keep).round().astype(int)
