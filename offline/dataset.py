@@ -119,7 +119,6 @@ def load_dataset(path: str, task: str) -> OfflineDataset:
 def _read_windows(shard: str, spec: specs.TaskSpec) -> Dict[str, Any]:
   """Decodes one shard into per-window arrays; raises naming the shard."""
   import tensorflow as tf  # pylint: disable=g-import-not-at-top
-  name = os.path.basename(shard)
   try:
     keys = rlu_format.first_example_keys(shard)
     if not keys:
@@ -178,7 +177,6 @@ def _read_windows(shard: str, spec: specs.TaskSpec) -> Dict[str, Any]:
         f'Shard {shard!r} has actions in [{actions.min():.3g}, '
         f'{actions.max():.3g}] outside [-1, 1]; rescale them to the '
         'canonical action range.')
-  del name
   return out
 
 

@@ -153,15 +153,3 @@ def make_environment(task: str,
   env = wrappers.CanonicalSpecWrapper(env, clip=True)
   return env
 
-
-def check_environment_matches(task: str) -> None:
-  """Raises if the live environment's specs disagree with the table (a test aid)."""
-  env = make_environment(task)
-  spec = task_spec(task)
-  obs_spec = env.observation_spec()
-  shapes = {k: (int(np.prod(v.shape)),) for k, v in obs_spec.items()}
-  if shapes != dict(spec.observation_shapes):
-    raise AssertionError(f'{task}: environment observations {shapes} differ '
-                         f'from the table {dict(spec.observation_shapes)}')
-  if env.action_spec().shape != (spec.action_size,):
-    raise AssertionError(f'{task}: action shape {env.action_spec().shape}')
