@@ -8,10 +8,10 @@ A dataset program has one `lp.ReverbNode(make_tables_fn(...))` and one
   stream batches from it (`make_iterator(..., mode='stream')`).
 - `WHOLE_TABLE`: a single item holding the whole dataset, so a learner can
   fetch it once and sample locally (`mode='local'`, the default when the data
-  fits in memory). Streaming from another process gives 47 to 84 batches/s
-  of 256 here (benchmarks/data_throughput.py), which would starve a small
-  learner (500-800 steps/s); fetching once and sampling locally gives about
-  5,000, as fast as the in-process path.
+  fits in memory). Streaming every sample from another process delivers
+  batches far more slowly than a small learner consumes them, so it would
+  starve the learner; fetching once and sampling locally is as fast as the
+  in-process path (figures: BENCHMARKS.md, benchmarks/data_throughput.py).
 
 Note for local runs: a Reverb 0.7 server listens on all interfaces without
 authentication, and its Python API takes no bind address.
@@ -34,7 +34,6 @@ from offline import tf_dataset
 TABLE = 'offline_transitions'
 WHOLE_TABLE = 'offline_dataset'
 MODES = ('local', 'stream')
-_FIELDS = specs.TRANSITION_FIELDS
 
 
 def transition_signature(observation_size: int, action_size: int,
@@ -93,24 +92,25 @@ def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
     The number of transition items inserted.
   """
   t = dataset.transitions
-  columns = [np.asarray(getattr(t, name)) for name in _FIELDS]
+  fields = specs.TRANSITION_FIELDS
+  columns = [np.asarray(getattr(t, name)) for name in fields]
   # The whole item goes first: once TABLE is full, it is there if ever.
   if whole or (whole is None and fits_one_item(dataset)):
     with client.trajectory_writer(num_keep_alive_refs=1) as writer:
-      writer.append(dict(zip(_FIELDS, columns)))
+      writer.append(dict(zip(fields, columns)))
       step = writer.history
       writer.create_item(
           WHOLE_TABLE, 1.0,
-          types.Transition(**{name: step[name][-1] for name in _FIELDS},
+          types.Transition(**{name: step[name][-1] for name in fields},
                            extras=()))
       writer.flush()
   with client.trajectory_writer(num_keep_alive_refs=1) as writer:
     for i in range(dataset.num_transitions):
-      writer.append({name: col[i] for name, col in zip(_FIELDS, columns)})
+      writer.append({name: col[i] for name, col in zip(fields, columns)})
       step = writer.history
       writer.create_item(
           TABLE, 1.0,
-          types.Transition(**{name: step[name][-1] for name in _FIELDS},
+          types.Transition(**{name: step[name][-1] for name in fields},
                            extras=()))
     writer.flush()
   return dataset.num_transitions
@@ -152,7 +152,8 @@ def _as_transition(data, convert=lambda x: x) -> types.Transition:
   """Reverb gives back its own namedtuple type (or a dict): make it acme's."""
   get = (lambda n: data[n]) if isinstance(data, dict) else (
       lambda n: getattr(data, n))
-  return types.Transition(**{n: convert(get(n)) for n in _FIELDS}, extras=())
+  return types.Transition(
+      **{n: convert(get(n)) for n in specs.TRANSITION_FIELDS}, extras=())
 
 
 def stream_dataset(server_address: str, batch_size: int,
@@ -230,7 +231,7 @@ def fits_one_item(dataset: dataset_lib.OfflineDataset,
                   max_bytes: int = 2 ** 30) -> bool:
   """Whether the whole dataset is small enough for one WHOLE_TABLE item."""
   return sum(np.asarray(getattr(dataset.transitions, n)).nbytes
-             for n in _FIELDS) <= max_bytes
+             for n in specs.TRANSITION_FIELDS) <= max_bytes
 
 
 def add_dataset_nodes(program, dataset: dataset_lib.OfflineDataset):
