@@ -1,4 +1,4 @@
-"""Dataset generation: subsampled runs, episode view, resume and cache, CLI."""
+"""Generation: subsampled runs, episode view, layout, resume, cache, CLI."""
 
 import json
 import os
@@ -10,12 +10,15 @@ from unittest import mock
 
 from absl.testing import absltest
 import numpy as np
+import tensorflow as tf
 
 from offline import assembly
 from offline import dataset as dataset_lib
 from offline import dataset_cache
 from offline import generation
 from offline import generation_config
+from offline import make_dataset
+from offline import rlu_format
 from offline import run_cache
 from offline import specs
 
@@ -27,6 +30,24 @@ def _tiny(**kwargs):
                 episodes_per_run=4, time_limit=0.1, seed=7, num_shards=3)
   config.update(kwargs)
   return generation_config.GenerationConfig(**config)
+
+
+def _records(directory):
+  """Every shard's Examples in order, as canonical (deterministic) bytes.
+
+  Serialised Examples differ from process to process in the order of their
+  features (a protobuf map), so compare them re-serialised deterministically.
+  """
+  out = []
+  for shard in rlu_format.find_shards(directory):
+    for record in tf.data.TFRecordDataset(shard, compression_type='GZIP'):
+      out.append(tf.train.Example.FromString(record.numpy()).SerializeToString(
+          deterministic=True))
+  return out
+
+
+def _without_created(metadata):
+  return {k: v for k, v in metadata.items() if k != 'created'}
 
 
 class GenerationTest(absltest.TestCase):
@@ -126,6 +147,52 @@ class GenerationTest(absltest.TestCase):
     self.assertEqual(calls, [8])  # only the unfinished run played again
     self.assertEqual(dataset_lib.load_dataset(self.out, TASK)
                      .episodes.num_episodes, 4)
+    # The resumed dataset is the one an uninterrupted generation makes.
+    fresh = os.path.join(self.tmp, 'fresh')
+    assembly.make_dataset(_tiny(), fresh, progress=False)
+    self.assertEqual(_records(self.out), _records(fresh))
+
+  def test_layout_and_metadata_are_deterministic(self):
+    first = assembly.make_dataset(_tiny(), self.out, progress=False)
+    again_dir = os.path.join(self.tmp, 'again')
+    again = assembly.make_dataset(_tiny(), again_dir, progress=False)
+    # The dataset: three shards and metadata.json; one cached run per run.
+    self.assertEqual(sorted(os.listdir(self.out)),
+                     ['metadata.json', 'train-00000-of-00003',
+                      'train-00001-of-00003', 'train-00002-of-00003'])
+    runs = run_cache.runs_dir(self.out)
+    self.assertEqual(sorted(os.listdir(runs)),
+                     ['run00-random-seed7-4ep-tl0.1',
+                      'run01-random-seed8-4ep-tl0.1'])
+    for name in os.listdir(runs):
+      self.assertEqual(sorted(os.listdir(os.path.join(runs, name))),
+                       ['episodes.csv', 'episodes.npz', 'run.json'])
+    self.assertEqual(
+        list(first),
+        ['task', 'format', 'config', 'episodes', 'transitions',
+         'episode_returns', 'episode_return_min', 'episode_return_median',
+         'episode_return_max', 'runs', 'created', 'versions'])
+    self.assertEqual(list(first['runs'][0]),
+                     ['run', 'seed', 'task', 'behaviour', 'time_limit',
+                      'episode_returns', 'kept_episodes'])
+    with open(os.path.join(self.out, 'metadata.json')) as f:
+      self.assertEqual(json.load(f), first)
+    # The same config makes the same data and metadata (apart from the time).
+    self.assertEqual(sorted(os.listdir(again_dir)),
+                     sorted(os.listdir(self.out)))
+    self.assertEqual(_records(again_dir), _records(self.out))
+    self.assertLen(_records(self.out), 4 * 11)  # 10 transitions, 11 windows
+    self.assertEqual(_without_created(again), _without_created(first))
+
+  def test_old_names_stay_importable_from_make_dataset(self):
+    # launch/, benchmarks/ and tests of other packages import these from here.
+    self.assertIs(make_dataset.make_dataset, assembly.make_dataset)
+    self.assertIs(make_dataset.GenerationConfig,
+                  generation_config.GenerationConfig)
+    self.assertIs(make_dataset.default_dataset_path,
+                  dataset_cache.default_dataset_path)
+    self.assertIs(make_dataset.ensure_default_dataset,
+                  dataset_cache.ensure_default_dataset)
 
   def test_ensure_default_dataset_generates_once(self):
     with mock.patch.dict(os.environ, {'OHS_CACHE': self.tmp}):
