@@ -1,4 +1,4 @@
-"""Datasets in the RL Unplugged DM Control Suite format: read, write, make, serve."""
+"""RL Unplugged DM Control Suite datasets: read, write, make, serve."""
 
 from common import quiet as _quiet
 
