@@ -1,4 +1,4 @@
-"""Tests for evaluation.ground_truth: returns, seeds, batching, spec checks."""
+"""evaluation.ground_truth and batched_env: returns, seeds, batching, specs."""
 
 import json
 import sys
@@ -10,6 +10,7 @@ from dm_env import specs as dm_specs
 import numpy as np
 import pytest
 
+from evaluation import batched_env
 from evaluation import ground_truth
 from offline import specs
 
@@ -173,7 +174,7 @@ def test_batched_action_mapping_is_the_canonical_wrappers():
                                [2.0, 3.0, 0.75])
   actions = np.random.RandomState(0).uniform(-1.5, 1.5, (7, 3)).astype(
       np.float32)
-  got = ground_truth._CanonicalActions(spec)(actions)
+  got = batched_env.CanonicalActions(spec)(actions)
   want = np.stack([canonical_spec._scale_nested_action(a, spec, clip=True)
                    for a in actions])
   assert got.dtype == np.float32
