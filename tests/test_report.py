@@ -9,6 +9,7 @@ import shutil
 import tempfile
 
 from absl.testing import absltest
+import markupsafe
 import numpy as np
 from scipy import stats as scipy_stats
 
@@ -16,6 +17,8 @@ from evaluation import figures
 from evaluation import report
 from evaluation import report_data
 from evaluation import report_demo
+from evaluation import report_figures
+from evaluation import report_json
 from evaluation import report_schema
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
@@ -66,7 +69,7 @@ class HandBuiltReportTest(absltest.TestCase):
 
   def setUp(self):
     super().setUp()
-    self.rep = report.build_report(RUN, _hand_policies(), num_resamples=50)
+    self.rep = report_json.build_report(RUN, _hand_policies(), num_resamples=50)
 
   def test_metrics_use_the_policies_with_ground_truth(self):
     rep = self.rep
@@ -126,7 +129,7 @@ class HandBuiltReportTest(absltest.TestCase):
     policies[1]['statistics']['ope']['v_s0'] = 100.0  # b ties with d.
     picks = []
     for order in (policies, policies[::-1]):
-      rep = report.build_report(RUN, order, num_resamples=10)
+      rep = report_json.build_report(RUN, order, num_resamples=10)
       picks.append(_selection(rep, 'ope', 'v_s0')['policy_id'])
       self.assertEqual([p['policy_id'] for p in rep['policies']],
                        ['a', 'b', 'c', 'd'])
@@ -139,7 +142,7 @@ class HandBuiltReportTest(absltest.TestCase):
         p['statistics'][critic]['soft_opc'] = {
             'p50': {'threshold': 1.0, 'value': bad},
             'p90': {'threshold': 2.0, 'value': good}}
-    rep = report.build_report(RUN, policies, num_resamples=10)
+    rep = report_json.build_report(RUN, policies, num_resamples=10)
     self.assertEqual(rep['soft_opc_best_threshold'],
                      {'orl': 'soft_opc_p90', 'ope': 'soft_opc_p90'})
     self.assertAlmostEqual(
@@ -166,10 +169,10 @@ class HandBuiltReportTest(absltest.TestCase):
     del policies[1]['algorithm']
     with self.assertRaisesRegex(ValueError, r"policies\[1\] has no "
                                 r"'algorithm'"):
-      report.build_report(RUN, policies)
+      report_json.build_report(RUN, policies)
     policies = _hand_policies() + _hand_policies()[:1]
     with self.assertRaisesRegex(ValueError, "'a' appears twice"):
-      report.build_report(RUN, policies)
+      report_json.build_report(RUN, policies)
 
   def test_schema_names_what_is_broken(self):
     broken = copy.deepcopy(self.rep)
@@ -191,7 +194,7 @@ class MidRunTest(absltest.TestCase):
   def test_missing_fqe_and_ground_truth_are_left_out(self):
     policies = _hand_policies()
     del policies[0]['statistics']['ope']
-    rep = report.build_report(RUN, policies, num_resamples=10)
+    rep = report_json.build_report(RUN, policies, num_resamples=10)
     report_schema.validate_report(rep)
     self.assertEqual(rep['counts'], {'policies': 4, 'with_ground_truth': 3,
                                      'with_orl': 4, 'with_ope': 3})
@@ -203,7 +206,7 @@ class MidRunTest(absltest.TestCase):
     policies = _hand_policies()
     for p in policies:
       p['statistics'].pop('ope')
-    rec = report.build_report(RUN, policies, num_resamples=10)[
+    rec = report_json.build_report(RUN, policies, num_resamples=10)[
         'recommendation']
     self.assertEqual((rec['critic'], rec['fallback']), ('orl', True))
     self.assertEqual(rec['policy']['policy_id'], 'b')
@@ -221,7 +224,7 @@ class ColourTest(absltest.TestCase):
     self.assertEqual(figures.algorithm_colours(['BC'])['BC'], '#e53935')
     policies = _hand_policies()
     policies[2]['algorithm'] = policies[3]['algorithm'] = 'iql'
-    rep = report.build_report(RUN, policies, num_resamples=10)
+    rep = report_json.build_report(RUN, policies, num_resamples=10)
     self.assertEqual(rep['algorithms'], ['bc', 'iql'])
     self.assertEqual(_metric(rep, 'ope', 'v_s0', 'iql')['n_policies'], 1)
 
@@ -279,6 +282,15 @@ class WrittenReportTest(absltest.TestCase):
     self.assertIn('Recommended policy', page)
     self.assertNotIn('Selection only', page)
     self.assertIn('training 12.2 min\n(6 tasks, 40 s each).', page)
+    # One catalogue names the files, report.json and the page's figures.
+    self.assertEqual(rep['figures'], {f.name: f.file
+                                      for f in report_figures.FIGURES})
+    for entry in report_figures.FIGURES:
+      self.assertEqual(paths[entry.name], os.path.join(out, entry.file))
+      self.assertIn(f'<div class="fig" id="{entry.name}"', page)
+      caption = (f'<b>{markupsafe.escape(entry.title)}.</b> '
+                 f'{markupsafe.escape(entry.caption)}')
+      self.assertTrue(caption in page, caption)
 
   def test_selection_only_report(self):
     run, policies, _, _ = report_demo.synthetic_sweep(

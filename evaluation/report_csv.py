@@ -1,0 +1,91 @@
+"""policies.csv and metrics.csv: report.json's policies and metrics as tables.
+
+One row per policy (its hyperparameters as `hparams.<name>` columns and every
+statistic of both critics as `<critic>_<statistic>`) and one row per metric
+object (per-k values as `regret_at_<k>` and so on). Missing values and NaN are
+empty cells; nested values are JSON.
+"""
+
+import csv
+import json
+import math
+from typing import Any, Dict, List, Mapping
+
+from evaluation import report_data
+
+
+def write_policies_csv(path: str, report: Mapping[str, Any]) -> str:
+  """Writes policies.csv from the report's content and returns `path`."""
+  rows = _policy_rows(report)
+  _write_csv(path, list(rows[0]) if rows else ['policy_id', 'algorithm'],
+             rows)
+  return path
+
+
+def write_metrics_csv(path: str, report: Mapping[str, Any]) -> str:
+  """Writes metrics.csv from the report's content and returns `path`."""
+  _write_csv(path, _metric_columns(report['k']), _metric_rows(report))
+  return path
+
+
+def _policy_rows(report) -> List[Dict[str, Any]]:
+  keys = report['statistic_keys']
+  hparams = sorted({h for p in report['policies']
+                    for h in (p.get('hparams') or {})})
+  rows = []
+  for p in report['policies']:
+    row = {k: p.get(k) for k in (
+        'policy_id', 'algorithm', 'cell_id', 'learner_steps', 'actual_value',
+        'actual_value_stderr', 'gt_episodes')}
+    for h in hparams:
+      row[f'hparams.{h}'] = (p.get('hparams') or {}).get(h)
+    for critic in report_data.CRITICS:
+      for key in keys:
+        row[f'{critic}_{key}'] = report_data.statistic_value(p, critic, key)
+        if report_data.base_statistic(key) == report_data.SOFT_OPC:
+          row[f'{critic}_{key}_threshold'] = report_data.soft_opc_threshold(
+              [p], critic, key)
+    rows.append(row)
+  return rows
+
+
+def _metric_columns(ks) -> List[str]:
+  return (['critic', 'statistic', 'algorithm', 'n_policies', 'spearman',
+           'spearman_ci_low', 'spearman_ci_high'] +
+          [f'regret_at_{k}' for k in ks] +
+          [f'normalized_regret_at_{k}' for k in ks] +
+          [f'normalized_regret_at_{k}_ci_{s}' for k in ks
+           for s in ('low', 'high')] +
+          ['median_regret', 'normalized_median_regret', 'abs_error',
+           'overestimation', 'threshold', 'threshold_value'])
+
+
+def _metric_rows(report) -> List[Dict[str, Any]]:
+  rows = []
+  for m in report['metrics']:
+    row = {k: m.get(k) for k in _metric_columns(report['k'])}
+    row['spearman_ci_low'], row['spearman_ci_high'] = m['spearman_ci']
+    for k in report['k']:
+      row[f'regret_at_{k}'] = m['regret_at_k'][str(k)]
+      row[f'normalized_regret_at_{k}'] = m['normalized_regret_at_k'][str(k)]
+      low, high = m['normalized_regret_at_k_ci'][str(k)]
+      row[f'normalized_regret_at_{k}_ci_low'] = low
+      row[f'normalized_regret_at_{k}_ci_high'] = high
+    rows.append(row)
+  return rows
+
+
+def _write_csv(path, columns, rows):
+  with open(path, 'w', newline='') as f:
+    writer = csv.DictWriter(f, fieldnames=columns)
+    writer.writeheader()
+    for row in rows:
+      writer.writerow({k: _csv_value(row.get(k)) for k in columns})
+
+
+def _csv_value(x):
+  if x is None or (isinstance(x, float) and math.isnan(x)):
+    return ''
+  if isinstance(x, (dict, list)):
+    return json.dumps(x, sort_keys=True)
+  return x

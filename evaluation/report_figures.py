@@ -1,0 +1,154 @@
+"""The report's figure catalogue: one entry per figure, drawn and saved.
+
+`FIGURES` is the one list of the report's figures, in page order: each entry
+names the figure, its PNG file, the title and caption the page shows, and how
+to draw it from report.json's content (with `evaluation.figures`). A figure
+is drawn when its data exists; `render_figures` saves those, removes stale
+PNGs of the others, and returns what report.json and index.html need.
+"""
+
+import dataclasses
+import os
+from typing import Any, Callable, List, Mapping, Optional, Sequence
+
+from matplotlib import figure as mpl_figure
+
+from evaluation import figures
+
+# (report, learner_curves) -> the figure, or None when there is nothing to draw.
+DrawFn = Callable[[Mapping[str, Any], Optional[Mapping[str, Sequence[
+    Mapping[str, float]]]]], Optional[mpl_figure.Figure]]
+
+
+@dataclasses.dataclass(frozen=True)
+class FigureEntry:
+  """One figure of the report.
+
+  Attributes:
+    name: its key in report.json's `figures` and write_report's paths, and
+      the page element's id.
+    file: the PNG's file name in the report directory.
+    title: the title shown above its caption.
+    caption: what the figure shows.
+    draw: (report, learner_curves) -> Figure, or None without data.
+    applies: report -> whether the figure belongs in this report at all
+      (an entry that does not apply is neither drawn nor removed).
+  """
+  name: str
+  file: str
+  title: str
+  caption: str
+  draw: DrawFn
+  applies: Callable[[Mapping[str, Any]], bool] = lambda report: True
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderedFigure:
+  """A figure saved for one report: its entry, PNG path and pixel width."""
+  entry: FigureEntry
+  path: str
+  width: int
+
+
+def _top_policies(report, learner_curves):
+  del learner_curves
+  rec = report['recommendation'] or {}
+  if not rec:
+    return None
+  return figures.top_policies(report['policies'], rec['critic'],
+                              rec['statistic'])
+
+
+FIGURES = (
+    FigureEntry(
+        'estimates_vs_actual', 'fig4_estimates_vs_actual.png',
+        'Value estimates vs actual values',
+        'Each point is a policy (horizontal bar: standard error of its actual '
+        'value); top: the learner\'s own critic (ORL), bottom: the FQE critic '
+        '(OPE). Points above the dashed diagonal over-estimate.',
+        lambda r, _: figures.estimates_vs_actual(r['policies'],
+                                                 r['task'] or '')),
+    FigureEntry(
+        'overestimation', 'fig5_overestimation.png',
+        'Distribution of over-estimation',
+        'V(s0) minus actual value per algorithm, ORL (top) and OPE (bottom); '
+        'boxes span the quartiles, dots are policies.',
+        lambda r, _: figures.overestimation(r['policies'])),
+    FigureEntry(
+        'rank_correlation', 'fig6_rank_correlation.png',
+        'Rank correlation within algorithm and across all algorithms',
+        'Spearman rank correlation between each statistic and the actual '
+        'value, with bootstrap intervals. Soft OPC shows the threshold with '
+        'the best correlation across all algorithms, which needs ground '
+        'truth (the paper\'s choice); metrics.csv has every threshold.',
+        lambda r, _: figures.rank_correlation(r['metrics'],
+                                              r['soft_opc_best_threshold'])),
+    FigureEntry(
+        'regret_at_5', 'fig7_regret_at_5.png',
+        'Regret@5 within algorithm and across all algorithms',
+        'Normalised regret@5 (best actual value minus the best among the '
+        'statistic\'s top 5, over the best value) with bootstrap intervals; '
+        'the black line is the regret of the policy of median value.',
+        lambda r, _: figures.regret_at_k(r['metrics'],
+                                         r['soft_opc_best_threshold'], k=5),
+        applies=lambda r: 5 in r['k']),
+    FigureEntry(
+        'rank_vs_fqe_steps', 'fig8_rank_vs_fqe_steps.png',
+        'Rank correlation vs FQE learner steps',
+        'Spearman of OPE V(s0) against the actual value with the FQE critic '
+        'after each recorded number of FQE steps.',
+        lambda r, _: figures.rank_vs_fqe_steps(r['fqe_rank_correlation'])),
+    FigureEntry(
+        'abs_error', 'figA_abs_error.png', 'Absolute error',
+        'Mean |V(s0) - actual value| per algorithm for the ORL and OPE '
+        'critics (paper Appendix A).',
+        lambda r, _: figures.abs_error(r['metrics'])),
+    FigureEntry(
+        'top_policies', 'top_policies.png',
+        'Top policies by the recommended statistic',
+        'Bars: the estimate, coloured by algorithm; diamonds: actual values '
+        'where ground truth exists.',
+        _top_policies),
+    FigureEntry(
+        'orl_vs_ope', 'orl_vs_ope.png', 'ORL vs OPE V(s0)',
+        'Each policy\'s value estimate from its own critic against the FQE '
+        'critic; ORL points right of the diagonal estimate more than FQE.',
+        lambda r, _: figures.orl_vs_ope(r['policies'])),
+    FigureEntry(
+        'learner_curves', 'learner_curves.png', 'Learner curves per cell',
+        'Losses logged by each cell\'s learner (one line per cell, columns '
+        'per algorithm).',
+        lambda r, curves: figures.learner_curves(curves or {},
+                                                 r['policies'])),
+)
+
+
+def render_figures(report: Mapping[str, Any],
+                   learner_curves: Optional[Mapping[str, Sequence[
+                       Mapping[str, float]]]],
+                   out_dir: str) -> List[RenderedFigure]:
+  """Draws every figure that has data into `out_dir`, in catalogue order.
+
+  Args:
+    report: report.json's content (`report_json.build_report`).
+    learner_curves: `{cell_id: [{"step", "critic_loss", ...}]}` or None.
+    out_dir: the report directory (must exist).
+
+  Returns:
+    The saved figures. The PNG of an applicable figure without data is
+    removed, so an earlier render's file never outlives its data.
+  """
+  rendered = []
+  for entry in FIGURES:
+    if not entry.applies(report):
+      continue
+    fig = entry.draw(report, learner_curves)
+    path = os.path.join(out_dir, entry.file)
+    if fig is None:
+      if os.path.exists(path):
+        os.remove(path)  # Stale from an earlier render.
+      continue
+    figures.save(fig, path)
+    width = int(round(fig.get_figwidth() * figures.DPI))
+    rendered.append(RenderedFigure(entry, path, width))
+  return rendered

@@ -1,0 +1,99 @@
+"""index.html: report.json's content and the figures as one self-contained page.
+
+`render_html(report, rendered_figures)` fills `report_template.TEMPLATE`
+(jinja2, autoescaped) with the report's content, each figure's PNG embedded
+as base64 beside its title and caption from the figure catalogue. Numbers are
+shown to 4 significant digits; sortable cells carry their exact value.
+"""
+
+import base64
+import html
+import math
+import numbers
+from typing import Any, Dict, List, Mapping, Sequence
+
+import jinja2
+
+from evaluation import figures
+from evaluation import report_data
+from evaluation import report_figures
+from evaluation import report_template
+
+
+def _figure_context(
+    rendered: Sequence[report_figures.RenderedFigure]) -> List[Dict[str, Any]]:
+  """What the template shows of each figure, its PNG read back and encoded."""
+  out = []
+  for figure in rendered:
+    entry = figure.entry
+    with open(figure.path, 'rb') as f:
+      out.append({
+          'name': entry.name, 'file': entry.file, 'title': entry.title,
+          'caption': entry.caption, 'width': figure.width,
+          'data': base64.b64encode(f.read()).decode('ascii')})
+  return out
+
+
+def render_html(
+    report: Mapping[str, Any],
+    rendered: Sequence[report_figures.RenderedFigure]) -> str:
+  """The text of index.html.
+
+  Args:
+    report: report.json's content (with its `figures`).
+    rendered: the saved figures (`report_figures.render_figures`), in page
+      order.
+
+  Returns:
+    The page, one self-contained HTML file.
+  """
+  markup = jinja2.utils.markupsafe.Markup
+
+  def fmt(x):
+    if x is None:
+      return '-'
+    if isinstance(x, bool) or not isinstance(x, numbers.Real):
+      return str(x)
+    if isinstance(x, numbers.Integral):
+      return str(x)
+    return '-' if not math.isfinite(x) else f'{x:.4g}'
+
+  def num(x):
+    v = '' if x is None or (isinstance(x, float) and not math.isfinite(x)) \
+        else repr(x)
+    return markup(f'<td data-v="{html.escape(v)}">{html.escape(fmt(x))}</td>')
+
+  def hp(hparams):
+    return ', '.join(f'{k}={v}' for k, v in sorted((hparams or {}).items()))
+
+  policies = report['policies']
+  columns = [(c, k) for c in report_data.CRITICS
+             for k in report['statistic_keys']]
+  ranks = {c: {k: {pid: i + 1 for i, pid in enumerate(ids)}
+               for k, ids in by_key.items()}
+           for c, by_key in report['rankings'].items()}
+  with_gt = sorted((p for p in policies if report_data.has_ground_truth(p)),
+                   key=lambda p: -p['actual_value'])
+  actual_ranks = {p['policy_id']: i + 1 for i, p in enumerate(with_gt)}
+  dataset = report.get('dataset') or {}
+  context = dict(report, dataset_path=dataset.get('path'),
+                 failed_tasks=report['run'].get('failed_tasks') or [],
+                 stages=report['run'].get('stages') or [])
+  env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
+  template = env.from_string(report_template.TEMPLATE)
+  summary = dataset.get('summary') if isinstance(dataset, Mapping) else None
+  summary = ', '.join(
+      f'{k.replace("_", " ")} {fmt(summary[k])}'
+      for k in ('episodes', 'transitions', 'mean_episode_return',
+                'max_episode_return')
+      if isinstance(summary, Mapping) and summary.get(k) is not None)
+  return template.render(
+      r=context, rec=report['recommendation'], summary=summary,
+      figures=_figure_context(rendered), columns=columns, ranks=ranks,
+      actual_ranks=actual_ranks,
+      colours=figures.algorithm_colours(report['algorithms']),
+      name=figures.display_name,
+      label=lambda k: figures.statistic_label(k, math_text=False),
+      critic_name=lambda c: c.upper(), fmt=fmt, num=num, hp=hp,
+      value=report_data.statistic_value)
+

@@ -1,0 +1,162 @@
+"""report.json: its content (`build_report`) and its text (`to_json`).
+
+`build_report(run, policies, fqe_curves)` checks the policy objects and
+assembles everything report.json holds (see docs/contracts.md): the metrics
+table, each strategy's pick, the recommendation, rankings and the FQE-step
+curve, from `evaluation.report_data`. Values are plain JSON types, NaN and
+infinities null; `evaluation.report_schema` is the file's contract. Every
+other format of the report is drawn from this content.
+"""
+
+import datetime
+import json
+import math
+import numbers
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+from evaluation import metrics
+from evaluation import report_data
+
+SCHEMA_VERSION = 1
+FULL = 'full'
+SELECTION_ONLY = 'selection_only'
+
+
+class ReportError(ValueError):
+  """Bad input to the report, named in one sentence."""
+
+
+def _json_safe(x):
+  """Plain JSON types; NaN and infinities become null."""
+  if isinstance(x, Mapping):
+    return {str(k): _json_safe(v) for k, v in x.items()}
+  if isinstance(x, (list, tuple)):
+    return [_json_safe(v) for v in x]
+  if isinstance(x, bool) or x is None or isinstance(x, str):
+    return x
+  if isinstance(x, numbers.Integral):
+    return int(x)
+  if isinstance(x, numbers.Real):
+    return float(x) if math.isfinite(x) else None
+  if hasattr(x, 'tolist'):
+    return _json_safe(x.tolist())
+  return str(x)
+
+
+def _check_policies(policies) -> List[Dict[str, Any]]:
+  """The policies as JSON-safe copies sorted by id; ReportError if malformed."""
+  if not isinstance(policies, (list, tuple)):
+    raise ReportError(f'policies must be a list of policy objects, got '
+                      f'{type(policies).__name__}.')
+  seen = set()
+  for i, policy in enumerate(policies):
+    if not isinstance(policy, Mapping):
+      raise ReportError(f'policies[{i}] is a {type(policy).__name__}, not a '
+                        'policy object; see docs/contracts.md.')
+    for key in ('policy_id', 'algorithm'):
+      if not isinstance(policy.get(key), str) or not policy.get(key):
+        raise ReportError(
+            f'policies[{i}] has no {key!r} string; every policy object needs '
+            'policy_id and algorithm (docs/contracts.md).')
+    if policy['policy_id'] in seen:
+      raise ReportError(f'policy_id {policy["policy_id"]!r} appears twice; '
+                        'give each policy a unique id.')
+    seen.add(policy['policy_id'])
+  # Sorted by id: the tie rule (first listed wins) then does not depend on
+  # the order the caller happened to pass.
+  return sorted((dict(_json_safe(p),
+                      statistics=_json_safe(p.get('statistics') or {}))
+                 for p in policies), key=lambda p: p['policy_id'])
+
+
+def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
+                 fqe_curves: Optional[Sequence[Mapping[str, Any]]] = None,
+                 ks: Sequence[int] = metrics.DEFAULT_K,
+                 num_resamples: int = metrics.BOOTSTRAP_RESAMPLES,
+                 confidence: float = metrics.CONFIDENCE,
+                 seed: int = 0) -> Dict[str, Any]:
+  """The content of report.json (see docs/contracts.md), without writing it.
+
+  Args:
+    run: `task`, `grid`, `discount`, `dataset` (path and summary); other keys
+      are kept under the report's `run`.
+    policies: the report.json policy objects (docs/contracts.md).
+    fqe_curves: `{"policy_id", "fqe_steps", "statistics"}` of the OPE critic
+      at several FQE step counts.
+    ks: the k of regret@k.
+    num_resamples: bootstrap resamples of the policy set.
+    confidence: coverage of the bootstrap intervals.
+    seed: bootstrap seed.
+
+  Returns:
+    The report as plain JSON types, without `figures` (write_report adds the
+    figures it draws).
+
+  Raises:
+    ReportError: `run` is not a dict, or a policy object lacks its id or
+      algorithm or repeats an id.
+  """
+  if not isinstance(run, Mapping):
+    raise ReportError('run must be a dict with task, grid, discount and '
+                      'dataset.')
+  policies = _check_policies(policies)
+  table = report_data.metrics_table(policies, ks, num_resamples, confidence,
+                                    seed)
+  all_spearman = {(m['critic'], m['statistic']): m for m in table
+                  if m['algorithm'] == report_data.ALL}
+  chosen = report_data.selection(policies)
+  for entry in chosen:
+    m = all_spearman.get((entry['critic'], entry['statistic']))
+    entry['spearman_all'] = m['spearman'] if m else None
+    entry['regret5_all'] = (m['normalized_regret_at_k'].get('5')
+                            if m else None)
+  best = report_data.best_policy(policies)
+  dataset = run.get('dataset')
+  known = {'task', 'grid', 'discount', 'dataset'}
+  report = {
+      'schema_version': SCHEMA_VERSION,
+      'task': run.get('task'),
+      'grid': run.get('grid'),
+      'discount': run.get('discount'),
+      'dataset': dict({'path': None, 'summary': None}, **dataset)
+                 if isinstance(dataset, Mapping) else {
+                     'path': dataset, 'summary': None},
+      'created': datetime.datetime.now(datetime.timezone.utc).isoformat(
+          timespec='seconds'),
+      'run': {k: v for k, v in run.items() if k not in known},
+      'mode': FULL if best else SELECTION_ONLY,
+      'counts': {
+          'policies': len(policies),
+          'with_ground_truth': sum(
+              report_data.has_ground_truth(p) for p in policies),
+          'with_orl': sum(bool(p['statistics'].get('orl')) for p in policies),
+          'with_ope': sum(bool(p['statistics'].get('ope')) for p in policies),
+      },
+      'k': list(ks),
+      'bootstrap': {'resamples': num_resamples, 'confidence': confidence,
+                    'seed': seed, 'method': 'percentile'},
+      'algorithms': report_data.algorithms(policies),
+      'statistic_keys': report_data.statistic_keys(policies),
+      'soft_opc_best_threshold': report_data.best_soft_opc(table, policies),
+      'policies': policies,
+      'metrics': table,
+      'selection': chosen,
+      'recommendation': report_data.recommendation(policies, k=max(ks)),
+      'best_policy': ({'policy_id': best['policy_id'],
+                       'algorithm': best['algorithm'],
+                       'actual_value': best['actual_value']}
+                      if best else None),
+      'rankings': {
+          c: {k: [policies[i]['policy_id']
+                  for i in report_data.ranking(policies, c, k)]
+              for k in report_data.statistic_keys(policies)}
+          for c in report_data.CRITICS},
+      'fqe_rank_correlation': report_data.fqe_rank_correlation(
+          policies, fqe_curves or []),
+  }
+  return _json_safe(report)
+
+
+def to_json(report: Mapping[str, Any]) -> str:
+  """The text of report.json (NaN is refused: build_report made it null)."""
+  return json.dumps(report, indent=1, allow_nan=False)
