@@ -184,11 +184,11 @@ def _panel_keys(best_soft_opc, critic):
   return keys
 
 
-def _column_title(key, best_soft_opc_labelled):
+def _column_title(key):
+  """A panel's title; a Soft OPC panel shows the best threshold's."""
   if key.startswith(report_data.SOFT_OPC + '_'):
     threshold = key[len(report_data.SOFT_OPC) + 1:]
-    return (f'Soft OPC ({threshold}, best threshold)'
-            if best_soft_opc_labelled else f'Soft OPC ({threshold})')
+    return f'Soft OPC ({threshold}, best threshold)'
   return statistic_label(key)
 
 
@@ -238,7 +238,7 @@ def _metric_bars(metric_rows, value, interval, best_soft_opc, ylabel,
         ax.grid(axis='x', visible=False)
         if ylim:
           ax.set_ylim(*ylim)
-        ax.set_title(_column_title(key, True))
+        ax.set_title(_column_title(key))
         if c == 0:
           ax.set_ylabel(f'{_CRITIC_NAMES[critic]}\n{ylabel}')
   return fig
@@ -424,8 +424,7 @@ def top_policies(policies, critic: str, key: str, top: int = 25) -> Optional[
             height=0.7)
     actual = [(yy, p['actual_value']) for yy, p in zip(y, chosen)
               if report_data.has_ground_truth(p)]
-    handles = [patches.Patch(color=colours[n],
-                                        label=display_name(n))
+    handles = [patches.Patch(color=colours[n], label=display_name(n))
                for n in names if any(p['algorithm'] == n for p in chosen)]
     if actual:
       ya, xa = zip(*actual)
