@@ -15,9 +15,11 @@ from matplotlib import figure as mpl_figure
 
 from evaluation import figures
 
+# {cell_id: [{"step", "critic_loss", ...}]}, as write_report takes them.
+LearnerCurves = Optional[Mapping[str, Sequence[Mapping[str, float]]]]
 # (report, learner_curves) -> the figure, or None when there is nothing to draw.
-DrawFn = Callable[[Mapping[str, Any], Optional[Mapping[str, Sequence[
-    Mapping[str, float]]]]], Optional[mpl_figure.Figure]]
+DrawFn = Callable[[Mapping[str, Any], LearnerCurves],
+                  Optional[mpl_figure.Figure]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,9 +125,7 @@ FIGURES = (
 )
 
 
-def render_figures(report: Mapping[str, Any],
-                   learner_curves: Optional[Mapping[str, Sequence[
-                       Mapping[str, float]]]],
+def render_figures(report: Mapping[str, Any], learner_curves: LearnerCurves,
                    out_dir: str) -> List[RenderedFigure]:
   """Draws every figure that has data into `out_dir`, in catalogue order.
 
