@@ -88,9 +88,6 @@ class Coordinator:
 
   # RPC methods.
 
-  def get_config(self) -> Dict[str, Any]:
-    return self._config
-
   def join(self, worker: str) -> int:
     """A worker process starts: its node's earlier incarnations are dead.
 

@@ -7,11 +7,12 @@ SIGKILL) loses its lease and its task goes to another worker.
 """
 
 import contextlib
+import dataclasses
 import os
 import socket
 import threading
 import traceback
-from typing import Any, Dict, Iterator, List, Sequence
+from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
 from absl import logging
 
@@ -19,6 +20,50 @@ from launch import coordinator as coordinator_lib
 
 _IDLE_SECONDS = 1.0
 _HEARTBEAT_SECONDS = 10.0
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkerSettings:
+  """What the workers need of the sweep, handed to each when it is built.
+
+  Attributes:
+    task: RL Unplugged task name.
+    workdir: the sweep's directory (policies/, checkpoints/).
+    discount: gamma of the critics and of the ground truth.
+    seed: base seed of the learners.
+    num_transitions: transitions in the dataset (the learners wait for the
+      Reverb table to hold them all).
+    fqe: keyword arguments of agents.fqe.FQEConfig beyond the discount.
+    gt_episodes: ground-truth episodes per policy.
+    time_limit: ground-truth episode length in seconds (None: the task's).
+  """
+  task: str
+  workdir: str
+  discount: float
+  seed: int
+  num_transitions: int
+  fqe: Mapping[str, Any]
+  gt_episodes: int
+  time_limit: Optional[float]
+
+  @classmethod
+  def from_run_config(cls, config: Mapping[str, Any]) -> 'WorkerSettings':
+    """From the run config the coordinator stores (SweepConfig.run_config)."""
+    return cls(task=config['task'], workdir=config['workdir'],
+               discount=float(config['discount']),
+               seed=int(config.get('seed', 0)),
+               num_transitions=int(
+                   config['dataset']['summary']['transitions']),
+               fqe=dict(config.get('fqe', {})),
+               gt_episodes=int(config['gt_episodes']),
+               time_limit=config.get('time_limit'))
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetFiles:
+  """The dataset on disk: FQE reads every transition and episode from it."""
+  path: str
+  task: str
 
 
 def configure_threads(intra_op: int, inter_op: int = 1) -> None:
@@ -69,10 +114,11 @@ class _Worker:
   KINDS: Sequence[str] = ()
   ROLE = 'worker'
 
-  def __init__(self, coordinator, index: int = 0, threads: int = 1,
-               heartbeat_seconds: float = _HEARTBEAT_SECONDS,
+  def __init__(self, coordinator, settings: WorkerSettings, index: int = 0,
+               threads: int = 1, heartbeat_seconds: float = _HEARTBEAT_SECONDS,
                batch_size: int = 1):
     self._coordinator = coordinator
+    self._settings = settings
     self._index = index
     self._threads = threads
     self._heartbeat_seconds = heartbeat_seconds
@@ -82,8 +128,7 @@ class _Worker:
   def run(self) -> None:
     configure_threads(self._threads)
     self._coordinator.join(self._name)
-    config = self._coordinator.get_config()
-    self.setup(config)
+    self.setup()
     while True:
       reply = self._coordinator.request(self._name, list(self.KINDS),
                                         self._batch_size)
@@ -98,7 +143,7 @@ class _Worker:
       with heartbeats(self._coordinator, self._name, ids,
                       self._heartbeat_seconds):
         try:
-          self.work(config, tasks)
+          self.work(tasks)
         except Exception as e:  # pylint: disable=broad-except
           if not _is_permanent(e):
             raise  # a crash: the lease expires and the task is retried
@@ -106,10 +151,10 @@ class _Worker:
             self._coordinator.fail(self._name, task_id,
                                    f'{type(e).__name__}: {e}')
 
-  def setup(self, config: Dict[str, Any]) -> None:
-    del config
+  def setup(self) -> None:
+    """Loads what every task of this worker needs (once, before the first)."""
 
-  def work(self, config: Dict[str, Any], tasks: List[Dict[str, Any]]) -> None:
+  def work(self, tasks: List[Dict[str, Any]]) -> None:
     raise NotImplementedError
 
 
@@ -124,37 +169,39 @@ class LearnerWorker(_Worker):
   KINDS = (coordinator_lib.TRAIN,)
   ROLE = 'learner'
 
-  def __init__(self, coordinator, replay, index: int = 0, threads: int = 1,
+  def __init__(self, coordinator, dataset_server, settings: WorkerSettings,
+               index: int = 0, threads: int = 1,
                heartbeat_seconds: float = _HEARTBEAT_SECONDS):
-    super().__init__(coordinator, index, threads, heartbeat_seconds)
-    self._replay = replay  # a reverb.Client (Launchpad dereferences handles)
+    super().__init__(coordinator, settings, index, threads, heartbeat_seconds)
+    # A reverb.Client: Launchpad dereferences the ReverbNode's handle.
+    self._dataset_server = dataset_server
 
-  def work(self, config, tasks):
+  def work(self, tasks):
     from agents import training  # pylint: disable=g-import-not-at-top
     from offline import reverb_dataset  # pylint: disable=g-import-not-at-top
     (task,) = tasks
     cell = task['payload']
-    workdir = config['workdir']
+    settings = self._settings
+    workdir = settings.workdir
     batch_size = int(cell['hparams'].get('batch_size', 256))
     # Waits for the loader node to fill the table, then fetches the dataset
     # once and samples it locally (streaming over loopback would starve a
     # small learner; see offline/reverb_dataset.py).
     iterator = reverb_dataset.make_iterator(
-        self._replay.server_address, batch_size=batch_size,
-        seed=config.get('seed', 0),
-        num_transitions=config['dataset']['summary']['transitions'])
+        self._dataset_server.server_address, batch_size=batch_size,
+        seed=settings.seed, num_transitions=settings.num_transitions)
 
     def on_snapshot(policy_id, path, learner_steps):
       self._coordinator.report_snapshot(self._name, task['task_id'], policy_id,
                                         path, int(learner_steps))
 
     training.train_cell(
-        task=config['task'], algorithm=cell['algorithm'],
+        task=settings.task, algorithm=cell['algorithm'],
         hparams=cell['hparams'], snapshot_steps=cell['snapshot_steps'],
         iterator=iterator, cell_id=cell['cell_id'],
         cell_dir=os.path.join(workdir, 'checkpoints', cell['cell_id']),
         policies_dir=os.path.join(workdir, 'policies'),
-        discount=config['discount'], seed=config.get('seed', 0),
+        discount=settings.discount, seed=settings.seed,
         on_snapshot=on_snapshot)
     self._coordinator.complete(self._name, task['task_id'])
 
@@ -165,12 +212,21 @@ class FQEWorker(_Worker):
   KINDS = (coordinator_lib.FQE,)
   ROLE = 'fqe'
 
-  def setup(self, config):
-    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
-    self._dataset = dataset_lib.load_dataset(config['dataset']['path'],
-                                             config['task'])
+  def __init__(self, coordinator, dataset_files: DatasetFiles,
+               settings: WorkerSettings, index: int = 0, threads: int = 1,
+               heartbeat_seconds: float = _HEARTBEAT_SECONDS,
+               batch_size: int = 1):
+    super().__init__(coordinator, settings, index, threads, heartbeat_seconds,
+                     batch_size)
+    self._dataset_files = dataset_files
+    self._dataset = None
 
-  def work(self, config, tasks):
+  def setup(self):
+    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
+    self._dataset = dataset_lib.load_dataset(self._dataset_files.path,
+                                             self._dataset_files.task)
+
+  def work(self, tasks):
     # pylint: disable=g-import-not-at-top
     from agents import fqe
     from agents import snapshots
@@ -178,10 +234,10 @@ class FQEWorker(_Worker):
     # pylint: enable=g-import-not-at-top
     loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
     orl = [statistics.compute_statistics(
-        s.critic_fn, s.policy_fn, self._dataset, config['discount'])
+        s.critic_fn, s.policy_fn, self._dataset, self._settings.discount)
            for s in loaded]
-    fqe_config = fqe.FQEConfig(**{'discount': config['discount'],
-                                  **config.get('fqe', {})})
+    fqe_config = fqe.FQEConfig(**{'discount': self._settings.discount,
+                                  **self._settings.fqe})
     results = fqe.vectorized_fitted_q_evaluation(loaded, self._dataset,
                                                  fqe_config)
     for task, snapshot_stats, result in zip(tasks, orl, results):
@@ -201,13 +257,14 @@ class ActorWorker(_Worker):
   KINDS = (coordinator_lib.GT,)
   ROLE = 'actor'
 
-  def work(self, config, tasks):
+  def work(self, tasks):
     from evaluation import ground_truth  # pylint: disable=g-import-not-at-top
     (task,) = tasks
+    settings = self._settings
     result = ground_truth.ground_truth_of_snapshot(
-        task['payload']['path'], task=config['task'],
-        num_episodes=config['gt_episodes'], discount=config['discount'],
-        time_limit=config.get('time_limit'))
+        task['payload']['path'], task=settings.task,
+        num_episodes=settings.gt_episodes, discount=settings.discount,
+        time_limit=settings.time_limit)
     self._coordinator.report_ground_truth(
         self._name, task['task_id'], task['payload']['policy_id'],
         result.to_dict())

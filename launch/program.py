@@ -1,15 +1,21 @@
 """The sweep as one Launchpad program, readable top to bottom as the system.
 
-  dataset files --> [dataset: ReverbNode] <-- [dataset_loader]
-                          |
-                          +--samples--> [learner] x L
-                                                                  | snapshots
-                          WORKDIR/policies/<id>/ <----------------+
-                             |                 |
-                        [fqe] x F          [actor] x A
-                             \\                /
-                              v              v
-                      [coordinator] --> results.sqlite --> report/
+  dataset files --> [dataset_loader] --> [dataset: ReverbNode]
+        |                                      |
+        |                                      +--samples--> [learner] x L
+        |                                                        | snapshots
+        |                  WORKDIR/policies/<id>/ <--------------+
+        |                     |                 |
+        +--transitions--> [fqe] x F         [actor] x A --> dm_control
+                              \                /
+                               v              v
+                       [coordinator] --> results.sqlite --> report/
+
+Every edge is an argument of the node it enters: a Reverb or Courier handle,
+or a typed settings object (`nodes.WorkerSettings`, `nodes.DatasetFiles`).
+The learners sample the dataset from Reverb; FQE reads the same files itself
+(it needs every transition and the episode boundaries for the statistics, in
+memory; see offline/reverb_dataset.py for why fetching once beats streaming).
 """
 
 import dataclasses
@@ -21,10 +27,12 @@ import launchpad as lp
 from launch import coordinator as coordinator_lib
 from launch import grids
 from launch import nodes
+from offline import reverb_dataset
+
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
-  """Everything a sweep needs; nodes get it through the coordinator.
+  """Everything a sweep needs; `make_program` hands each node its part.
 
   Attributes:
     task: RL Unplugged task name.
@@ -78,20 +86,25 @@ def make_program(config: SweepConfig, dataset,
   Args:
     config: the sweep.
     dataset: the validated offline.dataset.OfflineDataset (its size sizes the
-      Reverb tables; the loader node reads the files again).
+      Reverb tables; the loader and FQE nodes read its files again).
     stop_program: the coordinator calls lp.stop() at the end (off in tests).
 
   Returns:
     The program, for lp.launch.
   """
-  from offline import reverb_dataset  # pylint: disable=g-import-not-at-top
   program = lp.Program('ohs_sweep')
   run_config = config.run_config(dataset.summary())
-
+  settings = nodes.WorkerSettings.from_run_config(run_config)
+  files = nodes.DatasetFiles(path=dataset.path, task=dataset.task)
   heartbeat_seconds = min(10.0, config.lease_seconds / 4)
 
-  # The dataset node (a ReverbNode) and the loader node that fills it.
-  replay = reverb_dataset.add_dataset_nodes(program, dataset)
+  with program.group('dataset'):
+    dataset_server = program.add_node(
+        lp.ReverbNode(reverb_dataset.make_tables_fn(dataset)))
+
+  with program.group('dataset_loader'):
+    program.add_node(lp.CourierNode(
+        reverb_dataset.DatasetLoader, dataset_server, files.path, files.task))
 
   with program.group('coordinator'):
     coordinator = program.add_node(lp.CourierNode(
@@ -103,14 +116,14 @@ def make_program(config: SweepConfig, dataset,
   with program.group('learner'):
     for i in range(config.num_learners):
       program.add_node(lp.CourierNode(
-          nodes.LearnerWorker, coordinator, replay, index=i,
-          threads=config.threads_per_worker,
+          nodes.LearnerWorker, coordinator, dataset_server, settings,
+          index=i, threads=config.threads_per_worker,
           heartbeat_seconds=heartbeat_seconds))
 
   with program.group('fqe'):
     for i in range(config.num_fqe):
       program.add_node(lp.CourierNode(
-          nodes.FQEWorker, coordinator, index=i,
+          nodes.FQEWorker, coordinator, files, settings, index=i,
           threads=config.threads_per_worker,
           heartbeat_seconds=heartbeat_seconds,
           batch_size=config.fqe_batch_size))
@@ -118,7 +131,7 @@ def make_program(config: SweepConfig, dataset,
   with program.group('actor'):
     for i in range(config.num_actors):
       program.add_node(lp.CourierNode(
-          nodes.ActorWorker, coordinator, index=i,
+          nodes.ActorWorker, coordinator, settings, index=i,
           threads=config.threads_per_worker,
           heartbeat_seconds=heartbeat_seconds))
 

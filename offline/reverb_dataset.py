@@ -232,24 +232,3 @@ def fits_one_item(dataset: dataset_lib.OfflineDataset,
   """Whether the whole dataset is small enough for one WHOLE_TABLE item."""
   return sum(np.asarray(getattr(dataset.transitions, n)).nbytes
              for n in specs.TRANSITION_FIELDS) <= max_bytes
-
-
-def add_dataset_nodes(program, dataset: dataset_lib.OfflineDataset):
-  """Adds the dataset's ReverbNode and its DatasetLoader to a Launchpad program.
-
-  Args:
-    program: an `lp.Program`.
-    dataset: the loaded dataset (its size sizes the tables; the loader node
-      reads it again from `dataset.path`).
-
-  Returns:
-    The ReverbNode's handle, to pass to learner nodes (they get a
-    `reverb.Client`; use `make_iterator(client.server_address, ...)`).
-  """
-  import launchpad as lp  # pylint: disable=g-import-not-at-top
-  with program.group('dataset'):
-    replay = program.add_node(lp.ReverbNode(make_tables_fn(dataset)))
-  with program.group('dataset_loader'):
-    program.add_node(lp.CourierNode(DatasetLoader, replay, dataset.path,
-                                    dataset.task))
-  return replay

@@ -125,9 +125,14 @@ class ReverbTest(_DatasetTest):
 class ProgramTest(_DatasetTest):
 
   def test_reverb_served_dataset_under_test_mt(self):
+    # The two dataset nodes as launch/program.py builds them.
     program = lp.Program('offline_dataset')
-    replay = reverb_dataset.add_dataset_nodes(program, self.data)
-    self.assertLen(program.groups['dataset_loader'], 1)
+    with program.group('dataset'):
+      replay = program.add_node(
+          lp.ReverbNode(reverb_dataset.make_tables_fn(self.data)))
+    with program.group('dataset_loader'):
+      program.add_node(lp.CourierNode(reverb_dataset.DatasetLoader, replay,
+                                      self.data.path, self.data.task))
     lp.launch(program, launch_type='test_mt', test_case=self)
     client = replay.dereference()
     for mode in reverb_dataset.MODES:
