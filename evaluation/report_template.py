@@ -53,12 +53,21 @@ dataset <code>{{ r.dataset_path }}</code>{% if summary %} ({{ summary }}){% endi
 {{ r.counts.policies }} policies, {{ r.counts.with_orl }} with ORL statistics,
 {{ r.counts.with_ope }} with OPE (FQE) statistics,
 {{ r.counts.with_ground_truth }} with ground truth.
-{% if r.failed_tasks %}<b>{{ r.failed_tasks|length }} task(s) failed</b>
-(see report.json).{% endif %}
 {% if r.stages %}<br>Wall time per stage (first start to last finish; stages
 overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) }} min
 ({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
 </div>
+
+{% if r.failed_tasks %}
+<div class="card warn" id="failed-tasks">
+<b>{{ r.failed_tasks|length }} task(s) failed for good</b>; their policies lack
+what those tasks would have measured. Rerunning the same command retries none
+of them: fix the cause, then start a new run (--new_run).
+<ul>{% for t in r.failed_tasks %}
+<li><code>{{ t.task_id }}</code>: {{ t.error }}</li>{% endfor %}
+</ul>
+</div>
+{% endif %}
 
 {% if rec %}
 <div class="card">

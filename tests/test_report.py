@@ -292,6 +292,24 @@ class WrittenReportTest(absltest.TestCase):
                  f'{markupsafe.escape(entry.caption)}')
       self.assertTrue(caption in page, caption)
 
+  def test_failed_tasks_are_listed_at_the_top(self):
+    run, policies, _, _ = report_demo.synthetic_sweep(
+        cells_per_algorithm=1, ground_truth=False)
+    run = dict(run, failed_tasks=[
+        {'task_id': 'fqe/bc_x-20', 'error': 'FQEDivergedError: NaN at step 2'},
+        {'task_id': 'train/crr_y', 'error': 'its worker died each time'}])
+    out = _tempdir(self)
+    paths = report.write_report(out, run, policies, num_resamples=10)
+    with open(paths['index_html']) as f:
+      page = f.read()
+    self.assertIn('2 task(s) failed for good', page)
+    listed = page.index('id="failed-tasks"')
+    for task in run['failed_tasks']:
+      self.assertIn(f'<li><code>{task["task_id"]}</code>: {task["error"]}',
+                    page)
+    # Above the recommendation, the first thing after the header.
+    self.assertLess(listed, page.index('Recommended policy'))
+
   def test_selection_only_report(self):
     run, policies, _, _ = report_demo.synthetic_sweep(
         cells_per_algorithm=2, ground_truth=False)
