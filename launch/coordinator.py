@@ -45,7 +45,9 @@ class Coordinator:
                fqe_batch_size: int = DEFAULT_FQE_BATCH_SIZE,
                new_run: bool = False,
                stop_program: bool = True,
-               write_report: bool = True):
+               write_report: bool = True,
+               report_writer: Optional[Callable[..., Dict[str, str]]] = None,
+               clock: Callable[[], float] = time.time):
     """Opens (or resumes) the sweep in `workdir`.
 
     Args:
@@ -58,6 +60,9 @@ class Coordinator:
       new_run: discard a different run found in the workdir.
       stop_program: call lp.stop() when everything is done (off in tests).
       write_report: write WORKDIR/report when everything is done.
+      report_writer: what writes it (default evaluation.report.write_report;
+        tests pass their own).
+      clock: seconds since the epoch, for leases (tests pass a fake).
     """
     os.makedirs(workdir, exist_ok=True)
     self._workdir = workdir
@@ -66,7 +71,9 @@ class Coordinator:
     self._fqe_batch_size = fqe_batch_size
     self._stop_program = stop_program
     self._write_report = write_report
-    self._store = results_store.ResultsStore(results_path(workdir))
+    self._report_writer = report_writer
+    self._store = results_store.ResultsStore(results_path(workdir),
+                                             clock=clock)
     resumed = self._store.init_run(config, new_run=new_run)
     released = self._store.release_all_leases()
     if resumed:
@@ -241,7 +248,8 @@ class Coordinator:
         return
       if self._write_report:
         try:
-          self._report_paths = write_workdir_report(self._workdir, self._store)
+          self._report_paths = write_workdir_report(
+              self._workdir, self._store, writer=self._report_writer)
         except Exception:  # pylint: disable=broad-except
           # The results are safe in the database; `ohs-report` can retry.
           logging.error('Writing the report failed:\n%s',

@@ -25,8 +25,9 @@ def _coordinator(tmp_path, **kwargs):
     return {'html': str(out_dir) + '/index.html'}
 
   kwargs.setdefault('config', _config())
+  kwargs.setdefault('write_report', False)
   c = coordinator_lib.Coordinator(str(tmp_path), stop_program=False,
-                                  write_report=False, **kwargs)
+                                  report_writer=writer, **kwargs)
   return c, reports, writer
 
 
@@ -58,7 +59,7 @@ def test_snapshots_queue_fqe_and_ground_truth_at_once(tmp_path):
 
 
 def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
-  c, reports, writer = _coordinator(tmp_path, fqe_batch_size=3)
+  c, reports, _ = _coordinator(tmp_path, fqe_batch_size=3, write_report=True)
   _train_all(c)
   # Training is over: a partial FQE batch is handed out rather than waited for.
   seen = []
@@ -75,14 +76,16 @@ def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
                            {'fqe_steps': 10, 'statistics': {'v_s0': 0.7}}])
   assert len(seen) == 4
   assert not c.is_finished()  # ground truth still missing
+  assert not reports  # and no report yet
   for t in c.request('a', ['gt'], limit=10)['tasks']:
     c.report_ground_truth('a', t['task_id'], t['payload']['policy_id'],
                           {'mean': 2.0, 'stderr': 0.1,
                            'discounted_returns': [1.9, 2.1]})
   assert c.is_finished()
   assert c.request('x', ['train', 'fqe', 'gt'])['done']
-  paths = coordinator_lib.write_workdir_report(str(tmp_path), writer=writer)
-  assert paths['html'].endswith('index.html')
+  # The coordinator itself wrote the report, once, when the last task ended.
+  assert len(reports) == 1
+  assert c.report_paths()['html'] == f'{tmp_path}/report/index.html'
   run, policies, extra = reports[-1]
   assert run['task'] == 'cartpole_swingup' and run['grid'] == 'two'
   assert len(policies) == 4
@@ -140,3 +143,50 @@ def test_stage_times_span_first_start_to_last_finish():
   assert train['mean_task_seconds'] == 155.0  # (60 + 250) / 2
   assert (gt['tasks'], gt['span_minutes'], gt['stage']) == (
       1, round(10 / 60, 2), 'ground truth')
+
+
+class _Clock:
+  """A clock the test moves by hand (leases expire by it, never by sleeping)."""
+
+  def __init__(self):
+    self.now = 1000.0
+
+  def __call__(self):
+    return self.now
+
+
+def test_a_replaced_worker_takes_back_its_dead_predecessors_task(tmp_path):
+  clock = _Clock()
+  c, _, _ = _coordinator(tmp_path, lease_seconds=3600, clock=clock)
+  c.join('learner-0@host:1')
+  (task,) = c.request('learner-0@host:1', ['train'])['tasks']
+  # The process dies; nobody else may take the task while its lease runs...
+  assert c.request('learner-1@host:3', ['train'], limit=10)['tasks'][0][
+      'task_id'] != task['task_id']
+  # ...but a new process for the same node hands it back at once.
+  assert c.join('learner-0@host:2') == 1
+  (again,) = c.request('learner-0@host:2', ['train'])['tasks']
+  assert again['task_id'] == task['task_id']
+  store = c._store  # pylint: disable=protected-access
+  assert store.task(task['task_id'])['runs'] == 2
+  assert store.task(task['task_id'])['worker'] == 'learner-0@host:2'
+
+
+def test_a_task_that_kills_every_worker_fails_for_good(tmp_path):
+  clock = _Clock()
+  c, _, _ = _coordinator(tmp_path, lease_seconds=10, clock=clock,
+                         config=_config(gt_episodes=0))
+  for run in range(coordinator_lib.MAX_TASK_RUNS):
+    (task,) = c.request(f'learner-0@host:{run}', ['train'])['tasks']
+    assert task['task_id'] == 'train/' + task['payload']['cell_id']
+    clock.now += 11  # its worker died: the lease runs out
+  store = c._store  # pylint: disable=protected-access
+  doomed = task['task_id']
+  next_task = c.request('learner-0@host:9', ['train'])['tasks']
+  assert [t['task_id'] for t in next_task] != [doomed]
+  row = store.task(doomed)
+  assert row['status'] == 'failed' and row['runs'] == coordinator_lib.MAX_TASK_RUNS
+  assert row['error'] == (
+      f'its worker died each of the {coordinator_lib.MAX_TASK_RUNS} times it '
+      f'ran the task (killed, out of memory or crashed); see '
+      f'{tmp_path}/logs/learner/0')

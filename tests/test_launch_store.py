@@ -1,7 +1,6 @@
 """Grids and the results store: leases, resume, config checks."""
 
 import json
-import time
 
 import pytest
 
@@ -67,17 +66,21 @@ def test_unknown_grid_names_the_builtins():
 
 
 def test_lease_expiry_hands_task_out_again(tmp_path):
-  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'))
+  now = [1000.0]
+  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'),
+                                     clock=lambda: now[0])
   store.init_run({'task': 't'})
   store.add_task('a', 'train', {'x': 1})
   store.add_task('b', 'train', {'x': 2})
-  first = store.lease(['train'], 'w1', lease_seconds=0.2)
+  first = store.lease(['train'], 'w1', lease_seconds=10)
   assert [t['task_id'] for t in first] == ['a']
-  second = store.lease(['train'], 'w2', lease_seconds=0.2)
+  second = store.lease(['train'], 'w2', lease_seconds=10)
   assert [t['task_id'] for t in second] == ['b']
-  assert store.lease(['train'], 'w3', lease_seconds=0.2) == []
-  store.heartbeat(['b'], 'w2', lease_seconds=60)
-  time.sleep(0.3)
+  assert store.lease(['train'], 'w3', lease_seconds=10) == []
+  now[0] += 9.9  # not yet expired
+  assert store.lease(['train'], 'w3', lease_seconds=10) == []
+  store.heartbeat(['b'], 'w2', lease_seconds=10)
+  now[0] += 0.2
   # w1 died: 'a' expired and goes to w3; 'b' was kept alive by its heartbeat.
   third = store.lease(['train'], 'w3', lease_seconds=60, limit=5)
   assert [t['task_id'] for t in third] == ['a']
