@@ -78,6 +78,7 @@ def render_html(
   dataset = report.get('dataset') or {}
   context = dict(report, dataset_path=dataset.get('path'),
                  failed_tasks=report['run'].get('failed_tasks') or [],
+                 partial=report['run'].get('partial'),
                  stages=report['run'].get('stages') or [])
   env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
   template = env.from_string(report_template.TEMPLATE)

@@ -58,6 +58,14 @@ overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) 
 ({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
 </div>
 
+{% if r.partial %}
+<div class="card warn" id="partial">
+<b>Partial report: the sweep is still running</b> ({{ r.partial.finished }} of
+{{ r.partial.tasks }} tasks finished so far). This page is rewritten about every
+minute as results arrive; every number below may still change.
+</div>
+{% endif %}
+
 {% if r.failed_tasks %}
 <div class="card warn" id="failed-tasks">
 <b>{{ r.failed_tasks|length }} task(s) failed for good</b>; their policies lack
@@ -131,7 +139,7 @@ normalised regret divides by the best value. Metrics use the
 <th>Spearman (all)</th><th>norm. regret@5 (all)</th></tr></thead>
 <tbody>
 {% for s in r.selection %}
-<tr{% if s.critic == rec.critic and s.statistic == rec.statistic %} class="best"{% endif %}>
+<tr{% if rec and s.critic == rec.critic and s.statistic == rec.statistic %} class="best"{% endif %}>
 <td class="l">{{ critic_name(s.critic) }}</td><td class="l">{{ label(s.statistic) }}</td>
 <td class="l"><code>{{ s.policy_id or '-' }}</code></td>
 <td class="l">{% if s.algorithm %}{{ algo(s.algorithm) }}{% endif %}</td>

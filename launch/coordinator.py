@@ -293,11 +293,35 @@ def stage_times(tasks: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
   return out
 
 
+def dataset_display_path(path: Optional[str], workdir: str) -> Optional[str]:
+  """How a report names the dataset: never an absolute path of this machine.
+
+  The task's cached default dataset reads `$OHS_CACHE/datasets/<task>`; any
+  other dataset, its path relative to the workdir.
+  """
+  if not path:
+    return path
+  from offline import dataset_cache  # pylint: disable=g-import-not-at-top
+  path = os.path.abspath(path)
+  cache = os.path.abspath(dataset_cache.cache_root())
+  if os.path.commonpath([path, cache]) == cache:
+    return os.path.join('$OHS_CACHE', os.path.relpath(path, cache))
+  return os.path.relpath(path, os.path.abspath(workdir))
+
+
 def write_workdir_report(
     workdir: str,
     store: Optional[results_store.ResultsStore] = None,
-    writer: Optional[Callable[..., Dict[str, str]]] = None) -> Dict[str, str]:
-  """Renders WORKDIR/report from results.sqlite (what `ohs-report` does)."""
+    writer: Optional[Callable[..., Dict[str, str]]] = None,
+    partial: bool = False) -> Dict[str, str]:
+  """Renders WORKDIR/report from results.sqlite (what `ohs-report` does).
+
+  Args:
+    workdir: the sweep's directory.
+    store: its results store (opened read-only if None).
+    writer: the report writer (evaluation.report.write_report if None).
+    partial: the sweep is still running: the page says so, with its progress.
+  """
   from launch import learner_logs  # pylint: disable=g-import-not-at-top
   if writer is None:
     from evaluation import report  # pylint: disable=g-import-not-at-top
@@ -306,17 +330,25 @@ def write_workdir_report(
     store = results_store.ResultsStore(results_path(workdir), readonly=True)
   config = store.run_config() or {}
   tasks = store.tasks()
+  dataset = dict(config.get('dataset') or {})
+  if dataset:
+    dataset['path'] = dataset_display_path(dataset.get('path'), workdir)
   run = {
       'task': config.get('task'),
       'grid': config.get('grid', {}).get('name'),
       'discount': config.get('discount'),
-      'dataset': config.get('dataset'),
-      'workdir': workdir,
+      'dataset': dataset or None,
+      'workdir': os.path.basename(os.path.abspath(workdir)),
       'failed_tasks': [
           {'task_id': t['task_id'], 'error': t['error']}
           for t in tasks if t['status'] == results_store.FAILED],
       'stages': stage_times(tasks),
   }
+  if partial:
+    run['partial'] = {
+        'tasks': len(tasks),
+        'finished': sum(t['status'] in (results_store.DONE,
+                                        results_store.FAILED) for t in tasks)}
   return writer(os.path.join(workdir, 'report'), run, store.report_policies(),
                 fqe_curves=store.fqe_curves(),
                 learner_curves=learner_logs.read_learner_curves(workdir))

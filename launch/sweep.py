@@ -8,7 +8,9 @@ Launchpad's own --lp_launch_type (default here: local_mp) picks the launch type.
 """
 
 import collections
+import contextlib
 import dataclasses
+import json
 import os
 import signal
 import sys
@@ -52,6 +54,11 @@ _NEW_RUN = flags.DEFINE_bool(
 FLAGS = flags.FLAGS
 
 
+def _verbose() -> bool:
+  from common import quiet  # pylint: disable=g-import-not-at-top
+  return quiet.verbose_requested()
+
+
 def default_workdir(task: str, grid: str) -> str:
   name = os.path.splitext(os.path.basename(grid))[0]
   return os.path.join('ohs_workdir', f'{task}-{name}')
@@ -87,6 +94,58 @@ def _progress_loop(results: str, totals: Dict[str, int],
   finally:
     for bar in bars.values():
       bar.close()
+
+
+# The live report is rewritten at most this often while the sweep runs.
+LIVE_REPORT_SECONDS = 60.0
+
+
+def _live_report_loop(workdir: str, finished: threading.Event,
+                      interval: float = LIVE_REPORT_SECONDS) -> None:
+  """Rewrites WORKDIR/report, marked partial, as results arrive.
+
+  Runs in the launcher (not the coordinator, which serves the workers): it
+  reads results.sqlite, renders when the task counts changed and `interval`
+  has passed since the last render, and stops once the coordinator has
+  written the final report. A failed render is logged, never fatal.
+  """
+  # pylint: disable=g-import-not-at-top
+  from absl import logging
+  from launch import coordinator as coordinator_lib
+  from launch import results_store
+  # pylint: enable=g-import-not-at-top
+  path = results_store.results_path(workdir)
+  last_counts, last_time = None, 0.0
+  while not finished.wait(2.0):
+    if time.time() - last_time < interval or not os.path.exists(path):
+      continue
+    store = None
+    try:
+      store = results_store.ResultsStore(path, readonly=True)
+      if store.run_value('finished') is not None:
+        return  # the coordinator writes the final report
+      counts = store.counts()
+      if counts == last_counts or not any(
+          c.get(results_store.DONE) for c in counts.values()):
+        continue
+      coordinator_lib.write_workdir_report(workdir, store, partial=True)
+      last_counts, last_time = counts, time.time()
+    except Exception:  # pylint: disable=broad-except
+      logging.warning('The live report could not be written; the final one '
+                      'will be.', exc_info=True)
+      last_time = time.time()
+    finally:
+      if store is not None:
+        store.close()
+
+
+def _final_report_is_partial(workdir: str) -> bool:
+  """Whether report.json is a live (partial) one, e.g. written after the end."""
+  try:
+    with open(os.path.join(workdir, 'report', 'report.json')) as f:
+      return bool(json.load(f).get('run', {}).get('partial'))
+  except (OSError, ValueError):
+    return True
 
 
 # Worker groups whose dead processes are replaced; any other node's death
@@ -231,6 +290,7 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   """Validates, launches and waits for a sweep."""
   # pylint: disable=g-import-not-at-top
   import launchpad as lp
+  from launch import coordinator as coordinator_lib
   from launch import lp_utils
   from launch import program as program_lib
   from launch import results_store
@@ -259,22 +319,34 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   print(f'ohs-sweep: {config.task}, grid {config.grid.name} '
         f'({len(config.grid.cells)} cells, {config.grid.num_policies} '
         f'policies), workdir {workdir}; node logs in {log_dir}')
+  report = os.path.join(workdir, 'report', 'index.html')
   finished = threading.Event()
   bars = threading.Thread(target=_progress_loop,
                           args=(results, totals, finished), daemon=True)
   bars.start()
+  live = threading.Thread(target=_live_report_loop, args=(workdir, finished),
+                          daemon=True)
+  live.start()
   start = time.time()
-  manager = lp.launch(program, launch_type=launch_type,
-                      terminal='output_to_files')
-  try:
-    _supervise(manager, log_dir)
-  finally:
-    finished.set()
-    bars.join()
+  # Launchpad prints where each node logs and how it stops them; that goes to
+  # WORKDIR/logs/launcher unless --verbose, so the terminal shows the bars.
+  launcher_log = (contextlib.nullcontext(sys.stdout) if _verbose() else
+                  open(os.path.join(log_dir, 'launcher'), 'a'))
+  with launcher_log as out, contextlib.redirect_stdout(out):
+    manager = lp.launch(program, launch_type=launch_type,
+                        terminal='output_to_files')
+    try:
+      _supervise(manager, log_dir)
+    finally:
+      finished.set()
+      bars.join()
+      live.join()
   store = results_store.ResultsStore(results, readonly=True)
   done = store.run_value('finished') is not None
   failed = _failed_tasks_summary(store, workdir)
-  report = os.path.join(workdir, 'report', 'index.html')
+  if done and _final_report_is_partial(workdir):
+    # A live render raced the coordinator's final one: render the final again.
+    coordinator_lib.write_workdir_report(workdir, store)
   minutes = (time.time() - start) / 60
   if not done:
     print(f'ohs-sweep: stopped before the end after {minutes:.1f} min; run the '
@@ -298,6 +370,10 @@ def main(argv):
   specs.task_spec(_TASK.value)
   grid = grids.load_grid(_GRID.value)
   workdir = _WORKDIR.value or default_workdir(_TASK.value, _GRID.value)
+  print(f'ohs-sweep: the report will be at '
+        f'{os.path.join(workdir, "report", "index.html")}; open it any time '
+        'once training has started: it is rewritten about every minute as '
+        'results arrive.')
   dataset = _DATASET.value
   if dataset is None:
     from offline import make_dataset  # pylint: disable=g-import-not-at-top

@@ -2,6 +2,8 @@
 failures, resume and the end-of-sweep report."""
 
 
+import json
+
 import pytest
 
 from launch import coordinator as coordinator_lib
@@ -190,3 +192,53 @@ def test_a_task_that_kills_every_worker_fails_for_good(tmp_path):
       f'its worker died each of the {coordinator_lib.MAX_TASK_RUNS} times it '
       f'ran the task (killed, out of memory or crashed); see '
       f'{tmp_path}/logs/learner/0')
+
+
+def _statistics(v):
+  return {'v_s0': v, 'avg_q': v + 1.0, 'td_err': 0.1,
+          'soft_opc': {'p50': {'threshold': 1.0, 'value': v / 2}}}
+
+
+def test_the_live_report_renders_at_every_stage_of_a_sweep(tmp_path):
+  # The real writer, from the first finished task to the last: a partial
+  # report never fails on results that are still missing.
+  c, _, _ = _coordinator(tmp_path, fqe_batch_size=1)
+  finished = []
+
+  def render():
+    coordinator_lib.write_workdir_report(str(tmp_path), partial=True)
+    with open(tmp_path / 'report' / 'report.json') as f:
+      run = json.load(f)['run']
+    with open(tmp_path / 'report' / 'index.html') as f:
+      assert 'Partial report: the sweep is still running' in f.read()
+    finished.append(run['partial']['finished'])
+
+  (task,) = c.request('l', ['train'])['tasks']
+  cell = task['payload']
+  c.report_snapshot('l', task['task_id'], 'p1', '/p/p1', 10)
+  render()  # a policy with no statistics yet
+  (fqe,) = c.request('f', ['fqe'])['tasks']
+  c.report_statistics('f', fqe['task_id'], 'p1', _statistics(1.0),
+                      [{'fqe_steps': 5, 'statistics': _statistics(0.5)}])
+  render()  # ORL and OPE, no ground truth
+  (gt,) = c.request('a', ['gt'])['tasks']
+  c.report_ground_truth('a', gt['task_id'], 'p1',
+                        {'mean': 2.0, 'stderr': 0.1,
+                         'discounted_returns': [1.9, 2.1]})
+  render()  # one policy complete
+  c.report_snapshot('l', task['task_id'], 'p2', '/p/p2', 20)
+  render()  # one complete, one bare
+  assert finished == [0, 1, 2, 2]
+  assert cell['cell_id'] in task['task_id']
+
+
+def test_reports_name_the_dataset_without_this_machines_paths(tmp_path,
+                                                              monkeypatch):
+  cache = tmp_path / 'cache'
+  monkeypatch.setenv('OHS_CACHE', str(cache))
+  workdir = tmp_path / 'runs' / 'w'
+  assert coordinator_lib.dataset_display_path(
+      str(cache / 'datasets' / 'cartpole_swingup'), str(workdir)) == (
+          '$OHS_CACHE/datasets/cartpole_swingup')
+  assert coordinator_lib.dataset_display_path(
+      str(tmp_path / 'runs' / 'data'), str(workdir)) == '../data'
