@@ -31,14 +31,21 @@ def transitions_dataset(transitions: types.Transition,
   fields = {name: tf.convert_to_tensor(getattr(transitions, name))
             for name in specs.TRANSITION_FIELDS}
   size = tf.shape(fields['reward'], out_type=tf.int64)[0]
+  seed = tf.constant(seed, tf.int64)
+
+  def batch_indices(step):
+    # Batch `step` depends on (seed, step) only: not on TensorFlow's global
+    # seed or on what ran before in the process, so a grid cell sees the same
+    # batches whichever worker trains it and whatever it trained before.
+    return tf.random.stateless_uniform([batch_size], tf.stack([seed, step]),
+                                       minval=0, maxval=size, dtype=tf.int64)
 
   def gather(indices):
-    indices = tf.math.floormod(indices, size)
     return types.Transition(
         **{k: tf.gather(v, indices) for k, v in fields.items()}, extras=())
 
-  return (tf.data.Dataset.random(seed=seed)
-          .batch(batch_size, drop_remainder=True)
+  return (tf.data.experimental.Counter(dtype=tf.int64)
+          .map(batch_indices)
           .map(gather, num_parallel_calls=tf.data.AUTOTUNE,
                deterministic=True)
           .prefetch(tf.data.AUTOTUNE))
