@@ -48,6 +48,13 @@ _FQE_BATCH = flags.DEFINE_integer(
 _LEASE = flags.DEFINE_float(
     'lease_seconds', 120.0,
     'A task whose worker is silent this long is handed to another worker.')
+_NETWORK = flags.DEFINE_enum(
+    'network', 'auto', ['auto', 'private', 'host'],
+    'auto: run every node in a private network namespace (only loopback, '
+    'nothing reachable from outside) when the kernel allows it, else say the '
+    'run is exposed and go on; private: refuse to start without isolation; '
+    'host: listen on all interfaces as Launchpad does (multi-machine launch '
+    'types).')
 _NEW_RUN = flags.DEFINE_bool(
     'new_run', False, 'Discard a different run found in the workdir.')
 
@@ -399,6 +406,10 @@ def main(argv):
 
 
 def run():
+  # Before anything starts a thread: re-executes the command in a private
+  # network namespace (launch/netns.py).
+  from launch import netns  # pylint: disable=g-import-not-at-top
+  netns.isolate_or_explain('launch.sweep', sys.argv, 'ohs-sweep')
   import launchpad  # pylint: disable=g-import-not-at-top,unused-import
   cli.run_main(main)
 
