@@ -300,3 +300,25 @@ def test_a_failed_task_is_named_at_the_end_and_the_exit_code_says_so(
   with open(os.path.join(workdir, 'report', 'report.json')) as f:
     (failed,) = json.load(f)['run']['failed_tasks']
   assert failed['task_id'] == line.split(':')[0].strip()
+  # Every other console script on what this sweep wrote, as a user runs it.
+  env = dict(os.environ)
+  env.pop('TF2_BEHAVIOR', None)
+  env.pop('TF_CPP_MIN_LOG_LEVEL', None)
+  bin_dir = os.path.dirname(sys.executable)
+
+  def cli(name, *args):
+    return subprocess.run([os.path.join(bin_dir, name), *args], env=env,
+                          capture_output=True, text=True, timeout=300)
+
+  report = cli('ohs-report', f'--workdir={workdir}')
+  assert report.returncode == 0, report.stderr[-2000:]
+  assert report.stdout.strip().endswith('report/index.html')
+  (policy,) = os.listdir(os.path.join(workdir, 'policies'))
+  fqe = cli('ohs-fqe', f'--dataset={dataset}', '--num_steps=50',
+            f'--policy={os.path.join(workdir, "policies", policy)}',
+            f'--output={tmp_path / "fqe_out"}')
+  assert fqe.returncode == 0, fqe.stderr[-2000:]
+  assert json.loads(fqe.stdout)['fqe_steps'] == 50
+  info = cli('ohs-dataset-info', f'--dataset={dataset}',
+             '--task=cartpole_swingup')
+  assert info.returncode == 0 and json.loads(info.stdout)['episodes'] == 4
