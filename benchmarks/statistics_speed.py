@@ -4,7 +4,7 @@ A distributional critic and a deterministic pi_e like the learners' (agents.
 networks, hidden 256, two blocks, as tf.functions) are scored on a synthetic
 cartpole-sized dataset (obs 5, action 1) two ways in the same process:
 
-  ours      evaluation.statistics.compute_statistics: one pass in chunks of
+  ours      agents.statistics.compute_statistics: one pass in chunks of
             1024 transitions (its default), one policy call and one critic
             call per chunk for Q(s,a) and Q(s,pi(s)); Q(s',pi(s')) and
             Q(s0,pi(s0)) reuse those rows, evaluated again only at episode
@@ -35,7 +35,7 @@ import numpy as np
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
-from evaluation import statistics  # pylint: disable=g-import-not-at-top
+from agents import statistics  # pylint: disable=g-import-not-at-top
 
 RESULT = os.path.join(_ROOT, 'benchmarks', 'results', 'statistics_speed.json')
 OBS, ACT, HIDDEN, BLOCKS = 5, 1, 256, 2

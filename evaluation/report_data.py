@@ -14,7 +14,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from evaluation import metrics
-from evaluation import statistics
+from agents import statistics
 
 CRITICS = ('orl', 'ope')
 ALL = 'all'

@@ -173,7 +173,7 @@ class FQEWorker(_Worker):
     # pylint: disable=g-import-not-at-top
     from agents import fqe
     from agents import snapshots
-    from evaluation import statistics
+    from agents import statistics
     # pylint: enable=g-import-not-at-top
     loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
     orl = [statistics.compute_statistics(

@@ -132,7 +132,7 @@ def _irregular(dataset):
 @pytest.mark.parametrize('irregular', [False, True])
 def test_all_members_statistics_equal_each_members_own(dataset, irregular):
   from agents.fqe import learning  # pylint: disable=g-import-not-at-top
-  from evaluation import statistics  # pylint: disable=g-import-not-at-top
+  from agents import statistics  # pylint: disable=g-import-not-at-top
   data = _irregular(dataset) if irregular else dataset
   policies = [learning.as_evaluated_policy(p, i)
               for i, p in enumerate([policy_a, policy_b])]

@@ -5,7 +5,7 @@ import collections
 from absl.testing import absltest
 import numpy as np
 
-from evaluation import statistics
+from agents import statistics
 
 # Duck-typed stand-ins with the attribute names of offline.dataset.
 Transitions = collections.namedtuple(

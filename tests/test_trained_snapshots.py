@@ -102,7 +102,7 @@ def test_every_consumer_loads_the_trained_snapshots(trained):
   import tensorflow as tf
   from agents.fqe import learning as fqe_learning
   from evaluation import ground_truth
-  from evaluation import statistics
+  from agents import statistics
   # pylint: enable=g-import-not-at-top
   dataset = trained['dataset']
   for algorithm, path in trained['paths'].items():

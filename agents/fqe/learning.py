@@ -36,7 +36,7 @@ from agents import networks
 from agents.fqe import config as config_lib
 from agents.fqe import member_statistics
 from agents.fqe import stacked
-from evaluation import statistics as statistics_lib
+from agents import statistics as statistics_lib
 from offline import specs
 
 # Rows per policy call when precomputing pi_e(s').
@@ -74,7 +74,7 @@ class FQEResult:
     critic: the fitted critic, a plain `networks.Critic` (saveable; see
       `saving.save_fqe_critic`).
     q_fn: numpy callable (observation [B, O], action [B, A]) -> mean Q [B].
-    statistics: the final `evaluation.statistics.compute_statistics` dict
+    statistics: the final `agents.statistics.compute_statistics` dict
       (None if the loss diverged).
     curve: [{'fqe_steps': int, 'statistics': dict}] at `config.eval_steps`
       reached before any divergence.

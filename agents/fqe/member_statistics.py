@@ -1,6 +1,6 @@
 """The four statistics of all K critics of a vectorised FQE run at once.
 
-`evaluation.statistics.compute_statistics` evaluates one critic and pi_e in
+`agents.statistics.compute_statistics` evaluates one critic and pi_e in
 chunks through numpy callables: for K critics that is K passes over the
 dataset, each paying its own calls: 24 s of a 16-policy, 400-update run on
 100k transitions (benchmarks/fqe_vectorized.py's data), against 12.7 s here.
@@ -19,7 +19,7 @@ import numpy as np
 import tensorflow as tf
 
 from agents.fqe import stacked
-from evaluation import statistics as statistics_lib
+from agents import statistics as statistics_lib
 
 CHUNK_SIZE = statistics_lib.CHUNK_SIZE
 
