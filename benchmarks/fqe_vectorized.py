@@ -47,7 +47,9 @@ sys.path.insert(0, _ROOT)
 from agents import critic as critic_lib  # First: quiets TensorFlow's logs.
 from agents import fqe
 from agents import networks
+from agents.fqe import initial_critic
 from agents.fqe import learning
+from agents.fqe import policies as policies_lib
 from agents.fqe import synthetic
 import numpy as np
 from offline import tf_dataset
@@ -89,7 +91,7 @@ def timed(fn):
 
 def steady_rate(policies, dataset, config, seconds):
   """Updates/s of an FQELearner after its first (compiling) call."""
-  evaluated = [learning.as_evaluated_policy(p, i)
+  evaluated = [policies_lib.as_evaluated_policy(p, i)
                for i, p in enumerate(policies)]
   learner = learning.FQELearner(evaluated, dataset, config)
   learner.step(config.steps_per_call)
@@ -102,7 +104,7 @@ def steady_rate(policies, dataset, config, seconds):
 
 def acme_style_rate(dataset, hidden_size, seconds, batch_size=256):
   """Updates/s of the plain shape: one CriticUpdate per call, Acme's loss."""
-  support = learning.critic_support(dataset, 0.99)
+  support = initial_critic.critic_support(dataset, 0.99)
   critic = networks.Critic(hidden_size, 1, support)
   networks.create_variables(None, critic, 5, 1)
   update = critic_lib.CriticUpdate(critic, critic_lib.make_target(critic),

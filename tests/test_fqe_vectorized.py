@@ -132,14 +132,15 @@ def _irregular(dataset):
 @pytest.mark.parametrize('irregular', [False, True])
 def test_all_members_statistics_equal_each_members_own(dataset, irregular):
   from agents.fqe import learning  # pylint: disable=g-import-not-at-top
+  from agents.fqe import policies  # pylint: disable=g-import-not-at-top
   from agents import statistics  # pylint: disable=g-import-not-at-top
   data = _irregular(dataset) if irregular else dataset
-  policies = [learning.as_evaluated_policy(p, i)
-              for i, p in enumerate([policy_a, policy_b])]
-  learner = learning.FQELearner(policies, data, TINY)
+  evaluated = [policies.as_evaluated_policy(p, i)
+               for i, p in enumerate([policy_a, policy_b])]
+  learner = learning.FQELearner(evaluated, data, TINY)
   learner.step(100)
   batched = learner.member_statistics([0, 1])
-  for k, policy in enumerate(policies):
+  for k, policy in enumerate(evaluated):
     own = statistics.compute_statistics(learner.q_fn(k), policy.numpy_fn,
                                         data, TINY.discount)
     for key in ('v_s0', 'avg_q', 'td_err'):

@@ -100,7 +100,7 @@ def test_ohs_fqe_on_a_trained_snapshot(trained, algorithm):
 def test_every_consumer_loads_the_trained_snapshots(trained):
   # pylint: disable=g-import-not-at-top
   import tensorflow as tf
-  from agents.fqe import learning as fqe_learning
+  from agents.fqe import policies as fqe_policies
   from evaluation import ground_truth
   from agents import statistics
   # pylint: enable=g-import-not-at-top
@@ -118,8 +118,8 @@ def test_every_consumer_loads_the_trained_snapshots(trained):
     np.testing.assert_allclose(
         in_graph(tf.constant(obs)).numpy(),
         snapshot.critic_fn(obs, snapshot.policy_fn(obs)), rtol=1e-5, atol=1e-5)
-    evaluated = fqe_learning.as_evaluated_policy(snapshot)
-    actions = fqe_learning.policy_actions(evaluated, obs)
+    evaluated = fqe_policies.as_evaluated_policy(snapshot)
+    actions = fqe_policies.policy_actions(evaluated, obs)
     assert actions.shape == (7, 1) and np.all(np.abs(actions) <= 1)
     truth = ground_truth.ground_truth_of_snapshot(
         path, task=TASK, num_episodes=2, discount=0.99, time_limit=0.5)

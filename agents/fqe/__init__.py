@@ -7,10 +7,24 @@ update (Eq. 1, `agents.critic`) and the policy frozen: a' = pi_e(s').
   results = fqe.vectorized_fitted_q_evaluation(snapshots, dataset, config)
   fqe.save_fqe_critic(result, snapshot.path)  # fqe_critic/ and fqe.json
 
-Modules: config (FQEConfig), stacked (K critics in stacked weights and their
-update), learning (FQELearner, fitted_q_evaluation), vectorized, saving,
-synthetic (datasets with closed-form values), cli (`ohs-fqe`). Depends on
-agents.networks/critic/snapshots, evaluation.statistics and offline.
+Modules, one job each:
+
+  config             FQEConfig, every setting and its default
+  errors             FQEDivergedError, PolicySpecError
+  policies           pi_e as FQE calls it (EvaluatedPolicy), checked
+  initial_critic     the value support and the seeded critic every fit starts
+                     from
+  stacked            K critics in stacked weights and their update
+  sampler            batches of an in-memory dataset sampled in the graph
+  member_statistics  the statistics of all K critics at once
+  learning           FQELearner: the K critics' updates
+  run                run_fqe / fitted_q_evaluation: the curve and FQEResults
+  vectorized         vectorized_fitted_q_evaluation: long lists in groups
+  saving             fqe_critic/ and fqe.json in a snapshot directory
+  synthetic          datasets with closed-form values
+  cli                `ohs-fqe`
+
+Depends on agents.networks/critic/learner/statistics/snapshots and offline.
 
 The names below load on first use, so `ohs-fqe --help` imports no
 TensorFlow.
@@ -21,11 +35,11 @@ import importlib
 _EXPORTS = {
     'FQEConfig': 'agents.fqe.config',
     'FQEConfigError': 'agents.fqe.config',
-    'FQEDivergedError': 'agents.fqe.learning',
+    'FQEDivergedError': 'agents.fqe.errors',
     'FQELearner': 'agents.fqe.learning',
-    'FQEResult': 'agents.fqe.learning',
-    'PolicySpecError': 'agents.fqe.learning',
-    'fitted_q_evaluation': 'agents.fqe.learning',
+    'FQEResult': 'agents.fqe.run',
+    'PolicySpecError': 'agents.fqe.errors',
+    'fitted_q_evaluation': 'agents.fqe.run',
     'save_fqe_critic': 'agents.fqe.saving',
     'vectorized_fitted_q_evaluation': 'agents.fqe.vectorized',
 }

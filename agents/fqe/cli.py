@@ -81,7 +81,8 @@ def main(argv: Sequence[str]) -> int:
     raise ValueError('--dataset is required: the directory of the shards.')
   # pylint: disable=g-import-not-at-top
   from agents import snapshots
-  from agents.fqe import learning
+  from agents.fqe import errors
+  from agents.fqe import run as fqe_run
   from agents.fqe import saving
   from offline import dataset as dataset_lib
   # pylint: enable=g-import-not-at-top
@@ -90,12 +91,12 @@ def main(argv: Sequence[str]) -> int:
   if not task:
     raise ValueError(f'{f.policy} does not name its task; pass --task.')
   if snapshot.meta.get('task') and snapshot.meta['task'] != task:
-    raise learning.PolicySpecError(
+    raise errors.PolicySpecError(
         f'{f.policy} is a policy for task {snapshot.meta["task"]!r} but '
         f'--task is {task!r}; evaluate it on a dataset of its own task.')
   dataset = dataset_lib.load_dataset(f.dataset, task)
   config = _config(f, snapshot.meta)
-  result = learning.fitted_q_evaluation(snapshot, dataset, config)
+  result = fqe_run.fitted_q_evaluation(snapshot, dataset, config)
   output = f.output or f.policy
   critic_path = saving.save_fqe_critic(result, output)
   report = dict(result.statistics)

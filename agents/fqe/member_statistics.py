@@ -18,8 +18,9 @@ from typing import Dict, List, Sequence
 import numpy as np
 import tensorflow as tf
 
-from agents.fqe import stacked
 from agents import statistics as statistics_lib
+from agents.fqe import policies as policies_lib
+from agents.fqe import stacked
 
 CHUNK_SIZE = statistics_lib.CHUNK_SIZE
 
@@ -34,13 +35,12 @@ class MemberStatistics:
 
     Args:
       critic: the K critics (read at each call, so it sees their training).
-      policies: K `learning.EvaluatedPolicy`s (only `tf_fn` is used here).
+      policies: K `policies.EvaluatedPolicy`s (only `tf_fn` is used here).
       dataset: the `OfflineDataset`.
       next_actions: pi_k(s') of every transition, [K, N, A].
       discount: gamma.
       chunk_size: half the rows per member of one graph call.
     """
-    from agents.fqe import learning  # pylint: disable=g-import-not-at-top
     self._critic = critic
     self._dataset = dataset
     self._discount = discount
@@ -58,7 +58,7 @@ class MemberStatistics:
     actions[:, 1:][:, reached[1:]] = next_actions[:, :-1][:, self._continues[:-1]]
     starts = self._observation[~reached]
     for k, policy in enumerate(policies):
-      actions[k, ~reached] = learning.policy_actions(policy, starts)
+      actions[k, ~reached] = policies_lib.policy_actions(policy, starts)
     self._actions = actions
     # Next states that are not the following row's state: evaluated apart.
     self._end_observation = next_observation[~self._continues]
@@ -70,7 +70,7 @@ class MemberStatistics:
     missing = initial[self._initial_rows < 0]
     self._missing_initial = missing
     self._missing_initial_actions = np.stack(
-        [learning.policy_actions(p, missing) if missing.shape[0] else
+        [policies_lib.policy_actions(p, missing) if missing.shape[0] else
          np.zeros([0, actions.shape[-1]], np.float32) for p in policies])
     num_members = critic.num_members
     self._values = tf.function(

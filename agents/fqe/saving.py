@@ -7,12 +7,12 @@ import shutil
 import uuid
 
 from agents import snapshots
-from agents.fqe import learning
+from agents.fqe import run
 
 FQE_JSON = 'fqe.json'
 
 
-def save_fqe_critic(result: learning.FQEResult, snapshot_dir: str) -> str:
+def save_fqe_critic(result: run.FQEResult, snapshot_dir: str) -> str:
   """Saves the fitted critic as `snapshot_dir/fqe_critic/` plus `fqe.json`.
 
   The critic SavedModel has the signature of the snapshot's `critic/`
@@ -29,7 +29,7 @@ def save_fqe_critic(result: learning.FQEResult, snapshot_dir: str) -> str:
     The path of the saved critic.
 
   Raises:
-    learning.FQEDivergedError: the result's loss diverged; nothing is saved.
+    errors.FQEDivergedError: the result's loss diverged; nothing is saved.
   """
   if result.error is not None:
     raise result.error
@@ -50,7 +50,7 @@ def save_fqe_critic(result: learning.FQEResult, snapshot_dir: str) -> str:
   return path
 
 
-def fqe_record(result: learning.FQEResult) -> dict:
+def fqe_record(result: run.FQEResult) -> dict:
   """The JSON record of an FQE run: config, statistics, curve."""
   return {
       'config': dataclasses.asdict(result.config),

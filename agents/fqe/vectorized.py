@@ -1,9 +1,10 @@
 """Vectorised FQE: critics for K policies fitted at once on the same batches.
 
-One `learning.FQELearner` holds the K critics as one `stacked.StackedCritic`
-(weights stacked on a leading axis, every layer one batched matmul), takes
-every update for all K in one XLA-compiled graph and shares the sampled
-batches, the compilation and the per-call overhead among them. Every critic
+One `learning.FQELearner` (driven by `run.run_fqe`) holds the K critics as
+one `stacked.StackedCritic` (weights stacked on a leading axis, every layer
+one batched matmul), takes every update for all K in one XLA-compiled graph
+and shares the sampled batches, the compilation and the per-call overhead
+among them. Every critic
 starts from the same weights and sees the same batches as a single-policy
 run with the same FQEConfig, so a policy's result does not depend on which
 policies it was batched with (tests/test_fqe_vectorized.py).
@@ -18,7 +19,7 @@ from acme import types
 from acme.utils import loggers
 
 from agents.fqe import config as config_lib
-from agents.fqe import learning
+from agents.fqe import run
 
 # Most policies fitted in one graph; longer lists run in groups of this size.
 DEFAULT_MAX_POLICIES = 16
@@ -30,7 +31,7 @@ def vectorized_fitted_q_evaluation(
     config: Optional[config_lib.FQEConfig] = None,
     iterator: Optional[Iterator[types.Transition]] = None,
     logger: Optional[loggers.Logger] = None,
-    max_policies: int = DEFAULT_MAX_POLICIES) -> List[learning.FQEResult]:
+    max_policies: int = DEFAULT_MAX_POLICIES) -> List[run.FQEResult]:
   """Fitted Q Evaluation of many policies, K at a time in one graph.
 
   Args:
@@ -48,7 +49,7 @@ def vectorized_fitted_q_evaluation(
     FQEDivergedError naming the step) before using `result.statistics`.
 
   Raises:
-    learning.PolicySpecError: a policy does not fit the dataset's sizes.
+    errors.PolicySpecError: a policy does not fit the dataset's sizes.
   """
   config = config or config_lib.FQEConfig()
   if max_policies < 1:
@@ -57,7 +58,6 @@ def vectorized_fitted_q_evaluation(
   results = []
   for start in range(0, len(policies), max_policies):
     group = policies[start:start + max_policies]
-    results.extend(learning.run_fqe(group, dataset, config,
-                                    iterator=iterator, logger=logger,
-                                    first_index=start))
+    results.extend(run.run_fqe(group, dataset, config, iterator=iterator,
+                               logger=logger, first_index=start))
   return results

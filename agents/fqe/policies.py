@@ -1,0 +1,121 @@
+"""The evaluated policy pi_e in the forms FQE needs, checked against the data.
+
+`as_evaluated_policy` accepts a snapshot (`agents.snapshots.Snapshot`), a
+live policy module with `pi_e`, or a TF callable, and returns an
+`EvaluatedPolicy`: pi_e as a TF callable compiled once (usable inside other
+graphs) and as a numpy callable memoised per array (the statistics evaluate
+the same dataset chunks at every curve point). `check_policy_fits` refuses a
+policy of another task in one sentence; `policy_actions` evaluates pi_e(s)
+for a whole dataset in chunks.
+"""
+
+import dataclasses
+import hashlib
+from typing import Any, Callable, Dict
+
+import numpy as np
+import tensorflow as tf
+
+from agents.fqe import errors
+
+# Rows per policy call when precomputing pi_e(s').
+_POLICY_CHUNK = 4096
+
+
+@dataclasses.dataclass
+class EvaluatedPolicy:
+  """A policy in the forms FQE needs.
+
+  Attributes:
+    tf_fn: pi_e as a TF callable on [B, O] float32 tensors, compiled once per
+      policy (a snapshot's restored function, or a live policy's pi_e in one
+      `tf.function`); usable inside other graphs.
+    numpy_fn: pi_e on numpy arrays, memoised per array (statistics evaluate
+      the same dataset chunks at every curve point).
+    name: for messages (the snapshot path when there is one).
+    meta: the snapshot's snapshot.json ({} for a live policy).
+  """
+  tf_fn: Callable[[tf.Tensor], tf.Tensor]
+  numpy_fn: Callable[[np.ndarray], np.ndarray]
+  name: str
+  meta: Dict[str, Any]
+
+
+class _MemoisedPolicy:
+  """pi_e on numpy arrays, remembering the answer for each distinct array."""
+
+  def __init__(self, tf_fn):
+    self._tf_fn = tf_fn
+    self._cache = {}
+
+  def __call__(self, observation: np.ndarray) -> np.ndarray:
+    observation = np.ascontiguousarray(observation, np.float32)
+    key = (observation.shape, hashlib.sha1(observation.data).digest())
+    if key not in self._cache:
+      self._cache[key] = np.asarray(self._tf_fn(tf.constant(observation)),
+                                    np.float32)
+    return self._cache[key]
+
+
+def as_evaluated_policy(policy, index: int = 0) -> EvaluatedPolicy:
+  """A Snapshot, a policy module with `pi_e`, or a TF callable, for FQE.
+
+  Args:
+    policy: the policy in any of the three forms.
+    index: its position in the caller's list (for messages).
+
+  Returns:
+    The EvaluatedPolicy.
+
+  Raises:
+    errors.PolicySpecError: `policy` is none of the three forms.
+  """
+  meta = dict(getattr(policy, 'meta', None) or {})
+  if hasattr(policy, 'policy_tf'):  # agents.snapshots.Snapshot
+    tf_fn = policy.policy_tf
+  elif hasattr(policy, 'pi_e'):  # a live networks policy
+    tf_fn = tf.function(policy.pi_e)
+  elif callable(policy):
+    tf_fn = policy
+  else:
+    raise errors.PolicySpecError(
+        f'Policy {index} is a {type(policy).__name__}; give a snapshot from '
+        'agents.snapshots.load_snapshot, a policy module with pi_e or a TF '
+        'callable from observations to actions.')
+  name = meta.get('path') or getattr(policy, 'path', None) or f'policy {index}'
+  return EvaluatedPolicy(tf_fn=tf_fn, numpy_fn=_MemoisedPolicy(tf_fn),
+                         name=str(name), meta=meta)
+
+
+def check_policy_fits(policy: EvaluatedPolicy, observation_size: int,
+                      action_size: int) -> None:
+  """Raises PolicySpecError unless pi_e maps [B, O] to [B, A] of this data."""
+  meta = policy.meta
+  for key, want in (('observation_size', observation_size),
+                    ('action_size', action_size)):
+    if key in meta and int(meta[key]) != want:
+      raise errors.PolicySpecError(
+          f'{policy.name} has {key.replace("_", " ")} {meta[key]} but the '
+          f'dataset has {want}; evaluate it on a dataset of its own task.')
+  probe = np.zeros([1, observation_size], np.float32)
+  try:
+    action = np.asarray(policy.tf_fn(tf.constant(probe)))
+  except (tf.errors.InvalidArgumentError, ValueError, TypeError) as e:
+    raise errors.PolicySpecError(
+        f'{policy.name} cannot take the dataset\'s observations of size '
+        f'{observation_size} ({type(e).__name__}); evaluate it on a dataset '
+        'of its own task.') from e
+  if action.shape != (1, action_size):
+    raise errors.PolicySpecError(
+        f'{policy.name} returns actions of shape {list(action.shape[1:])} but '
+        f'the dataset has actions of size {action_size}; evaluate it on a '
+        'dataset of its own task.')
+
+
+def policy_actions(policy: EvaluatedPolicy,
+                   observations: np.ndarray) -> np.ndarray:
+  """pi_e(s) [N, A] for every row, computed in chunks."""
+  chunks = [np.asarray(
+      policy.tf_fn(tf.constant(observations[i:i + _POLICY_CHUNK])), np.float32)
+            for i in range(0, observations.shape[0], _POLICY_CHUNK)]
+  return np.concatenate(chunks)
