@@ -5,7 +5,8 @@ An algorithm is a subclass that builds its policy optimiser and writes one
 
 - the critic is trained by `critic.CriticUpdate` (Eq. 1), with a target policy
   and target critic copied every `target_update_period` updates;
-- `step()` pulls `steps_per_call` batches, runs that many updates inside ONE
+- `step()` (`compiled_learner.CompiledLearner`, the shape FQE's learner
+  shares) pulls `steps_per_call` batches, runs that many updates inside ONE
   `tf.function` (XLA-compiled when `jit_compile`), counts them with the Acme
   counter, logs the mean fetches through the Acme logger and checkpoints with
   `acme.tf.savers.Checkpointer` in the cell's own directory;
@@ -16,10 +17,8 @@ See agents/bc/learning.py for the smallest complete algorithm.
 
 import dataclasses
 import os
-import time
 from typing import Dict, Iterator, List, Optional
 
-import acme
 from acme import types
 from acme.tf import savers as tf2_savers
 from acme.tf import utils as tf2_utils
@@ -28,11 +27,10 @@ from acme.utils import loggers
 import numpy as np
 import sonnet as snt
 import tensorflow as tf
-import tree
 
+from agents import compiled_learner
 from agents import critic
 from agents import networks
-from offline import specs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,17 +59,7 @@ class LearnerConfig:
   checkpoint_minutes: float = 5.0
 
 
-_FIELDS = specs.TRANSITION_FIELDS
-
-
-def as_transition(sample) -> types.Transition:
-  """A Transition of float32 tensors from a Transition or a Reverb sample."""
-  data = getattr(sample, 'data', sample)
-  return types.Transition(
-      *[tf.cast(getattr(data, f), tf.float32) for f in _FIELDS], extras=())
-
-
-class OfflineLearner(acme.Learner):
+class OfflineLearner(compiled_learner.CompiledLearner):
   """Base learner: subclasses define `_policy_update(transitions)`."""
 
   # Name of the subdirectory of the cell's checkpoints; subclasses override.
@@ -99,14 +87,13 @@ class OfflineLearner(acme.Learner):
         checkpoint_dir/checkpoints/<name> and are restored from there. None
         disables checkpointing.
     """
+    super().__init__(iterator, config.steps_per_call, config.jit_compile,
+                     counter=counter, logger=logger)
     self._config = config
     self._policy_network = policy_network
     self._critic_network = critic_network
     self._target_policy_network = critic.make_target(policy_network)
     self._target_critic_network = critic.make_target(critic_network)
-    self._iterator = iterator
-    self._counter = counter or counting.Counter()
-    self._logger = logger or loggers.NoOpLogger()
     self._policy_optimizer = snt.optimizers.Adam(config.learning_rate)
     critic.create_optimizer_state(self._policy_optimizer,
                                   policy_network.trainable_variables)
@@ -118,7 +105,6 @@ class OfflineLearner(acme.Learner):
         clip_norm=config.clip_norm,
         extra_target_pairs=[(policy_network, self._target_policy_network)])
 
-    self._checkpointer = None
     if checkpoint_dir is not None:
       self._checkpointer = tf2_savers.Checkpointer(
           objects_to_save=self.checkpoint_objects(),
@@ -126,12 +112,6 @@ class OfflineLearner(acme.Learner):
           subdirectory=self._checkpoint_name,
           time_delta_minutes=config.checkpoint_minutes,
           add_uid=False)
-    self._update_many = tf.function(self._update_many_impl,
-                                    jit_compile=config.jit_compile,
-                                    autograph=False)
-    self._timestamp = None
-    self._fetch_specs = None
-    self._fetch_and_update = {}
 
   # --- What a subclass writes. -------------------------------------------
 
@@ -167,98 +147,6 @@ class OfflineLearner(acme.Learner):
     fetches = self._critic_update(transitions, next_actions)
     fetches.update(self._policy_update(transitions))
     return fetches
-
-  def _fetch_structure(self, batch_spec) -> Dict[str, tf.TensorSpec]:
-    """Names, shapes and dtypes of `_update`'s fetches (one cheap trace)."""
-    if self._fetch_specs is None:
-      traced = tf.function(self._update, autograph=False).get_concrete_function(
-          batch_spec)
-      self._fetch_specs = {k: tf.TensorSpec(v.shape, v.dtype)
-                           for k, v in traced.structured_outputs.items()}
-    return self._fetch_specs
-
-  def _update_many_impl(self, batches: types.Transition
-                        ) -> Dict[str, tf.Tensor]:
-    """`_update` on each of K stacked batches [K, B, ...]; mean fetches."""
-    num_updates = batches.reward.shape[0]
-    if num_updates == 1:
-      return self._update(tree.map_structure(lambda x: x[0], batches))
-    batch_spec = tree.map_structure(
-        lambda x: tf.TensorSpec(x.shape[1:], x.dtype), batches)
-    zeros = {k: tf.zeros(s.shape, s.dtype)
-             for k, s in self._fetch_structure(batch_spec).items()}
-
-    def body(i, totals):
-      fetches = self._update(tree.map_structure(lambda x: x[i], batches))
-      return i + 1, {k: totals[k] + fetches[k] for k in totals}
-
-    # An explicit while_loop, its body traced and compiled once: autograph is
-    # off, as it would spend seconds converting Sonnet and TFP code.
-    _, totals = tf.while_loop(lambda i, _: i < num_updates, body,
-                              (tf.constant(0), zeros))
-    return {k: v / num_updates for k, v in totals.items()}
-
-  def _stack_batches(self, num_updates: int) -> types.Transition:
-    samples = [as_transition(next(self._iterator)) for _ in range(num_updates)]
-    return tree.map_structure(lambda *xs: tf.stack(xs), *samples)
-
-  def _run(self, num_updates: int) -> Dict[str, tf.Tensor]:
-    """Fetches `num_updates` batches and runs the updates on them."""
-    if not isinstance(self._iterator, tf.data.Iterator):
-      # Any Python iterator: batches are pulled eagerly, then one graph call.
-      return self._update_many(self._stack_batches(num_updates))
-    # A tf.data iterator: fetching happens inside the same graph call, which
-    # saves the eager overhead of K next() calls (most of a small step).
-    graph = self._fetch_and_update.get(num_updates)
-    if graph is None:
-      graph = tf.function(
-          lambda: self._update_many(self._fetch_in_graph(num_updates)),
-          autograph=False)
-      self._fetch_and_update[num_updates] = graph
-    return graph()
-
-  def _fetch_in_graph(self, num_updates: int) -> types.Transition:
-    """K batches from a tf.data iterator, stacked [K, B, ...], as graph ops."""
-    first = as_transition(self._iterator.get_next())
-    arrays = tree.map_structure(
-        lambda x: tf.TensorArray(x.dtype, size=num_updates,
-                                 element_shape=x.shape).write(0, x), first)
-
-    def body(i, arrays):
-      sample = as_transition(self._iterator.get_next())
-      return i + 1, tree.map_structure(lambda ta, x: ta.write(i, x), arrays,
-                                       sample)
-
-    _, arrays = tf.while_loop(lambda i, _: i < num_updates, body,
-                              (tf.constant(1), arrays))
-    return tree.map_structure(lambda ta: ta.stack(), arrays)
-
-  def step(self, num_updates: Optional[int] = None) -> Dict[str, float]:
-    """Runs `num_updates` (default `steps_per_call`) updates in one graph.
-
-    Returns:
-      The logged fetches: mean losses over the updates plus the counts.
-
-    Raises:
-      FloatingPointError: if a loss became NaN or infinite.
-    """
-    num_updates = num_updates or self._config.steps_per_call
-    fetches = self._run(num_updates)
-    timestamp = time.time()
-    elapsed = timestamp - self._timestamp if self._timestamp else 0
-    self._timestamp = timestamp
-    result = {k: float(v) for k, v in fetches.items()}
-    diverged = sorted(k for k, v in result.items() if not np.isfinite(v))
-    if diverged:
-      raise FloatingPointError(
-          f'Learner diverged ({", ".join(diverged)} not finite) in the '
-          f'updates ending at step {self.num_steps}; lower the learning rate.')
-    result.update(self._counter.increment(steps=num_updates,
-                                          walltime=elapsed))
-    if self._checkpointer is not None:
-      self._checkpointer.save()
-    self._logger.write(result)
-    return result
 
   def save_checkpoint(self) -> None:
     """Checkpoints now (no-op without a checkpoint_dir)."""

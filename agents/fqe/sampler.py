@@ -43,18 +43,21 @@ class InGraphSampler:
                     for f in specs.TRANSITION_FIELDS]
     self._next_actions = variable(next_actions)
     self._size = int(self._fields[2].shape[0])
-    self._num_members = int(next_actions.shape[0])
     self._batch_size = batch_size
     self._seed = seed
 
   def sample(self, step: tf.Tensor):
-    """(transitions [K * B, ...], next_actions [K * B, A]) for update `step`."""
+    """(transitions [B, ...], next_actions [K * B, A]) for update `step`.
+
+    The batch is the members' common one (`tile_members` gives each its
+    rows); next_actions are every member's pi_k(s'), member k's in rows
+    k*B .. k*B+B-1.
+    """
     seed = tf.stack([tf.constant(self._seed, tf.int64),
                      tf.cast(step, tf.int64)])
     index = tf.random.stateless_uniform([self._batch_size], seed, 0,
                                         self._size, dtype=tf.int64)
     obs, act, rew, disc, next_obs = [tf.gather(f, index) for f in self._fields]
-    batch = tile_members(
-        types.Transition(obs, act, rew, disc, next_obs, ()), self._num_members)
+    batch = types.Transition(obs, act, rew, disc, next_obs, ())
     next_actions = tf.gather(self._next_actions, index, axis=1)
     return batch, tf.reshape(next_actions, [-1, next_actions.shape[-1]])
