@@ -189,6 +189,15 @@ def periodic_hard_copy(num_steps: tf.Variable, period: int,
           lambda: tf.constant(False))
 
 
+def clip_by_global_norm(gradients: Sequence[tf.Tensor],
+                        clip_norm: Optional[float]) -> Sequence[tf.Tensor]:
+  """Gradients scaled to global norm at most `clip_norm` (None: unchanged)."""
+  if clip_norm is None:
+    return gradients
+  clipped, _ = tf.clip_by_global_norm(gradients, clip_norm)
+  return clipped
+
+
 def create_optimizer_state(optimizer: snt.Optimizer,
                            variables: Sequence[tf.Variable]) -> None:
   """Creates a Sonnet optimiser's slots now, not inside the first graph.
@@ -291,10 +300,7 @@ class CriticUpdate(snt.Module):
   def clip_gradients(self, gradients: Sequence[tf.Tensor]
                      ) -> Sequence[tf.Tensor]:
     """Global-norm clipping to `clip_norm` (no-op when it is None)."""
-    if self._clip_norm is None:
-      return gradients
-    clipped, _ = tf.clip_by_global_norm(gradients, self._clip_norm)
-    return clipped
+    return clip_by_global_norm(gradients, self._clip_norm)
 
   def __call__(self, transitions: types.Transition,
                next_actions: tf.Tensor) -> Dict[str, tf.Tensor]:

@@ -1,7 +1,8 @@
 """The offline learner all algorithms share: critic update, graphs, bookkeeping.
 
-An algorithm is a subclass that builds its policy optimiser and writes one
-`_policy_update(transitions)`; everything else lives here once:
+An algorithm is a subclass that writes one `_policy_update(transitions)`,
+its policy loss under a tape ending in `_apply_policy_gradient(tape, loss)`;
+everything else lives here once:
 
 - the critic is trained by `critic.CriticUpdate` (Eq. 1), with a target policy
   and target critic copied every `target_update_period` updates;
@@ -10,6 +11,8 @@ An algorithm is a subclass that builds its policy optimiser and writes one
   `tf.function` (XLA-compiled when `jit_compile`), counts them with the Acme
   counter, logs the mean fetches through the Acme logger and checkpoints with
   `acme.tf.savers.Checkpointer` in the cell's own directory;
+- the policy step: `_apply_policy_gradient` clips the policy gradient to
+  `clip_norm` and applies it with the policy's Adam;
 - `get_variables(['policy', 'critic'])` makes it an `acme.VariableSource`.
 
 See agents/bc/learning.py for the smallest complete algorithm.
@@ -117,8 +120,28 @@ class OfflineLearner(compiled_learner.CompiledLearner):
 
   def _policy_update(self, transitions: types.Transition
                      ) -> Dict[str, tf.Tensor]:
-    """One policy step on a batch; returns scalar fetches (e.g. policy_loss)."""
+    """One policy step on a batch; returns scalar fetches (e.g. policy_loss).
+
+    Compute the loss under a `tf.GradientTape` and finish with
+    `self._apply_policy_gradient(tape, policy_loss)`.
+    """
     raise NotImplementedError
+
+  def _apply_policy_gradient(self, tape: tf.GradientTape,
+                             policy_loss: tf.Tensor) -> None:
+    """One optimiser step on the policy down the gradient of `policy_loss`.
+
+    The gradient is clipped to global norm `config.clip_norm` (None: not
+    clipped) and applied by the policy's Adam.
+
+    Args:
+      tape: the tape that recorded `policy_loss` (it may be persistent).
+      policy_loss: the scalar the policy minimises.
+    """
+    variables = self._policy_network.trainable_variables
+    gradients = critic.clip_by_global_norm(
+        tape.gradient(policy_loss, variables), self._config.clip_norm)
+    self._policy_optimizer.apply(gradients, variables)
 
   # --- Shared machinery. --------------------------------------------------
 

@@ -25,13 +25,9 @@ class BCLearner(learning.OfflineLearner):
 
   def _policy_update(self, transitions: types.Transition
                      ) -> Dict[str, tf.Tensor]:
-    variables = self._policy_network.trainable_variables
     with tf.GradientTape() as tape:
       log_prob = self._policy_network(transitions.observation).log_prob(
           transitions.action)
       policy_loss = -tf.reduce_mean(log_prob)
-    gradients = tape.gradient(policy_loss, variables)
-    if self._config.clip_norm is not None:
-      gradients, _ = tf.clip_by_global_norm(gradients, self._config.clip_norm)
-    self._policy_optimizer.apply(gradients, variables)
+    self._apply_policy_gradient(tape, policy_loss)
     return {'policy_loss': policy_loss}

@@ -71,13 +71,9 @@ class CRRLearner(learning.OfflineLearner):
         self.advantage(transitions.observation, transitions.action))
     weight = crr_weight(advantage, config.crr_mode, config.beta,
                         config.ratio_upper_bound)
-    variables = self._policy_network.trainable_variables
     with tf.GradientTape() as tape:
       log_prob = self._policy_network(transitions.observation).log_prob(
           transitions.action)
       policy_loss = -tf.reduce_mean(weight * log_prob)
-    gradients = tape.gradient(policy_loss, variables)
-    if config.clip_norm is not None:
-      gradients, _ = tf.clip_by_global_norm(gradients, config.clip_norm)
-    self._policy_optimizer.apply(gradients, variables)
+    self._apply_policy_gradient(tape, policy_loss)
     return {'policy_loss': policy_loss, 'crr_weight': tf.reduce_mean(weight)}

@@ -32,7 +32,6 @@ class D4PGLearner(learning.OfflineLearner):
   def _policy_update(self, transitions: types.Transition
                      ) -> Dict[str, tf.Tensor]:
     config = self._config
-    variables = self._policy_network.trainable_variables
     with tf.GradientTape(persistent=True) as tape:
       action = self._policy_network(transitions.observation)
       tape.watch(action)
@@ -41,9 +40,5 @@ class D4PGLearner(learning.OfflineLearner):
           q_value, action, tape=tape,
           dqda_clipping=config.dqda_clipping,
           clip_norm=config.dqda_clipping is not None))
-    gradients = tape.gradient(policy_loss, variables)
-    del tape
-    if config.clip_norm is not None:
-      gradients, _ = tf.clip_by_global_norm(gradients, config.clip_norm)
-    self._policy_optimizer.apply(gradients, variables)
+    self._apply_policy_gradient(tape, policy_loss)
     return {'policy_loss': policy_loss, 'policy_q': tf.reduce_mean(q_value)}

@@ -34,7 +34,6 @@ class TD3BCLearner(learning.OfflineLearner):
 
   def _policy_update(self, transitions: types.Transition
                      ) -> Dict[str, tf.Tensor]:
-    variables = self._policy_network.trainable_variables
     with tf.GradientTape() as tape:
       action = self._policy_network(transitions.observation)
       q_value = self._critic_network.mean(transitions.observation, action)
@@ -43,10 +42,7 @@ class TD3BCLearner(learning.OfflineLearner):
       bc_loss = tf.reduce_mean(
           tf.reduce_sum(tf.square(action - transitions.action), -1))
       policy_loss = -lmbda * tf.reduce_mean(q_value) + bc_loss
-    gradients = tape.gradient(policy_loss, variables)
-    if self._config.clip_norm is not None:
-      gradients, _ = tf.clip_by_global_norm(gradients, self._config.clip_norm)
-    self._policy_optimizer.apply(gradients, variables)
+    self._apply_policy_gradient(tape, policy_loss)
     return {'policy_loss': policy_loss, 'bc_loss': bc_loss}
 
 
