@@ -38,6 +38,7 @@ import sonnet as snt
 import tensorflow as tf
 import trfl
 
+from agents import encoders
 from agents import networks
 
 DEFAULT_TARGET_UPDATE_PERIOD = 100
@@ -50,7 +51,7 @@ def target_output(target_critic: networks.Critic, next_observation: tf.Tensor,
 
   Args:
     target_critic: the target critic network.
-    next_observation: s', [B, obs].
+    next_observation: s', [B, obs] (or a nest of [B, ...]).
     next_actions: a' ~ pi(s'), [B, A] or [N, B, A].
 
   Returns:
@@ -62,8 +63,7 @@ def target_output(target_critic: networks.Critic, next_observation: tf.Tensor,
     return target_critic(next_observation, next_actions)
   num_samples = tf.shape(next_actions)[0]
   batch_size = tf.shape(next_actions)[1]
-  tiled_obs = tf.tile(next_observation[None], [num_samples, 1, 1])
-  flat_obs = tf.reshape(tiled_obs, [num_samples * batch_size, -1])
+  flat_obs = encoders.repeat(next_observation, num_samples)
   flat_act = tf.reshape(next_actions, [num_samples * batch_size, -1])
   output = target_critic(flat_obs, flat_act)
   if isinstance(output, acme_distributions.DiscreteValuedDistribution):

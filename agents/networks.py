@@ -10,23 +10,32 @@ What to call:
   critic = networks.Critic(hidden_size, num_blocks,
                            networks.value_support(reward_range, discount))
   networks.create_variables(policy, critic, observation_size, action_size)
+  # Or both for a task, encoders from its spec, variables created:
+  policy, critic = networks.make_task_networks('gaussian', task_spec,
+                                               hidden_size, num_blocks, support)
 
 Every policy is an `snt.Module` with `pi_e(observation) -> action [B, A]`, the
 evaluation policy (the mode) that ground truth, V(s0) and FQE all use. Every
 critic has `__call__(observation, action)` returning its raw output (a
 `DiscreteValuedDistribution` when distributional, else the value [B]) and
-`mean(observation, action) -> [B]`. Observations are flat float32 `[B, obs]`
-(see `offline.specs.flatten_observation`); actions float32 in [-1, 1].
+`mean(observation, action) -> [B]`. Each network applies its observation
+encoder (`agents.encoders`, chosen from the task's spec by
+`make_task_networks`; `FlatEncoder` by default) to the observation first, so
+how an observation becomes a network input is decided there, not here.
+Today's observations are flat float32 `[B, obs]`
+(`offline.specs.flatten_observation`); actions float32 in [-1, 1].
 """
 
 import dataclasses
-from typing import Sequence, Tuple, Union
+from typing import Callable, Optional, Sequence, Tuple, Union
 
 from acme.tf import networks as acme_networks
 from acme.tf.networks import distributions as acme_distributions
 import sonnet as snt
 import tensorflow as tf
 import tensorflow_probability as tfp
+
+from agents import encoders
 
 tfd = tfp.distributions
 
@@ -99,8 +108,10 @@ class GaussianPolicy(snt.Module):
   """
 
   def __init__(self, action_size: int, hidden_size: int, num_blocks: int,
+               encoder: Optional[encoders.ObservationEncoder] = None,
                name: str = 'gaussian_policy'):
     super().__init__(name=name)
+    self.encoder = encoder or encoders.FlatEncoder()
     self._torso = make_torso(hidden_size, num_blocks)
     self._head = acme_networks.MultivariateNormalDiagHead(
         action_size, init_scale=_INIT_SCALE, min_scale=_MIN_SCALE,
@@ -109,7 +120,7 @@ class GaussianPolicy(snt.Module):
 
   def __call__(self, observation: tf.Tensor) -> tfd.Distribution:
     """pi(.|s) as a distribution with event shape [A]."""
-    return self._head(self._torso(observation))
+    return self._head(self._torso(self.encoder(observation)))
 
   def pi_e(self, observation: tf.Tensor) -> tf.Tensor:
     """The evaluation policy: the mode of pi(.|s), [B, A] in [-1, 1]."""
@@ -125,15 +136,17 @@ class DeterministicPolicy(snt.Module):
   """Deterministic policy of D4PG: tanh of a linear head on the torso."""
 
   def __init__(self, action_size: int, hidden_size: int, num_blocks: int,
+               encoder: Optional[encoders.ObservationEncoder] = None,
                name: str = 'deterministic_policy'):
     super().__init__(name=name)
+    self.encoder = encoder or encoders.FlatEncoder()
     self._torso = make_torso(hidden_size, num_blocks)
     self._head = acme_networks.NearZeroInitializedLinear(action_size)
     self.action_size = action_size
 
   def __call__(self, observation: tf.Tensor) -> tf.Tensor:
     """The action pi(s), [B, A] in [-1, 1]."""
-    return tf.tanh(self._head(self._torso(observation)))
+    return tf.tanh(self._head(self._torso(self.encoder(observation))))
 
   def pi_e(self, observation: tf.Tensor) -> tf.Tensor:
     """The evaluation policy, the policy itself."""
@@ -141,6 +154,12 @@ class DeterministicPolicy(snt.Module):
 
 
 Policy = Union[GaussianPolicy, DeterministicPolicy]
+
+
+def critic_inputs(encoder: encoders.ObservationEncoder, observation,
+                  action: tf.Tensor) -> tf.Tensor:
+  """A critic's input rows [B, D + A]: the encoded observation, then a."""
+  return tf.concat([encoder(observation), tf.cast(action, tf.float32)], -1)
 
 
 class Critic(snt.Module):
@@ -153,10 +172,12 @@ class Critic(snt.Module):
 
   def __init__(self, hidden_size: int, num_blocks: int,
                support: ValueSupport, distributional: bool = True,
+               encoder: Optional[encoders.ObservationEncoder] = None,
                name: str = 'critic'):
     super().__init__(name=name)
     self.distributional = distributional
     self.support = support
+    self.encoder = encoder or encoders.FlatEncoder()
     self._torso = make_torso(hidden_size, num_blocks)
     if distributional:
       self._head = acme_networks.DiscreteValuedHead(
@@ -165,8 +186,8 @@ class Critic(snt.Module):
       self._head = snt.Linear(1)
 
   def __call__(self, observation: tf.Tensor, action: tf.Tensor):
-    inputs = tf.concat([observation, tf.cast(action, observation.dtype)], -1)
-    output = self._head(self._torso(inputs))
+    output = self._head(self._torso(
+        critic_inputs(self.encoder, observation, action)))
     if self.distributional:
       return output
     return tf.squeeze(output, -1)
@@ -207,21 +228,52 @@ def create_variables(policy: snt.Module, critic: snt.Module,
     critic(observation, action)
 
 
-def make_networks(algorithm_policy: str, observation_size: int,
-                  action_size: int, hidden_size: int, num_blocks: int,
-                  support: ValueSupport, distributional: bool = True
-                  ) -> Tuple[snt.Module, Critic]:
-  """A policy ('gaussian' or 'deterministic') and critic, variables created."""
+def make_networks(
+    algorithm_policy: str, observation_size: int, action_size: int,
+    hidden_size: int, num_blocks: int, support: ValueSupport,
+    distributional: bool = True,
+    make_encoder: Callable[[], encoders.ObservationEncoder] = (
+        encoders.FlatEncoder)) -> Tuple[snt.Module, Critic]:
+  """A policy ('gaussian' or 'deterministic') and critic, variables created.
+
+  Args:
+    algorithm_policy: 'gaussian' (BC, CRR) or 'deterministic' (D4PG).
+    observation_size: O of the flat observations (to build the variables).
+    action_size: A.
+    hidden_size: width of every layer.
+    num_blocks: residual blocks of each torso.
+    support: the critic's value support.
+    distributional: distributional critic, else the MSE critic.
+    make_encoder: makes one observation encoder; each network gets its own.
+
+  Returns:
+    (policy, critic).
+  """
   if algorithm_policy == 'gaussian':
-    policy = GaussianPolicy(action_size, hidden_size, num_blocks)
+    policy = GaussianPolicy(action_size, hidden_size, num_blocks,
+                            encoder=make_encoder())
   elif algorithm_policy == 'deterministic':
-    policy = DeterministicPolicy(action_size, hidden_size, num_blocks)
+    policy = DeterministicPolicy(action_size, hidden_size, num_blocks,
+                                 encoder=make_encoder())
   else:
     raise ValueError(f'Unknown policy kind {algorithm_policy!r}; use '
                      "'gaussian' or 'deterministic'.")
-  critic = Critic(hidden_size, num_blocks, support, distributional)
+  critic = Critic(hidden_size, num_blocks, support, distributional,
+                  encoder=make_encoder())
   create_variables(policy, critic, observation_size, action_size)
   return policy, critic
+
+
+def make_task_networks(algorithm_policy: str, task_spec, hidden_size: int,
+                       num_blocks: int, support: ValueSupport,
+                       distributional: bool = True
+                       ) -> Tuple[snt.Module, Critic]:
+  """`make_networks` for a task (`offline.specs.TaskSpec`): its sizes, and
+  observation encoders from its spec (`encoders.make_encoder`)."""
+  return make_networks(
+      algorithm_policy, task_spec.observation_size, task_spec.action_size,
+      hidden_size, num_blocks, support, distributional,
+      make_encoder=lambda: encoders.make_encoder(task_spec))
 
 
 def variables_of(modules: Sequence[snt.Module]):

@@ -158,9 +158,9 @@ def resolve_jit(jit_compile, num_steps: int = None) -> bool:
 def _networks(policy_kind, task_spec, hparams, discount):
   from agents import networks  # pylint: disable=g-import-not-at-top
   support = networks.value_support(task_spec.reward_range, discount)
-  return networks.make_networks(
-      policy_kind, task_spec.observation_size, task_spec.action_size,
-      int(hparams['hidden_size']), int(hparams['num_blocks']), support,
+  return networks.make_task_networks(
+      policy_kind, task_spec, int(hparams['hidden_size']),
+      int(hparams['num_blocks']), support,
       distributional=bool(hparams['distributional_critic']))
 
 

@@ -6,6 +6,7 @@ from typing import Dict
 from acme import types
 import tensorflow as tf
 
+from agents import encoders
 from agents import learning
 
 CRR_MODES = ('exp', 'binary')
@@ -55,9 +56,8 @@ class CRRLearner(learning.OfflineLearner):
     """A(s, a) = Q(s, a) - mean over a_j ~ pi(s) of Q(s, a_j), [B]."""
     num_samples = self._config.num_advantage_samples
     sampled = self._policy_network.sample(observation, num_samples)
-    batch_size = tf.shape(observation)[0]
-    tiled = tf.reshape(tf.tile(observation[None], [num_samples, 1, 1]),
-                       [num_samples * batch_size, -1])
+    batch_size = encoders.batch_size(observation)
+    tiled = encoders.repeat(observation, num_samples)
     flat_actions = tf.reshape(sampled, [num_samples * batch_size, -1])
     value = tf.reduce_mean(
         tf.reshape(self._critic_network.mean(tiled, flat_actions),

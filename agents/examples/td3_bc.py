@@ -50,9 +50,9 @@ def build_td3_bc(task_spec, hparams, iterator, discount, counter, logger,
                  checkpoint_dir):
   """The registry builder: networks from the task, config from hparams."""
   support = networks.value_support(task_spec.reward_range, discount)
-  policy, critic_network = networks.make_networks(
-      'deterministic', task_spec.observation_size, task_spec.action_size,
-      int(hparams['hidden_size']), int(hparams['num_blocks']), support)
+  policy, critic_network = networks.make_task_networks(
+      'deterministic', task_spec, int(hparams['hidden_size']),
+      int(hparams['num_blocks']), support)
   config = TD3BCConfig(alpha=float(hparams['alpha']),
                        learning_rate=float(hparams['learning_rate']),
                        discount=float(discount),

@@ -5,22 +5,34 @@ Every evaluated policy's critic starts from the same weights (seeded by
 is fitted beside.
 """
 
+from typing import Optional
+
 import numpy as np
 import tensorflow as tf
 
+from agents import encoders
 from agents import networks
 from agents.fqe import config as config_lib
 from offline import specs
+
+
+def dataset_task_spec(dataset) -> Optional[specs.TaskSpec]:
+  """The spec of the dataset's task, None for a task outside the table."""
+  try:
+    return specs.task_spec(dataset.task)
+  except specs.UnknownTaskError:
+    return None
 
 
 def critic_support(dataset, discount: float) -> networks.ValueSupport:
   """The value support: the task's reward range, widened to the data's."""
   reward = np.asarray(dataset.transitions.reward)
   low, high = float(reward.min()), float(reward.max())
-  try:
-    task_low, task_high = specs.task_spec(dataset.task).reward_range
+  task_spec = dataset_task_spec(dataset)
+  if task_spec is not None:
+    task_low, task_high = task_spec.reward_range
     low, high = min(low, task_low), max(high, task_high)
-  except specs.UnknownTaskError:
+  else:
     low = min(low, 0.0)
   return networks.value_support((low, high), discount)
 
@@ -28,10 +40,25 @@ def critic_support(dataset, discount: float) -> networks.ValueSupport:
 def make_initial_critic(config: config_lib.FQEConfig,
                         support: networks.ValueSupport,
                         observation_size: int,
-                        action_size: int) -> networks.Critic:
-  """The critic every policy's FQE starts from (seeded by config.seed)."""
+                        action_size: int,
+                        task_spec: Optional[specs.TaskSpec] = None
+                        ) -> networks.Critic:
+  """The critic every policy's FQE starts from (seeded by config.seed).
+
+  Args:
+    config: the FQE settings (size, head, seed).
+    support: the value support (`critic_support`).
+    observation_size: O of the dataset's flat observations.
+    action_size: A.
+    task_spec: the dataset's task, which picks the observation encoder
+      (`encoders.make_encoder`); None for flat observations.
+
+  Returns:
+    The critic, variables created.
+  """
   tf.random.set_seed(config.seed)
   critic = networks.Critic(config.hidden_size, config.num_blocks, support,
-                           config.distributional)
+                           config.distributional,
+                           encoder=encoders.make_encoder(task_spec))
   networks.create_variables(None, critic, observation_size, action_size)
   return critic

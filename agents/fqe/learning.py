@@ -80,7 +80,8 @@ class FQELearner(compiled_learner.CompiledLearner):
     num_members = len(self._policies)
     support = initial_critic.critic_support(dataset, config.discount)
     template = initial_critic.make_initial_critic(
-        config, support, self.observation_size, self.action_size)
+        config, support, self.observation_size, self.action_size,
+        initial_critic.dataset_task_spec(dataset))
     self.critic = stacked.make_stacked_critic(
         template, num_members, config.hidden_size, config.num_blocks)
     self._target_critic = critic_lib.make_target(self.critic)

@@ -81,8 +81,7 @@ class MemberStatistics:
   def _member_values(self, observation: tf.Tensor,
                      actions: tf.Tensor) -> tf.Tensor:
     """Mean Q_k(s, a_k) [K, B] for states [B, O] and member actions [K, B, A]."""
-    tiled = tf.tile(observation[None], [self._critic.num_members, 1, 1])
-    return self._critic.stacked_mean(tf.concat([tiled, actions], -1))
+    return self._critic.members_mean(observation, actions)
 
   def _evaluate(self, observation: np.ndarray,
                 actions: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ the per-op overhead that dominates small networks is paid once, not K times.
   (`critic.project_categorical`) keeps the cost linear in the K * B rows.
 """
 
+import copy
 from typing import Dict, List, Sequence, Tuple
 
 from acme import types
@@ -29,6 +30,7 @@ import sonnet as snt
 import tensorflow as tf
 
 from agents import critic as critic_lib
+from agents import encoders
 from agents import networks
 
 _LAYER_NORM_EPS = 1e-5  # snt.LayerNorm's default, used by Acme's torso.
@@ -75,11 +77,14 @@ class StackedCritic(snt.Module):
     num_members: K.
     distributional: whether each member has the distributional head.
     support: the members' value support.
+    encoder: the members' observation encoder (one, without variables).
   """
 
   def __init__(self, hidden_size: int, num_blocks: int,
                support: networks.ValueSupport, distributional: bool,
-               values: Sequence[tf.Tensor], name: str = 'stacked_critic'):
+               values: Sequence[tf.Tensor],
+               encoder: encoders.ObservationEncoder,
+               name: str = 'stacked_critic'):
     """Builds the stacked variables from their initial values.
 
     Use `from_critics` rather than this constructor.
@@ -90,9 +95,16 @@ class StackedCritic(snt.Module):
       support: the members' value support.
       distributional: whether the members are distributional.
       values: initial values [K, ...] in `_critic_variables` order.
+      encoder: the members' observation encoder; it must have no variables
+        (only the torso and head are stacked).
       name: module name.
     """
     super().__init__(name=name)
+    if encoder.variables:
+      raise ValueError(
+          f'StackedCritic stacks the torso and head only; the observation '
+          f'encoder {encoder.name!r} has variables.')
+    self.encoder = encoder
     self.hidden_size = hidden_size
     self.num_blocks = num_blocks
     self.support = support
@@ -111,7 +123,8 @@ class StackedCritic(snt.Module):
     per_member = [_critic_variables(c) for c in critics]
     values = [tf.stack(vs) for vs in zip(*per_member)]
     return cls(hidden_size, num_blocks, critics[0].support,
-               critics[0].distributional, values)
+               critics[0].distributional, values,
+               copy.deepcopy(critics[0].encoder))
 
   def _layers(self, weights):
     """Groups flat weights into (first, blocks, head) like `_critic_layers`."""
@@ -140,7 +153,7 @@ class StackedCritic(snt.Module):
       A `DiscreteValuedDistribution` with logits [K * B, atoms] when
       distributional, else values [K * B], like `networks.Critic`.
     """
-    inputs = tf.concat([observation, tf.cast(action, observation.dtype)], -1)
+    inputs = networks.critic_inputs(self.encoder, observation, action)
     inputs = tf.reshape(inputs, [self.num_members, -1, inputs.shape[-1]])
     output = self.stacked_logits(inputs)
     if self.distributional:
@@ -156,17 +169,28 @@ class StackedCritic(snt.Module):
       return tf.reduce_sum(tf.nn.softmax(output) * self._values, -1)
     return output[..., 0]
 
+  def members_mean(self, observation: tf.Tensor,
+                   actions: tf.Tensor) -> tf.Tensor:
+    """Mean Q_k(s, a_k) [K, B] for states [B, ...] and actions [K, B, A]."""
+    encoded = self.encoder(observation)
+    tiled = tf.tile(encoded[None], [self.num_members, 1, 1])
+    return self.stacked_mean(
+        tf.concat([tiled, tf.cast(actions, tf.float32)], -1))
+
   def member_mean(self, member: tf.Tensor, observation: tf.Tensor,
                   action: tf.Tensor) -> tf.Tensor:
     """Mean Q(s, a) [B] of one member (a scalar int tensor) on [B] rows."""
     weights = [tf.gather(w, member)[None] for w in self._weights]
-    inputs = tf.concat([observation, tf.cast(action, observation.dtype)], -1)
+    inputs = networks.critic_inputs(self.encoder, observation, action)
     return self.stacked_mean(inputs[None], weights)[0]
 
   def member(self, k: int) -> networks.Critic:
     """A plain `networks.Critic` holding a copy of member k's weights."""
     critic = networks.Critic(self.hidden_size, self.num_blocks, self.support,
-                             self.distributional)
+                             self.distributional,
+                             encoder=copy.deepcopy(self.encoder))
+    # Builds the variables from one input row of the stacked input width
+    # (the encoder keeps flat observations as they are).
     input_size = int(self._weights[0].shape[1])
     critic(tf.zeros([1, input_size - 1]), tf.zeros([1, 1]))
     for dest, src in zip(_critic_variables(critic), self._weights):
