@@ -192,6 +192,8 @@ def test_registered_algorithm_runs_through_train_cell(tmp_path):
 def test_plugin_module_registers_the_worked_example(tmp_path):
   with pytest.raises(ImportError, match='OHS_ALGORITHMS'):
     registry.load_plugins('agents.examples.no_such_module')
+  # Registered already when another test module imported the example.
+  was_registered = 'td3_bc' in registry.names()
   registry.load_plugins('agents.examples.td3_bc')
   try:
     assert registry.get('td3_bc').axes['alpha'] == (1.0, 2.5)
@@ -199,7 +201,8 @@ def test_plugin_module_registers_the_worked_example(tmp_path):
         TASK, 'td3_bc', HPARAMS, [4], _iterator(), 'td3_bc-0',
         str(tmp_path / 'cell'), str(tmp_path / 'policies'))
   finally:
-    registry.unregister('td3_bc')
+    if not was_registered:
+      registry.unregister('td3_bc')
   loaded = snapshots.load_snapshot(records[0][1])
   assert loaded.meta['hparams']['alpha'] == 2.5
   row, = _read_log(str(tmp_path / 'cell'))
