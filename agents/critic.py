@@ -12,7 +12,8 @@ What to call (FQE included):
 
 `update(transitions, next_actions)` first copies the online critic into the
 target every `target_update_period` calls (a hard copy, with
-`trfl.update_target_variables`, on calls 0, 100, 200, ...), then takes one
+`trfl.update_target_variables`, on calls 0, P, 2P, ... for period P: the
+paper's 100, 10 in the CPU grid and FQE's CPU default), then takes one
 optimiser step on the cross-entropy between Q(s, a) and the projected target
 r + gamma * d * E_{a'} Q'(s', a') (`acme.tf.losses.categorical`'s loss, with
 the projection computed in O(B * atoms), `project_categorical`), where d is
@@ -25,7 +26,8 @@ Appendix C) the same call minimises the squared TD error instead.
 The update holds all its state in variables (`num_steps`, the optimiser's
 slots, created eagerly in the constructor), so it is checkpointable and
 several updates can run in one graph, also one traced with autograph=False
-inside a tf.while_loop (how `agents.learning` runs 50 updates per call).
+inside a tf.while_loop (how `agents.compiled_learner` runs
+`steps_per_call` updates per call).
 """
 
 import copy
@@ -121,7 +123,7 @@ def project_categorical(reward: tf.Tensor, discount: tf.Tensor,
   ends = tf.ones([batch_size, 1], tf.int32)
   below = tf.concat([0 * ends, below, n * ends], 1)  # [B, n] edges 0 .. n-1.
   # Cumulative sums over j < e, e = 0 .. n, as one matmul with a triangular
-  # matrix (XLA's CPU cumsum is a quadratic reduce-window, 4x slower here).
+  # matrix (XLA's CPU cumsum is a quadratic reduce-window, slower here).
   upto = tf.constant(np.triu(np.ones([n, n + 1]), k=1), dtype)
   cumulative = tf.matmul(tf.concat([probs, probs * position], 0), upto)
   cum_p, cum_px = cumulative[:batch_size], cumulative[batch_size:]
@@ -260,7 +262,8 @@ class CriticUpdate(snt.Module):
                           *extra_target_pairs)
 
   def update_targets(self) -> None:
-    """The hard copy online -> target when num_steps is a multiple of 100."""
+    """The hard copy online -> target when num_steps is a multiple of the
+    target update period."""
     periodic_hard_copy(self.num_steps, self._target_update_period,
                        self._target_pairs)
 

@@ -19,7 +19,6 @@ See agents/bc/learning.py for the smallest complete algorithm.
 """
 
 import dataclasses
-import os
 from typing import Dict, Iterator, List, Optional
 
 from acme import types
@@ -194,7 +193,3 @@ class OfflineLearner(compiled_learner.CompiledLearner):
                  'critic': self._critic_network.variables}
     return [tf2_utils.to_numpy(variables[name]) for name in names]
 
-
-def checkpoint_directory(cell_dir: str, name: str) -> str:
-  """Where `OfflineLearner` keeps the checkpoints of a cell."""
-  return os.path.join(cell_dir, 'checkpoints', name)

@@ -203,12 +203,6 @@ class Critic(snt.Module):
                        'built with distributional=False.')
     return self(observation, action).logits
 
-  @property
-  def atoms(self) -> tf.Tensor:
-    """The support's atom values [num_atoms] (distributional critics only)."""
-    return tf.linspace(self.support.vmin, self.support.vmax,
-                       self.support.num_atoms)
-
 
 def output_mean(output) -> tf.Tensor:
   """Expected value of a critic output (distribution or [B] tensor)."""

@@ -27,9 +27,9 @@ QFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 SOFT_OPC_PERCENTILES = (50, 75, 90)
-# Transitions per chunk: a critic call sees up to 2 * CHUNK_SIZE rows. Measured
-# on one CPU thread (benchmarks/statistics_speed.py): 512 to 1024 is fastest;
-# 4096 is a third slower (activations leave the cache), 128 pays call overhead.
+# Transitions per chunk: a critic call sees up to 2 * CHUNK_SIZE rows. Larger
+# chunks leave the cache, smaller ones pay call overhead (on one CPU thread;
+# benchmarks/statistics_speed.py, BENCHMARKS.md).
 CHUNK_SIZE = 1024
 # Statistics for which lower is better; all others rank descending.
 LOWER_IS_BETTER = frozenset({'td_err'})

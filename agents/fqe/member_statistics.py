@@ -2,9 +2,8 @@
 
 `agents.statistics.compute_statistics` evaluates one critic and pi_e in
 chunks through numpy callables: for K critics that is K passes over the
-dataset, each paying its own calls: 24 s of a 16-policy, 400-update run on
-100k transitions (benchmarks/fqe_vectorized.py's data), against 12.7 s here.
-Here the K members' values come from the stacked critic in one XLA-compiled
+dataset, each paying its own calls (most of a short vectorised run; see
+benchmarks/fqe_vectorized.py). Here the K members' values come from the stacked critic in one XLA-compiled
 call per chunk, with every
 pi_k(s) taken from the pi_k(s') the in-graph sampler already holds (within an
 episode s_{t+1} is s'_t), and the statistics follow from those values with

@@ -53,12 +53,6 @@ class FQEResult:
   observation_size: int = 0
   action_size: int = 0
 
-  @property
-  def v_s0(self) -> float:
-    if self.statistics is None:
-      raise self.error
-    return self.statistics['v_s0']
-
 
 def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
             iterator: Optional[Iterator[types.Transition]] = None,
