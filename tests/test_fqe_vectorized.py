@@ -6,6 +6,9 @@ import tensorflow as tf
 
 from agents import fqe
 from agents import networks
+from agents import statistics
+from agents.fqe import learning
+from agents.fqe import policies as policies_lib
 from agents.fqe import synthetic
 from offline import tf_dataset
 
@@ -43,7 +46,7 @@ def test_vectorised_results_equal_single_runs(dataset):
     assert [p['fqe_steps'] for p in result.curve] == [100, 200]
     for key in ('v_s0', 'avg_q', 'td_err'):
       assert result.statistics[key] == pytest.approx(
-          alone.statistics[key], rel=1e-3, abs=1e-4)
+          alone.statistics[key], rel=1e-5, abs=1e-6)
   # Different policies get different values.
   assert (together[0].statistics['v_s0'] !=
           pytest.approx(together[1].statistics['v_s0'], rel=1e-3))
@@ -82,18 +85,54 @@ def test_a_policy_of_another_size_is_refused(dataset):
     fqe.fitted_q_evaluation(module, dataset, TINY)
 
 
-def test_an_iterator_feeds_the_same_update(dataset):
+def _fqe_learner(policies, data, config, iterator_seed=None):
+  evaluated = [policies_lib.as_evaluated_policy(p, i)
+               for i, p in enumerate(policies)]
+  tf.random.set_seed(config.seed)  # The iterator's sampling depends on it.
+  iterator = None if iterator_seed is None else tf_dataset.make_iterator(
+      data, config.batch_size, seed=iterator_seed)
+  return learning.FQELearner(evaluated, data, config, iterator=iterator)
+
+
+@pytest.mark.parametrize('source', ['in_graph', 'iterator'])
+def test_vectorised_update_is_each_single_policy_update(dataset, source):
+  # Same seed, same batches: each member's losses and weights are those of
+  # FQE of its policy alone, to float precision, after several updates.
+  # Under XLA (FQEConfig's default) both compute bit for bit the same. TF's
+  # own kernels sum the rows of one and of two members in different orders,
+  # and Adam's first step divides each gradient element by its own size, so
+  # there a gradient element at noise level can move its weight by a tenth
+  # of the learning rate.
+  config = TINY.replace(steps_per_call=10, jit_compile=True)
+  seed = None if source == 'in_graph' else 1
+  together = _fqe_learner([policy_a, policy_b], dataset, config, seed)
+  alone = [_fqe_learner([p], dataset, config, seed)
+           for p in (policy_a, policy_b)]
+  for _ in range(3):
+    fetches = together.step()
+    for k, single in enumerate(alone):
+      own = single.step()
+      for key in ('critic_loss', 'q_mean'):
+        np.testing.assert_allclose(fetches[key][k], own[key][0], rtol=1e-5)
+  assert together.num_steps == alone[0].num_steps == 30
+  for k, single in enumerate(alone):
+    got = together.critic.member(k).variables
+    want = single.critic.member(0).variables
+    assert len(got) == len(want)
+    for x, y in zip(got, want):
+      np.testing.assert_allclose(x.numpy(), y.numpy(), rtol=1e-5, atol=1e-7)
+  # The two policies' critics did move apart.
+  assert not np.allclose(together.critic.member(0).variables[-1].numpy(),
+                         together.critic.member(1).variables[-1].numpy())
+
+
+def test_an_iterator_feeds_the_whole_run(dataset):
   iterator = tf_dataset.make_iterator(dataset, TINY.batch_size, seed=1)
-  config = TINY.replace(jit_compile=False)
-  result = fqe.fitted_q_evaluation(policy_a, dataset, config,
+  result = fqe.fitted_q_evaluation(policy_a, dataset, TINY,
                                    iterator=iterator)
-  sampled = fqe.fitted_q_evaluation(policy_a, dataset, TINY)
   assert result.fqe_steps == 200
-  # Other batches, same estimator: close, not equal.
-  assert result.statistics['v_s0'] == pytest.approx(
-      sampled.statistics['v_s0'], rel=0.1)
-  assert result.statistics['td_err'] < result.curve[0]['statistics'][
-      'td_err'] * 1.5
+  assert [p['fqe_steps'] for p in result.curve] == [100, 200]
+  assert np.isfinite(result.statistics['v_s0'])
 
 
 def test_saved_fqe_critic_has_the_snapshot_signature(dataset, tmp_path):
@@ -131,11 +170,8 @@ def _irregular(dataset):
 
 @pytest.mark.parametrize('irregular', [False, True])
 def test_all_members_statistics_equal_each_members_own(dataset, irregular):
-  from agents.fqe import learning  # pylint: disable=g-import-not-at-top
-  from agents.fqe import policies  # pylint: disable=g-import-not-at-top
-  from agents import statistics  # pylint: disable=g-import-not-at-top
   data = _irregular(dataset) if irregular else dataset
-  evaluated = [policies.as_evaluated_policy(p, i)
+  evaluated = [policies_lib.as_evaluated_policy(p, i)
                for i, p in enumerate([policy_a, policy_b])]
   learner = learning.FQELearner(evaluated, data, TINY)
   learner.step(100)
