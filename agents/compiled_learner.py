@@ -15,7 +15,10 @@ per-call overhead is paid once per N updates. A subclass writes
   it may call functions XLA cannot compile (a restored pi_e);
 - `_sample_in_graph()`, only if it runs without an iterator: the inputs of
   the next update, made inside the compiled call;
-- `num_steps` and `get_variables`.
+- `num_steps` and `get_variables`;
+- optionally `_fetch_structure` (the fetches' specs, when known without a
+  trace) and `_check_divergence` (FQE records a diverged policy instead of
+  raising).
 
 `step(num_updates)` then takes the batches (pulled eagerly from a Python
 iterator, fetched inside the graph from a `tf.data` iterator, or sampled in

@@ -24,7 +24,8 @@ Modules, one job each:
   synthetic          datasets with closed-form values
   cli                `ohs-fqe`
 
-Depends on agents.networks/critic/learner/statistics/snapshots and offline.
+Depends on agents.compiled_learner/critic/encoders/networks/snapshots/
+statistics and offline; never on evaluation or launch.
 
 The names below load on first use, so `ohs-fqe --help` imports no
 TensorFlow.

@@ -89,11 +89,7 @@ class FQELearner(compiled_learner.CompiledLearner):
         self.critic, self._target_critic,
         learning_rate=config.learning_rate, discount=config.discount,
         target_update_period=config.target_update_period,
-        clip_norm=config.clip_norm)
-    # Adam's slots now, so that the compiled loop creates no variables.
-    # pylint: disable-next=protected-access
-    self._update_critics.optimizer._initialize(
-        self.critic.trainable_variables)
+        clip_norm=config.clip_norm)  # Creates Adam's slots now.
     self._diverged_at = tf.Variable(tf.zeros([num_members], tf.int64),
                                     trainable=False)
     if iterator is None:
@@ -138,9 +134,11 @@ class FQELearner(compiled_learner.CompiledLearner):
     return fetches
 
   def _sample_in_graph(self):
+    """The next update's batch and pi_k(s'), drawn from (seed, step)."""
     return self._sampler.sample(self._update_critics.num_steps)
 
   def _prepare(self, sample):
+    """An iterator's batch and every member's pi_k(s') on it."""
     batch = compiled_learner.as_transition(sample)
     return batch, self._next_actions(batch.next_observation)
 
