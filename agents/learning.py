@@ -192,4 +192,3 @@ class OfflineLearner(compiled_learner.CompiledLearner):
     variables = {'policy': self._policy_network.variables,
                  'critic': self._critic_network.variables}
     return [tf2_utils.to_numpy(variables[name]) for name in names]
-

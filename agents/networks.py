@@ -111,7 +111,7 @@ class GaussianPolicy(snt.Module):
                encoder: Optional[encoders.ObservationEncoder] = None,
                name: str = 'gaussian_policy'):
     super().__init__(name=name)
-    self.encoder = encoder or encoders.FlatEncoder()
+    self.encoder = encoder if encoder is not None else encoders.FlatEncoder()
     self._torso = make_torso(hidden_size, num_blocks)
     self._head = acme_networks.MultivariateNormalDiagHead(
         action_size, init_scale=_INIT_SCALE, min_scale=_MIN_SCALE,
@@ -139,7 +139,7 @@ class DeterministicPolicy(snt.Module):
                encoder: Optional[encoders.ObservationEncoder] = None,
                name: str = 'deterministic_policy'):
     super().__init__(name=name)
-    self.encoder = encoder or encoders.FlatEncoder()
+    self.encoder = encoder if encoder is not None else encoders.FlatEncoder()
     self._torso = make_torso(hidden_size, num_blocks)
     self._head = acme_networks.NearZeroInitializedLinear(action_size)
     self.action_size = action_size
@@ -177,7 +177,7 @@ class Critic(snt.Module):
     super().__init__(name=name)
     self.distributional = distributional
     self.support = support
-    self.encoder = encoder or encoders.FlatEncoder()
+    self.encoder = encoder if encoder is not None else encoders.FlatEncoder()
     self._torso = make_torso(hidden_size, num_blocks)
     if distributional:
       self._head = acme_networks.DiscreteValuedHead(

@@ -1,4 +1,4 @@
-"""The errors FQE raises for its users: a diverged loss, a policy of another task."""
+"""FQE's errors for its users: a diverged loss, a policy of another task."""
 
 from typing import Optional
 

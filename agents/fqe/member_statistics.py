@@ -3,10 +3,10 @@
 `agents.statistics.compute_statistics` evaluates one critic and pi_e in
 chunks through numpy callables: for K critics that is K passes over the
 dataset, each paying its own calls (most of a short vectorised run; see
-benchmarks/fqe_vectorized.py). Here the K members' values come from the stacked critic in one XLA-compiled
-call per chunk, with every
-pi_k(s) taken from the pi_k(s') the in-graph sampler already holds (within an
-episode s_{t+1} is s'_t), and the statistics follow from those values with
+benchmarks/fqe_vectorized.py). Here the K members' values come from the
+stacked critic in one XLA-compiled call per chunk, with every pi_k(s) taken
+from the pi_k(s') the in-graph sampler already holds (within an episode
+s_{t+1} is s'_t), and the statistics follow from those values with
 `statistics.statistics_from_values`, the same formulas. Results equal
 `compute_statistics` on each member to float precision
 (tests/test_fqe_vectorized.py).
@@ -54,7 +54,8 @@ class MemberStatistics:
     reached = np.zeros_like(self._continues)
     reached[1:] = self._continues[:-1]
     actions = np.empty_like(next_actions)
-    actions[:, 1:][:, reached[1:]] = next_actions[:, :-1][:, self._continues[:-1]]
+    actions[:, 1:][:, reached[1:]] = (
+        next_actions[:, :-1][:, self._continues[:-1]])
     starts = self._observation[~reached]
     for k, policy in enumerate(policies):
       actions[k, ~reached] = policies_lib.policy_actions(policy, starts)
@@ -79,7 +80,7 @@ class MemberStatistics:
 
   def _member_values(self, observation: tf.Tensor,
                      actions: tf.Tensor) -> tf.Tensor:
-    """Mean Q_k(s, a_k) [K, B] for states [B, O] and member actions [K, B, A]."""
+    """Mean Q_k(s, a_k) [K, B] for states [B, O] and actions [K, B, A]."""
     return self._critic.members_mean(observation, actions)
 
   def _evaluate(self, observation: np.ndarray,
