@@ -1,4 +1,4 @@
-"""The offline learner all algorithms share: critic update, graphs, bookkeeping.
+"""The offline learner all algorithms share: critic update, targets, policy step.
 
 An algorithm is a subclass that writes one `_policy_update(transitions)`,
 its policy loss under a tape ending in `_apply_policy_gradient(tape, loss)`;
