@@ -12,7 +12,8 @@ What to call (FQE included):
 
 `update(transitions, next_actions)` first copies the online critic into the
 target every `target_update_period` calls (a hard copy, with
-`trfl.update_target_variables`, on calls 0, 100, 200, ...), then takes one
+`trfl.update_target_variables`, on calls 0, P, 2P, ... for period P: the
+paper's 100, 10 in the CPU grid and FQE's CPU default), then takes one
 optimiser step on the cross-entropy between Q(s, a) and the projected target
 r + gamma * d * E_{a'} Q'(s', a') (`acme.tf.losses.categorical`'s loss, with
 the projection computed in O(B * atoms), `project_categorical`), where d is
@@ -25,7 +26,8 @@ Appendix C) the same call minimises the squared TD error instead.
 The update holds all its state in variables (`num_steps`, the optimiser's
 slots, created eagerly in the constructor), so it is checkpointable and
 several updates can run in one graph, also one traced with autograph=False
-inside a tf.while_loop (how `agents.learning` runs 50 updates per call).
+inside a tf.while_loop (how `agents.compiled_learner` runs
+`steps_per_call` updates per call).
 """
 
 import copy
@@ -38,6 +40,7 @@ import sonnet as snt
 import tensorflow as tf
 import trfl
 
+from agents import encoders
 from agents import networks
 
 DEFAULT_TARGET_UPDATE_PERIOD = 100
@@ -50,7 +53,7 @@ def target_output(target_critic: networks.Critic, next_observation: tf.Tensor,
 
   Args:
     target_critic: the target critic network.
-    next_observation: s', [B, obs].
+    next_observation: s', [B, obs] (or a nest of [B, ...]).
     next_actions: a' ~ pi(s'), [B, A] or [N, B, A].
 
   Returns:
@@ -62,8 +65,7 @@ def target_output(target_critic: networks.Critic, next_observation: tf.Tensor,
     return target_critic(next_observation, next_actions)
   num_samples = tf.shape(next_actions)[0]
   batch_size = tf.shape(next_actions)[1]
-  tiled_obs = tf.tile(next_observation[None], [num_samples, 1, 1])
-  flat_obs = tf.reshape(tiled_obs, [num_samples * batch_size, -1])
+  flat_obs = encoders.repeat(next_observation, num_samples)
   flat_act = tf.reshape(next_actions, [num_samples * batch_size, -1])
   output = target_critic(flat_obs, flat_act)
   if isinstance(output, acme_distributions.DiscreteValuedDistribution):
@@ -121,7 +123,7 @@ def project_categorical(reward: tf.Tensor, discount: tf.Tensor,
   ends = tf.ones([batch_size, 1], tf.int32)
   below = tf.concat([0 * ends, below, n * ends], 1)  # [B, n] edges 0 .. n-1.
   # Cumulative sums over j < e, e = 0 .. n, as one matmul with a triangular
-  # matrix (XLA's CPU cumsum is a quadratic reduce-window, 4x slower here).
+  # matrix (XLA's CPU cumsum is a quadratic reduce-window, slower here).
   upto = tf.constant(np.triu(np.ones([n, n + 1]), k=1), dtype)
   cumulative = tf.matmul(tf.concat([probs, probs * position], 0), upto)
   cum_p, cum_px = cumulative[:batch_size], cumulative[batch_size:]
@@ -189,6 +191,15 @@ def periodic_hard_copy(num_steps: tf.Variable, period: int,
           lambda: tf.constant(False))
 
 
+def clip_by_global_norm(gradients: Sequence[tf.Tensor],
+                        clip_norm: Optional[float]) -> Sequence[tf.Tensor]:
+  """Gradients scaled to global norm at most `clip_norm` (None: unchanged)."""
+  if clip_norm is None:
+    return gradients
+  clipped, _ = tf.clip_by_global_norm(gradients, clip_norm)
+  return clipped
+
+
 def create_optimizer_state(optimizer: snt.Optimizer,
                            variables: Sequence[tf.Variable]) -> None:
   """Creates a Sonnet optimiser's slots now, not inside the first graph.
@@ -251,7 +262,8 @@ class CriticUpdate(snt.Module):
                           *extra_target_pairs)
 
   def update_targets(self) -> None:
-    """The hard copy online -> target when num_steps is a multiple of 100."""
+    """The hard copy online -> target when num_steps is a multiple of the
+    target update period."""
     periodic_hard_copy(self.num_steps, self._target_update_period,
                        self._target_pairs)
 
@@ -291,10 +303,7 @@ class CriticUpdate(snt.Module):
   def clip_gradients(self, gradients: Sequence[tf.Tensor]
                      ) -> Sequence[tf.Tensor]:
     """Global-norm clipping to `clip_norm` (no-op when it is None)."""
-    if self._clip_norm is None:
-      return gradients
-    clipped, _ = tf.clip_by_global_norm(gradients, self._clip_norm)
-    return clipped
+    return clip_by_global_norm(gradients, self._clip_norm)
 
   def __call__(self, transitions: types.Transition,
                next_actions: tf.Tensor) -> Dict[str, tf.Tensor]:

@@ -34,7 +34,6 @@ class TD3BCLearner(learning.OfflineLearner):
 
   def _policy_update(self, transitions: types.Transition
                      ) -> Dict[str, tf.Tensor]:
-    variables = self._policy_network.trainable_variables
     with tf.GradientTape() as tape:
       action = self._policy_network(transitions.observation)
       q_value = self._critic_network.mean(transitions.observation, action)
@@ -43,10 +42,7 @@ class TD3BCLearner(learning.OfflineLearner):
       bc_loss = tf.reduce_mean(
           tf.reduce_sum(tf.square(action - transitions.action), -1))
       policy_loss = -lmbda * tf.reduce_mean(q_value) + bc_loss
-    gradients = tape.gradient(policy_loss, variables)
-    if self._config.clip_norm is not None:
-      gradients, _ = tf.clip_by_global_norm(gradients, self._config.clip_norm)
-    self._policy_optimizer.apply(gradients, variables)
+    self._apply_policy_gradient(tape, policy_loss)
     return {'policy_loss': policy_loss, 'bc_loss': bc_loss}
 
 
@@ -54,9 +50,9 @@ def build_td3_bc(task_spec, hparams, iterator, discount, counter, logger,
                  checkpoint_dir):
   """The registry builder: networks from the task, config from hparams."""
   support = networks.value_support(task_spec.reward_range, discount)
-  policy, critic_network = networks.make_networks(
-      'deterministic', task_spec.observation_size, task_spec.action_size,
-      int(hparams['hidden_size']), int(hparams['num_blocks']), support)
+  policy, critic_network = networks.make_task_networks(
+      'deterministic', task_spec, int(hparams['hidden_size']),
+      int(hparams['num_blocks']), support)
   config = TD3BCConfig(alpha=float(hparams['alpha']),
                        learning_rate=float(hparams['learning_rate']),
                        discount=float(discount),

@@ -1,13 +1,12 @@
 """The four statistics of all K critics of a vectorised FQE run at once.
 
-`evaluation.statistics.compute_statistics` evaluates one critic and pi_e in
+`agents.statistics.compute_statistics` evaluates one critic and pi_e in
 chunks through numpy callables: for K critics that is K passes over the
-dataset, each paying its own calls: 24 s of a 16-policy, 400-update run on
-100k transitions (benchmarks/fqe_vectorized.py's data), against 12.7 s here.
-Here the K members' values come from the stacked critic in one XLA-compiled
-call per chunk, with every
-pi_k(s) taken from the pi_k(s') the in-graph sampler already holds (within an
-episode s_{t+1} is s'_t), and the statistics follow from those values with
+dataset, each paying its own calls (most of a short vectorised run; see
+benchmarks/fqe_vectorized.py). Here the K members' values come from the
+stacked critic in one XLA-compiled call per chunk, with every pi_k(s) taken
+from the pi_k(s') the in-graph sampler already holds (within an episode
+s_{t+1} is s'_t), and the statistics follow from those values with
 `statistics.statistics_from_values`, the same formulas. Results equal
 `compute_statistics` on each member to float precision
 (tests/test_fqe_vectorized.py).
@@ -18,8 +17,9 @@ from typing import Dict, List, Sequence
 import numpy as np
 import tensorflow as tf
 
+from agents import statistics as statistics_lib
+from agents.fqe import policies as policies_lib
 from agents.fqe import stacked
-from evaluation import statistics as statistics_lib
 
 CHUNK_SIZE = statistics_lib.CHUNK_SIZE
 
@@ -34,13 +34,12 @@ class MemberStatistics:
 
     Args:
       critic: the K critics (read at each call, so it sees their training).
-      policies: K `learning.EvaluatedPolicy`s (only `tf_fn` is used here).
+      policies: K `policies.EvaluatedPolicy`s (only `tf_fn` is used here).
       dataset: the `OfflineDataset`.
       next_actions: pi_k(s') of every transition, [K, N, A].
       discount: gamma.
       chunk_size: half the rows per member of one graph call.
     """
-    from agents.fqe import learning  # pylint: disable=g-import-not-at-top
     self._critic = critic
     self._dataset = dataset
     self._discount = discount
@@ -55,10 +54,11 @@ class MemberStatistics:
     reached = np.zeros_like(self._continues)
     reached[1:] = self._continues[:-1]
     actions = np.empty_like(next_actions)
-    actions[:, 1:][:, reached[1:]] = next_actions[:, :-1][:, self._continues[:-1]]
+    actions[:, 1:][:, reached[1:]] = (
+        next_actions[:, :-1][:, self._continues[:-1]])
     starts = self._observation[~reached]
     for k, policy in enumerate(policies):
-      actions[k, ~reached] = learning.policy_actions(policy, starts)
+      actions[k, ~reached] = policies_lib.policy_actions(policy, starts)
     self._actions = actions
     # Next states that are not the following row's state: evaluated apart.
     self._end_observation = next_observation[~self._continues]
@@ -70,7 +70,7 @@ class MemberStatistics:
     missing = initial[self._initial_rows < 0]
     self._missing_initial = missing
     self._missing_initial_actions = np.stack(
-        [learning.policy_actions(p, missing) if missing.shape[0] else
+        [policies_lib.policy_actions(p, missing) if missing.shape[0] else
          np.zeros([0, actions.shape[-1]], np.float32) for p in policies])
     num_members = critic.num_members
     self._values = tf.function(
@@ -80,9 +80,8 @@ class MemberStatistics:
 
   def _member_values(self, observation: tf.Tensor,
                      actions: tf.Tensor) -> tf.Tensor:
-    """Mean Q_k(s, a_k) [K, B] for states [B, O] and member actions [K, B, A]."""
-    tiled = tf.tile(observation[None], [self._critic.num_members, 1, 1])
-    return self._critic.stacked_mean(tf.concat([tiled, actions], -1))
+    """Mean Q_k(s, a_k) [K, B] for states [B, O] and actions [K, B, A]."""
+    return self._critic.members_mean(observation, actions)
 
   def _evaluate(self, observation: np.ndarray,
                 actions: np.ndarray) -> np.ndarray:
