@@ -2,7 +2,8 @@
 
 Importing any of the project's packages calls `configure()` before TensorFlow loads.
 Set OHS_VERBOSE=1 (or pass --verbose to a CLI, which calls `configure(verbose=True)`)
-to see everything.
+to see everything. The settings travel to child processes in the environment, so a
+spawned process that imports the project is as quiet (or as verbose) as its parent.
 """
 
 import logging
@@ -10,10 +11,54 @@ import os
 import warnings
 
 _VERBOSE_ENV = 'OHS_VERBOSE'
+# Warnings never shown unless verbose, whatever filters a library installs later.
+_QUIET_CATEGORIES = (DeprecationWarning, PendingDeprecationWarning)
+
+_state = {'showwarning': None, 'set_pythonwarnings': False}
 
 
 def verbose_requested() -> bool:
   return os.environ.get(_VERBOSE_ENV, '').lower() in ('1', 'true', 'yes')
+
+
+def _quiet_showwarning(message, category, filename, lineno, file=None,
+                       line=None):
+  """warnings.showwarning that drops deprecation warnings and gym's chatter.
+
+  A filter is not enough: gym's logger (imported by acme.wrappers) installs
+  `simplefilter('once', DeprecationWarning)` in front of every other filter, so
+  reverb's and tensorflow_probability's distutils DeprecationWarnings printed.
+  """
+  if issubclass(category, _QUIET_CATEGORIES):
+    return
+  if (issubclass(category, UserWarning) and
+      f'{os.sep}gym{os.sep}' in str(filename)):
+    return
+  _state['showwarning'](message, category, filename, lineno, file, line)
+
+
+def _install_warning_filters() -> None:
+  warnings.filterwarnings('ignore', category=DeprecationWarning)
+  warnings.filterwarnings('ignore', category=PendingDeprecationWarning)
+  warnings.filterwarnings('ignore', category=UserWarning, module='gym')
+  if _state['showwarning'] is None:
+    _state['showwarning'] = warnings.showwarning
+    warnings.showwarning = _quiet_showwarning
+
+
+def _remove_warning_filters() -> None:
+  ours = {('ignore', DeprecationWarning), ('ignore', PendingDeprecationWarning),
+          ('ignore', UserWarning)}
+  warnings.filters[:] = [
+      f for f in warnings.filters
+      if not ((f[0], f[2]) in ours and
+              (f[3] is None or getattr(f[3], 'pattern', '') == 'gym'))]
+  if _state['showwarning'] is not None:
+    warnings.showwarning = _state['showwarning']
+    _state['showwarning'] = None
+  if _state['set_pythonwarnings']:
+    os.environ.pop('PYTHONWARNINGS', None)
+    _state['set_pythonwarnings'] = False
 
 
 def configure(verbose: bool = False) -> None:
@@ -30,6 +75,7 @@ def configure(verbose: bool = False) -> None:
   if verbose_requested():
     os.environ['TF_CPP_MIN_LOG_LEVEL'] = '0'
     logging.getLogger('tensorflow').setLevel(logging.INFO)
+    _remove_warning_filters()
     return
   # Read by each process's TensorFlow runtime when it starts, so this reaches
   # the Launchpad workers. Set, not defaulted: importing TensorFlow first sets
@@ -41,10 +87,11 @@ def configure(verbose: bool = False) -> None:
   os.environ.setdefault('GRPC_VERBOSITY', 'ERROR')
   # Nothing here renders: stop dm_control probing for a display.
   os.environ.setdefault('MUJOCO_GL', 'disable')
-  os.environ.setdefault('PYTHONWARNINGS', 'ignore')
+  if 'PYTHONWARNINGS' not in os.environ:
+    os.environ['PYTHONWARNINGS'] = 'ignore'
+    _state['set_pythonwarnings'] = True
   logging.getLogger('tensorflow').setLevel(logging.ERROR)
-  warnings.filterwarnings('ignore', category=DeprecationWarning)
-  warnings.filterwarnings('ignore', category=UserWarning, module='gym')
+  _install_warning_filters()
   try:
     from absl import logging as absl_logging  # pylint: disable=g-import-not-at-top
     absl_logging.set_verbosity(absl_logging.WARNING)

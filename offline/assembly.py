@@ -9,7 +9,7 @@ generation resumes at the first unfinished run. The shards and
 """
 
 import os
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -25,7 +25,7 @@ def make_dataset(config: generation_config.GenerationConfig,
                  output: str,
                  progress: bool = True,
                  overwrite: bool = False,
-                 jobs: int = 1) -> Dict[str, Any]:
+                 jobs: Optional[int] = None) -> Dict[str, Any]:
   """Plays (or reuses) every run, subsamples them and writes the dataset.
 
   Args:
@@ -33,7 +33,8 @@ def make_dataset(config: generation_config.GenerationConfig,
     output: the dataset directory (must not exist unless `overwrite`).
     progress: show a tqdm bar with episodes done and the latest return.
     overwrite: replace an existing dataset at `output`.
-    jobs: runs played side by side, each in its own process.
+    jobs: runs played side by side, each in its own process (None: one per
+      core, at most `config.runs`). The dataset does not depend on it.
 
   Returns:
     The metadata written beside the shards.

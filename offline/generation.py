@@ -1,9 +1,14 @@
-"""Behaviour runs that produce a dataset: Acme's TF D4PG, or uniform random.
+"""Behaviour runs that produce a dataset: D4PG (Acme's learner), or random.
 
 The paper's protocol (Appendix F): independent online D4PG runs on the task,
 every episode of every whole run saved, so the data mixes poor and good
 behaviour. One run here is one `run_episodes` call; it returns every episode
-it played.
+it played. D4PG runs use `offline.synchronous_d4pg`: Acme's D4PG learner and
+behaviour policy with a synchronous, seeded replay, so a run is a function of
+its seed. `ACME_REFERENCE` ('d4pg_acme', not a dataset behaviour) is Acme's
+own single-process agent with Reverb, as generation used before; it is kept
+for the benchmark that compares the two (benchmarks/generation_speed.py) and
+is not reproducible from run to run.
 """
 
 import time
@@ -13,14 +18,21 @@ import numpy as np
 
 from offline import rlu_format
 from offline import specs
+from offline import synchronous_d4pg
 
 BEHAVIOURS = ('d4pg', 'random')
+ACME_REFERENCE = 'd4pg_acme'
+# The version of the D4PG run generator: part of a run's cache name, so runs
+# made by an earlier generator are never reused for this one's.
+D4PG_GENERATOR = 'v2'
 # The D4PG settings measured on cartpole_swingup (ARCHITECTURE.md).
-D4PG_LAYERS = (256, 256)
-D4PG_SIGMA = 0.3
-D4PG_SAMPLES_PER_INSERT = 32.0
-D4PG_MIN_REPLAY = 1000
-D4PG_VMIN, D4PG_VMAX, D4PG_ATOMS = 0.0, 100.0, 51
+D4PG_LAYERS = synchronous_d4pg.LAYERS
+D4PG_SIGMA = synchronous_d4pg.SIGMA
+D4PG_SAMPLES_PER_INSERT = synchronous_d4pg.SAMPLES_PER_INSERT
+D4PG_MIN_REPLAY = synchronous_d4pg.MIN_REPLAY
+D4PG_VMIN = synchronous_d4pg.VMIN
+D4PG_VMAX = synchronous_d4pg.VMAX
+D4PG_ATOMS = synchronous_d4pg.ATOMS
 
 
 class RandomActor:
@@ -45,17 +57,29 @@ class RandomActor:
 
 
 def make_d4pg_agent(environment, seed: int,
-                    samples_per_insert: float = D4PG_SAMPLES_PER_INSERT):
-  """Acme's single-process TF D4PG agent with the measured settings.
+                    samples_per_insert: float = D4PG_SAMPLES_PER_INSERT,
+                    min_replay_size: Optional[int] = None):
+  """The synchronous D4PG agent with the measured settings.
 
   `samples_per_insert` / 256 (Acme's batch size) is the learner updates per
   environment step: 32 learns cartpole_swingup within 100 episodes; harder
   tasks need more updates per step.
   """
+  return synchronous_d4pg.make_agent(environment, seed, samples_per_insert,
+                                     min_replay_size)
+
+
+def make_acme_d4pg_agent(environment, seed: int,
+                         samples_per_insert: float = D4PG_SAMPLES_PER_INSERT,
+                         min_replay_size: Optional[int] = None):
+  """Acme's single-process TF D4PG agent (Reverb replay): the old generator.
+
+  Its learner samples Reverb asynchronously, so its runs differ from one
+  process to the next; kept as the reference of benchmarks/generation_speed.py.
+  """
   # pylint: disable=g-import-not-at-top
   import acme
   from acme.agents.tf import d4pg
-  from acme.tf import networks
   from acme.tf import utils as tf2_utils
   from acme.utils import loggers
   import sonnet as snt
@@ -63,19 +87,10 @@ def make_d4pg_agent(environment, seed: int,
   # pylint: enable=g-import-not-at-top
   tf.random.set_seed(seed)
   env_spec = acme.make_environment_spec(environment)
-  action_spec = env_spec.actions
-  policy_network = snt.Sequential([
-      networks.LayerNormMLP(D4PG_LAYERS, activate_final=True),
-      networks.NearZeroInitializedLinear(int(np.prod(action_spec.shape))),
-      networks.TanhToSpec(action_spec),
-  ])
-  critic_network = snt.Sequential([
-      networks.CriticMultiplexer(),
-      networks.LayerNormMLP(D4PG_LAYERS, activate_final=True),
-      networks.DiscreteValuedHead(D4PG_VMIN, D4PG_VMAX, D4PG_ATOMS),
-  ])
-  policy_optimizer = snt.optimizers.Adam(1e-4)
-  critic_optimizer = snt.optimizers.Adam(1e-4)
+  policy_network, critic_network = synchronous_d4pg.make_networks(
+      env_spec.actions)
+  policy_optimizer = snt.optimizers.Adam(synchronous_d4pg.LEARNING_RATE)
+  critic_optimizer = snt.optimizers.Adam(synchronous_d4pg.LEARNING_RATE)
   agent = d4pg.D4PG(
       environment_spec=env_spec,
       policy_network=policy_network,
@@ -85,11 +100,11 @@ def make_d4pg_agent(environment, seed: int,
       critic_optimizer=critic_optimizer,
       sigma=D4PG_SIGMA,
       samples_per_insert=samples_per_insert,
-      min_replay_size=D4PG_MIN_REPLAY,
+      min_replay_size=(D4PG_MIN_REPLAY if min_replay_size is None
+                       else min_replay_size),
       logger=loggers.NoOpLogger(),
       checkpoint=False)
-  # Sonnet 2.0.2's Adam creates its slots on first use; inside the learner's
-  # tf.function under TF 2.8 that fails ("out of scope"), so create them now.
+  # The Adam slots, once the variables exist (see synchronous_d4pg).
   # pylint: disable=protected-access
   policy_optimizer._initialize(policy_network.trainable_variables)
   critic_optimizer._initialize(critic_network.trainable_variables)
@@ -104,30 +119,37 @@ def run_episodes(task: str,
                  time_limit: Optional[float] = None,
                  on_episode: Optional[Callable[[int, float, int, float],
                                                None]] = None,
-                 samples_per_insert: float = D4PG_SAMPLES_PER_INSERT
+                 samples_per_insert: float = D4PG_SAMPLES_PER_INSERT,
+                 min_replay_size: Optional[int] = None
                 ) -> List[rlu_format.Episode]:
   """Plays one whole behaviour run and returns all its episodes.
 
   Args:
     task: RL Unplugged task name.
-    behaviour: 'd4pg' (learns online while acting) or 'random'.
+    behaviour: 'd4pg' (learns online while acting), 'random', or
+      ACME_REFERENCE (benchmarks only).
     num_episodes: episodes in the run.
     seed: seed of the environment and of the agent (below 1_000_000).
     time_limit: episode length in seconds (None: the task's 1000 steps).
     on_episode: called after each episode with (index, return, number of
       transitions, seconds).
     samples_per_insert: D4PG's replay ratio (see `make_d4pg_agent`).
+    min_replay_size: D4PG's environment steps before learning (None: 1000).
 
   Returns:
     The episodes in the order played.
   """
-  if behaviour not in BEHAVIOURS:
+  if behaviour not in BEHAVIOURS + (ACME_REFERENCE,):
     raise ValueError(f'Unknown behaviour {behaviour!r}; use one of '
                      f'{", ".join(BEHAVIOURS)}.')
   environment = specs.make_environment(task, seed=seed, time_limit=time_limit)
   spec = specs.task_spec(task)
   if behaviour == 'd4pg':
-    agent = make_d4pg_agent(environment, seed, samples_per_insert)
+    agent = make_d4pg_agent(environment, seed, samples_per_insert,
+                            min_replay_size)
+  elif behaviour == ACME_REFERENCE:
+    agent = make_acme_d4pg_agent(environment, seed, samples_per_insert,
+                                 min_replay_size)
   else:
     agent = RandomActor(spec.action_size, seed)
   episodes = []

@@ -41,6 +41,9 @@ class GenerationConfig:
     samples_per_insert: D4PG's replay ratio; samples_per_insert / 256 learner
       updates per environment step; None for the task's default (32, enough
       for cartpole_swingup, or TASK_D4PG_DEFAULTS).
+    min_replay_size: D4PG's environment steps before its first learner step
+      (at least the batch size, 256); None for Acme's 1000. Smaller only so
+      that short test runs learn.
   """
   task: str
   episodes: int = DEFAULT_EPISODES
@@ -51,6 +54,7 @@ class GenerationConfig:
   seed: int = 0
   num_shards: int = 10
   samples_per_insert: Optional[float] = None
+  min_replay_size: Optional[int] = None
 
   def __post_init__(self):
     if self.samples_per_insert is None:
@@ -74,13 +78,19 @@ class GenerationConfig:
 
   def run_name(self, run: int) -> str:
     """The cache directory name of run `run`: all that decides its episodes."""
-    name = (f'run{run:02d}-{self.behaviour}-seed{self.run_seed(run)}-'
+    behaviour = self.behaviour
+    if behaviour == 'd4pg':
+      behaviour += '-' + generation.D4PG_GENERATOR
+    name = (f'run{run:02d}-{behaviour}-seed{self.run_seed(run)}-'
             f'{self.run_episodes()}ep')
     if self.time_limit is not None:
       name += f'-tl{self.time_limit:g}'
     if (self.behaviour == 'd4pg' and
         self.samples_per_insert != generation.D4PG_SAMPLES_PER_INSERT):
       name += f'-spi{self.samples_per_insert:g}'
+    if (self.behaviour == 'd4pg' and self.min_replay_size is not None and
+        self.min_replay_size != generation.D4PG_MIN_REPLAY):
+      name += f'-mr{self.min_replay_size}'
     return name
 
   def validate(self) -> None:
@@ -105,3 +115,6 @@ class GenerationConfig:
     if not self.samples_per_insert > 0:
       raise ValueError(f'--samples_per_insert={self.samples_per_insert} must '
                        'be positive.')
+    if self.min_replay_size is not None and self.min_replay_size < 1:
+      raise ValueError(f'--min_replay_size={self.min_replay_size} must be '
+                       'positive.')

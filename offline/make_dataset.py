@@ -59,8 +59,13 @@ def define_flags() -> None:
                      'updates per environment step (default: the task\'s; 32, '
                      'which learns cartpole_swingup in 100 episodes; 64 for '
                      'cheetah_run).')
-  flags.DEFINE_integer('jobs', 1, 'Runs played side by side, one process '
-                       'each.')
+  flags.DEFINE_integer('min_replay_size', None,
+                       'D4PG environment steps before its first learner step '
+                       '(default 1000, as Acme; at least 256 in effect); '
+                       'smaller so that short test runs learn.')
+  flags.DEFINE_integer('jobs', None, 'Runs played side by side, one process '
+                       'each (default: one per core, at most --runs). The '
+                       'dataset is the same for any value.')
   flags.DEFINE_bool('overwrite', False, 'Replace an existing dataset.')
   flags.DEFINE_bool('progress', True, 'Show a progress bar.')
 
@@ -73,9 +78,10 @@ def main(argv: Sequence[str]) -> int:
       task=f.task, episodes=f.episodes, runs=f.runs, behaviour=f.behaviour,
       episodes_per_run=f.episodes_per_run, time_limit=f.time_limit,
       seed=f.seed, num_shards=f.shards,
-      samples_per_insert=f.samples_per_insert)
+      samples_per_insert=f.samples_per_insert,
+      min_replay_size=f.min_replay_size)
   config.validate()
-  if f.jobs < 1:
+  if f.jobs is not None and f.jobs < 1:
     raise ValueError(f'--jobs={f.jobs} must be at least 1.')
   output = f.output or dataset_cache.default_dataset_path(f.task)
   metadata = assembly.make_dataset(config, output, progress=f.progress,

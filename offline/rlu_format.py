@@ -120,14 +120,17 @@ def episode_windows(episode: Episode,
 
 
 def serialize_window(window: Mapping[str, np.ndarray]) -> bytes:
+  """One window as a serialised tf.Example, the same bytes in every process."""
   import tensorflow as tf  # pylint: disable=g-import-not-at-top
   feature = {
       k: tf.train.Feature(float_list=tf.train.FloatList(
           value=np.asarray(v, np.float32).ravel()))
       for k, v in window.items()
   }
-  return tf.train.Example(
-      features=tf.train.Features(feature=feature)).SerializeToString()
+  # deterministic=True: a protobuf map's serialised order otherwise changes
+  # from process to process, and with it the shards' bytes.
+  return tf.train.Example(features=tf.train.Features(
+      feature=feature)).SerializeToString(deterministic=True)
 
 
 def write_shards(directory: str,
