@@ -33,8 +33,8 @@ def make_dataset(config: generation_config.GenerationConfig,
     output: the dataset directory (must not exist unless `overwrite`).
     progress: show a tqdm bar with episodes done and the latest return.
     overwrite: replace an existing dataset at `output`.
-    jobs: runs played side by side, each in its own process (None: one per
-      core, at most `config.runs`). The dataset does not depend on it.
+    jobs: runs played side by side, each in its own process (None: for D4PG
+      one per core, at most `config.runs`). The dataset does not depend on it.
 
   Returns:
     The metadata written beside the shards.

@@ -2,7 +2,9 @@
 
 `default_dataset_path(task)` is `$OHS_CACHE/datasets/<task>` (or
 `~/.cache/ohs/...`); `ensure_default_dataset` generates it with the default
-`GenerationConfig` the first time it is needed.
+`GenerationConfig` the first time it is needed, and again once if it was made
+by an earlier D4PG generator (one whose runs were not reproducible), so every
+machine's default dataset comes from the current one.
 """
 
 import os
@@ -10,6 +12,7 @@ from typing import Optional
 
 from offline import assembly
 from offline import dataset_metadata
+from offline import generation
 from offline import generation_config
 from offline import rlu_format
 from offline import specs
@@ -34,6 +37,16 @@ def is_complete(directory: str) -> bool:
           any(rlu_format.SHARD_RE.match(n) for n in os.listdir(directory)))
 
 
+def is_current(directory: str) -> bool:
+  """True when `directory` is complete and its D4PG runs are the current
+  generator's (random runs never changed)."""
+  if not (os.path.isdir(directory) and is_complete(directory)):
+    return False
+  runs = dataset_metadata.read(directory).get('runs', [])
+  return all(r.get('behaviour') != 'd4pg' or
+             r.get('generator') == generation.D4PG_GENERATOR for r in runs)
+
+
 def ensure_default_dataset(task: str,
                            directory: Optional[str] = None,
                            progress: bool = True,
@@ -51,9 +64,10 @@ def ensure_default_dataset(task: str,
     The dataset directory.
   """
   directory = directory or default_dataset_path(task)
-  if os.path.isdir(directory) and is_complete(directory):
+  if is_current(directory):
     return directory
   assembly.make_dataset(
       generation_config.GenerationConfig(task=task, **overrides), directory,
-      progress=progress)
+      progress=progress,
+      overwrite=os.path.isdir(directory) and is_complete(directory))
   return directory

@@ -62,14 +62,15 @@ def play_runs(config: generation_config.GenerationConfig,
     run_dirs: the directory of every run of `config`, by index.
     bar: a progress bar to advance per episode, or None.
     jobs: runs played side by side, each in its own process (None:
-      `default_jobs`). D4PG runs always get a process each; random runs with
-      `jobs` 1 play one after another in this process.
+      `default_jobs` for D4PG, 1 for random). D4PG runs always get a process
+      each; random runs with `jobs` 1 play one after another in this process.
   """
   if not runs:
     return
   for run in runs:
     _remove_stale_temporaries(run_dirs[run])
-  jobs = default_jobs(len(runs)) if jobs is None else jobs
+  if jobs is None:
+    jobs = default_jobs(len(runs)) if config.behaviour == 'd4pg' else 1
   if config.behaviour == 'd4pg' or (jobs > 1 and len(runs) > 1):
     play_runs_in_processes(config, runs, run_dirs, bar, jobs)
   else:

@@ -1,15 +1,20 @@
 """Generation: subsampled runs, episode view, layout, resume, cache, CLI."""
 
+import collections
+import glob
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 from unittest import mock
 
 from absl.testing import absltest
 import numpy as np
+import pytest
 import tensorflow as tf
 
 from offline import assembly
@@ -17,10 +22,12 @@ from offline import dataset as dataset_lib
 from offline import dataset_cache
 from offline import generation
 from offline import generation_config
+from offline import generation_runs
 from offline import make_dataset
 from offline import rlu_format
 from offline import run_cache
 from offline import specs
+from offline import synchronous_d4pg
 
 TASK = 'cartpole_swingup'
 
@@ -48,6 +55,13 @@ def _records(directory):
 
 def _without_created(metadata):
   return {k: v for k, v in metadata.items() if k != 'created'}
+
+
+def _in_this_process(config, runs, run_dirs, bar, jobs):
+  """generation_runs.play_runs_in_processes, but here (so mocks apply)."""
+  del jobs
+  for run in runs:
+    generation_runs.play_run(config, run, run_dirs[run], bar)
 
 
 class GenerationTest(absltest.TestCase):
@@ -100,26 +114,34 @@ class GenerationTest(absltest.TestCase):
     self.assertEqual([r['seed'] for r in parallel['runs']], [7, 8])
 
   def test_replay_ratio_names_the_run_and_reaches_the_agent(self):
+    # D4PG run names carry the generator's version: runs cached by the old
+    # (Reverb) generator are never reused.
     self.assertEqual(_tiny(behaviour='d4pg').run_name(0),
-                     'run00-d4pg-seed7-4ep-tl0.1')
-    config = _tiny(behaviour='d4pg', samples_per_insert=64.0)
-    self.assertEqual(config.run_name(0), 'run00-d4pg-seed7-4ep-tl0.1-spi64')
+                     'run00-d4pg-v2-seed7-4ep-tl0.1')
+    config = _tiny(behaviour='d4pg', samples_per_insert=64.0,
+                   min_replay_size=300)
+    self.assertEqual(config.run_name(0),
+                     'run00-d4pg-v2-seed7-4ep-tl0.1-spi64-mr300')
     # cheetah_run's defaults: longer runs, twice the updates per step.
     self.assertEqual(
         generation_config.GenerationConfig(task='cheetah_run').run_name(2),
-        'run02-d4pg-seed2-150ep-spi64')
+        'run02-d4pg-v2-seed2-150ep-spi64')
     with self.assertRaisesRegex(ValueError, 'samples_per_insert'):
       _tiny(samples_per_insert=0.0).validate()
+    with self.assertRaisesRegex(ValueError, 'min_replay_size'):
+      _tiny(min_replay_size=0).validate()
     seen, real = [], generation.run_episodes
 
     def random_instead(task, behaviour, num_episodes, samples_per_insert,
-                       **kwargs):
-      seen.append((behaviour, samples_per_insert))
+                       min_replay_size, **kwargs):
+      seen.append((behaviour, samples_per_insert, min_replay_size))
       return real(task, 'random', num_episodes, **kwargs)
 
-    with mock.patch.object(generation, 'run_episodes', random_instead):
+    with mock.patch.object(generation, 'run_episodes', random_instead), \
+        mock.patch.object(generation_runs, 'play_runs_in_processes',
+                          _in_this_process):
       assembly.make_dataset(config, self.out, progress=False)
-    self.assertEqual(seen, [('d4pg', 64.0)] * 2)
+    self.assertEqual(seen, [('d4pg', 64.0, 300)] * 2)
 
   def test_finished_runs_are_reused_after_a_crash(self):
     real = generation.run_episodes
@@ -133,7 +155,7 @@ class GenerationTest(absltest.TestCase):
 
     with mock.patch.object(generation, 'run_episodes', crash_on_second_run):
       with self.assertRaises(KeyboardInterrupt):
-        assembly.make_dataset(_tiny(), self.out, progress=False)
+        assembly.make_dataset(_tiny(), self.out, progress=False, jobs=1)
     self.assertFalse(os.path.exists(self.out))  # no half dataset
     finished = os.listdir(run_cache.runs_dir(self.out))
     self.assertIn(_tiny().run_name(0), finished)
@@ -143,7 +165,7 @@ class GenerationTest(absltest.TestCase):
     with mock.patch.object(generation, 'run_episodes',
                            lambda *a, **k: calls.append(k['seed']) or real(
                                *a, **k)):
-      assembly.make_dataset(_tiny(), self.out, progress=False)
+      assembly.make_dataset(_tiny(), self.out, progress=False, jobs=1)
     self.assertEqual(calls, [8])  # only the unfinished run played again
     self.assertEqual(dataset_lib.load_dataset(self.out, TASK)
                      .episodes.num_episodes, 4)
@@ -206,6 +228,21 @@ class GenerationTest(absltest.TestCase):
         self.assertEqual(dataset_cache.ensure_default_dataset(TASK), path)
         make.assert_not_called()
     self.assertEqual(dataset_lib.load_dataset(path, TASK).num_transitions, 10)
+    # A default dataset from the old (Reverb, unreproducible) D4PG generator
+    # is not current, so it is made again; random runs always are.
+    self.assertTrue(dataset_cache.is_current(path))
+    with open(os.path.join(path, 'metadata.json')) as f:
+      metadata = json.load(f)
+    for run in metadata['runs']:
+      run['behaviour'] = 'd4pg'
+    with open(os.path.join(path, 'metadata.json'), 'w') as f:
+      json.dump(metadata, f)
+    self.assertFalse(dataset_cache.is_current(path))
+    for run in metadata['runs']:
+      run['generator'] = generation.D4PG_GENERATOR
+    with open(os.path.join(path, 'metadata.json'), 'w') as f:
+      json.dump(metadata, f)
+    self.assertTrue(dataset_cache.is_current(path))
 
   def test_bad_configs_are_refused(self):
     with self.assertRaisesRegex(ValueError, 'ground truth uses seeds'):
@@ -218,17 +255,113 @@ class GenerationTest(absltest.TestCase):
     self.assertEqual(_tiny(behaviour='d4pg',
                            episodes_per_run=None).run_episodes(), 100)
 
-  def test_d4pg_run_learns_inside_acme(self):
+  def test_d4pg_run_learns_with_acme_schedule(self):
     # 3 x 600 steps: past min_replay_size (1000), so the learner steps too
-    # (under TF 2.8 that step fails unless the Adam slots exist beforehand).
-    seen = []
-    episodes = generation.run_episodes(
-        TASK, 'd4pg', 3, seed=3, time_limit=6.,
-        on_episode=lambda i, r, n, s: seen.append(n))
+    # (under TF 2.8 that step fails unless the Adam slots exist beforehand),
+    # on Acme's schedule: at step 1000 and every 8 steps after, to 1800.
+    seen, agents = [], []
+    make = generation.make_d4pg_agent
+    with mock.patch.object(generation, 'make_d4pg_agent',
+                           lambda *a, **k: agents.append(make(*a, **k)) or
+                           agents[-1]):
+      episodes = generation.run_episodes(
+          TASK, 'd4pg', 3, seed=3, time_limit=6.,
+          on_episode=lambda i, r, n, s: seen.append(n))
     self.assertEqual(seen, [600, 600, 600])
+    (agent,) = agents
+    # pylint: disable=protected-access
+    self.assertEqual(int(agent.learner._num_steps.numpy()), 101)
+    self.assertEqual(agent.learner._counter.get_counts()['steps'], 101)
+    # pylint: enable=protected-access
+    # Acme's n-step adder's count: T + n - 1 transitions an episode.
+    self.assertEqual(agent.replay_size, 3 * (600 + 4))
     actions = np.concatenate([e.actions for e in episodes])
     self.assertLessEqual(np.abs(actions).max(), 1.)
     self.assertGreater(actions.std(), 0.1)  # exploration noise sigma 0.3
+
+  def test_n_step_transitions_are_those_of_acmes_adder(self):
+    # pylint: disable=g-import-not-at-top
+    import dm_env
+    import reverb
+    from acme import specs as acme_specs
+    from acme.adders import reverb as adders
+    # pylint: enable=g-import-not-at-top
+    spec = acme_specs.EnvironmentSpec(
+        observations=collections.OrderedDict(
+            position=acme_specs.Array((3,), np.float32),
+            velocity=acme_specs.Array((2,), np.float32)),
+        actions=acme_specs.BoundedArray((1,), np.float32, -1., 1.),
+        rewards=acme_specs.Array((), np.float32),
+        discounts=acme_specs.BoundedArray((), np.float32, 0., 1.))
+    table = reverb.Table(
+        'replay', sampler=reverb.selectors.Fifo(),
+        remover=reverb.selectors.Fifo(), max_size=1000, max_times_sampled=1,
+        rate_limiter=reverb.rate_limiters.MinSize(1),
+        signature=adders.NStepTransitionAdder.signature(spec))
+    server = reverb.Server([table], port=None)
+    self.addCleanup(server.stop)
+    client = reverb.Client(f'localhost:{server.port}')
+    adder = adders.NStepTransitionAdder(
+        client=client, n_step=synchronous_d4pg.N_STEP,
+        discount=synchronous_d4pg.DISCOUNT,
+        priority_fns={'replay': lambda x: 1.})
+    rng = np.random.default_rng(0)
+
+    def observation():
+      return collections.OrderedDict(
+          position=rng.normal(size=3).astype(np.float32),
+          velocity=rng.normal(size=2).astype(np.float32))
+
+    flat = synchronous_d4pg.SynchronousD4PG.flat
+    # Longer and shorter than n; ending in a terminal or a time limit; an
+    # inner discount below one.
+    for length, terminal in ((12, True), (3, False), (5, True), (7, False)):
+      obs = observation()
+      adder.add_first(dm_env.restart(obs))
+      observations, actions, rewards, discounts = [flat(obs)], [], [], []
+      for t in range(length):
+        action = rng.uniform(-1, 1, (1,)).astype(np.float32)
+        obs, reward = observation(), np.float32(rng.uniform())
+        if t < length - 1:
+          step = dm_env.transition(reward, obs,
+                                   np.float32(0.7 if t == 2 else 1.))
+        else:
+          step = (dm_env.termination if terminal else dm_env.truncation)(
+              reward, obs)
+          step = step._replace(discount=np.float32(step.discount))
+        adder.add(action, step)
+        observations.append(flat(obs))
+        actions.append(action)
+        rewards.append(reward)
+        discounts.append(step.discount)
+      ours = synchronous_d4pg.transitions_of(observations, actions, rewards,
+                                             discounts)
+      self.assertLen(ours, length + min(length, synchronous_d4pg.N_STEP) - 1)
+      for o, a, r, d, n in ours:
+        theirs = next(client.sample(
+            'replay', emit_timesteps=False,
+            unpack_as_table_signature=True)).data
+        np.testing.assert_array_equal(o, flat(theirs.observation))
+        np.testing.assert_array_equal(a, theirs.action)
+        self.assertEqual(r, theirs.reward)  # bitwise, float32
+        self.assertEqual(d, theirs.discount)
+        np.testing.assert_array_equal(n, flat(theirs.next_observation))
+      self.assertEqual(client.server_info()['replay'].current_size, 0)
+
+  def test_replay_is_fifo_and_sampled_by_its_seed(self):
+    def fill(seed):
+      replay = synchronous_d4pg.ReplayBuffer(
+          4, 2, 1, np.random.SeedSequence(seed))
+      for i in range(6):
+        replay.add(np.full(2, i), np.full(1, i), i, 1., np.full(2, i + 1))
+      return replay
+    replay = fill(0)
+    self.assertLen(replay, 4)
+    observation, _, reward, _, _ = replay.sample(64)
+    self.assertEqual(set(reward.tolist()), {2., 3., 4., 5.})  # 0, 1 evicted
+    np.testing.assert_array_equal(observation[:, 0], reward)
+    np.testing.assert_array_equal(fill(0).sample(64)[2], reward)
+    self.assertFalse(np.array_equal(fill(1).sample(64)[2], reward))
 
   def test_cli_writes_dataset_and_refuses_bad_flags(self):
     env = dict(os.environ, OHS_CACHE=self.tmp)
@@ -245,6 +378,117 @@ class GenerationTest(absltest.TestCase):
     self.assertEqual(result.returncode, 2)
     self.assertNotIn('Traceback', result.stderr)
     self.assertIn('--seed=-1', result.stderr)
+
+
+
+def _cli(output, *flags, **popen_kwargs):
+  """`ohs-make-dataset` on a tiny D4PG setting that still learns.
+
+  Two runs of 4 episodes of 100 steps, 2 kept from each; learner steps from
+  step 256 on (min_replay_size), every 8 steps: 19 updates a run.
+  """
+  cmd = [sys.executable, '-m', 'offline.make_dataset', f'--output={output}',
+         '--behaviour=d4pg', '--runs=2', '--episodes=4', '--episodes_per_run=4',
+         '--time_limit=1', '--min_replay_size=256', '--shards=2',
+         '--noprogress'] + list(flags)
+  return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True, **popen_kwargs)
+
+
+def _finish(process, timeout=600):
+  out, err = process.communicate(timeout=timeout)
+  return process.returncode, out, err
+
+
+def _shard_bytes(directory):
+  return [open(p, 'rb').read() for p in rlu_format.find_shards(directory)]
+
+
+@pytest.mark.slow
+class DeterministicD4PGTest(absltest.TestCase):
+  """The same command and seed make the same bytes, whatever --jobs."""
+
+  @classmethod
+  def setUpClass(cls):
+    super().setUpClass()
+    cls.tmp = tempfile.mkdtemp(prefix='ohs_offline_det_')
+    cls.dirs = {name: os.path.join(cls.tmp, name)
+                for name in ('jobs1', 'jobs2', 'again', 'seed4')}
+    # Side by side where the cores allow; each run has its own process.
+    processes = {
+        'jobs1': _cli(cls.dirs['jobs1'], '--seed=3', '--jobs=1'),
+        'jobs2': _cli(cls.dirs['jobs2'], '--seed=3', '--jobs=2'),
+    }
+    cls.results = {k: _finish(p) for k, p in processes.items()}
+    processes = {
+        'again': _cli(cls.dirs['again'], '--seed=3'),
+        'seed4': _cli(cls.dirs['seed4'], '--seed=4'),
+    }
+    cls.results.update({k: _finish(p) for k, p in processes.items()})
+
+  @classmethod
+  def tearDownClass(cls):
+    shutil.rmtree(cls.tmp, ignore_errors=True)
+    super().tearDownClass()
+
+  def _metadata(self, name):
+    code, _, err = self.results[name]
+    self.assertEqual(code, 0, err)
+    with open(os.path.join(self.dirs[name], 'metadata.json')) as f:
+      return json.load(f)
+
+  def test_same_seed_twice_gives_identical_bytes_and_returns(self):
+    first, again = self._metadata('jobs1'), self._metadata('again')
+    self.assertEqual(again['episode_returns'], first['episode_returns'])
+    for a, b in zip(first['runs'], again['runs']):
+      self.assertEqual(a['episode_returns'], b['episode_returns'])
+      self.assertEqual(a['generator'], generation.D4PG_GENERATOR)
+    self.assertEqual(_shard_bytes(self.dirs['again']),
+                     _shard_bytes(self.dirs['jobs1']))
+    # Each run's last episode (kept) follows learner steps (from step 256).
+    self.assertEqual(first['runs'][0]['kept_episodes'], [0, 3])
+
+  def test_jobs_do_not_change_the_dataset(self):
+    self.assertEqual(self._metadata('jobs2')['episode_returns'],
+                     self._metadata('jobs1')['episode_returns'])
+    self.assertEqual(_shard_bytes(self.dirs['jobs2']),
+                     _shard_bytes(self.dirs['jobs1']))
+
+  def test_another_seed_gives_other_returns(self):
+    first, other = self._metadata('jobs1'), self._metadata('seed4')
+    self.assertEqual([r['seed'] for r in other['runs']], [4, 5])
+    # Run 1 of seed 3 and run 0 of seed 4 share seed 4: the same run.
+    self.assertEqual(other['runs'][0]['episode_returns'],
+                     first['runs'][1]['episode_returns'])
+    self.assertNotEqual(other['runs'][1]['episode_returns'],
+                        first['runs'][0]['episode_returns'])
+    self.assertNotEqual(other['episode_returns'], first['episode_returns'])
+
+  def test_resume_after_an_interrupt_gives_the_same_dataset(self):
+    output = os.path.join(self.tmp, 'resumed')
+    runs = run_cache.runs_dir(output)
+    config = generation_config.GenerationConfig(
+        task=TASK, episodes=4, runs=2, episodes_per_run=4, time_limit=1.,
+        seed=3, num_shards=2, min_replay_size=256)
+    first_run = os.path.join(runs, config.run_name(0))
+    second_run = os.path.join(runs, config.run_name(1))
+    process = _cli(output, '--seed=3', '--jobs=1')
+    # Interrupt (Ctrl-C) once the first run is cached and the second started.
+    deadline = time.time() + 300
+    while not glob.glob(glob.escape(second_run) + '.tmp-*'):
+      self.assertIsNone(process.poll(), 'finished before the interrupt')
+      self.assertLess(time.time(), deadline)
+      time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    code, _, err = _finish(process)
+    self.assertEqual(code, 130, err)
+    self.assertFalse(os.path.exists(output))  # no half dataset
+    self.assertTrue(run_cache.is_finished(first_run))
+    self.assertFalse(run_cache.is_finished(second_run))
+    code, _, err = _finish(_cli(output, '--seed=3', '--jobs=1'))
+    self.assertEqual(code, 0, err)
+    self.assertEqual(_shard_bytes(output), _shard_bytes(self.dirs['jobs1']))
+    self.assertEqual(glob.glob(glob.escape(second_run) + '.tmp-*'), [])
 
 
 if __name__ == '__main__':
