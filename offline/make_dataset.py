@@ -1,10 +1,12 @@
 """`ohs-make-dataset`: generate an RL Unplugged-format dataset (paper App. F).
 
-Several independent behaviour runs (Acme's TF D4PG by default), each long
-enough to learn; the dataset takes an even subsample of each run (for example
-every third episode) so it spans poor to good behaviour. Finished runs are
-cached under `<output>.runs/`, so an interrupted generation resumes at the
-first unfinished run (`offline.assembly`).
+Several independent behaviour runs (D4PG, Acme's learner, by default), each
+long enough to learn; the dataset takes an even subsample of each run (for
+example every third episode) so it spans poor to good behaviour. Finished runs
+are cached under `<output>.runs/`, so an interrupted generation resumes at the
+first unfinished run (`offline.assembly`). The same flags make the same bytes
+on one machine and software stack, whatever --jobs (runs side by side, one
+process each; default one per core).
 
   ohs-make-dataset --task=cartpole_swingup --output=/tmp/cartpole
   ohs-make-dataset --output=/tmp/tiny --behaviour=random --episodes=6 \\

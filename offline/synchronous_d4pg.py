@@ -327,8 +327,7 @@ class SynchronousD4PG:
     learner_step = learning.D4PGLearner._step.python_function  # pylint: disable=protected-access
     feed, learner = self._feed, self.learner
 
-    @tf.function(input_signature=[batch], jit_compile=jit_compile,
-                 autograph=True)
+    @tf.function(input_signature=[batch], jit_compile=jit_compile)
     def step(data):
       feed.data = data
       return learner_step(learner)
@@ -337,14 +336,14 @@ class SynchronousD4PG:
     # Acme's learner.step() calls self._step() and then counts and logs.
     self.learner._step = self._learner_step  # pylint: disable=protected-access
 
-    behaviour = online.policy_network
+    online_policy = online.policy_network
 
     @tf.function(input_signature=[spec(1, observation_size)],
                  jit_compile=jit_compile)
     def policy(observation):
       # The observation network is batch_concat: a flat observation is its
       # own embedding.
-      return behaviour(observation)[0]
+      return online_policy(observation)[0]
 
     self._policy = policy.get_concrete_function()
 
