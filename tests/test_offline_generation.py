@@ -243,6 +243,14 @@ class GenerationTest(absltest.TestCase):
     with open(os.path.join(path, 'metadata.json'), 'w') as f:
       json.dump(metadata, f)
     self.assertTrue(dataset_cache.is_current(path))
+    del metadata['runs'][0]['generator']
+    with open(os.path.join(path, 'metadata.json'), 'w') as f:
+      json.dump(metadata, f)
+    with mock.patch.dict(os.environ, {'OHS_CACHE': self.tmp}):
+      self.assertEqual(dataset_cache.ensure_default_dataset(
+          TASK, progress=False, behaviour='random', episodes=2, runs=1,
+          time_limit=0.05), path)  # made again, over the stale one
+    self.assertTrue(dataset_cache.is_current(path))
 
   def test_bad_configs_are_refused(self):
     with self.assertRaisesRegex(ValueError, 'ground truth uses seeds'):
