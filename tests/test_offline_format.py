@@ -54,7 +54,7 @@ def _write_reference_shard(path, task, episodes, drop_last_window=False):
             k: tf.train.Feature(float_list=tf.train.FloatList(
                 value=np.asarray(v, np.float32).ravel()))
             for k, v in feature.items()}))
-        writer.write(example.SerializeToString())
+        writer.write(example.SerializeToString(deterministic=True))
 
 
 class _TempDirTest(parameterized.TestCase):
