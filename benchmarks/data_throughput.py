@@ -23,13 +23,14 @@ Writes benchmarks/results/data_throughput.json.
 """
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+
+import result_file  # benchmarks/result_file.py, beside this script
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
@@ -154,10 +155,7 @@ def main():
       'reverb_fetch_whole_seconds': round(fetch_seconds, 2),
       'load_avg_1min': round(os.getloadavg()[0], 2),
   }
-  os.makedirs(os.path.dirname(RESULT), exist_ok=True)
-  with open(RESULT, 'w') as f:
-    json.dump(result, f, indent=2)
-  print(json.dumps(result, indent=2))
+  result_file.write(RESULT, result)
 
 
 if __name__ == '__main__':

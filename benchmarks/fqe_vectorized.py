@@ -40,6 +40,8 @@ import os
 import sys
 import time
 
+import result_file  # benchmarks/result_file.py, beside this script
+
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
@@ -338,10 +340,7 @@ def main():
       'cpu_count': os.cpu_count(),
       'tf_threads': args.threads,
   }
-  os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
-  with open(args.output, 'w') as f:
-    json.dump(report, f, indent=1)
-  print(json.dumps(report, indent=1))
+  result_file.write(args.output, report, indent=1)
 
 
 if __name__ == '__main__':

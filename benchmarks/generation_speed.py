@@ -27,12 +27,13 @@ Writes benchmarks/results/generation_speed.json.
 
 import argparse
 import collections
-import json
 import multiprocessing
 import os
 import statistics
 import sys
 import time
+
+import result_file  # benchmarks/result_file.py, beside this script
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
@@ -190,10 +191,7 @@ def main(argv=None):
       'cpu_count': os.cpu_count(),
       'seconds': round(time.time() - start, 1),
   }
-  os.makedirs(os.path.dirname(RESULT), exist_ok=True)
-  with open(RESULT, 'w') as f:
-    json.dump(result, f, indent=2)
-  print(json.dumps(result, indent=2))
+  result_file.write(RESULT, result)
 
 
 if __name__ == '__main__':

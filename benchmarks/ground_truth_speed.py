@@ -21,10 +21,11 @@ Writes benchmarks/results/ground_truth_speed.json.
 """
 
 import argparse
-import json
 import os
 import sys
 import time
+
+import result_file  # benchmarks/result_file.py, beside this script
 
 import numpy as np
 
@@ -173,11 +174,7 @@ def main(argv=None):
       'policy': 'agents.networks.DeterministicPolicy(hidden 64, 1 block) '
                 'pi_e as tf.function, TF on 1 thread',
   }
-  os.makedirs(os.path.dirname(args.out), exist_ok=True)
-  with open(args.out, 'w') as f:
-    json.dump(result, f, indent=2)
-    f.write('\n')
-  print(json.dumps(result, indent=2))
+  result_file.write(args.out, result)
 
 
 if __name__ == '__main__':

@@ -26,10 +26,11 @@ Writes benchmarks/results/learner_throughput.json.
 
 import argparse
 import collections
-import json
 import os
 import sys
 import time
+
+import result_file  # benchmarks/result_file.py, beside this script
 
 import numpy as np
 
@@ -193,10 +194,7 @@ def main(argv=None):
       'xla_matmul_gflops': matmul_gflops(),
       'seconds': round(time.time() - start, 1),
   }
-  os.makedirs(os.path.dirname(RESULT), exist_ok=True)
-  with open(RESULT, 'w') as f:
-    json.dump(result, f, indent=2)
-  print(json.dumps(result, indent=2))
+  result_file.write(RESULT, result)
 
 
 if __name__ == '__main__':

@@ -25,10 +25,11 @@ Writes benchmarks/results/statistics_speed.json.
 
 import argparse
 import collections
-import json
 import os
 import sys
 import time
+
+import result_file  # benchmarks/result_file.py, beside this script
 
 import numpy as np
 
@@ -171,11 +172,7 @@ def main(argv=None):
                    'TF on 1 thread'),
       'same_numbers': True,
   }
-  os.makedirs(os.path.dirname(args.out), exist_ok=True)
-  with open(args.out, 'w') as f:
-    json.dump(result, f, indent=2)
-    f.write('\n')
-  print(json.dumps(result, indent=2))
+  result_file.write(args.out, result)
   return 0
 
 

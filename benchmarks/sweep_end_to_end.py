@@ -11,11 +11,12 @@ last finish, read from results.sqlite.
 """
 
 import argparse
-import json
 import os
 import sys
 import tempfile
 import time
+
+import result_file  # benchmarks/result_file.py, beside this script
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -98,10 +99,7 @@ def main():
   }
   out = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'results',
                      'sweep_end_to_end.json')
-  os.makedirs(os.path.dirname(out), exist_ok=True)
-  with open(out, 'w') as f:
-    json.dump(result, f, indent=1)
-  print(json.dumps(result, indent=1))
+  result_file.write(out, result, indent=1)
 
 
 if __name__ == '__main__':

@@ -11,6 +11,7 @@ import tensorflow as tf
 from agents import snapshots
 from agents import training
 from offline import rlu_format
+import fake_episodes  # tests/fake_episodes.py
 from offline import dataset as dataset_lib
 from offline import tf_dataset
 
@@ -20,12 +21,7 @@ HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=10, batch_size=32,
 
 
 def _episode(rng, length=30):
-  return rlu_format.Episode(
-      observations={'position': rng.normal(size=[length + 1, 3]),
-                    'velocity': rng.normal(size=[length + 1, 2])},
-      actions=rng.uniform(-1, 1, size=[length, 1]).astype(np.float32),
-      rewards=rng.uniform(0, 1, size=[length]).astype(np.float32),
-      discounts=np.ones([length], np.float32))
+  return fake_episodes.random_episode(rng, length)
 
 
 def _train(dataset, algorithm, root, name):

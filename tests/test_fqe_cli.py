@@ -11,17 +11,13 @@ import pytest
 from agents import networks
 from agents import snapshots
 from offline import rlu_format
+import fake_episodes  # tests/fake_episodes.py
 
 TASK = 'cartpole_swingup'
 
 
 def _episode(rng, length=20):
-  return rlu_format.Episode(
-      observations={'position': rng.normal(size=[length + 1, 3]),
-                    'velocity': rng.normal(size=[length + 1, 2])},
-      actions=rng.uniform(-1, 1, size=[length, 1]).astype(np.float32),
-      rewards=rng.uniform(0, 1, size=[length]).astype(np.float32),
-      discounts=np.ones([length], np.float32))
+  return fake_episodes.random_episode(rng, length)
 
 
 @pytest.fixture(scope='module')

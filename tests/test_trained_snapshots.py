@@ -22,6 +22,7 @@ from agents import training
 from agents.examples import td3_bc  # pylint: disable=unused-import
 from offline import dataset as dataset_lib
 from offline import rlu_format
+import fake_episodes  # tests/fake_episodes.py
 from offline import tf_dataset
 
 TASK = 'cartpole_swingup'
@@ -32,12 +33,7 @@ HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=10,
 
 
 def _episode(rng, length=40):
-  return rlu_format.Episode(
-      observations={'position': rng.normal(size=[length + 1, 3]),
-                    'velocity': rng.normal(size=[length + 1, 2])},
-      actions=rng.uniform(-1, 1, size=[length, 1]).astype(np.float32),
-      rewards=rng.uniform(0, 1, size=[length]).astype(np.float32),
-      discounts=np.ones([length], np.float32))
+  return fake_episodes.random_episode(rng, length)
 
 
 @pytest.fixture(scope='module')
