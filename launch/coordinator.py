@@ -25,9 +25,6 @@ DEFAULT_FQE_BATCH_SIZE = 16
 # A task handed out this many times, its worker dying each time, fails for good.
 MAX_TASK_RUNS = 3
 
-results_path = results_store.results_path
-
-
 def node_log(workdir: str, worker: Optional[str]) -> Optional[str]:
   """The log file of the node a worker ran on: WORKDIR/logs/<group>/<i>."""
   if not worker:
@@ -72,7 +69,7 @@ class Coordinator:
     self._stop_program = stop_program
     self._write_report = write_report
     self._report_writer = report_writer
-    self._store = results_store.ResultsStore(results_path(workdir),
+    self._store = results_store.ResultsStore(results_store.results_path(workdir),
                                              clock=clock)
     resumed = self._store.init_run(config, new_run=new_run)
     released = self._store.release_all_leases()
@@ -130,7 +127,8 @@ class Coordinator:
     tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit,
                               max_runs=MAX_TASK_RUNS,
                               why_failed=self._why_failed)
-    self._check_finished()
+    if not tasks:  # a task lease() failed for good may have been the last
+      self._check_finished()
     return {'tasks': tasks, 'done': self._finished.is_set() and not tasks}
 
   def heartbeat(self, worker: str, task_ids: Sequence[str]) -> None:
@@ -327,7 +325,8 @@ def write_workdir_report(
     from evaluation import report  # pylint: disable=g-import-not-at-top
     writer = report.write_report
   if store is None:
-    store = results_store.ResultsStore(results_path(workdir), readonly=True)
+    store = results_store.ResultsStore(results_store.results_path(workdir),
+                                       readonly=True)
   config = store.run_config() or {}
   tasks = store.tasks()
   dataset = dict(config.get('dataset') or {})

@@ -16,8 +16,11 @@ flags.mark_flag_as_required('workdir')
 
 def main(argv):
   del argv
-  from launch import coordinator  # pylint: disable=g-import-not-at-top
-  path = coordinator.results_path(_WORKDIR.value)
+  # pylint: disable=g-import-not-at-top
+  from launch import coordinator
+  from launch import results_store
+  # pylint: enable=g-import-not-at-top
+  path = results_store.results_path(_WORKDIR.value)
   if not os.path.exists(path):
     raise FileNotFoundError(
         f'{path} does not exist; give the --workdir of a sweep (ohs-sweep '

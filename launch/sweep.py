@@ -21,6 +21,9 @@ from typing import Dict, List, Optional
 from absl import flags
 
 from common import cli
+from common import quiet
+from launch import coordinator as coordinator_lib
+from launch import results_store
 
 _TASK = flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
 _DATASET = flags.DEFINE_string(
@@ -43,7 +46,7 @@ _GT_EPISODES = flags.DEFINE_integer(
     'gt_episodes', None, 'Ground-truth episodes per policy (default: the '
     "grid's; 0 skips ground truth, the real-world case).")
 _FQE_BATCH = flags.DEFINE_integer(
-    'fqe_batch_size', 16,
+    'fqe_batch_size', coordinator_lib.DEFAULT_FQE_BATCH_SIZE,
     'Policies fitted at once by one vectorised FQE task.')
 _LEASE = flags.DEFINE_float(
     'lease_seconds', 120.0,
@@ -61,11 +64,6 @@ _NEW_RUN = flags.DEFINE_bool(
 FLAGS = flags.FLAGS
 
 
-def _verbose() -> bool:
-  from common import quiet  # pylint: disable=g-import-not-at-top
-  return quiet.verbose_requested()
-
-
 def default_workdir(task: str, grid: str) -> str:
   name = os.path.splitext(os.path.basename(grid))[0]
   return os.path.join('ohs_workdir', f'{task}-{name}')
@@ -74,10 +72,7 @@ def default_workdir(task: str, grid: str) -> str:
 def _progress_loop(results: str, totals: Dict[str, int],
                    finished: threading.Event) -> None:
   """tqdm bars per stage on the launcher's terminal, read from results.sqlite."""
-  # pylint: disable=g-import-not-at-top
-  import tqdm
-  from launch import results_store
-  # pylint: enable=g-import-not-at-top
+  import tqdm  # pylint: disable=g-import-not-at-top
   labels = {'train': 'train cells', 'fqe': 'FQE policies',
             'gt': 'ground truth'}
   bars = {kind: tqdm.tqdm(total=n, desc=f'{labels[kind]:>13}', position=i,
@@ -116,11 +111,7 @@ def _live_report_loop(workdir: str, finished: threading.Event,
   has passed since the last render, and stops once the coordinator has
   written the final report. A failed render is logged, never fatal.
   """
-  # pylint: disable=g-import-not-at-top
-  from absl import logging
-  from launch import coordinator as coordinator_lib
-  from launch import results_store
-  # pylint: enable=g-import-not-at-top
+  from absl import logging  # pylint: disable=g-import-not-at-top
   path = results_store.results_path(workdir)
   last_counts, last_time = None, 0.0
   while not finished.wait(2.0):
@@ -175,19 +166,6 @@ def how_it_died(code: int) -> str:
   return f'exited with code {code}'
 
 
-def _node(label: str, proc) -> str:
-  """'fqe/0': the node a Launchpad worker process runs (its log's name).
-
-  local_mp labels its processes by title, 'group/index'; the index is also
-  the process's --lp_task_id.
-  """
-  if '/' in label:
-    return label
-  args = list(getattr(proc, 'args', None) or [])
-  index = args[args.index('--lp_task_id') + 1] if '--lp_task_id' in args else 0
-  return f'{label}/{index}'
-
-
 def _replace(manager, label: str, proc, log: str) -> None:
   """Starts a new process for the node `proc` ran, appending to its log.
 
@@ -232,24 +210,19 @@ def _supervise(manager, log_dir: str) -> bool:
         if code is None or id(proc) in handled:
           continue
         handled.add(id(proc))
-        node = _node(label, proc)
+        node = label  # local_mp labels a process 'group/index', its log's name
         group = node.split('/')[0]
         log = os.path.join(log_dir, node)
         fatal = group not in _REPLACEABLE and (
             group != 'dataset_loader' or code)
         if not fatal and not code:
           continue  # a worker that finished its work, or the loader
-        if not fatal and restarts[node] >= MAX_RESTARTS_PER_NODE:
-          print(f'ohs-sweep: the {node} node died {restarts[node] + 1} times '
-                f'(the last {how_it_died(code)}); its log is {log}; stopping. '
-                'Run the same command again to resume (finished tasks are '
-                'kept).', file=sys.stderr)
-          manager.stop_and_wait()
-          return False
-        if fatal:
-          print(f'ohs-sweep: the {node} node {how_it_died(code)}; its log is '
-                f'{log}; stopping. Run the same command again to resume '
-                '(finished tasks are kept).', file=sys.stderr)
+        if fatal or restarts[node] >= MAX_RESTARTS_PER_NODE:
+          how = how_it_died(code) if fatal else (
+              f'died {restarts[node] + 1} times (the last {how_it_died(code)})')
+          print(f'ohs-sweep: the {node} node {how}; its log is {log}; '
+                'stopping. Run the same command again to resume (finished '
+                'tasks are kept).', file=sys.stderr)
           manager.stop_and_wait()
           return False
         restarts[node] += 1
@@ -262,10 +235,9 @@ def _supervise(manager, log_dir: str) -> bool:
 
 def _failed_tasks_summary(store, workdir: str) -> List[str]:
   """One line per task that failed for good: id, cause, the log to read."""
-  from launch import coordinator as coordinator_lib  # pylint: disable=g-import-not-at-top
   lines = []
   for task in store.tasks():
-    if task['status'] != 'failed':
+    if task['status'] != results_store.FAILED:
       continue
     cause = ' '.join(str(task['error'] or 'no cause recorded').split())
     if len(cause) > 300:
@@ -297,10 +269,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   """Validates, launches and waits for a sweep."""
   # pylint: disable=g-import-not-at-top
   import launchpad as lp
-  from launch import coordinator as coordinator_lib
   from launch import lp_utils
   from launch import program as program_lib
-  from launch import results_store
   from offline import dataset as dataset_lib
   # pylint: enable=g-import-not-at-top
   # Refuse a corrupt dataset or a different run before any node starts.
@@ -337,7 +307,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   start = time.time()
   # Launchpad prints where each node logs and how it stops them; that goes to
   # WORKDIR/logs/launcher unless --verbose, so the terminal shows the bars.
-  launcher_log = (contextlib.nullcontext(sys.stdout) if _verbose() else
+  launcher_log = (contextlib.nullcontext(sys.stdout)
+                  if quiet.verbose_requested() else
                   open(os.path.join(log_dir, 'launcher'), 'a'))
   with launcher_log as out, contextlib.redirect_stdout(out):
     manager = lp.launch(program, launch_type=launch_type,

@@ -346,7 +346,7 @@ class ResultsDatabaseTest(absltest.TestCase):
     run, policies, fqe_curves, _ = report_demo.synthetic_sweep(
         cells_per_algorithm=1)
     workdir = _tempdir(self)
-    store = results_store.ResultsStore(coordinator.results_path(workdir))
+    store = results_store.ResultsStore(results_store.results_path(workdir))
     store.init_run({'task': run['task'], 'grid': {'name': 'tiny'},
                     'discount': 0.99, 'dataset': run['dataset']})
     for p in policies:
