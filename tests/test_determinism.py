@@ -20,10 +20,6 @@ HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=10, batch_size=32,
                learning_rate=1e-3)
 
 
-def _episode(rng, length=30):
-  return fake_episodes.random_episode(rng, length)
-
-
 def _train(dataset, algorithm, root, name):
   iterator = tf_dataset.make_iterator(dataset, batch_size=32, seed=0)
   ((_, path, _),) = training.train_cell(
@@ -38,7 +34,8 @@ def _train(dataset, algorithm, root, name):
 
 def test_a_cell_trains_the_same_whatever_ran_before(tmp_path):
   rlu_format.write_shards(str(tmp_path / 'data'),
-                          [_episode(np.random.default_rng(i)) for i in range(4)])
+                          [fake_episodes.random_episode(
+                              np.random.default_rng(i), 30) for i in range(4)])
   dataset = dataset_lib.load_dataset(str(tmp_path / 'data'), TASK)
   first = _train(dataset, 'crr', tmp_path, 'alone')
   _train(dataset, 'd4pg', tmp_path, 'other')  # another cell on the same worker

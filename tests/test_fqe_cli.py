@@ -16,16 +16,13 @@ import fake_episodes  # tests/fake_episodes.py
 TASK = 'cartpole_swingup'
 
 
-def _episode(rng, length=20):
-  return fake_episodes.random_episode(rng, length)
-
-
 @pytest.fixture(scope='module')
 def files(tmp_path_factory):
   root = tmp_path_factory.mktemp('fqe_cli')
   rng = np.random.default_rng(0)
   data = str(root / 'data')
-  rlu_format.write_shards(data, [_episode(rng) for _ in range(4)])
+  rlu_format.write_shards(
+      data, [fake_episodes.random_episode(rng, 20) for _ in range(4)])
   support = networks.value_support((0.0, 1.0), 0.99)
 
   def snapshot(name, observation_size, task=TASK):

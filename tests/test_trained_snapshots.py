@@ -32,16 +32,13 @@ HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=10,
                batch_size=32)
 
 
-def _episode(rng, length=40):
-  return fake_episodes.random_episode(rng, length)
-
-
 @pytest.fixture(scope='module')
 def trained(tmp_path_factory):
   root = tmp_path_factory.mktemp('trained')
   rng = np.random.default_rng(0)
   data = str(root / 'data')
-  rlu_format.write_shards(data, [_episode(rng) for _ in range(6)])
+  rlu_format.write_shards(
+      data, [fake_episodes.random_episode(rng, 40) for _ in range(6)])
   dataset = dataset_lib.load_dataset(data, TASK)
   assert set(ALGORITHMS) <= set(registry.names())
   paths = {}
