@@ -5,6 +5,8 @@ from typing import Optional, Tuple
 
 # Curve points recorded by default: statistics at 1/4, 2/4, 3/4 and all steps.
 DEFAULT_NUM_EVALUATIONS = 4
+# Updates between convergence checks (and curve points) when fits converge.
+DEFAULT_CHECK_EVERY = 500
 
 
 class FQEConfigError(ValueError):
@@ -36,14 +38,29 @@ class FQEConfig:
     distributional: distributional critic (the paper's); False gives the MSE
       critic of Appendix C.
     discount: gamma; the data's per-transition discount multiplies it.
-    eval_every: statistics are recorded every this many updates, and always
-      at `num_steps` (None: num_steps / 4, four points).
+    eval_every: statistics are recorded (and convergence checked) every this
+      many updates, and always at `num_steps` (None: every
+      DEFAULT_CHECK_EVERY when fits converge, else num_steps / 4).
     seed: seeds the critic's initial weights and the batch sampling. Every
       evaluated policy's critic starts from the same weights and sees the
       same batches, vectorised or not.
     clip_norm: per-critic global-norm gradient clipping (None: none).
     steps_per_call: most updates run inside one compiled call.
     jit_compile: compile the updates with XLA.
+    num_replicates: bootstrap replicates per policy (`bootstrap.py`): each
+      is one critic fitted to its own resample of the dataset's episodes, all
+      replicates of all policies in one stacked run; 1 fits the dataset
+      itself (no interval).
+    confidence: coverage of the reported V(s0) interval.
+    convergence_tolerance: stop a policy's fit once its V(s0) (mean over
+      replicates) has changed by at most this fraction of its value, and its
+      Bellman residual by at most `residual_tolerance`, between each of the
+      last `convergence_window` checks (`convergence.py`); `num_steps` is
+      then the cap. None: always run `num_steps`.
+    residual_tolerance: relative change of the Bellman residual allowed
+      between checks.
+    convergence_window: consecutive checks within tolerance needed.
+    min_steps: no policy stops before this many updates.
   """
   hidden_size: int = 64
   num_blocks: int = 1
@@ -58,10 +75,17 @@ class FQEConfig:
   clip_norm: Optional[float] = 40.0
   steps_per_call: int = 500
   jit_compile: bool = True
+  num_replicates: int = 1
+  confidence: float = 0.9
+  convergence_tolerance: Optional[float] = None
+  residual_tolerance: float = 0.5
+  convergence_window: int = 2
+  min_steps: int = 1_000
 
   def __post_init__(self):
     positive = ('hidden_size', 'num_blocks', 'num_steps', 'batch_size',
-                'target_update_period', 'steps_per_call')
+                'target_update_period', 'steps_per_call', 'num_replicates',
+                'convergence_window', 'min_steps')
     for name in positive:
       value = getattr(self, name)
       if not isinstance(value, int) or value < 1:
@@ -73,6 +97,14 @@ class FQEConfig:
     if not 0.0 <= self.discount < 1.0:
       raise FQEConfigError(
           f'FQEConfig.discount must lie in [0, 1), got {self.discount!r}.')
+    if not 0.0 < self.confidence < 1.0:
+      raise FQEConfigError(
+          f'FQEConfig.confidence must lie in (0, 1), got {self.confidence!r}.')
+    for name in ('convergence_tolerance', 'residual_tolerance'):
+      value = getattr(self, name)
+      if value is not None and not value > 0:
+        raise FQEConfigError(f'FQEConfig.{name} must be positive, got '
+                             f'{value!r}.')
     if self.eval_every is not None and (not isinstance(self.eval_every, int)
                                         or self.eval_every < 1):
       raise FQEConfigError('FQEConfig.eval_every must be a positive integer '
@@ -91,8 +123,18 @@ class FQEConfig:
     return dataclasses.replace(self, **changes)
 
   @property
+  def converges(self) -> bool:
+    """Whether fits stop by the convergence rule (else at num_steps)."""
+    return self.convergence_tolerance is not None
+
+  @property
   def eval_steps(self) -> Tuple[int, ...]:
     """The FQE step counts at which statistics are recorded (ascending)."""
-    every = self.eval_every or max(1, self.num_steps // DEFAULT_NUM_EVALUATIONS)
+    if self.eval_every:
+      every = self.eval_every
+    elif self.converges:
+      every = DEFAULT_CHECK_EVERY
+    else:
+      every = max(1, self.num_steps // DEFAULT_NUM_EVALUATIONS)
     steps = list(range(every, self.num_steps, every))
     return tuple(steps + [self.num_steps])

@@ -15,6 +15,12 @@ target r + gamma d Q'(s', a'), a hard target copy every
 - From an `iterator` of `Transition` batches (for example Reverb), each
   policy's pi_e(s') is computed on every batch.
 
+With `config.num_replicates` R > 1 every policy gets R critics, each fitted
+to its own bootstrap resample of the episodes (`bootstrap.py`): member
+p * R + r of the stacked critic is replicate r of policy p. `check()` gives
+the cheap per-policy values the convergence rule needs (`convergence.py`)
+and `freeze()` stops the updates of converged policies' critics.
+
 `run.run_fqe` drives it along the curve points.
 """
 
@@ -28,12 +34,16 @@ import tensorflow as tf
 
 from agents import compiled_learner
 from agents import critic as critic_lib
+from agents.fqe import bootstrap
 from agents.fqe import config as config_lib
 from agents.fqe import initial_critic
 from agents.fqe import member_statistics
 from agents.fqe import policies as policies_lib
 from agents.fqe import sampler as sampler_lib
 from agents.fqe import stacked
+
+# Transitions on which the convergence rule measures the Bellman residual.
+RESIDUAL_SAMPLE_SIZE = 4096
 
 
 class FQELearner(compiled_learner.CompiledLearner):
@@ -77,8 +87,19 @@ class FQELearner(compiled_learner.CompiledLearner):
     for policy in self._policies:
       policies_lib.check_policy_fits(policy, self.observation_size,
                                      self.action_size)
-    num_members = len(self._policies)
+    num_policies = len(self._policies)
+    self.num_replicates = config.num_replicates
+    if iterator is not None and self.num_replicates > 1:
+      raise ValueError(
+          'Bootstrap replicates need the episodes of every transition; fit '
+          'them from the in-memory dataset (no iterator) or set '
+          'num_replicates=1.')
+    num_members = num_policies * self.num_replicates
+    self.counts = bootstrap.episode_counts(
+        int(dataset.episodes.initial_observations.shape[0]),
+        self.num_replicates, config.seed)
     support = initial_critic.critic_support(dataset, config.discount)
+    self.value_floor = 0.01 * float(support.vmax - support.vmin)
     template = initial_critic.make_initial_critic(
         config, support, self.observation_size, self.action_size,
         initial_critic.dataset_task_spec(dataset))
@@ -92,17 +113,22 @@ class FQELearner(compiled_learner.CompiledLearner):
         clip_norm=config.clip_norm)  # Creates Adam's slots now.
     self._diverged_at = tf.Variable(tf.zeros([num_members], tf.int64),
                                     trainable=False)
+    self._active = tf.Variable(tf.ones([num_members], tf.bool),
+                               trainable=False)
     if iterator is None:
       next_obs = np.asarray(transitions.next_observation, np.float32)
       next_actions = np.stack([policies_lib.policy_actions(p, next_obs)
                                for p in self._policies])
       self._sampler = sampler_lib.InGraphSampler(
-          transitions, next_actions, config.batch_size, config.seed)
+          transitions, next_actions, config.batch_size, config.seed,
+          self.counts, dataset.episodes.transition_episode)
       self.member_statistics = member_statistics.MemberStatistics(
-          self.critic, self._policies, dataset, next_actions, config.discount)
+          self.critic, self._policies, dataset, next_actions, config.discount,
+          self.num_replicates)
     else:
       self.member_statistics = None  # Statistics per member (q_fn) instead.
       self._next_actions = tf.function(self._iterator_next_actions)
+    self._make_check(dataset, config)
     self._q_mean = tf.function(
         self.critic.member_mean,
         input_signature=[tf.TensorSpec([], tf.int32),
@@ -114,19 +140,34 @@ class FQELearner(compiled_learner.CompiledLearner):
   def num_steps(self) -> int:
     return int(self._update_critics.num_steps.numpy())
 
+  @property
+  def num_members(self) -> int:
+    return self.critic.num_members
+
   def _update(self, inputs) -> Dict[str, tf.Tensor]:
     """One update of the K critics; records a member's first non-finite loss.
 
+    Frozen members (`freeze`) keep their weights.
+
     Args:
-      inputs: (batch [B, ...], next_actions [K * B, A]): one batch for all
-        members and every member's pi_k(s') on it.
+      inputs: (batch [B, ...], next_actions [K * B, A], weights [K * B]): one
+        batch for all members, every member's pi_k(s') on it and its rows'
+        bootstrap weights.
 
     Returns:
       {'critic_loss': [K], 'q_mean': [K]}.
     """
-    batch, next_actions = inputs
-    fetches = self._update_critics(
-        sampler_lib.tile_members(batch, len(self._policies)), next_actions)
+    batch, next_actions, weights = inputs
+    tiled = sampler_lib.tile_members(batch, self.num_members)
+    variables = self.critic.trainable_variables
+    if self._config.converges:
+      before = [tf.identity(v) for v in variables]
+    fetches = self._update_critics(tiled._replace(extras={'weight': weights}),
+                                   next_actions)
+    if self._config.converges:
+      for variable, old in zip(variables, before):
+        mask = tf.reshape(self._active, [-1] + [1] * (old.shape.rank - 1))
+        variable.assign(tf.where(mask, variable, old))
     bad = ~tf.math.is_finite(fetches['critic_loss'])
     first = tf.logical_and(bad, tf.equal(self._diverged_at, 0))
     self._diverged_at.assign(
@@ -138,14 +179,15 @@ class FQELearner(compiled_learner.CompiledLearner):
     return self._sampler.sample(self._update_critics.num_steps)
 
   def _prepare(self, sample):
-    """An iterator's batch and every member's pi_k(s') on it."""
+    """An iterator's batch, every member's pi_k(s') on it, unit weights."""
     batch = compiled_learner.as_transition(sample)
-    return batch, self._next_actions(batch.next_observation)
+    weights = tf.ones([self.num_members * tf.shape(batch.reward)[0]])
+    return batch, self._next_actions(batch.next_observation), weights
 
   def _fetch_structure(self, element_spec) -> Dict[str, tf.TensorSpec]:
     """The fetches of `_update`, one value per member (known, not traced)."""
     del element_spec  # The same for every batch source.
-    spec = tf.TensorSpec([self.critic.num_members], tf.float32)
+    spec = tf.TensorSpec([self.num_members], tf.float32)
     return {'critic_loss': spec, 'q_mean': spec}
 
   def _check_divergence(self, result: Dict[str, Any]) -> None:
@@ -157,7 +199,72 @@ class FQELearner(compiled_learner.CompiledLearner):
 
   def diverged_at(self) -> np.ndarray:
     """Per policy, the first FQE step with a non-finite loss (0: none)."""
-    return self._diverged_at.numpy()
+    at = self._diverged_at.numpy().reshape([-1, self.num_replicates])
+    at = np.where(at > 0, at, np.iinfo(np.int64).max).min(1)
+    return np.where(at == np.iinfo(np.int64).max, 0, at)
+
+  def members_of(self, policy: int) -> List[int]:
+    """The stacked members (replicates) of one policy."""
+    start = policy * self.num_replicates
+    return list(range(start, start + self.num_replicates))
+
+  def freeze(self, policies: Sequence[int]) -> None:
+    """Stops updating the critics of `policies` (their fits converged)."""
+    active = self._active.numpy()
+    for policy in policies:
+      active[self.members_of(policy)] = False
+    self._active.assign(active)
+
+  def _make_check(self, dataset, config: config_lib.FQEConfig) -> None:
+    """Prepares `check()`: pi_p at the initial states and a residual sample."""
+    transitions = dataset.transitions
+    initial = np.asarray(dataset.episodes.initial_observations, np.float32)
+    size = int(transitions.reward.shape[0])
+    rows = np.random.default_rng(config.seed).choice(
+        size, min(size, RESIDUAL_SAMPLE_SIZE), replace=False)
+    rows.sort()
+    sample = {f: np.asarray(getattr(transitions, f)[rows], np.float32)
+              for f in ('observation', 'action', 'reward', 'discount',
+                        'next_observation')}
+    repeat = lambda x: np.repeat(x, self.num_replicates, axis=0)
+    initial_actions = repeat(np.stack(
+        [policies_lib.policy_actions(p, initial) for p in self._policies]))
+    next_actions = repeat(np.stack(
+        [policies_lib.policy_actions(p, sample['next_observation'])
+         for p in self._policies]))
+    discount = config.discount
+
+    def check():
+      v_s0 = self.critic.members_mean(tf.constant(initial),
+                                      tf.constant(initial_actions))
+      q_sa = self.critic.members_mean(
+          tf.constant(sample['observation']),
+          tf.tile(tf.constant(sample['action'])[None],
+                  [self.num_members, 1, 1]))
+      q_next = self.critic.members_mean(tf.constant(sample['next_observation']),
+                                        tf.constant(next_actions))
+      target = (sample['reward'] + discount * sample['discount'] * q_next)
+      residual = tf.reduce_mean(tf.square(target - q_sa), 1)
+      return v_s0, residual
+
+    self._check = tf.function(check, jit_compile=config.jit_compile,
+                              autograph=False)
+
+  def check(self):
+    """What the convergence rule reads, now.
+
+    Returns:
+      (replicate_v_s0 [P, R]: each replicate's V(s0) over its resample,
+       residual [P]: the Bellman residual on a fixed sample of transitions,
+       mean over the policy's replicates).
+    """
+    q_s0, residual = self._check()
+    q_s0 = q_s0.numpy().astype(np.float64)
+    counts = np.tile(self.counts, [len(self._policies), 1])
+    v_s0 = bootstrap.replicate_v_s0(q_s0, counts)
+    residual = residual.numpy().astype(np.float64)
+    return (v_s0.reshape([-1, self.num_replicates]),
+            residual.reshape([-1, self.num_replicates]).mean(1))
 
   def q_fn(self, member: int) -> Callable[[np.ndarray, np.ndarray],
                                           np.ndarray]:

@@ -10,6 +10,9 @@ s_{t+1} is s'_t), and the statistics follow from those values with
 `statistics.statistics_from_values`, the same formulas. Results equal
 `compute_statistics` on each member to float precision
 (tests/test_fqe_vectorized.py).
+
+Members are P policies times R bootstrap replicates (member p * R + r); the
+actions are held once per policy and repeated for its replicates per chunk.
 """
 
 from typing import Dict, List, Sequence
@@ -29,17 +32,20 @@ class MemberStatistics:
 
   def __init__(self, critic: stacked.StackedCritic, policies: Sequence[object],
                dataset, next_actions: np.ndarray, discount: float,
-               chunk_size: int = CHUNK_SIZE):
-    """Prepares every member's pi_k at the states the statistics need.
+               num_replicates: int = 1, chunk_size: int = CHUNK_SIZE):
+    """Prepares every policy's pi_p at the states the statistics need.
 
     Args:
-      critic: the K critics (read at each call, so it sees their training).
-      policies: K `policies.EvaluatedPolicy`s (only `tf_fn` is used here).
+      critic: the P * R critics (read at each call, so it sees their
+        training).
+      policies: P `policies.EvaluatedPolicy`s (only `tf_fn` is used here).
       dataset: the `OfflineDataset`.
-      next_actions: pi_k(s') of every transition, [K, N, A].
+      next_actions: pi_p(s') of every transition, [P, N, A].
       discount: gamma.
+      num_replicates: R, critics per policy.
       chunk_size: half the rows per member of one graph call.
     """
+    self._num_replicates = num_replicates
     self._critic = critic
     self._dataset = dataset
     self._discount = discount
@@ -85,19 +91,26 @@ class MemberStatistics:
 
   def _evaluate(self, observation: np.ndarray,
                 actions: np.ndarray) -> np.ndarray:
-    """[K, B] values, in chunks of rows."""
+    """[K, B] values of every member, in chunks of rows.
+
+    Args:
+      observation: [B, O] states.
+      actions: [P, B, A] one action per policy and state.
+    """
     out = [np.zeros([self._critic.num_members, 0])]
     for start in range(0, observation.shape[0], 2 * self._chunk):
       end = start + 2 * self._chunk
+      chunk = np.repeat(actions[:, start:end], self._num_replicates, axis=0)
       out.append(self._values(tf.constant(observation[start:end]),
-                              tf.constant(actions[:, start:end])).numpy())
+                              tf.constant(chunk)).numpy())
     return np.concatenate(out, axis=1).astype(np.float64)
 
   def values(self) -> Dict[str, np.ndarray]:
     """q_sa, q_s_pi, q_next [K, N] and q_s0 [K, E] of every member now."""
     num_members = self._critic.num_members
     dataset_actions = np.broadcast_to(self._action,
-                                      (num_members,) + self._action.shape)
+                                      (len(self._actions),) +
+                                      self._action.shape)
     q_sa = self._evaluate(self._observation, dataset_actions)
     q_s_pi = self._evaluate(self._observation, self._actions)
     ends = self._evaluate(self._end_observation, self._end_actions)
@@ -113,7 +126,12 @@ class MemberStatistics:
 
   def __call__(self, members: Sequence[int]) -> List[dict]:
     """compute_statistics' dict for each of `members`, in order."""
+    return self.statistics_and_initial_values(members)[0]
+
+  def statistics_and_initial_values(self, members: Sequence[int]):
+    """(compute_statistics' dicts, q_s0 [len(members), E]) of `members`."""
     v = self.values()
-    return [statistics_lib.statistics_from_values(
+    stats = [statistics_lib.statistics_from_values(
         v['q_sa'][k], v['q_s_pi'][k], v['q_next'][k], v['q_s0'][k],
         self._dataset, self._discount) for k in members]
+    return stats, v['q_s0'][list(members)]

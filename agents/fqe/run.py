@@ -1,8 +1,8 @@
 """Fitted Q Evaluation of K policies: train, record the curve, collect results.
 
 `run_fqe` drives one `learning.FQELearner` to each of `config.eval_steps`,
-records the statistics of every member that has not diverged at each of
-them, and returns one `FQEResult` per policy; `fitted_q_evaluation` is the
+records the statistics of every policy that has not diverged (or converged)
+at each of them, and returns one `FQEResult` per policy; `fitted_q_evaluation` is the
 single-policy call (K = 1) that raises instead of returning an error, and
 `vectorized.vectorized_fitted_q_evaluation` runs longer lists in groups.
 """
@@ -17,7 +17,9 @@ import tensorflow as tf
 
 from agents import networks
 from agents import statistics as statistics_lib
+from agents.fqe import bootstrap
 from agents.fqe import config as config_lib
+from agents.fqe import convergence
 from agents.fqe import errors
 from agents.fqe import learning
 from agents.fqe import policies as policies_lib
@@ -28,19 +30,25 @@ class FQEResult:
   """What FQE of one policy produced.
 
   Attributes:
-    critic: the fitted critic, a plain `networks.Critic` (saveable; see
-      `saving.save_fqe_critic`).
+    critic: the fitted critic (of the first bootstrap replicate), a plain
+      `networks.Critic` (saveable; see `saving.save_fqe_critic`).
     q_fn: numpy callable (observation [B, O], action [B, A]) -> mean Q [B].
-    statistics: the final `agents.statistics.compute_statistics` dict
-      (None if the loss diverged).
+    statistics: the final `agents.statistics.compute_statistics` dict with
+      the bootstrap keys of `bootstrap.estimate` (v_s0 the replicates' mean,
+      v_s0_std, v_s0_ci, ...), `fqe_steps` and `converged` (None if the loss
+      diverged).
     curve: [{'fqe_steps': int, 'statistics': dict}] at `config.eval_steps`
-      reached before any divergence.
-    fqe_steps: updates taken.
+      reached before any divergence or convergence; the last point holds
+      the final statistics.
+    fqe_steps: updates this policy's critics took (its convergence step
+      when the rule stopped it).
     config: the FQEConfig used.
     error: the FQEDivergedError if the loss became NaN, else None.
     policy_name: the snapshot path or a given name, for messages.
     observation_size: the critic's observation size.
     action_size: the critic's action size.
+    converged: whether the convergence rule stopped the fit before the cap
+      (None when the config does not converge).
   """
   critic: networks.Critic
   q_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -52,6 +60,43 @@ class FQEResult:
   policy_name: Optional[str] = None
   observation_size: int = 0
   action_size: int = 0
+  converged: Optional[bool] = None
+
+
+def _full_statistics(learner: learning.FQELearner, evaluated, dataset,
+                     config: config_lib.FQEConfig,
+                     policies: Sequence[int]) -> Dict[int, Dict[str, Any]]:
+  """Every listed policy's statistics, from all its replicates' critics."""
+  members = [m for p in policies for m in learner.members_of(p)]
+  if not members:
+    return {}
+  if learner.member_statistics is not None:
+    member_stats, q_s0 = learner.member_statistics.statistics_and_initial_values(
+        members)
+  else:  # An iterator run: one replicate, evaluated through numpy.
+    member_stats = [statistics_lib.compute_statistics(
+        learner.q_fn(m), evaluated[m].numpy_fn, dataset, config.discount)
+                    for m in members]
+    q_s0 = np.asarray([[s['v_s0']] for s in member_stats])
+  replicates = learner.num_replicates
+  out = {}
+  for i, policy in enumerate(policies):
+    rows = slice(i * replicates, (i + 1) * replicates)
+    counts = learner.counts if learner.member_statistics is not None else (
+        np.ones_like(q_s0[rows]))
+    replicate_v_s0 = bootstrap.replicate_v_s0(q_s0[rows], counts)
+    out[policy] = bootstrap.policy_statistics(member_stats[rows],
+                                              replicate_v_s0,
+                                              config.confidence)
+  return out
+
+
+def _check_point(replicate_v_s0: np.ndarray, residual: float,
+                 config: config_lib.FQEConfig) -> Dict[str, Any]:
+  """A curve point between full evaluations: V(s0) and the residual."""
+  point = bootstrap.estimate(replicate_v_s0, config.confidence)
+  point['bellman_residual'] = float(residual)
+  return point
 
 
 def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
@@ -62,7 +107,13 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
 
   A policy whose loss becomes NaN gets no further statistics (its result
   carries the FQEDivergedError); the others are unaffected, since the K
-  critics share no weights, gradients or clipping.
+  critics share no weights, gradients or clipping. With
+  `config.convergence_tolerance` set, each policy stops at the check where
+  `convergence.ConvergenceRule` accepts it (its critics frozen from then
+  on) and the run ends when all have; curve points between full
+  evaluations then hold V(s0) and the Bellman residual only (cheap, from
+  `FQELearner.check`), and the last point of each policy its full
+  statistics. Without it, every curve point holds the full statistics.
 
   Args:
     policies: Snapshots, policy modules with `pi_e`, or TF callables.
@@ -79,38 +130,67 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
                for i, p in enumerate(policies)]
   learner = learning.FQELearner(evaluated, dataset, config,
                                 iterator=iterator, logger=logger)
-  num_members = len(evaluated)
-  curves = [[] for _ in range(num_members)]
-  final = [None] * num_members
+  num_policies = len(evaluated)
+  rule = None
+  if config.converges:
+    rule = convergence.ConvergenceRule(
+        num_policies, config.convergence_tolerance, config.residual_tolerance,
+        config.convergence_window, config.min_steps, learner.value_floor,
+        config.discount, contraction=config.discount ** (
+            config.eval_steps[0] / config.target_update_period))
+  curves = [[] for _ in range(num_policies)]
+  steps_taken = np.zeros(num_policies, np.int64)
+  done = np.zeros(num_policies, bool)  # converged or diverged
   for eval_step in config.eval_steps:
     while learner.num_steps < eval_step:
       learner.step(min(config.steps_per_call, eval_step - learner.num_steps))
-    diverged = learner.diverged_at()
-    live = [k for k in range(num_members) if not diverged[k]]
-    if learner.member_statistics is not None:
-      live_stats = learner.member_statistics(live)
-    else:
-      live_stats = [statistics_lib.compute_statistics(
-          learner.q_fn(k), evaluated[k].numpy_fn, dataset, config.discount)
-                    for k in live]
-    for k, stats in zip(live, live_stats):
-      curves[k].append({'fqe_steps': eval_step, 'statistics': stats})
-      final[k] = stats
+    diverged = learner.diverged_at() > 0
+    live = [p for p in range(num_policies) if not diverged[p] and not done[p]]
+    steps_taken[live] = eval_step
+    if rule is None:
+      for p, stats in _full_statistics(learner, evaluated, dataset, config,
+                                       live).items():
+        curves[p].append({'fqe_steps': eval_step, 'statistics': stats})
+      continue
+    replicate_v_s0, residual = learner.check()
+    for p in live:
+      curves[p].append({'fqe_steps': eval_step, 'statistics': _check_point(
+          replicate_v_s0[p], residual[p], config)})
+    rule.check(eval_step, replicate_v_s0.mean(1), residual)
+    stopped = (rule.converged | diverged) & ~done
+    learner.freeze(np.flatnonzero(stopped))
+    done |= stopped
+    if done.all():
+      break
   diverged = learner.diverged_at()
+  if rule is not None:  # Full statistics once, at each policy's last point.
+    final = _full_statistics(learner, evaluated, dataset, config,
+                             [p for p in range(num_policies)
+                              if not diverged[p]])
+    for p, stats in final.items():
+      curves[p][-1]['statistics'] = dict(
+          stats, bellman_residual=curves[p][-1]['statistics'].get(
+              'bellman_residual'))
   results = []
   for k, policy in enumerate(evaluated):
     error = None
     if diverged[k]:
       error = errors.FQEDivergedError(diverged[k], first_index + k, policy.name)
-    critic = learner.critic.member(k)
+    converged = None if rule is None else bool(rule.converged[k])
+    statistics = None
+    if error is None and curves[k]:
+      statistics = dict(curves[k][-1]['statistics'],
+                        fqe_steps=int(steps_taken[k]), converged=converged)
+      curves[k][-1]['statistics'] = statistics
+    critic = learner.critic.member(learner.members_of(k)[0])
     results.append(FQEResult(
         critic=critic,
         q_fn=critic_q_fn(critic, learner.observation_size,
                          learner.action_size),
-        statistics=None if error else final[k], curve=curves[k],
-        fqe_steps=learner.num_steps, config=config, error=error,
+        statistics=statistics, curve=curves[k],
+        fqe_steps=int(steps_taken[k]), config=config, error=error,
         policy_name=policy.name, observation_size=learner.observation_size,
-        action_size=learner.action_size))
+        action_size=learner.action_size, converged=converged))
   return results
 
 

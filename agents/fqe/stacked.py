@@ -205,6 +205,12 @@ def make_stacked_critic(template: networks.Critic, num_members: int,
                                     num_blocks)
 
 
+def member_weights(transitions: types.Transition):
+  """The per-row loss weights [K * B] in `transitions.extras`, or None."""
+  extras = transitions.extras
+  return extras.get('weight') if isinstance(extras, dict) else None
+
+
 def _per_member_clip(gradients: Sequence[tf.Tensor],
                      clip_norm: float) -> List[tf.Tensor]:
   """`tf.clip_by_global_norm` applied to each member's slice separately."""
@@ -231,6 +237,9 @@ class StackedCriticUpdate(critic_lib.CriticUpdate):
     """
     num_members = self.critic_network.num_members
     loss, q_mean = self.transition_losses(transitions, next_actions)
+    weights = member_weights(transitions)
+    if weights is not None:  # bootstrap replicates (agents.fqe.bootstrap)
+      loss = loss * weights
     losses = tf.reduce_mean(tf.reshape(loss, [num_members, -1]), 1)
     q_means = tf.reduce_mean(tf.reshape(q_mean, [num_members, -1]), 1)
     return tf.reduce_sum(losses), {'critic_loss': losses, 'q_mean': q_means}
