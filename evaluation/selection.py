@@ -1,0 +1,186 @@
+"""Selection strategies: which policy to deploy, from per-policy OPE estimates.
+
+The paper picks the policy of highest mean OPE V(s0). That pick is only as
+good as the estimate of the one policy it lands on, and the argmax favours the
+policy FQE over-estimates most: with many policies, the largest estimate is
+often the largest error. FQE now fits B bootstrap replicates per policy (one
+per episode resample), so each estimate comes with its spread, and a strategy
+can prefer a policy that is good *and* surely good.
+
+Each strategy is a pure function `strategy(estimates, ...) -> scores [N]`
+over `Estimates` (numpy arrays, one entry per policy): the pick is the argmax
+of the score, ties to the policy given first, NaN scores last
+(`evaluation.metrics.selection_order`, the same rule as every other pick of
+the report). A policy without an OPE mean (FQE not finished) scores NaN under
+every strategy. A policy without a bootstrap spread (B == 1, or an old run)
+falls back to its mean wherever a strategy needs the spread, so old results
+still rank (as the paper's argmax would).
+
+`STRATEGIES` is the one registry: name -> (function, one-line description);
+the report compares all of them and recommends by `DEFAULT_STRATEGY`.
+"""
+
+import dataclasses
+from typing import Callable, Dict, Optional, Tuple
+
+import numpy as np
+from scipy import stats as scipy_stats
+
+from evaluation import metrics
+
+# z of a one-sided 95% normal bound: P(Z > 1.645) = 0.05.
+Z_ONE_SIDED_95 = 1.645
+# The replicate quantile matching it without the normal assumption.
+PESSIMISTIC_QUANTILE = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimates:
+  """What the strategies see of N policies, one row each.
+
+  Attributes:
+    mean: [N] OPE V(s0), the mean over the bootstrap replicates; NaN where FQE
+      has not finished.
+    std: [N] bootstrap standard deviation of V(s0); NaN where there is none.
+    replicates: [N, B] V(s0) of each bootstrap replicate, NaN-padded where a
+      policy has fewer (B may be 0).
+    orl: [N] ORL V(s0), the learner's own critic; NaN where missing.
+  """
+  mean: np.ndarray
+  std: np.ndarray
+  replicates: np.ndarray
+  orl: np.ndarray
+
+  @classmethod
+  def of(cls, mean, std=None, replicates=None, orl=None) -> 'Estimates':
+    """Estimates from sequences; a missing field is all NaN (or [N, 0])."""
+    mean = np.asarray(mean, dtype=np.float64).reshape(-1)
+    nan = np.full(mean.shape, np.nan)
+    replicates = (np.zeros([mean.size, 0])
+                  if replicates is None or not mean.size else
+                  np.asarray(replicates, dtype=np.float64).reshape(
+                      mean.size, -1))
+    return cls(mean=mean,
+               std=nan if std is None else np.asarray(std, np.float64),
+               replicates=replicates,
+               orl=nan if orl is None else np.asarray(orl, np.float64))
+
+
+def argmax_mean(estimates: Estimates) -> np.ndarray:
+  """The paper's strategy: the mean OPE V(s0) itself."""
+  return estimates.mean.copy()
+
+
+def lower_confidence_bound(estimates: Estimates,
+                           z: float = Z_ONE_SIDED_95) -> np.ndarray:
+  """mean - z * std, a pessimistic V(s0); the mean where std is missing.
+
+  With z = 1.645 and a normal bootstrap distribution the policy's value is
+  above its score with 95% probability, so a policy ranks high only when its
+  mean is high and its replicates agree.
+
+  Args:
+    estimates: the policies' estimates.
+    z: how many bootstrap standard deviations to subtract.
+
+  Returns:
+    [N] scores.
+  """
+  std = np.where(np.isfinite(estimates.std), estimates.std, 0.0)
+  return estimates.mean - z * std
+
+
+def replicate_quantile(estimates: Estimates,
+                       q: float = PESSIMISTIC_QUANTILE) -> np.ndarray:
+  """The q-quantile of each policy's replicates; the mean without replicates.
+
+  The lower confidence bound without its normal assumption: one replicate
+  that over-estimates far (a resample that FQE extrapolates from) does not
+  lift the score, and a skewed spread counts as it is. Quantiles interpolate
+  linearly between replicates (numpy's default), so with B = 10 and q = 0.05
+  the score lies between the lowest two replicates.
+
+  Args:
+    estimates: the policies' estimates.
+    q: the quantile, in [0, 1]; lower is more pessimistic.
+
+  Returns:
+    [N] scores.
+  """
+  if not 0.0 <= q <= 1.0:
+    raise ValueError(f'q must be a quantile in [0, 1], got {q}.')
+  out = estimates.mean.copy()
+  for i, row in enumerate(estimates.replicates):
+    row = row[np.isfinite(row)]
+    if row.size and np.isfinite(out[i]):
+      out[i] = np.quantile(row, q)
+  return out
+
+
+def rank_consensus(estimates: Estimates) -> np.ndarray:
+  """Minus the mean of each policy's OPE and ORL V(s0) ranks (1 is best).
+
+  Two critics fitted differently (FQE on pi_e, the learner's own critic
+  during training) rarely over-estimate the same policy most, so a policy
+  both rank high is less likely to be one critic's error. Ranks are over the
+  policies with an OPE mean, average ranks for ties; a policy without ORL
+  V(s0) is scored by its OPE rank alone. Scores are ranks over the whole set,
+  so a subset (one algorithm) ranks by the same scores.
+
+  Args:
+    estimates: the policies' estimates.
+
+  Returns:
+    [N] scores, NaN where the OPE mean is missing.
+  """
+  out = np.full(estimates.mean.shape, np.nan)
+  known = np.isfinite(estimates.mean)
+  if not known.any():
+    return out
+  ope_rank = scipy_stats.rankdata(-estimates.mean[known])
+  orl = estimates.orl[known]
+  orl_rank = np.full(orl.shape, np.nan)
+  has_orl = np.isfinite(orl)
+  orl_rank[has_orl] = scipy_stats.rankdata(-orl[has_orl])
+  both = np.where(has_orl, (ope_rank + orl_rank) / 2.0, ope_rank)
+  out[known] = -both
+  return out
+
+
+Strategy = Callable[[Estimates], np.ndarray]
+
+STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
+    'argmax_mean': (
+        argmax_mean, 'the highest mean OPE V(s0) (the paper\'s strategy)'),
+    'lower_confidence_bound': (
+        lower_confidence_bound,
+        f'the highest OPE V(s0) minus {Z_ONE_SIDED_95} bootstrap standard '
+        'deviations (a one-sided 95% lower bound)'),
+    'replicate_quantile': (
+        replicate_quantile,
+        f'the highest {PESSIMISTIC_QUANTILE:g} quantile of the bootstrap '
+        'replicates\' V(s0)'),
+    'rank_consensus': (
+        rank_consensus,
+        'the best mean of the OPE and ORL V(s0) ranks'),
+}
+
+# The strategy the report recommends by; RESULTS.md gives the measurements
+# that justify it against the others.
+DEFAULT_STRATEGY = 'lower_confidence_bound'
+
+
+def scores(name: str, estimates: Estimates) -> np.ndarray:
+  """The scores of strategy `name`; ValueError naming the known ones."""
+  if name not in STRATEGIES:
+    raise ValueError(f'strategy {name!r} is unknown; choose one of '
+                     f'{", ".join(STRATEGIES)}.')
+  return np.asarray(STRATEGIES[name][0](estimates), dtype=np.float64)
+
+
+def pick(score) -> Optional[int]:
+  """Index of the highest finite score (the first of ties), None if none."""
+  score = np.asarray(score, dtype=np.float64).reshape(-1)
+  if not np.isfinite(score).any():
+    return None
+  return int(metrics.selection_order(score)[0])

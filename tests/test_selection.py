@@ -1,0 +1,93 @@
+"""Each selection strategy against a hand computation."""
+
+import math
+
+from absl.testing import absltest
+import numpy as np
+
+from evaluation import selection
+
+NAN = float('nan')
+
+
+def _estimates():
+  # Policy 0: good and sure; 1: highest mean, widest spread; 2: no bootstrap
+  # (an old run); 3: FQE not finished.
+  return selection.Estimates.of(
+      mean=[10.0, 12.0, 11.0, NAN],
+      std=[1.0, 4.0, NAN, 1.0],
+      replicates=[[8.0, 9.0, 10.0, 11.0, 12.0],
+                  [2.0, 6.0, 12.0, 18.0, 22.0],
+                  [NAN] * 5,
+                  [NAN] * 5],
+      orl=[30.0, 5.0, 40.0, 0.0])
+
+
+class StrategyTest(absltest.TestCase):
+
+  def assertScores(self, got, want):
+    self.assertEqual(np.isnan(got).tolist(), np.isnan(want).tolist())
+    np.testing.assert_allclose(got[~np.isnan(want)],
+                               np.asarray(want)[~np.isnan(want)])
+
+  def test_argmax_mean_is_the_mean(self):
+    got = selection.argmax_mean(_estimates())
+    self.assertScores(got, [10.0, 12.0, 11.0, NAN])
+    self.assertEqual(selection.pick(got), 1)
+
+  def test_lower_confidence_bound(self):
+    got = selection.lower_confidence_bound(_estimates())
+    # 10 - 1.645 * 1, 12 - 1.645 * 4, 11 (no std: the mean).
+    self.assertScores(got, [8.355, 5.42, 11.0, NAN])
+    self.assertEqual(selection.pick(got), 2)
+    got = selection.lower_confidence_bound(_estimates(), z=0.25)
+    self.assertScores(got, [9.75, 11.0, 11.0, NAN])
+    self.assertEqual(selection.pick(got), 1)  # Tie with 2: the first wins.
+
+  def test_replicate_quantile(self):
+    # Linear interpolation at position q * (B - 1): 0.2 for q = 0.05.
+    got = selection.replicate_quantile(_estimates())
+    self.assertScores(got, [8.0 + 0.2 * 1.0, 2.0 + 0.2 * 4.0, 11.0, NAN])
+    self.assertEqual(selection.pick(got), 2)
+    got = selection.replicate_quantile(_estimates(), q=0.5)  # The medians.
+    self.assertScores(got, [10.0, 12.0, 11.0, NAN])
+    with self.assertRaisesRegex(ValueError, r'q must be a quantile'):
+      selection.replicate_quantile(_estimates(), q=5)
+
+  def test_rank_consensus(self):
+    # Over policies 0-2: OPE ranks [3, 1, 2], ORL ranks [2, 3, 1].
+    got = selection.rank_consensus(_estimates())
+    self.assertScores(got, [-2.5, -2.0, -1.5, NAN])
+    self.assertEqual(selection.pick(got), 2)
+    # Without ORL for policy 2: OPE rank alone (2); ORL ranks 0, 1: [1, 2].
+    e = _estimates()
+    e = selection.Estimates.of(e.mean, e.std, e.replicates,
+                               orl=[30.0, 5.0, NAN, 0.0])
+    self.assertScores(selection.rank_consensus(e), [-2.0, -1.5, -2.0, NAN])
+
+  def test_without_bootstrap_every_strategy_is_the_mean_or_its_rank(self):
+    mean = [3.0, 1.0, 2.0]
+    e = selection.Estimates.of(mean)
+    for name in ('argmax_mean', 'lower_confidence_bound',
+                 'replicate_quantile'):
+      self.assertScores(selection.scores(name, e), mean)
+    self.assertScores(selection.scores('rank_consensus', e),
+                      [-1.0, -3.0, -2.0])
+
+  def test_registry_and_pick(self):
+    self.assertIn(selection.DEFAULT_STRATEGY, selection.STRATEGIES)
+    for name, (fn, description) in selection.STRATEGIES.items():
+      self.assertTrue(callable(fn) and description, name)
+      self.assertLen(selection.scores(name, _estimates()), 4)
+    with self.assertRaisesRegex(ValueError, r"'best' is unknown; choose one "
+                                r'of argmax_mean, '):
+      selection.scores('best', _estimates())
+    self.assertIsNone(selection.pick([NAN, NAN]))
+    self.assertIsNone(selection.pick([]))
+    self.assertEqual(selection.pick([NAN, 1.0, 3.0, 3.0]), 2)
+    self.assertTrue(math.isnan(selection.rank_consensus(
+        selection.Estimates.of([NAN]))[0]))
+
+
+if __name__ == '__main__':
+  absltest.main()
