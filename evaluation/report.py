@@ -5,11 +5,12 @@ any database: `ohs-report` and the coordinator read results.sqlite and call it.
 It works at any point of a sweep (policies without FQE or ground truth are
 left out of what needs them) and without any ground truth at all, where it
 writes a selection-only report: every policy ranked by every statistic and
-the recommended pick (OPE V(s0)), with no metrics.
+the recommended pick (by a selection strategy over OPE V(s0) and its
+bootstrap interval, `evaluation.selection`), with no metrics.
 
 This module only orchestrates; one module makes each part:
 `report_json` the content and report.json, `report_figures` the figure
-catalogue and PNGs (drawn by `figures`), `report_csv` the two CSVs and
+catalogue and PNGs (drawn by `figures`), `report_csv` the CSVs and
 `report_html` index.html.
 """
 
@@ -20,6 +21,7 @@ from evaluation import metrics
 from evaluation import report_csv
 from evaluation import report_json
 from evaluation import report_schema
+from evaluation import selection
 
 
 def write_report(out_dir: str, run: Mapping[str, Any],
@@ -29,7 +31,8 @@ def write_report(out_dir: str, run: Mapping[str, Any],
                      Mapping[str, float]]]] = None,
                  ks: Sequence[int] = metrics.DEFAULT_K,
                  num_resamples: int = metrics.BOOTSTRAP_RESAMPLES,
-                 seed: int = 0) -> Dict[str, str]:
+                 seed: int = 0,
+                 strategy: str = selection.DEFAULT_STRATEGY) -> Dict[str, str]:
   """Writes the report into `out_dir` and returns the written paths.
 
   Args:
@@ -43,6 +46,8 @@ def write_report(out_dir: str, run: Mapping[str, Any],
     ks: the k of regret@k.
     num_resamples: bootstrap resamples of the policy set.
     seed: bootstrap seed.
+    strategy: the selection strategy to recommend by
+      (`evaluation.selection.STRATEGIES`).
 
   Returns:
     `{"index_html", "report_json", "policies_csv", "metrics_csv", <figure
@@ -57,7 +62,8 @@ def write_report(out_dir: str, run: Mapping[str, Any],
   from evaluation import report_html
   # pylint: enable=g-import-not-at-top
   report = report_json.build_report(run, policies, fqe_curves, ks,
-                                    num_resamples, seed=seed)
+                                    num_resamples, seed=seed,
+                                    strategy=strategy)
   os.makedirs(out_dir, exist_ok=True)
   rendered = report_figures.render_figures(report, learner_curves, out_dir)
   paths = {figure.entry.name: figure.path for figure in rendered}

@@ -4,7 +4,8 @@ Works on the `report.json` policy objects (see docs/contracts.md). Statistic
 keys are flat: `v_s0`, `soft_opc_p50` (one per Soft OPC threshold found in the
 data), `avg_q`, `td_err`. A policy without a statistic (FQE not finished yet)
 or without ground truth is left out of the metrics that need it, so a report
-rendered mid-sweep is correct for what is finished.
+rendered mid-sweep is correct for what is finished. The recommendation and
+the strategies compared for it are `evaluation.report_selection`'s.
 """
 
 import math
@@ -21,17 +22,16 @@ ALL = 'all'
 SOFT_OPC = 'soft_opc'
 # Paper order for the algorithms it names; others follow, sorted.
 KNOWN_ALGORITHMS = ('bc', 'crr', 'd4pg')
-RECOMMENDED = ('ope', 'v_s0')  # The paper's best strategy.
-FALLBACK = ('orl', 'v_s0')
 
 
-def _finite(x) -> bool:
+def is_number(x) -> bool:
+  """A finite real number (not a bool): a value the report can use."""
   return (isinstance(x, numbers.Real) and not isinstance(x, bool) and
           math.isfinite(x))
 
 
 def has_ground_truth(policy: Mapping[str, Any]) -> bool:
-  return _finite(policy.get('actual_value'))
+  return is_number(policy.get('actual_value'))
 
 
 def algorithms(policies: Sequence[Mapping[str, Any]]) -> List[str]:
@@ -79,7 +79,7 @@ def statistic_value(policy: Mapping[str, Any], critic: str, key: str) -> float:
     value = entry.get('value')
   else:
     value = stats.get(key)
-  return float(value) if _finite(value) else float('nan')
+  return float(value) if is_number(value) else float('nan')
 
 
 def soft_opc_threshold(policies, critic: str, key: str) -> Optional[float]:
@@ -87,7 +87,7 @@ def soft_opc_threshold(policies, critic: str, key: str) -> Optional[float]:
   for policy in policies:
     stats = (policy.get('statistics') or {}).get(critic) or {}
     entry = (stats.get(SOFT_OPC) or {}).get(key[len(SOFT_OPC) + 1:])
-    if entry and _finite(entry.get('threshold')):
+    if entry and is_number(entry.get('threshold')):
       return float(entry['threshold'])
   return None
 
@@ -100,10 +100,21 @@ def in_group(policy, group: str) -> bool:
   return group == ALL or policy['algorithm'] == group
 
 
-def _nan_to_none(x):
+def nan_to_none(x):
+  """x (or each of a list) as a float, None where it is not a finite number."""
   if isinstance(x, (list, tuple)):
-    return [_nan_to_none(v) for v in x]
-  return float(x) if _finite(x) else None
+    return [nan_to_none(v) for v in x]
+  return float(x) if is_number(x) else None
+
+
+def regrets(stat, actual, ks: Sequence[int],
+            up: bool = True) -> Dict[str, Dict[str, Optional[float]]]:
+  """`regret_at_k` and `normalized_regret_at_k`, keyed by str(k)."""
+  return {
+      'regret_at_k': {str(k): nan_to_none(
+          metrics.regret_at_k(stat, actual, k, up)) for k in ks},
+      'normalized_regret_at_k': {str(k): nan_to_none(
+          metrics.normalized_regret_at_k(stat, actual, k, up)) for k in ks}}
 
 
 def metric_entry(policies, critic: str, key: str, group: str,
@@ -126,17 +137,14 @@ def metric_entry(policies, critic: str, key: str, group: str,
     ci = metrics.bootstrap_intervals(stat, actual, ks, up, num_resamples,
                                      confidence, seed)
     entry.update({
-        'spearman': _nan_to_none(metrics.spearman(stat, actual, up)),
-        'spearman_ci': _nan_to_none(ci['spearman']),
-        'regret_at_k': {str(k): _nan_to_none(
-            metrics.regret_at_k(stat, actual, k, up)) for k in ks},
-        'normalized_regret_at_k': {str(k): _nan_to_none(
-            metrics.normalized_regret_at_k(stat, actual, k, up)) for k in ks},
+        'spearman': nan_to_none(metrics.spearman(stat, actual, up)),
+        'spearman_ci': nan_to_none(ci['spearman']),
+        **regrets(stat, actual, ks, up),
         'normalized_regret_at_k_ci': {
-            str(k): _nan_to_none(ci['normalized_regret_at_k'][k])
+            str(k): nan_to_none(ci['normalized_regret_at_k'][k])
             for k in ks},
-        'median_regret': _nan_to_none(metrics.median_regret(actual)),
-        'normalized_median_regret': _nan_to_none(
+        'median_regret': nan_to_none(metrics.median_regret(actual)),
+        'normalized_median_regret': nan_to_none(
             metrics.normalized_median_regret(actual)),
     })
   else:
@@ -147,9 +155,9 @@ def metric_entry(policies, critic: str, key: str, group: str,
         'normalized_regret_at_k_ci': {str(k): [None, None] for k in ks},
         'median_regret': None, 'normalized_median_regret': None})
   is_value = key == 'v_s0' and chosen
-  entry['abs_error'] = (_nan_to_none(metrics.abs_error(stat, actual))
+  entry['abs_error'] = (nan_to_none(metrics.abs_error(stat, actual))
                         if is_value else None)
-  entry['overestimation'] = (_nan_to_none(metrics.overestimation(stat, actual))
+  entry['overestimation'] = (nan_to_none(metrics.overestimation(stat, actual))
                              if is_value else None)
   return entry
 
@@ -190,9 +198,15 @@ def best_soft_opc(metric_rows, policies) -> Dict[str, Optional[str]]:
 
 def ranking(policies, critic: str, key: str) -> List[int]:
   """Indices of the policies that have the statistic, preferred first."""
-  values = np.array([statistic_value(p, critic, key) for p in policies])
-  order = metrics.selection_order(values, higher_is_better(key))
-  return [int(i) for i in order if not math.isnan(values[i])]
+  return ranked([statistic_value(p, critic, key) for p in policies],
+                higher_is_better(key))
+
+
+def ranked(values, up: bool = True) -> List[int]:
+  """Indices of the finite values, preferred first (ties: the first given)."""
+  values = np.asarray(values, dtype=np.float64).reshape(-1)
+  order = metrics.selection_order(values, up)
+  return [int(i) for i in order if np.isfinite(values[i])]
 
 
 def best_policy(policies) -> Optional[Mapping[str, Any]]:
@@ -201,13 +215,15 @@ def best_policy(policies) -> Optional[Mapping[str, Any]]:
   return max(with_gt, key=lambda p: p['actual_value']) if with_gt else None
 
 
-def _pick_entry(policy, critic, key, best_value):
+def pick_entry(policy, critic: str, key: str,
+               best_value: Optional[float]) -> Dict[str, Any]:
+  """A picked policy: its id, estimate, actual value and (normalised) regret."""
   actual = policy.get('actual_value') if has_ground_truth(policy) else None
   regret = (best_value - actual
             if actual is not None and best_value is not None else None)
   return {
       'policy_id': policy['policy_id'], 'algorithm': policy['algorithm'],
-      'estimate': _nan_to_none(statistic_value(policy, critic, key)),
+      'estimate': nan_to_none(statistic_value(policy, critic, key)),
       'actual_value': actual, 'regret': regret,
       'normalized_regret': (regret / abs(best_value)
                             if regret is not None and best_value else None)}
@@ -223,31 +239,13 @@ def selection(policies) -> List[Dict[str, Any]]:
       order = ranking(policies, critic, key)
       entry = {'critic': critic, 'statistic': key}
       if order:
-        entry.update(_pick_entry(policies[order[0]], critic, key, best_value))
+        entry.update(pick_entry(policies[order[0]], critic, key, best_value))
       else:
         entry.update({'policy_id': None, 'algorithm': None, 'estimate': None,
                       'actual_value': None, 'regret': None,
                       'normalized_regret': None})
       out.append(entry)
   return out
-
-
-def recommendation(policies, k: int = 5) -> Optional[Dict[str, Any]]:
-  """The pick of OPE V(s0) (ORL V(s0) when no FQE finished) and its top k."""
-  best = best_policy(policies)
-  best_value = best['actual_value'] if best else None
-  for critic, key in (RECOMMENDED, FALLBACK):
-    order = ranking(policies, critic, key)
-    if order:
-      top = [dict(_pick_entry(policies[i], critic, key, best_value),
-                  rank=r + 1, hparams=policies[i].get('hparams'),
-                  learner_steps=policies[i].get('learner_steps'))
-             for r, i in enumerate(order[:k])]
-      return {'critic': critic, 'statistic': key,
-              'fallback': (critic, key) != RECOMMENDED,
-              'policy': top[0], 'top_k': top,
-              'n_ranked': len(order)}
-  return None
 
 
 def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
@@ -258,7 +256,7 @@ def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
   by_steps: Dict[int, Dict[str, float]] = {}
   for point in fqe_curves:
     value = (point.get('statistics') or {}).get('v_s0')
-    if point.get('policy_id') in by_id and _finite(value):
+    if point.get('policy_id') in by_id and is_number(value):
       by_steps.setdefault(int(point['fqe_steps']), {})[
           point['policy_id']] = float(value)
   out = []
@@ -269,5 +267,5 @@ def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
       actual = [by_id[i]['actual_value'] for i in ids]
       out.append({'fqe_steps': steps, 'algorithm': group,
                   'statistic': 'v_s0', 'n_policies': len(ids),
-                  'spearman': _nan_to_none(metrics.spearman(stat, actual))})
+                  'spearman': nan_to_none(metrics.spearman(stat, actual))})
   return out

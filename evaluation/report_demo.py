@@ -3,8 +3,11 @@
 Makes report inputs shaped like a real sweep (BC, CRR, D4PG cells with
 snapshots, ORL and OPE statistics, ground truth, FQE and learner curves) with
 the paper's qualitative trends: the learners' critics over-estimate, D4PG most,
-and FQE re-evaluation is closer to the actual value. Used by the report's
-tests and to preview the report without running a sweep.
+and FQE re-evaluation is closer to the actual value. OPE statistics carry the
+bootstrap keys FQE stores (replicates, their std and 90% interval, FQE steps
+and whether FQE converged; D4PG's spread is widest) unless `replicates=0`,
+which makes the older statistics without them. Used by the report's tests and
+to preview the report without running a sweep.
 """
 
 import itertools
@@ -15,6 +18,8 @@ import numpy as np
 # Over-estimation of the learner's critic (ORL) and of FQE (OPE), by algorithm.
 _BIAS = {'bc': (8.0, 1.0), 'crr': (15.0, 2.0), 'd4pg': (45.0, 8.0)}
 _QUALITY = {'bc': 0.0, 'crr': 10.0, 'd4pg': -5.0}
+CONFIDENCE = 0.9
+CONVERGED_SHARE = 0.75
 
 
 def synthetic_sweep(
@@ -23,9 +28,21 @@ def synthetic_sweep(
     learner_steps: Sequence[int] = (1000, 2000),
     fqe_steps: Sequence[int] = (250, 500, 1000),
     ground_truth: bool = True,
+    replicates: int = 10,
     seed: int = 0) -> Tuple[Dict[str, Any], List[Dict[str, Any]],
                             List[Dict[str, Any]], Dict[str, List[Dict]]]:
-  """Returns `(run, policies, fqe_curves, learner_curves)` for write_report."""
+  """Returns `(run, policies, fqe_curves, learner_curves)` for write_report.
+
+  Args:
+    algorithms: the algorithms, each with its own bias and quality.
+    cells_per_algorithm: grid cells per algorithm.
+    learner_steps: the snapshot step counts of each cell (one policy each).
+    fqe_steps: the FQE step counts of each policy's curve.
+    ground_truth: whether policies have actual values.
+    replicates: bootstrap replicates of each OPE estimate; 0 leaves out the
+      bootstrap and convergence keys (statistics as older runs stored them).
+    seed: the seed of every random draw.
+  """
   rng = np.random.default_rng(seed)
   thresholds = {'p50': 40.0, 'p75': 60.0, 'p90': 75.0}
   run = {'task': 'cartpole_swingup', 'grid': 'synthetic', 'discount': 0.99,
@@ -54,6 +71,15 @@ def synthetic_sweep(
         orl = actual + orl_bias * (1 + 0.3 * rng.normal()) + rng.normal(0, 6)
         ope = actual + ope_bias * (1 + 0.3 * rng.normal()) + rng.normal(0, 4)
         policy_id = f'{cell_id}-{steps:06d}'
+        bootstrap = {}
+        if replicates:
+          bootstrap = _bootstrap(rng, ope, 0.5 * ope_bias + rng.uniform(1, 4),
+                                 replicates)
+          ope = bootstrap['v_s0']
+          converged = bool(rng.random() < CONVERGED_SHARE)
+          cap = max(fqe_steps)
+          bootstrap.update(converged=converged, fqe_steps=cap if not converged
+                           else int(rng.integers(cap // 2, cap)))
         policy = {
             'policy_id': policy_id, 'cell_id': cell_id,
             'algorithm': algorithm,
@@ -65,17 +91,35 @@ def synthetic_sweep(
             'gt_episodes': 20 if ground_truth else 0,
             'statistics': {
                 'orl': _statistics(rng, orl, actual, thresholds, 0.6),
-                'ope': _statistics(rng, ope, actual, thresholds, 0.3),
+                'ope': dict(_statistics(rng, ope, actual, thresholds, 0.3),
+                            **bootstrap),
             },
         }
         policies.append(policy)
         for i, f in enumerate(fqe_steps):
           noise = 20.0 / (i + 1)
-          fqe_curves.append({
-              'policy_id': policy_id, 'fqe_steps': f,
-              'statistics': _statistics(rng, ope + rng.normal(0, noise),
-                                        actual, thresholds, 0.3)})
+          point = _statistics(rng, ope + rng.normal(0, noise), actual,
+                              thresholds, 0.3)
+          if replicates:
+            point.update(_bootstrap(rng, point['v_s0'], noise, replicates))
+          fqe_curves.append({'policy_id': policy_id, 'fqe_steps': f,
+                             'statistics': point})
   return run, policies, fqe_curves, learner_curves
+
+
+def _bootstrap(rng, v_s0, spread, replicates):
+  """The bootstrap keys of an OPE statistics dict, replicates around v_s0."""
+  values = v_s0 + rng.normal(0, spread, replicates)
+  tail = 50 * (1 - CONFIDENCE)
+  multiple = replicates > 1
+  return {
+      'v_s0': float(values.mean()),
+      'v_s0_std': float(values.std(ddof=1)) if multiple else None,
+      'v_s0_ci': ([float(v) for v in np.percentile(values,
+                                                   [tail, 100 - tail])]
+                  if multiple else None),
+      'confidence': CONFIDENCE, 'v_s0_replicates': values.tolist(),
+      'num_replicates': replicates}
 
 
 def _statistics(rng, v_s0, actual, thresholds, noise):

@@ -4,6 +4,8 @@
 (jinja2, autoescaped) with the report's content, each figure's PNG embedded
 as base64 beside its title and caption from the figure catalogue. Numbers are
 shown to 4 significant digits; sortable cells carry their exact value.
+Intervals show as "low to high"; a policy whose FQE stopped before it
+converged is marked wherever it is listed.
 """
 
 import base64
@@ -17,7 +19,11 @@ import jinja2
 from evaluation import figures
 from evaluation import report_data
 from evaluation import report_figures
+from evaluation import report_selection
 from evaluation import report_template
+
+# The regret@k the strategies table shows (the issue's regret@1 and @5).
+STRATEGY_KS = (1, 5)
 
 
 def _figure_context(
@@ -66,6 +72,26 @@ def render_html(
   def hp(hparams):
     return ', '.join(f'{k}={v}' for k, v in sorted((hparams or {}).items()))
 
+  def interval_name(confidence):
+    return (f'{100 * confidence:.0f}% interval'
+            if isinstance(confidence, numbers.Real) else 'interval')
+
+  def interval_text(interval, confidence=False):
+    """'low to high', named by its confidence when one is given."""
+    if not interval:
+      return '-'
+    text = f'{fmt(interval[0])} to {fmt(interval[1])}'
+    return text if confidence is False else (
+        f'{interval_name(confidence)} {text}')
+
+  def converged_cell(status):
+    if status['converged'] is None:
+      return markup('<td class="l muted">-</td>')
+    if status['converged']:
+      return markup('<td class="l">yes</td>')
+    return markup('<td class="l unconv" title="FQE stopped at its cap">'
+                  '&#9888; not converged</td>')
+
   policies = report['policies']
   columns = [(c, k) for c in report_data.CRITICS
              for k in report['statistic_keys']]
@@ -92,6 +118,13 @@ def render_html(
       r=context, rec=report['recommendation'], summary=summary,
       figures=_figure_context(rendered), columns=columns, ranks=ranks,
       actual_ranks=actual_ranks,
+      strategy_ks=[k for k in report['k'] if k in STRATEGY_KS] or report['k'],
+      strategy_groups=[report_data.ALL] + report['algorithms'],
+      calibration_all=report['calibration']['by_algorithm'].get(
+          report_data.ALL, {}),
+      interval_name=interval_name, interval_text=interval_text,
+      converged_cell=converged_cell, fqe=report_selection.fqe_status,
+      interval=report_selection.v_s0_interval,
       colours=figures.algorithm_colours(report['algorithms']),
       name=figures.display_name,
       label=lambda k: figures.statistic_label(k, math_text=False),

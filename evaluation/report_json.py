@@ -2,8 +2,10 @@
 
 `build_report(run, policies, fqe_curves)` checks the policy objects and
 assembles everything report.json holds (see docs/contracts.md): the metrics
-table, each strategy's pick, the recommendation, rankings and the FQE-step
-curve, from `evaluation.report_data`. Values are plain JSON types, NaN and
+table, each statistic's pick, rankings and the FQE-step curve from
+`evaluation.report_data`; the selection strategies compared, the
+recommendation, the intervals' calibration and FQE's convergence from
+`evaluation.report_selection`. Values are plain JSON types, NaN and
 infinities null; `evaluation.report_schema` is the file's contract. Every
 other format of the report is drawn from this content.
 """
@@ -16,8 +18,12 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 from evaluation import metrics
 from evaluation import report_data
+from evaluation import report_selection
+from evaluation import selection
 
-SCHEMA_VERSION = 1
+# 2: strategies, calibration, convergence; the recommendation's strategy,
+# why and intervals.
+SCHEMA_VERSION = 2
 FULL = 'full'
 SELECTION_ONLY = 'selection_only'
 
@@ -74,7 +80,8 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
                  ks: Sequence[int] = metrics.DEFAULT_K,
                  num_resamples: int = metrics.BOOTSTRAP_RESAMPLES,
                  confidence: float = metrics.CONFIDENCE,
-                 seed: int = 0) -> Dict[str, Any]:
+                 seed: int = 0,
+                 strategy: str = selection.DEFAULT_STRATEGY) -> Dict[str, Any]:
   """The content of report.json (see docs/contracts.md), without writing it.
 
   Args:
@@ -87,18 +94,23 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
     num_resamples: bootstrap resamples of the policy set.
     confidence: coverage of the bootstrap intervals.
     seed: bootstrap seed.
+    strategy: the `evaluation.selection.STRATEGIES` name to recommend by.
 
   Returns:
     The report as plain JSON types, without `figures` (write_report adds the
     figures it draws).
 
   Raises:
-    ReportError: `run` is not a dict, or a policy object lacks its id or
-      algorithm or repeats an id.
+    ReportError: `run` is not a dict, a policy object lacks its id or
+      algorithm or repeats an id, or `strategy` is unknown.
   """
   if not isinstance(run, Mapping):
     raise ReportError('run must be a dict with task, grid, discount and '
                       'dataset.')
+  try:
+    selection.check_strategy(strategy)
+  except ValueError as e:
+    raise ReportError(str(e)) from None
   policies = _check_policies(policies)
   table = report_data.metrics_table(policies, ks, num_resamples, confidence,
                                     seed)
@@ -141,7 +153,11 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'policies': policies,
       'metrics': table,
       'selection': chosen,
-      'recommendation': report_data.recommendation(policies, k=max(ks)),
+      'strategies': report_selection.strategies(policies, ks, strategy),
+      'recommendation': report_selection.recommendation(
+          policies, k=max(ks), strategy=strategy),
+      'calibration': report_selection.calibration(policies),
+      'convergence': report_selection.convergence(policies),
       'best_policy': ({'policy_id': best['policy_id'],
                        'algorithm': best['algorithm'],
                        'actual_value': best['actual_value']}

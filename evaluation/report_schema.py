@@ -4,14 +4,18 @@ Other tools read report.json; this module is its executable definition (no
 jsonschema dependency). Extra keys anywhere are allowed (extend, never break);
 the keys listed here must be present with the types given. A policy's
 `statistics` may lack a critic source (FQE not finished yet) but a source
-that is present has all four statistics.
+that is present has all four statistics; the bootstrap keys of an OPE source
+(`v_s0_std`, `v_s0_ci`, `converged`, `fqe_steps`, ...) are optional, and
+typed when present. Schema version 2 added `strategies`, `calibration` and
+`convergence`.
 """
 
 import numbers
 from typing import Any, Mapping
 
 TOP_LEVEL = ('task', 'grid', 'discount', 'dataset', 'created', 'policies',
-             'metrics', 'selection')
+             'metrics', 'selection', 'strategies', 'calibration',
+             'convergence')
 POLICY = ('policy_id', 'algorithm', 'hparams', 'learner_steps',
           'actual_value', 'actual_value_stderr', 'gt_episodes', 'statistics')
 STATISTICS = ('v_s0', 'soft_opc', 'avg_q', 'td_err')
@@ -19,6 +23,13 @@ METRIC = ('critic', 'statistic', 'algorithm', 'spearman', 'spearman_ci',
           'regret_at_k', 'normalized_regret_at_k', 'median_regret',
           'abs_error', 'overestimation')
 SELECTION = ('critic', 'statistic', 'policy_id', 'actual_value')
+STRATEGY = ('name', 'description', 'recommended', 'pick', 'regret', 'scores')
+STRATEGY_REGRET = ('n_policies', 'regret_at_k', 'normalized_regret_at_k')
+PICK = ('policy_id', 'algorithm', 'estimate', 'score', 'interval',
+        'actual_value', 'regret', 'normalized_regret')
+SHARE = ('n_policies', 'n_inside', 'share_inside')
+CONVERGENCE = ('n_fqe', 'n_reported', 'n_converged', 'n_not_converged',
+               'not_converged')
 CRITICS = ('orl', 'ope')
 
 
@@ -58,6 +69,16 @@ def _statistics(stats, where):
     _numbers(entry, ('threshold', 'value'), f'{where}.soft_opc.{key}')
 
 
+def _bootstrap(stats, where):
+  """The optional bootstrap and convergence keys of an OPE source."""
+  _numbers({k: stats.get(k) for k in ('v_s0_std', 'confidence', 'fqe_steps')},
+           ('v_s0_std', 'confidence', 'fqe_steps'), where)
+  _interval(stats.get('v_s0_ci'), f'{where}.v_s0_ci')
+  if stats.get('converged') not in (None, True, False):
+    raise ReportSchemaError(f'{where}.converged must be true, false or '
+                            'null.')
+
+
 def validate_report(report: Mapping[str, Any]) -> None:
   """Raises ReportSchemaError naming the first part that breaks the contract."""
   _need(report, TOP_LEVEL, 'report')
@@ -78,6 +99,8 @@ def validate_report(report: Mapping[str, Any]) -> None:
                                 'sources are orl and ope.')
       if stats:
         _statistics(stats, f'{where}.statistics.{critic}')
+    _bootstrap(policy['statistics'].get('ope') or {},
+               f'{where}.statistics.ope')
   for i, m in enumerate(report['metrics']):
     where = f'metrics[{i}]'
     _need(m, METRIC, where)
@@ -88,13 +111,57 @@ def validate_report(report: Mapping[str, Any]) -> None:
     if not (isinstance(m['spearman_ci'], list) and len(m['spearman_ci']) == 2
             and all(_number_or_none(x) for x in m['spearman_ci'])):
       raise ReportSchemaError(f'{where}.spearman_ci must be [low, high].')
-    for key in ('regret_at_k', 'normalized_regret_at_k'):
-      if not isinstance(m[key], Mapping) or not m[key]:
-        raise ReportSchemaError(f'{where}.{key} must be an object keyed by k.')
-      for k, v in m[key].items():
-        if not str(k).isdigit() or not _number_or_none(v):
-          raise ReportSchemaError(f'{where}.{key}[{k!r}] must be a number or '
-                                  'null keyed by an integer k.')
+    _by_k(m, where)
   for i, s in enumerate(report['selection']):
     _need(s, SELECTION, f'selection[{i}]')
     _numbers(s, ('actual_value',), f'selection[{i}]')
+  _strategies(report['strategies'])
+  _calibration(report['calibration'])
+  _need(report['convergence'], CONVERGENCE, 'report.convergence')
+  if not isinstance(report['convergence']['not_converged'], list):
+    raise ReportSchemaError('report.convergence.not_converged must be a '
+                            'list.')
+
+
+def _by_k(obj, where):
+  for key in ('regret_at_k', 'normalized_regret_at_k'):
+    if not isinstance(obj[key], Mapping) or not obj[key]:
+      raise ReportSchemaError(f'{where}.{key} must be an object keyed by k.')
+    for k, v in obj[key].items():
+      if not str(k).isdigit() or not _number_or_none(v):
+        raise ReportSchemaError(f'{where}.{key}[{k!r}] must be a number or '
+                                'null keyed by an integer k.')
+
+
+def _interval(x, where):
+  if x is not None and not (isinstance(x, list) and len(x) == 2 and
+                            all(_number_or_none(v) for v in x)):
+    raise ReportSchemaError(f'{where} must be [low, high] or null.')
+
+
+def _strategies(strategies):
+  if not isinstance(strategies, list):
+    raise ReportSchemaError('report.strategies must be a list.')
+  for i, s in enumerate(strategies):
+    where = f'strategies[{i}]'
+    _need(s, STRATEGY, where)
+    if s['pick'] is not None:
+      _need(s['pick'], PICK, f'{where}.pick')
+      _numbers(s['pick'], ('estimate', 'score', 'actual_value', 'regret'),
+               f'{where}.pick')
+      _interval(s['pick']['interval'], f'{where}.pick.interval')
+    if not isinstance(s['regret'], Mapping):
+      raise ReportSchemaError(f'{where}.regret must map algorithms to '
+                              'regrets.')
+    for group, r in s['regret'].items():
+      _need(r, STRATEGY_REGRET, f'{where}.regret.{group}')
+      _by_k(r, f'{where}.regret.{group}')
+
+
+def _calibration(calibration):
+  _need(calibration, ('confidence', 'by_algorithm'), 'report.calibration')
+  _numbers(calibration, ('confidence',), 'report.calibration')
+  for group, share in calibration['by_algorithm'].items():
+    where = f'report.calibration.by_algorithm.{group}'
+    _need(share, SHARE, where)
+    _numbers(share, SHARE, where)

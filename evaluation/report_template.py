@@ -39,6 +39,10 @@ tr.best td { font-weight: 600; }
 .swatch { display: inline-block; width: 10px; height: 10px;
   margin-right: 4px; border-radius: 2px; }
 .muted { color: #9e9e9e; }
+.why { margin: 4px 0; }
+td.desc { white-space: normal; min-width: 200px; max-width: 280px; }
+.unconv { color: #e65100; font-weight: 600; }
+tr.unconverged td { background: #fff3e0; }
 </style>
 </head>
 <body>
@@ -82,15 +86,19 @@ of them: fix the cause, then start a new run (--new_run).
 <div class="pick">Recommended policy: <b><code>{{ rec.policy.policy_id }}</code></b>
 ({{ algo(rec.policy.algorithm) }},
 {{ rec.policy.learner_steps }} learner steps),
-picked by <b>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</b> = {{ fmt(rec.policy.estimate) }}.
+picked by <b>{{ rec.strategy or 'ORL V(s0)' }}</b>:
+{{ critic_name(rec.critic) }} {{ label(rec.statistic) }} = {{ fmt(rec.policy.estimate) }}{% if rec.policy.interval %},
+<span id="pick-interval">{{ interval_text(rec.policy.interval, rec.confidence) }}</span>{% endif %}.
 </div>
-{% if rec.fallback %}
-<div>FQE has not finished for any policy yet, so this pick uses the learners'
-own critics (ORL V(s0)); the paper's best strategy, OPE V(s0), needs FQE.</div>
-{% else %}
-<div>OPE V(s0), the value of pi_e at the dataset's initial states under the
-FQE critic, ranked policies best in the paper. Run the top {{ rec.top_k|length }}
-online, if you can, and keep the best.</div>
+<div class="why" id="why">{{ rec.why }}</div>
+{% if rec.policy.converged == false %}
+<div><span class="unconv">FQE did not converge for this policy</span> (it
+stopped at its cap of {{ rec.policy.fqe_steps }} updates), so its estimate may
+still move.</div>
+{% endif %}
+{% if not rec.fallback %}
+<div>Run the top {{ rec.top_k|length }} online, if you can, and keep the
+best.</div>
 {% endif %}
 <div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>
 {% if r.best_policy %}
@@ -103,13 +111,16 @@ normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 <thead><tr><th>rank</th><th class="l">policy</th><th class="l">algorithm</th>
 <th class="l">hyperparameters</th><th>learner steps</th>
 <th>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</th>
+<th class="l">{{ interval_name(rec.confidence) }}</th><th>score</th>
+<th class="l">FQE converged</th>
 {% if r.best_policy %}<th>actual value</th><th>regret</th>{% endif %}</tr></thead>
 <tbody>
 {% for t in rec.top_k %}
-<tr><td data-v="{{ t.rank }}">{{ t.rank }}</td><td class="l"><code>{{ t.policy_id }}</code></td>
+<tr{% if t.converged == false %} class="unconverged"{% endif %}><td data-v="{{ t.rank }}">{{ t.rank }}</td><td class="l"><code>{{ t.policy_id }}</code></td>
 <td class="l">{{ algo(t.algorithm) }}</td>
 <td class="l">{{ hp(t.hparams) }}</td><td>{{ t.learner_steps }}</td>
-{{ num(t.estimate) }}
+{{ num(t.estimate) }}<td class="l">{{ interval_text(t.interval) }}</td>{{ num(t.score) }}
+{{ converged_cell(t) }}
 {% if r.best_policy %}{{ num(t.actual_value) }}{{ num(t.regret) }}{% endif %}</tr>
 {% endfor %}
 </tbody></table>
@@ -123,10 +134,54 @@ recommended; render the report again when learners have written snapshots.</div>
 <div class="card warn"><b>Selection only.</b> No policy has an actual value
 (ground truth from running it in the environment), so no metric (Spearman rank
 correlation, regret@k, absolute error, over-estimation) can be computed. The
-policies are ranked below by every statistic; the recommended pick is the one
-the paper found best.</div>
-{% else %}
-<h2>How far each strategy's pick is from the best policy</h2>
+policies are ranked below by every statistic and by every selection strategy;
+the recommended pick, shown with its interval, is the first by the
+recommendation's strategy.</div>
+{% endif %}
+
+{% if r.convergence.n_not_converged %}
+<div class="card warn" id="convergence"><b>FQE did not converge for
+{{ r.convergence.n_not_converged }} of {{ r.convergence.n_reported }} policies</b>:
+it stopped at its cap of updates, so their OPE estimates may still move; the
+tables mark them <span class="unconv">not converged</span>.
+{% for u in r.convergence.not_converged %}<code>{{ u.policy_id }}</code> ({{ u.fqe_steps }} steps){{ ', ' if not loop.last else '.' }}{% endfor %}
+</div>
+{% endif %}
+
+<h2>Selection strategies compared</h2>
+<p class="caption">Each strategy scores every policy from its FQE estimates
+(mean V(s0) over the bootstrap replicates, their spread, the learner's own
+V(s0)) and picks the highest score; the bold row is the one the
+recommendation uses. {% if r.mode != 'selection_only' %}Normalised regret@k
+is the best actual value minus the best among the strategy's top k, over the
+best value, over all policies and within each algorithm.{% else %}Regret
+needs ground truth, which this report has none of.{% endif %}
+{% if calibration_all.n_policies %}<span id="calibration-note">Calibration:
+{{ calibration_all.n_inside }} of {{ calibration_all.n_policies }} policies
+({{ '%.0f'|format(100 * calibration_all.share_inside) }}%) have their actual
+value inside their {{ interval_name(r.calibration.confidence) }}{% for g in r.algorithms if r.calibration.by_algorithm[g].n_policies %}{{ ' (' if loop.first else ', ' }}{{ name(g) }} {{ r.calibration.by_algorithm[g].n_inside }} of {{ r.calibration.by_algorithm[g].n_policies }}{{ ')' if loop.last }}{% endfor %}.</span>{% endif %}</p>
+<div class="scroll"><table class="sortable" id="strategies_table">
+<thead><tr><th class="l">strategy</th><th class="l">scores by</th>
+<th class="l">pick</th><th class="l">algorithm</th><th>OPE V(s0)</th>
+<th class="l">{{ interval_name(r.calibration.confidence) }}</th><th>score</th>
+{% if r.mode != 'selection_only' %}<th>actual value</th>
+{% for g in strategy_groups %}{% for k in strategy_ks %}<th>{{ name(g) }}<br>norm. regret@{{ k }}</th>{% endfor %}{% endfor %}{% endif %}</tr></thead>
+<tbody>
+{% for s in r.strategies %}
+<tr{% if s.recommended and rec and not rec.fallback %} class="best"{% endif %}>
+<td class="l">{{ s.name }}</td><td class="l desc">{{ s.description }}</td>
+<td class="l">{% if s.pick %}<code>{{ s.pick.policy_id }}</code>{% else %}-{% endif %}</td>
+<td class="l">{% if s.pick %}{{ algo(s.pick.algorithm) }}{% endif %}</td>
+{{ num(s.pick.estimate if s.pick else None) }}
+<td class="l">{{ interval_text(s.pick.interval if s.pick else None) }}</td>
+{{ num(s.pick.score if s.pick else None) }}
+{% if r.mode != 'selection_only' %}{{ num(s.pick.actual_value if s.pick else None) }}
+{% for g in strategy_groups %}{% for k in strategy_ks %}{{ num(s.regret[g].normalized_regret_at_k[k|string]) }}{% endfor %}{% endfor %}{% endif %}</tr>
+{% endfor %}
+</tbody></table></div>
+
+{% if r.mode != 'selection_only' %}
+<h2>How far each statistic's pick is from the best policy</h2>
 <p class="caption">Each (critic, statistic) picks the policy it ranks first.
 Regret is the best actual value ({{ fmt(r.best_policy.actual_value) }}, policy
 <code>{{ r.best_policy.policy_id }}</code>) minus the pick's actual value;
@@ -139,7 +194,7 @@ normalised regret divides by the best value. Metrics use the
 <th>Spearman (all)</th><th>norm. regret@5 (all)</th></tr></thead>
 <tbody>
 {% for s in r.selection %}
-<tr{% if rec and s.critic == rec.critic and s.statistic == rec.statistic %} class="best"{% endif %}>
+<tr{% if rec and (s.critic, s.statistic, s.policy_id) == (rec.critic, rec.statistic, rec.policy.policy_id) %} class="best"{% endif %}>
 <td class="l">{{ critic_name(s.critic) }}</td><td class="l">{{ label(s.statistic) }}</td>
 <td class="l"><code>{{ s.policy_id or '-' }}</code></td>
 <td class="l">{% if s.algorithm %}{{ algo(s.algorithm) }}{% endif %}</td>
@@ -194,18 +249,25 @@ Click a column to sort.</p>
 <h2>Policies</h2>
 <p class="caption">Every policy found so far, with its statistics from both
 critics and, where run, its actual value (mean discounted return over
-ground-truth episodes, &plusmn; standard error). Also in policies.csv.</p>
+ground-truth episodes, &plusmn; standard error). OPE V(s0) is the mean over
+FQE's bootstrap replicates, with their interval; FQE steps are the updates its
+critics took, and a policy whose FQE stopped at the cap before converging is
+marked <span class="unconv">not converged</span>. Also in policies.csv.</p>
 <div class="scroll"><table class="sortable" id="policies_table">
 <thead><tr><th class="l">policy</th><th class="l">algorithm</th>
 <th class="l">hyperparameters</th><th>learner steps</th><th>actual value</th>
-<th>&plusmn;</th><th>episodes</th>
+<th>&plusmn;</th><th>episodes</th><th>OPE V(s0)</th>
+<th class="l">{{ interval_name(r.calibration.confidence) }}</th><th>FQE steps</th>
+<th class="l">FQE converged</th>
 {% for c, k in columns %}<th>{{ critic_name(c) }} {{ label(k) }}</th>{% endfor %}</tr></thead>
 <tbody>
-{% for p in r.policies %}
-<tr><td class="l"><code>{{ p.policy_id }}</code></td>
+{% for p in r.policies %}{% set f = fqe(p) %}
+<tr{% if f.converged == false %} class="unconverged"{% endif %}><td class="l"><code>{{ p.policy_id }}</code></td>
 <td class="l">{{ algo(p.algorithm) }}</td>
 <td class="l">{{ hp(p.hparams) }}</td><td>{{ p.learner_steps }}</td>
 {{ num(p.actual_value) }}{{ num(p.actual_value_stderr) }}<td>{{ p.gt_episodes or 0 }}</td>
+{{ num(value(p, 'ope', 'v_s0')) }}<td class="l">{{ interval_text(interval(p)) }}</td>
+{{ num(f.fqe_steps) }}{{ converged_cell(f) }}
 {% for c, k in columns %}{{ num(value(p, c, k)) }}{% endfor %}</tr>
 {% endfor %}
 </tbody></table></div>
@@ -226,7 +288,7 @@ statistic is missing (for example FQE not finished).</p>
 </tbody></table></div>
 
 <p class="meta">Files beside this page: report.json (the contract other tools
-read), policies.csv, metrics.csv and the figures as PNGs.</p>
+read), policies.csv, metrics.csv, strategies.csv and the figures as PNGs.</p>
 
 <script>
 (function () {

@@ -170,11 +170,17 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
 DEFAULT_STRATEGY = 'lower_confidence_bound'
 
 
-def scores(name: str, estimates: Estimates) -> np.ndarray:
-  """The scores of strategy `name`; ValueError naming the known ones."""
+def check_strategy(name: str) -> str:
+  """`name` if it is a strategy, else ValueError naming the known ones."""
   if name not in STRATEGIES:
     raise ValueError(f'strategy {name!r} is unknown; choose one of '
                      f'{", ".join(STRATEGIES)}.')
+  return name
+
+
+def scores(name: str, estimates: Estimates) -> np.ndarray:
+  """The scores of strategy `name` (ValueError if it is unknown)."""
+  check_strategy(name)
   return np.asarray(STRATEGIES[name][0](estimates), dtype=np.float64)
 
 

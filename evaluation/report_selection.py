@@ -1,0 +1,256 @@
+"""The report's answer and how far to trust it: strategies, pick, intervals.
+
+Users run a sweep for one answer, which policy to deploy, so the report puts
+every strategy of `evaluation.selection` side by side on the same policies
+(each one's pick and its regret@k over all algorithms and within each),
+recommends by one of them with a one-sentence reason, and says how far the
+FQE estimates behind it can be trusted: the share of policies whose actual
+value lies inside its bootstrap interval (calibration) and which policies'
+FQE stopped at its cap before it converged.
+
+Works on the `report.json` policy objects. The bootstrap keys of an OPE
+statistics dict (`v_s0_std`, `v_s0_ci`, `confidence`, `v_s0_replicates`,
+`num_replicates`, `fqe_steps`, `converged`; docs/contracts.md) are optional:
+without them (an older run, or one replicate) a policy has no interval, is
+left out of the calibration, and every strategy falls back to its mean.
+"""
+
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+import numpy as np
+
+from evaluation import metrics
+from evaluation import report_data
+from evaluation import selection
+
+OPE = 'ope'
+ORL = 'orl'
+STATISTIC = 'v_s0'
+
+
+def _stats(policy: Mapping[str, Any], critic: str = OPE) -> Mapping[str, Any]:
+  return (policy.get('statistics') or {}).get(critic) or {}
+
+
+def v_s0_interval(policy: Mapping[str, Any],
+                  critic: str = OPE) -> Optional[List[float]]:
+  """[low, high] of the policy's bootstrap V(s0) interval, None without one."""
+  ci = _stats(policy, critic).get('v_s0_ci')
+  if (isinstance(ci, (list, tuple)) and len(ci) == 2 and
+      all(report_data.is_number(x) for x in ci)):
+    return [float(ci[0]), float(ci[1])]
+  return None
+
+
+def v_s0_std(policy: Mapping[str, Any]) -> Optional[float]:
+  """The bootstrap standard deviation of OPE V(s0), None without one."""
+  std = _stats(policy).get('v_s0_std')
+  return float(std) if report_data.is_number(std) else None
+
+
+def fqe_status(policy: Mapping[str, Any]) -> Dict[str, Any]:
+  """`fqe_steps` (int) and `converged` (bool) of the policy's FQE, or None."""
+  stats = _stats(policy)
+  steps, converged = stats.get('fqe_steps'), stats.get('converged')
+  return {'fqe_steps': int(steps) if report_data.is_number(steps) else None,
+          'converged': converged if isinstance(converged, bool) else None}
+
+
+def interval_confidence(policies) -> Optional[float]:
+  """The nominal confidence of the policies' intervals (None if mixed/none)."""
+  found = {float(_stats(p)['confidence']) for p in policies
+           if v_s0_interval(p) and
+           report_data.is_number(_stats(p).get('confidence'))}
+  return found.pop() if len(found) == 1 else None
+
+
+def ope_estimates(policies) -> selection.Estimates:
+  """What the strategies see of the policies, in the policies' order."""
+  replicates = [[float(v) for v in (_stats(p).get('v_s0_replicates') or [])
+                 if report_data.is_number(v)] for p in policies]
+  padded = np.full([len(policies), max(map(len, replicates), default=0)],
+                   np.nan)
+  for row, values in zip(padded, replicates):
+    row[:len(values)] = values
+  return selection.Estimates.of(
+      mean=[report_data.statistic_value(p, OPE, STATISTIC) for p in policies],
+      std=[np.nan if v_s0_std(p) is None else v_s0_std(p) for p in policies],
+      replicates=padded,
+      orl=[report_data.statistic_value(p, ORL, STATISTIC) for p in policies])
+
+
+def _best_value(policies) -> Optional[float]:
+  best = report_data.best_policy(policies)
+  return best['actual_value'] if best else None
+
+
+def _entry(policy, critic, score, best_value) -> Dict[str, Any]:
+  """A pick: its estimate, score, interval, FQE status, actual value, regret."""
+  return dict(report_data.pick_entry(policy, critic, STATISTIC, best_value),
+              score=report_data.nan_to_none(score),
+              interval=v_s0_interval(policy, critic),
+              v_s0_std=v_s0_std(policy) if critic == OPE else None,
+              **fqe_status(policy))
+
+
+def _actual(policies) -> np.ndarray:
+  return np.array([p['actual_value'] if report_data.has_ground_truth(p)
+                   else np.nan for p in policies], dtype=np.float64)
+
+
+def _group_regrets(policies, score, actual, group, ks) -> Dict[str, Any]:
+  """regret@k of ranking by `score` the group's policies with ground truth."""
+  mine = [i for i, p in enumerate(policies)
+          if report_data.in_group(p, group) and np.isfinite(actual[i])
+          and np.isfinite(score[i])]
+  return dict(n_policies=len(mine),
+              **report_data.regrets(score[mine], actual[mine], ks))
+
+
+def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
+               recommended: str = selection.DEFAULT_STRATEGY
+               ) -> List[Dict[str, Any]]:
+  """Every strategy's pick, scores and regret@k (all and per algorithm).
+
+  Args:
+    policies: the report.json policy objects.
+    ks: the k of regret@k.
+    recommended: the strategy the report recommends by (flagged).
+
+  Returns:
+    One entry per strategy in `selection.STRATEGIES` order: `name`,
+    `description`, `recommended`, `pick` (None when no policy has OPE V(s0)),
+    `regret` {group: {n_policies, regret_at_k, normalized_regret_at_k}} over
+    the policies with ground truth (None values without any), and `scores`
+    {policy_id: score or None}.
+  """
+  estimates = ope_estimates(policies)
+  best_value = _best_value(policies)
+  actual = _actual(policies)
+  out = []
+  for name, (_, description) in selection.STRATEGIES.items():
+    score = selection.scores(name, estimates)
+    i = selection.pick(score)
+    out.append({
+        'name': name, 'description': description,
+        'recommended': name == recommended,
+        'pick': (None if i is None else
+                 _entry(policies[i], OPE, score[i], best_value)),
+        'regret': {g: _group_regrets(policies, score, actual, g, ks)
+                   for g in report_data.groups(policies)},
+        'scores': {p['policy_id']: report_data.nan_to_none(s)
+                   for p, s in zip(policies, score)}})
+  return out
+
+
+def _why(strategy, policies, estimates, order) -> str:
+  """One sentence: why this policy is the recommendation."""
+  if strategy is None:
+    return ('FQE has not finished for any policy yet, so this is the highest '
+            'ORL V(s0), from the learners\' own critics; every strategy '
+            'needs FQE\'s estimates.')
+  reason = ('the default strategy, chosen by the measurements in RESULTS.md'
+            if strategy == selection.DEFAULT_STRATEGY else
+            'the strategy this report was asked to use')
+  why = f'Ranked by {selection.STRATEGIES[strategy][1]}, {reason}'
+  if not np.isfinite(estimates.std).any():
+    why += ('; no policy has bootstrap replicates, so a strategy that needs '
+            'their spread ranks by the mean')
+  highest = selection.pick(estimates.mean)
+  if highest is not None and highest != order[0]:
+    why += (f'; it passes over {policies[highest]["policy_id"]}, whose mean '
+            f'V(s0) {estimates.mean[highest]:.4g} is higher than the pick\'s '
+            f'{estimates.mean[order[0]]:.4g} but which this strategy ranks '
+            f'at {order.index(highest) + 1}')
+  return why + '.'
+
+
+def recommendation(policies, k: int = 5,
+                   strategy: str = selection.DEFAULT_STRATEGY
+                   ) -> Optional[Dict[str, Any]]:
+  """The strategy's pick and top k (ORL V(s0) when no FQE has finished).
+
+  Args:
+    policies: the report.json policy objects.
+    k: how many of the best-ranked policies to list.
+    strategy: a name of `selection.STRATEGIES`.
+
+  Returns:
+    `critic`, `statistic`, `strategy` (None on the ORL fallback),
+    `description`, `fallback`, `why` (one sentence), `confidence` (of the
+    intervals), `policy` (the pick, with `interval`, `v_s0_std`, `score`,
+    `fqe_steps`, `converged`), `top_k` and `n_ranked`; None when no policy
+    has either V(s0).
+
+  Raises:
+    ValueError: `strategy` is not a known strategy.
+  """
+  estimates = ope_estimates(policies)
+  critic, score = OPE, selection.scores(strategy, estimates)
+  order = report_data.ranked(score)
+  if not order:
+    critic, score, strategy = ORL, estimates.orl, None
+    order = report_data.ranked(score)
+  if not order:
+    return None
+  best_value = _best_value(policies)
+  top = [dict(_entry(policies[i], critic, score[i], best_value), rank=r + 1,
+              hparams=policies[i].get('hparams'),
+              learner_steps=policies[i].get('learner_steps'))
+         for r, i in enumerate(order[:k])]
+  return {'critic': critic, 'statistic': STATISTIC, 'strategy': strategy,
+          'description': (selection.STRATEGIES[strategy][1] if strategy
+                          else 'the highest ORL V(s0)'),
+          'fallback': strategy is None,
+          'why': _why(strategy, policies, estimates, order),
+          'confidence': interval_confidence(policies),
+          'policy': top[0], 'top_k': top, 'n_ranked': len(order)}
+
+
+def _inside_share(rows) -> Dict[str, Any]:
+  inside = sum(low <= actual <= high for actual, (low, high) in rows)
+  return {'n_policies': len(rows), 'n_inside': int(inside),
+          'share_inside': inside / len(rows) if rows else None,
+          'mean_width': (float(np.mean([h - l for _, (l, h) in rows]))
+                         if rows else None)}
+
+
+def calibration(policies) -> Dict[str, Any]:
+  """Share of policies whose actual value lies in its OPE V(s0) interval.
+
+  Over the policies with ground truth and an interval, bounds included, all
+  together and per algorithm. The actual value is itself a mean over
+  ground-truth episodes; its standard error is not added to the interval.
+
+  Returns:
+    `confidence` (the intervals' nominal one) and `by_algorithm` {group:
+    {n_policies, n_inside, share_inside, mean_width}}, "all" included.
+  """
+  rows = [(p, v_s0_interval(p)) for p in policies
+          if report_data.has_ground_truth(p)]
+  rows = [(p, ci) for p, ci in rows if ci]
+  return {
+      'confidence': interval_confidence(policies),
+      'by_algorithm': {
+          g: _inside_share([(p['actual_value'], ci) for p, ci in rows
+                            if report_data.in_group(p, g)])
+          for g in report_data.groups(policies)}}
+
+
+def convergence(policies) -> Dict[str, Any]:
+  """How many policies' FQE converged, and which stopped at the cap.
+
+  Returns:
+    `n_fqe` (policies with OPE statistics), `n_reported` (of those, with a
+    `converged` flag), `n_converged`, `n_not_converged` and `not_converged`
+    [{policy_id, algorithm, fqe_steps}].
+  """
+  fqe = [p for p in policies if _stats(p)]
+  status = [(p, fqe_status(p)) for p in fqe]
+  reported = [(p, s) for p, s in status if s['converged'] is not None]
+  stopped = [{'policy_id': p['policy_id'], 'algorithm': p['algorithm'],
+              'fqe_steps': s['fqe_steps']}
+             for p, s in reported if not s['converged']]
+  return {'n_fqe': len(fqe), 'n_reported': len(reported),
+          'n_converged': len(reported) - len(stopped),
+          'n_not_converged': len(stopped), 'not_converged': stopped}
