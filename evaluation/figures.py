@@ -1,5 +1,8 @@
 """The paper's figures (4 to 8, Appendix A) for one task, drawn with matplotlib.
 
+Also the figures of the selection: each policy's interval against its actual
+value (calibration) and each selection strategy's regret.
+
 Each function takes the report's data and returns a `matplotlib.figure.Figure`
 (or None when there is nothing to draw). Figures are built with the object
 API on the Agg canvas, so importing this module never changes the user's
@@ -18,6 +21,7 @@ from matplotlib.backends import backend_agg
 import numpy as np
 
 from evaluation import report_data
+from evaluation import report_selection
 
 ALGORITHM_COLOURS = {'bc': '#e53935', 'crr': '#44a047', 'd4pg': '#1e88e5'}
 FALLBACK_PALETTE = ('#8e24aa', '#fb8c00', '#00897b', '#6d4c41', '#d81b60',
@@ -113,11 +117,7 @@ def estimates_vs_actual(policies, task: str = '') -> Optional[
                       label=display_name(name), markeredgecolor='white',
                       markeredgewidth=0.4)
       if pts:
-        both = [p[0] for p in pts] + [p[1] for p in pts]
-        low, high = min(both), max(both)
-        pad = 0.05 * (high - low or 1.0)
-        lims = (low - pad, high + pad)
-        ax.plot(lims, lims, color='black', ls='--', lw=0.9, zorder=0)
+        lims = _diagonal(ax, [p[0] for p in pts] + [p[1] for p in pts])
         ax.set_xlim(lims)
         ax.set_ylim(lims)
         ax.legend(loc='upper left')
@@ -165,6 +165,15 @@ def overestimation(policies) -> Optional[mpl_figure.Figure]:
       ax.set_ylabel(f'{_CRITIC_NAMES[critic]} over-estimation\n'
                     + statistic_label('v_s0') + ' - actual value')
   return fig
+
+
+def _diagonal(ax, values):
+  """The dashed y = x line over the values' range (padded 5%); its limits."""
+  low, high = min(values), max(values)
+  pad = 0.05 * (high - low or 1.0)
+  lims = (low - pad, high + pad)
+  ax.plot(lims, lims, color='black', ls='--', lw=0.9, zorder=0)
+  return lims
 
 
 def _no_data(ax, text):
@@ -395,11 +404,7 @@ def orl_vs_ope(policies) -> Optional[mpl_figure.Figure]:
         x, y, _ = zip(*mine)
         ax.scatter(x, y, s=22, color=colours[name], label=display_name(name),
                    edgecolors='white', linewidths=0.4, alpha=0.9)
-    both = [p[0] for p in pts] + [p[1] for p in pts]
-    low, high = min(both), max(both)
-    pad = 0.05 * (high - low or 1.0)
-    ax.plot([low - pad, high + pad], [low - pad, high + pad], color='black',
-            ls='--', lw=0.9, zorder=0)
+    _diagonal(ax, [p[0] for p in pts] + [p[1] for p in pts])
     ax.set_xlabel('ORL ' + statistic_label('v_s0') + ' (learner critic)')
     ax.set_ylabel('OPE ' + statistic_label('v_s0') + ' (FQE critic)')
     ax.legend(loc='upper left')
@@ -438,4 +443,105 @@ def top_policies(policies, critic: str, key: str, top: int = 25) -> Optional[
     ax.set_xlabel(f'{_CRITIC_NAMES[critic]} ' + statistic_label(key))
     ax.set_title(f'Top {len(chosen)} policies by {_CRITIC_NAMES[critic]} '
                  + statistic_label(key))
+  return fig
+
+
+def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
+  """Each policy's OPE V(s0) interval against its actual value, y = x line.
+
+  Args:
+    policies: the report.json policy objects.
+    calibration_entry: report.json's `calibration` (for the title's share).
+
+  Returns:
+    The figure, None when no policy has both ground truth and an interval.
+    Policies whose FQE did not converge are drawn hollow.
+  """
+  rows = [(p, report_selection.v_s0_interval(p)) for p in policies
+          if report_data.has_ground_truth(p)]
+  rows = [(p, ci) for p, ci in rows if ci and not math.isnan(
+      report_data.statistic_value(p, 'ope', 'v_s0'))]
+  if not rows:
+    return None
+  names = report_data.algorithms(policies)
+  colours = algorithm_colours(names)
+  share = calibration_entry['by_algorithm'][report_data.ALL]
+  confidence = calibration_entry.get('confidence')
+  with matplotlib.rc_context(_RC):
+    fig, axes = _new_figure(1, 1, 4.8, 4.4)
+    ax = axes[0, 0]
+    for name in names:
+      for hollow in (False, True):
+        mine = [(p, ci) for p, ci in rows if p['algorithm'] == name and
+                (report_selection.fqe_status(p)['converged'] is False) ==
+                hollow]
+        if not mine:
+          continue
+        x = [p['actual_value'] for p, _ in mine]
+        y = [report_data.statistic_value(p, 'ope', 'v_s0') for p, _ in mine]
+        err = [[max(v - ci[0], 0.0) for v, (_, ci) in zip(y, mine)],
+               [max(ci[1] - v, 0.0) for v, (_, ci) in zip(y, mine)]]
+        ax.errorbar(x, y, yerr=err, fmt='o', ms=4.5, color=colours[name],
+                    mfc='white' if hollow else colours[name], elinewidth=0.9,
+                    capsize=2, alpha=0.9,
+                    label=(display_name(name) +
+                           (' (FQE not converged)' if hollow else '')))
+    _diagonal(ax, [p['actual_value'] for p, _ in rows] +
+              [v for _, ci in rows for v in ci])
+    ax.set_xlabel('actual value')
+    ax.set_ylabel('OPE ' + statistic_label('v_s0') + ' and its interval')
+    level = (f'{100 * confidence:.0f}% intervals' if confidence is not None
+             else 'Intervals')
+    ax.set_title(f'{level}: {share["n_inside"]} of {share["n_policies"]} '
+                 f'({100 * share["share_inside"]:.0f}%) contain the actual '
+                 'value')
+    ax.legend(loc='upper left')
+  return fig
+
+
+def strategies(strategy_rows, groups: Sequence[str],
+               ks: Sequence[int] = (1, 5)) -> Optional[mpl_figure.Figure]:
+  """Normalised regret@k of every selection strategy, a panel per group.
+
+  Args:
+    strategy_rows: report.json's `strategies`.
+    groups: the panels: "all" and the algorithms.
+    ks: the k of each strategy's bars (solid, then lighter).
+
+  Returns:
+    The figure, None when no strategy has a regret (no ground truth).
+  """
+  keys = [str(k) for k in ks]
+  if not any(s['regret'].get(g, {}).get('normalized_regret_at_k', {}).get(k)
+             is not None for s in strategy_rows for g in groups for k in keys):
+    return None
+  names = [s['name'] + (' *' if s['recommended'] else '')
+           for s in strategy_rows]
+  colours = algorithm_colours([g for g in groups if g != report_data.ALL])
+  width = 0.8 / len(keys)
+  with matplotlib.rc_context(_RC):
+    fig, axes = _new_figure(1, len(groups), 2.6 * len(groups) + 0.6, 3.4,
+                            sharey=True)
+    for ax, group in zip(axes[0], groups):
+      for j, k in enumerate(keys):
+        values = [s['regret'].get(group, {}).get(
+            'normalized_regret_at_k', {}).get(k) for s in strategy_rows]
+        x = [i + (j - (len(keys) - 1) / 2) * width
+             for i in range(len(values))]
+        ax.bar(x, [np.nan if v is None else v for v in values], width=width,
+               color=colours[group], alpha=1.0 - 0.5 * j)
+        for xi, v in zip(x, values):
+          if v is None or v == 0:  # A zero or missing bar is invisible: say it.
+            ax.text(xi, 0, 'n/a' if v is None else '0', ha='center',
+                    va='bottom', fontsize=6.5, color='#616161')
+      ax.set_xticks(range(len(names)))
+      ax.set_xticklabels(names, rotation=35, ha='right', fontsize=7)
+      ax.grid(axis='x', visible=False)
+      ax.axhline(0.0, color='black', lw=0.6)
+      ax.set_title(display_name(group))
+    axes[0, 0].set_ylabel('normalised regret')
+    axes[0, 0].legend(handles=[
+        patches.Patch(color=ALL_COLOUR, alpha=1.0 - 0.5 * j,
+                      label=f'regret@{k}') for j, k in enumerate(keys)],
+                      loc='upper right')
   return fig

@@ -1,4 +1,4 @@
-"""The ranking report: report.json, policies.csv, metrics.csv, PNGs, index.html.
+"""The ranking report: report.json, the CSVs, PNGs, index.html.
 
 `write_report(out_dir, run, policies, fqe_curves, learner_curves)` is pure of
 any database: `ohs-report` and the coordinator read results.sqlite and call it.
@@ -50,8 +50,8 @@ def write_report(out_dir: str, run: Mapping[str, Any],
       (`evaluation.selection.STRATEGIES`).
 
   Returns:
-    `{"index_html", "report_json", "policies_csv", "metrics_csv", <figure
-    name>: path, ...}`.
+    `{"index_html", "report_json", "policies_csv", "metrics_csv",
+    "strategies_csv", <figure name>: path, ...}`.
 
   Raises:
     report_json.ReportError: malformed `run` or policy objects.
@@ -76,6 +76,8 @@ def write_report(out_dir: str, run: Mapping[str, Any],
       os.path.join(out_dir, 'policies.csv'), report)
   paths['metrics_csv'] = report_csv.write_metrics_csv(
       os.path.join(out_dir, 'metrics.csv'), report)
+  paths['strategies_csv'] = report_csv.write_strategies_csv(
+      os.path.join(out_dir, 'strategies.csv'), report)
   paths['index_html'] = _write_text(os.path.join(out_dir, 'index.html'),
                                     report_html.render_html(report, rendered))
   return paths

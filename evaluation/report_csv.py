@@ -1,9 +1,12 @@
-"""policies.csv and metrics.csv: report.json's policies and metrics as tables.
+"""policies.csv, metrics.csv, strategies.csv: report.json's content as tables.
 
-One row per policy (its hyperparameters as `hparams.<name>` columns and every
-statistic of both critics as `<critic>_<statistic>`) and one row per metric
-object (per-k values as `regret_at_<k>` and so on). Missing values and NaN are
-empty cells; nested values are JSON.
+One row per policy (its hyperparameters as `hparams.<name>` columns, every
+statistic of both critics as `<critic>_<statistic>`, OPE V(s0)'s bootstrap
+std and interval, FQE's steps and convergence, and each selection strategy's
+score as `score_<strategy>`), one row per metric object (per-k values as
+`regret_at_<k>` and so on) and one row per (strategy, algorithm group) with
+the strategy's pick and its regret@k. Missing values and NaN are empty cells;
+nested values are JSON.
 """
 
 import csv
@@ -12,6 +15,7 @@ import math
 from typing import Any, Dict, List, Mapping
 
 from evaluation import report_data
+from evaluation import report_selection
 
 
 def write_policies_csv(path: str, report: Mapping[str, Any]) -> str:
@@ -26,6 +30,36 @@ def write_metrics_csv(path: str, report: Mapping[str, Any]) -> str:
   """Writes metrics.csv from the report's content and returns `path`."""
   _write_csv(path, _metric_columns(report['k']), _metric_rows(report))
   return path
+
+
+def write_strategies_csv(path: str, report: Mapping[str, Any]) -> str:
+  """Writes strategies.csv from the report's content and returns `path`."""
+  ks = report['k']
+  columns = (['strategy', 'recommended', 'algorithm', 'n_policies'] +
+             [f'regret_at_{k}' for k in ks] +
+             [f'normalized_regret_at_{k}' for k in ks] +
+             [f'pick_{c}' for c in _PICK_COLUMNS])
+  rows = []
+  for s in report['strategies']:
+    pick = s['pick'] or {}
+    low, high = pick.get('interval') or (None, None)
+    for group, r in s['regret'].items():
+      row = {'strategy': s['name'], 'recommended': s['recommended'],
+             'algorithm': group, 'n_policies': r['n_policies'],
+             'pick_interval_low': low, 'pick_interval_high': high}
+      row.update({f'pick_{c}': pick.get(c) for c in _PICK_COLUMNS
+                  if c not in ('interval_low', 'interval_high')})
+      for k in ks:
+        row[f'regret_at_{k}'] = r['regret_at_k'][str(k)]
+        row[f'normalized_regret_at_{k}'] = r['normalized_regret_at_k'][str(k)]
+      rows.append(row)
+  _write_csv(path, columns, rows)
+  return path
+
+
+_PICK_COLUMNS = ('policy_id', 'algorithm', 'estimate', 'interval_low',
+                 'interval_high', 'score', 'actual_value', 'regret',
+                 'normalized_regret')
 
 
 def _policy_rows(report) -> List[Dict[str, Any]]:
@@ -45,6 +79,15 @@ def _policy_rows(report) -> List[Dict[str, Any]]:
         if report_data.base_statistic(key) == report_data.SOFT_OPC:
           row[f'{critic}_{key}_threshold'] = report_data.soft_opc_threshold(
               [p], critic, key)
+    ope = p['statistics'].get('ope') or {}
+    low, high = report_selection.v_s0_interval(p) or (None, None)
+    row.update({'ope_v_s0_std': report_selection.v_s0_std(p),
+                'ope_v_s0_ci_low': low, 'ope_v_s0_ci_high': high,
+                'ope_confidence': ope.get('confidence'),
+                'ope_num_replicates': ope.get('num_replicates')})
+    row.update(report_selection.fqe_status(p))
+    for s in report['strategies']:
+      row[f'score_{s["name"]}'] = s['scores'].get(p['policy_id'])
     rows.append(row)
   return rows
 

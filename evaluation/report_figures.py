@@ -14,6 +14,8 @@ from typing import Any, Callable, List, Mapping, Optional, Sequence
 from matplotlib import figure as mpl_figure
 
 from evaluation import figures
+from evaluation import report_data
+from evaluation import report_selection
 
 # {cell_id: [{"step", "critic_loss", ...}]}, as write_report takes them.
 LearnerCurves = Optional[Mapping[str, Sequence[Mapping[str, float]]]]
@@ -105,6 +107,22 @@ FIGURES = (
         'Mean |V(s0) - actual value| per algorithm for the ORL and OPE '
         'critics (paper Appendix A).',
         lambda r, _: figures.abs_error(r['metrics'])),
+    FigureEntry(
+        'calibration', 'calibration.png',
+        'Calibration of the OPE intervals',
+        'Each policy\'s OPE V(s0) (the mean over FQE\'s bootstrap '
+        'replicates) with its bootstrap interval, against its actual value; '
+        'an interval that crosses the dashed diagonal contains the actual '
+        'value. Hollow points: FQE did not converge.',
+        lambda r, _: figures.calibration(r['policies'], r['calibration'])),
+    FigureEntry(
+        'strategies', 'strategies.png', 'Selection strategies compared',
+        'Normalised regret@1 (solid) and @5 (light) of each selection '
+        'strategy, over all policies and within each algorithm; * marks the '
+        'strategy the recommendation uses.',
+        lambda r, _: figures.strategies(
+            r['strategies'], [report_data.ALL] + r['algorithms'],
+            report_selection.shown_ks(r['k']))),
     FigureEntry(
         'top_policies', 'top_policies.png',
         'Top policies by the recommended statistic',

@@ -22,9 +22,6 @@ from evaluation import report_figures
 from evaluation import report_selection
 from evaluation import report_template
 
-# The regret@k the strategies table shows (the regret@1 and @5).
-STRATEGY_KS = (1, 5)
-
 
 def _figure_context(
     rendered: Sequence[report_figures.RenderedFigure]) -> List[Dict[str, Any]]:
@@ -118,7 +115,7 @@ def render_html(
       r=context, rec=report['recommendation'], summary=summary,
       figures=_figure_context(rendered), columns=columns, ranks=ranks,
       actual_ranks=actual_ranks,
-      strategy_ks=[k for k in report['k'] if k in STRATEGY_KS] or report['k'],
+      strategy_ks=report_selection.shown_ks(report['k']),
       strategy_groups=[report_data.ALL] + report['algorithms'],
       calibration_all=report['calibration']['by_algorithm'].get(
           report_data.ALL, {}),

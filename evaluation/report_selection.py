@@ -26,6 +26,8 @@ from evaluation import selection
 OPE = 'ope'
 ORL = 'orl'
 STATISTIC = 'v_s0'
+# The regret@k the page and the figure compare strategies by.
+SHOWN_KS = (1, 5)
 
 
 def _stats(policy: Mapping[str, Any], critic: str = OPE) -> Mapping[str, Any]:
@@ -77,6 +79,11 @@ def ope_estimates(policies) -> selection.Estimates:
       std=[np.nan if v_s0_std(p) is None else v_s0_std(p) for p in policies],
       replicates=padded,
       orl=[report_data.statistic_value(p, ORL, STATISTIC) for p in policies])
+
+
+def shown_ks(ks: Sequence[int]) -> List[int]:
+  """The ks of SHOWN_KS the report has, or all of its ks if none."""
+  return [k for k in ks if k in SHOWN_KS] or list(ks)
 
 
 def _best_value(policies) -> Optional[float]:

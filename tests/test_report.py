@@ -337,6 +337,197 @@ class WrittenReportTest(absltest.TestCase):
     self.assertIn('Rank of each policy by every statistic', page)
 
 
+def _bootstrapped_policies():
+  """Five policies with FQE's bootstrap keys; d's FQE stopped at the cap."""
+  rows = (  # id, algorithm, actual, ORL, OPE replicates, std, 90% CI.
+      ('a', 'bc', 10.0, 20.0, [8.0, 9.0, 10.0], 1.0, [8.0, 11.0]),
+      ('b', 'bc', 5.0, 30.0, [5.5, 6.0, 6.5], 0.5, [5.5, 6.5]),
+      ('c', 'crr', 8.0, 9.0, [8.0, 8.5, 9.0], 0.5, [7.5, 9.0]),
+      ('d', 'crr', 3.0, 1.0, [2.0, 14.0, 26.0], 6.0, [4.0, 24.0]),
+      ('e', 'd4pg', 7.0, 50.0, [8.0, 12.0, 16.0], 4.0, [6.0, 18.0]))
+  policies = []
+  for pid, algorithm, actual, orl, replicates, std, ci in rows:
+    policy = _policy(pid, algorithm, actual, orl=orl,
+                     ope=float(np.mean(replicates)))
+    policy['statistics']['ope'].update(
+        v_s0_std=std, v_s0_ci=ci, confidence=0.9,
+        v_s0_replicates=replicates, num_replicates=len(replicates),
+        fqe_steps=12000 if pid == 'd' else 4000, converged=pid != 'd')
+    policies.append(policy)
+  return policies
+
+
+def _strategy(rep, name):
+  [s] = [s for s in rep['strategies'] if s['name'] == name]
+  return s
+
+
+class StrategiesReportTest(absltest.TestCase):
+  """Strategies, calibration and convergence on five policies, by hand."""
+
+  def setUp(self):
+    super().setUp()
+    self.rep = report_json.build_report(RUN, _bootstrapped_policies(),
+                                        num_resamples=10)
+
+  def test_each_strategy_picks_and_regrets_as_by_hand(self):
+    report_schema.validate_report(self.rep)
+    self.assertEqual(self.rep['schema_version'], 2)
+    # The best actual value is a's 10. argmax_mean: means [9, 6, 8.5, 14,
+    # 12] pick d (3); within CRR d over c: regret 8 - 3 over 8.
+    # lower_confidence_bound: [7.355, 5.1775, 7.6775, 4.13, 5.42] picks c (8).
+    # replicate_quantile (0.05, position 0.1 of 3): [8.1, 5.55, 8.05, 3.2,
+    # 8.4] picks e (7). rank_consensus: OPE ranks [3, 5, 4, 1, 2], ORL ranks
+    # [3, 2, 4, 5, 1], means [3, 3.5, 4, 3, 1.5]: e (and d over c in CRR).
+    want = {'argmax_mean': ('d', 0.7, {'bc': 0.0, 'crr': 0.625}),
+            'lower_confidence_bound': ('c', 0.2, {'bc': 0.0, 'crr': 0.0}),
+            'replicate_quantile': ('e', 0.3, {'bc': 0.0, 'crr': 0.0}),
+            'rank_consensus': ('e', 0.3, {'bc': 0.0, 'crr': 0.625})}
+    self.assertEqual([s['name'] for s in self.rep['strategies']], list(want))
+    for name, (pick, regret1, within) in want.items():
+      s = _strategy(self.rep, name)
+      self.assertEqual(s['pick']['policy_id'], pick, name)
+      self.assertAlmostEqual(s['pick']['normalized_regret'], regret1,
+                             msg=name)
+      got = s['regret']
+      self.assertEqual(got['all']['n_policies'], 5)
+      self.assertAlmostEqual(got['all']['normalized_regret_at_k']['1'],
+                             regret1, msg=name)
+      self.assertEqual(got['all']['normalized_regret_at_k']['5'], 0.0)
+      for group, value in within.items():
+        self.assertAlmostEqual(got[group]['normalized_regret_at_k']['1'],
+                               value, msg=(name, group))
+    self.assertAlmostEqual(
+        _strategy(self.rep, 'lower_confidence_bound')['scores']['d'],
+        14.0 - 1.645 * 6.0)
+    self.assertEqual(_strategy(self.rep, 'argmax_mean')['regret']['all'][
+        'regret_at_k']['1'], 7.0)
+
+  def test_recommendation_uses_the_default_strategy_with_its_interval(self):
+    rec = self.rep['recommendation']
+    self.assertEqual((rec['strategy'], rec['fallback'], rec['confidence']),
+                     ('lower_confidence_bound', False, 0.9))
+    self.assertEqual(rec['policy']['policy_id'], 'c')
+    self.assertEqual(rec['policy']['interval'], [7.5, 9.0])
+    self.assertEqual(rec['policy']['v_s0_std'], 0.5)
+    self.assertEqual([t['policy_id'] for t in rec['top_k']],
+                     ['c', 'a', 'e', 'b', 'd'])
+    self.assertIn('passes over d, whose mean V(s0) 14 is higher than the '
+                  "pick's 8.5 but which this strategy ranks at 5.", rec['why'])
+    self.assertTrue(rec['why'].endswith('.'))
+    self.assertNotRegex(rec['why'][:-1], r'\.\s')  # One sentence.
+    rep = report_json.build_report(RUN, _bootstrapped_policies(),
+                                   num_resamples=10, strategy='argmax_mean')
+    self.assertEqual(rep['recommendation']['policy']['policy_id'], 'd')
+    self.assertIn('asked to use', rep['recommendation']['why'])
+    with self.assertRaisesRegex(report_json.ReportError,
+                                r"strategy 'best' is unknown; choose one of "):
+      report_json.build_report(RUN, _bootstrapped_policies(), strategy='best')
+
+  def test_calibration_counts_the_intervals_that_hold_the_actual_value(self):
+    # Inside: a (10 in [8, 11]), c (8 in [7.5, 9]), e (7 in [6, 18]); out:
+    # b (5 below 5.5), d (3 below 4).
+    cal = self.rep['calibration']
+    self.assertEqual(cal['confidence'], 0.9)
+    got = {g: (v['n_inside'], v['n_policies'], v['share_inside'])
+           for g, v in cal['by_algorithm'].items()}
+    self.assertEqual(got, {'all': (3, 5, 0.6), 'bc': (1, 2, 0.5),
+                           'crr': (1, 2, 0.5), 'd4pg': (1, 1, 1.0)})
+    self.assertAlmostEqual(cal['by_algorithm']['all']['mean_width'],
+                           (3 + 1 + 1.5 + 20 + 12) / 5)
+
+  def test_convergence_lists_the_policies_stopped_at_the_cap(self):
+    self.assertEqual(self.rep['convergence'], {
+        'n_fqe': 5, 'n_reported': 5, 'n_converged': 4, 'n_not_converged': 1,
+        'not_converged': [{'policy_id': 'd', 'algorithm': 'crr',
+                           'fqe_steps': 12000}]})
+
+  def test_page_and_csvs_show_strategies_intervals_and_convergence(self):
+    out = _tempdir(self)
+    paths = report.write_report(out, RUN, _bootstrapped_policies(),
+                                num_resamples=10)
+    with open(paths['index_html']) as f:
+      page = f.read()
+    table = page[page.index('id="strategies_table"'):]
+    table = table[:table.index('</table>')]
+    self.assertEqual(table.count('<tr'), 1 + 4)  # Header and 4 strategies.
+    self.assertIn('<td class="l">lower_confidence_bound</td>', table)
+    self.assertIn('id="pick-interval">90% interval 7.5 to 9</span>', page)
+    self.assertIn(self.rep['recommendation']['why'].replace("'", '&#39;'),
+                  page)
+    self.assertIn('FQE did not converge for\n1 of 5 policies', page)
+    policies = page[page.index('id="policies_table"'):]
+    self.assertEqual(policies.count('<tr class="unconverged">'), 1)
+    row = policies[policies.index('<tr class="unconverged">'):]
+    self.assertIn('<code>d</code>', row[:row.index('</tr>')])
+    self.assertIn('&#9888; not converged', row[:row.index('</tr>')])
+    self.assertIn('Calibration:\n3 of 5 policies\n(60%)', page)
+    self.assertIn('calibration', paths)
+    self.assertIn('strategies', paths)
+    with open(paths['strategies_csv']) as f:
+      rows = {(r['strategy'], r['algorithm']): r for r in csv.DictReader(f)}
+    self.assertLen(rows, 4 * 4)  # Strategies x (bc, crr, d4pg, all).
+    row = rows[('lower_confidence_bound', 'all')]
+    self.assertEqual((row['recommended'], row['pick_policy_id']),
+                     ('True', 'c'))
+    self.assertAlmostEqual(float(row['normalized_regret_at_1']), 0.2)
+    self.assertEqual(float(row['pick_interval_low']), 7.5)
+    with open(paths['policies_csv']) as f:
+      [d] = [r for r in csv.DictReader(f) if r['policy_id'] == 'd']
+    self.assertEqual((d['converged'], d['fqe_steps'], d['ope_v_s0_ci_high']),
+                     ('False', '12000', '24.0'))
+    self.assertAlmostEqual(float(d['score_lower_confidence_bound']), 4.13)
+
+  def test_old_statistics_without_bootstrap_still_render(self):
+    out = _tempdir(self)
+    paths = report.write_report(out, RUN, _hand_policies(), num_resamples=10)
+    with open(paths['report_json']) as f:
+      rep = json.load(f)
+    report_schema.validate_report(rep)
+    rec = rep['recommendation']
+    self.assertEqual((rec['policy']['policy_id'], rec['policy']['interval']),
+                     ('d', None))
+    self.assertIn('no policy has bootstrap replicates', rec['why'])
+    # Without a spread every strategy but rank_consensus is the mean.
+    for name in ('argmax_mean', 'lower_confidence_bound',
+                 'replicate_quantile'):
+      self.assertEqual(_strategy(rep, name)['pick']['policy_id'], 'd')
+    self.assertEqual(rep['calibration']['by_algorithm']['all'],
+                     {'n_policies': 0, 'n_inside': 0, 'share_inside': None,
+                      'mean_width': None})
+    self.assertEqual(rep['convergence']['n_reported'], 0)
+    self.assertNotIn('calibration', paths)
+    self.assertIn('strategies', paths)
+    with open(paths['index_html']) as f:
+      page = f.read()
+    self.assertIn('id="strategies_table"', page)
+    self.assertNotIn('id="pick-interval"', page)
+    self.assertNotIn('id="convergence"', page)
+    self.assertNotIn('class="unconverged"', page)
+
+  def test_selection_only_shows_the_picks_interval(self):
+    policies = _bootstrapped_policies()
+    for p in policies:
+      p['actual_value'] = p['actual_value_stderr'] = None
+    out = _tempdir(self)
+    paths = report.write_report(out, RUN, policies, num_resamples=10)
+    with open(paths['report_json']) as f:
+      rep = json.load(f)
+    report_schema.validate_report(rep)
+    self.assertEqual(rep['mode'], 'selection_only')
+    self.assertEqual(rep['recommendation']['policy']['interval'], [7.5, 9.0])
+    self.assertIsNone(_strategy(rep, 'argmax_mean')['regret']['all'][
+        'normalized_regret_at_k']['1'])
+    self.assertNotIn('calibration', paths)
+    self.assertNotIn('strategies', paths)
+    with open(paths['index_html']) as f:
+      page = f.read()
+    self.assertIn('Selection only', page)
+    self.assertIn('id="pick-interval">90% interval 7.5 to 9</span>', page)
+    self.assertIn('id="strategies_table"', page)
+    self.assertNotIn('norm. regret@1', page)
+
+
 class ResultsDatabaseTest(absltest.TestCase):
   """Renders from a synthetic results.sqlite the way `ohs-report` does."""
 

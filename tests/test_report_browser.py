@@ -234,7 +234,7 @@ class BrowserTest(absltest.TestCase):
   def test_full_page_shows_the_report(self):
     paths, rep, page = self._render(ground_truth=True)
     self.assertEqual(rep['mode'], 'full')
-    self.assertLen(rep['figures'], 9)
+    self.assertLen(rep['figures'], 11)
     self.assertEqual(self._check(page, rep, paths), [])
 
   def test_selection_only_page_shows_the_report(self):
