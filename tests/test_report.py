@@ -357,6 +357,16 @@ def _bootstrapped_policies():
   return policies
 
 
+def _written(test, policies):
+  """(paths, report.json, index.html) of a report written for the policies."""
+  paths = report.write_report(_tempdir(test), RUN, policies, num_resamples=10)
+  with open(paths['report_json']) as f:
+    rep = json.load(f)
+  report_schema.validate_report(rep)
+  with open(paths['index_html']) as f:
+    return paths, rep, f.read()
+
+
 def _strategy(rep, name):
   [s] = [s for s in rep['strategies'] if s['name'] == name]
   return s
@@ -443,11 +453,7 @@ class StrategiesReportTest(absltest.TestCase):
                            'fqe_steps': 12000}]})
 
   def test_page_and_csvs_show_strategies_intervals_and_convergence(self):
-    out = _tempdir(self)
-    paths = report.write_report(out, RUN, _bootstrapped_policies(),
-                                num_resamples=10)
-    with open(paths['index_html']) as f:
-      page = f.read()
+    paths, _, page = _written(self, _bootstrapped_policies())
     table = page[page.index('id="strategies_table"'):]
     table = table[:table.index('</table>')]
     self.assertEqual(table.count('<tr'), 1 + 4)  # Header and 4 strategies.
@@ -479,11 +485,7 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertAlmostEqual(float(d['score_lower_confidence_bound']), 4.13)
 
   def test_old_statistics_without_bootstrap_still_render(self):
-    out = _tempdir(self)
-    paths = report.write_report(out, RUN, _hand_policies(), num_resamples=10)
-    with open(paths['report_json']) as f:
-      rep = json.load(f)
-    report_schema.validate_report(rep)
+    paths, rep, page = _written(self, _hand_policies())
     rec = rep['recommendation']
     self.assertEqual((rec['policy']['policy_id'], rec['policy']['interval']),
                      ('d', None))
@@ -498,8 +500,6 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertEqual(rep['convergence']['n_reported'], 0)
     self.assertNotIn('calibration', paths)
     self.assertIn('strategies', paths)
-    with open(paths['index_html']) as f:
-      page = f.read()
     self.assertIn('id="strategies_table"', page)
     self.assertNotIn('id="pick-interval"', page)
     self.assertNotIn('id="convergence"', page)
@@ -509,19 +509,13 @@ class StrategiesReportTest(absltest.TestCase):
     policies = _bootstrapped_policies()
     for p in policies:
       p['actual_value'] = p['actual_value_stderr'] = None
-    out = _tempdir(self)
-    paths = report.write_report(out, RUN, policies, num_resamples=10)
-    with open(paths['report_json']) as f:
-      rep = json.load(f)
-    report_schema.validate_report(rep)
+    paths, rep, page = _written(self, policies)
     self.assertEqual(rep['mode'], 'selection_only')
     self.assertEqual(rep['recommendation']['policy']['interval'], [7.5, 9.0])
     self.assertIsNone(_strategy(rep, 'argmax_mean')['regret']['all'][
         'normalized_regret_at_k']['1'])
     self.assertNotIn('calibration', paths)
     self.assertNotIn('strategies', paths)
-    with open(paths['index_html']) as f:
-      page = f.read()
     self.assertIn('Selection only', page)
     self.assertIn('id="pick-interval">90% interval 7.5 to 9</span>', page)
     self.assertIn('id="strategies_table"', page)

@@ -281,9 +281,11 @@ class BrowserTest(absltest.TestCase):
 
   def test_screenshot_shows_the_figures_in_paper_colours(self):
     paths, _, _ = self._render(ground_truth=True)
+    # Tall enough to reach the figures below the strategies table.
     pixels = _screenshot(paths['index_html'],
-                         os.path.join(self.dir, 'shot.png'), self.profile)
-    self.assertEqual(pixels.shape[:2], (2600, 1280))
+                         os.path.join(self.dir, 'shot.png'), self.profile,
+                         height=3400)
+    self.assertEqual(pixels.shape[:2], (3400, 1280))
     flat = pixels.reshape(-1, 3)
     distinct = len(np.unique(flat[:, 0] * 65536 + flat[:, 1] * 256 +
                              flat[:, 2]))
