@@ -49,6 +49,9 @@ CREATE TABLE IF NOT EXISTS statistics (
 CREATE TABLE IF NOT EXISTS ground_truth (
   policy_id TEXT PRIMARY KEY, mean REAL NOT NULL, stderr REAL,
   episodes INTEGER NOT NULL, result TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS online_episodes (
+  step INTEGER PRIMARY KEY, policy_id TEXT NOT NULL, seed INTEGER NOT NULL,
+  discounted_return REAL NOT NULL, created REAL NOT NULL);
 """
 
 
@@ -116,7 +119,8 @@ class ResultsStore:
       return True
     encoded = json.dumps(config, sort_keys=True)
     with self._transaction() as db:
-      for table in ('run', 'tasks', 'policies', 'statistics', 'ground_truth'):
+      for table in ('run', 'tasks', 'policies', 'statistics', 'ground_truth',
+                    'online_episodes'):
         db.execute(f'DELETE FROM {table}')
       db.execute("INSERT INTO run VALUES ('config', ?)", (encoded,))
       db.execute("INSERT INTO run VALUES ('created', ?)",
@@ -306,6 +310,33 @@ class ResultsStore:
           (policy_id, float(result['mean']),
            None if result.get('stderr') is None else float(result['stderr']),
            int(len(result['discounted_returns'])), json.dumps(result)))
+
+  def ground_truth_returns(self) -> Dict[str, List[float]]:
+    """{policy_id: its ground-truth episodes' discounted returns}."""
+    return {r['policy_id']: json.loads(r['result'])['discounted_returns']
+            for r in self._query('SELECT * FROM ground_truth '
+                                 'ORDER BY policy_id')}
+
+  def add_online_episode(self, step: int, policy_id: str, seed: int,
+                         discounted_return: float) -> bool:
+    """Records online episode `step` of `ohs-select`; False if it exists."""
+    with self._transaction() as db:
+      return db.execute(
+          'INSERT OR IGNORE INTO online_episodes VALUES (?, ?, ?, ?, ?)',
+          (int(step), policy_id, int(seed), float(discounted_return),
+           self._clock())).rowcount == 1
+
+  def online_episodes(self) -> List[Dict[str, Any]]:
+    """The online episodes so far, by step ([] in an older, read-only file)."""
+    try:
+      rows = self._query('SELECT * FROM online_episodes ORDER BY step')
+    except sqlite3.OperationalError:  # no such table: opened read-only
+      return []
+    return [dict(r) for r in rows]
+
+  def clear_online_episodes(self) -> int:
+    with self._transaction() as db:
+      return db.execute('DELETE FROM online_episodes').rowcount
 
   def report_policies(self) -> List[Dict[str, Any]]:
     """The report.json policy objects of every policy found so far."""

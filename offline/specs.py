@@ -21,6 +21,9 @@ TRANSITION_FIELDS = ('observation', 'action', 'reward', 'discount',
 # ground truth seeds from GROUND_TRUTH_SEED_BASE up, so they never meet.
 DATASET_SEED_LIMIT = 1_000_000
 GROUND_TRUTH_SEED_BASE = 1_000_000_000
+# Online episodes of active selection (`ohs-select`): step i uses
+# ONLINE_SEED_BASE + i, apart from the ground truth's first billion seeds.
+ONLINE_SEED_BASE = 2_000_000_000
 
 
 class UnknownTaskError(ValueError):

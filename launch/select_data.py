@@ -1,0 +1,119 @@
+"""A sweep's policies as active selection sees them, read from its workdir.
+
+`ohs-select`, the live selector and the report all need the same arrays of a
+sweep: which policies, their OPE estimates (V(s0) of the last FQE fit, the
+statistics table's source 'ope'), their snapshots' actions on shared dataset
+states (evaluation/policy_kernel.py, cached in WORKDIR/selection/) and, for
+replay, their stored ground-truth returns. This module reads them from
+results.sqlite once, in one order (by policy id).
+"""
+
+import dataclasses
+import os
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from evaluation import policy_kernel
+from evaluation import selection_replay
+from launch import results_store
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkdirPolicies:
+  """The candidate policies of a sweep.
+
+  Attributes:
+    policy_ids: [P], sorted.
+    paths: [P] snapshot directories.
+    ope: [P] OPE V(s0).
+    returns: {policy_id: ground-truth discounted returns} (may be empty).
+    task: the run's task.
+    discount: its gamma.
+    time_limit: episode length in seconds (None: the task's).
+    dataset_path: the run's dataset.
+  """
+  policy_ids: List[str]
+  paths: List[str]
+  ope: np.ndarray
+  returns: Dict[str, List[float]]
+  task: str
+  discount: float
+  time_limit: Optional[float]
+  dataset_path: str
+
+  def actions(self, workdir: str) -> np.ndarray:
+    """[S, P, A] actions on the sweep's fixed state sample (cached)."""
+    return policy_kernel.workdir_actions(workdir, self.policy_ids, self.paths,
+                                         self.dataset_path, self.task)
+
+  def true_values(self) -> Optional[np.ndarray]:
+    """Mean ground-truth return per policy, or None unless all have one."""
+    if not all(self.returns.get(p) for p in self.policy_ids):
+      return None
+    return np.array([np.mean(self.returns[p]) for p in self.policy_ids])
+
+
+def open_store(workdir: str, readonly: bool = True
+               ) -> results_store.ResultsStore:
+  """The workdir's results store; FileNotFoundError naming what to pass."""
+  path = results_store.results_path(workdir)
+  if not os.path.exists(path):
+    raise FileNotFoundError(
+        f'{path} does not exist; give the --workdir of a sweep (ohs-sweep '
+        'writes results.sqlite there).')
+  return results_store.ResultsStore(path, readonly=readonly)
+
+
+def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
+  """Every policy of the sweep with an OPE estimate, by id.
+
+  Raises:
+    ValueError: the workdir has no run or no policy with an OPE estimate.
+  """
+  config = store.run_config()
+  if not config:
+    raise ValueError('The workdir holds no sweep yet; run ohs-sweep first.')
+  chosen = [p for p in store.report_policies()
+            if (p['statistics'].get('ope') or {}).get('v_s0') is not None]
+  if not chosen:
+    raise ValueError('No policy of the workdir has an OPE estimate yet; wait '
+                     'for its FQE tasks to finish.')
+  return WorkdirPolicies(
+      policy_ids=[p['policy_id'] for p in chosen],
+      paths=[p['path'] for p in chosen],
+      ope=np.array([p['statistics']['ope']['v_s0'] for p in chosen],
+                   np.float64),
+      returns=store.ground_truth_returns(),
+      task=config['task'], discount=float(config['discount']),
+      time_limit=config.get('time_limit'),
+      dataset_path=config['dataset']['path'])
+
+
+def replay_policy_set(workdir: str, policies: WorkdirPolicies,
+                      min_returns: int = 2,
+                      with_actions: bool = True
+                      ) -> selection_replay.PolicySet:
+  """The policies with at least `min_returns` stored returns, for replay.
+
+  Policies keep their first M returns, M the smallest count among them, so
+  `returns` is a [P, M] array.
+
+  Raises:
+    ValueError: fewer than two policies have `min_returns` returns.
+  """
+  keep = [i for i, p in enumerate(policies.policy_ids)
+          if len(policies.returns.get(p) or ()) >= min_returns]
+  if len(keep) < 2:
+    raise ValueError(
+        f'Only {len(keep)} policies of the workdir have an OPE estimate and '
+        f'at least {min_returns} ground-truth returns; replay needs two or '
+        'more (wait for the ground-truth tasks, or raise --gt_episodes).')
+  ids = [policies.policy_ids[i] for i in keep]
+  m = min(len(policies.returns[p]) for p in ids)
+  returns = np.array([policies.returns[p][:m] for p in ids], np.float64)
+  actions = None
+  if with_actions:
+    actions = policies.actions(workdir)[:, keep]
+  return selection_replay.make_policy_set(
+      returns, policies.ope[keep], actions, ids, where=workdir)

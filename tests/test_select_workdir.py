@@ -1,0 +1,157 @@
+"""ohs-select on a sweep's workdir: export, replay, and live episodes that resume.
+
+The workdir is made by hand from the sweep's parts: BC snapshots trained by
+the learner code on a small random dataset, results.sqlite with their OPE
+estimates and stored ground-truth returns. Live episodes are real
+dm_control episodes (0.5 s, 50 steps) of those snapshots.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agents import training
+from launch import results_store
+from launch import select_data
+from launch import select_program
+from offline import dataset as dataset_lib
+from offline import rlu_format
+from offline import specs
+from offline import tf_dataset
+import fake_episodes  # tests/fake_episodes.py
+
+pytestmark = pytest.mark.slow  # trains three snapshots, runs real episodes
+
+TASK = 'cartpole_swingup'
+NUM_POLICIES = 3
+GT_EPISODES = 6
+
+
+@pytest.fixture(scope='module')
+def workdir(tmp_path_factory):
+  root = tmp_path_factory.mktemp('select')
+  rng = np.random.default_rng(0)
+  data = str(root / 'data')
+  rlu_format.write_shards(
+      data, [fake_episodes.random_episode(rng, 40) for _ in range(4)])
+  dataset = dataset_lib.load_dataset(data, TASK)
+  work = str(root / 'work')
+  store = results_store.ResultsStore(results_store.results_path(
+      _mkdir(work)))
+  store.init_run({'task': TASK, 'dataset': {'path': data, 'summary': {}},
+                  'discount': 0.99, 'time_limit': 0.5, 'grid': {}})
+  for i in range(NUM_POLICIES):
+    ((policy_id, path, steps),) = training.train_cell(
+        task=TASK, algorithm='bc',
+        hparams=dict(hidden_size=16, num_blocks=1, batch_size=32,
+                     learning_rate=1e-2),
+        snapshot_steps=[10 * (i + 1)],
+        iterator=tf_dataset.make_iterator(dataset, batch_size=32, seed=i),
+        cell_id=f'bc_{i}', cell_dir=os.path.join(work, 'checkpoints', str(i)),
+        policies_dir=os.path.join(work, 'policies'), seed=i)
+    store.add_policy(policy_id, f'bc_{i}', 'bc', {}, steps, path)
+    store.add_statistics(policy_id, 'ope', 100, {'v_s0': 10.0 + i})
+    returns = [float(5 * i + j) for j in range(GT_EPISODES)]
+    store.add_ground_truth(policy_id, {
+        'mean': float(np.mean(returns)), 'stderr': 1.0,
+        'discounted_returns': returns})
+  store.close()
+  return work
+
+
+def _mkdir(path):
+  os.makedirs(path, exist_ok=True)
+  return path
+
+
+def _ohs_select(*args):
+  env = dict(os.environ, PYTHONPATH=os.getcwd())
+  return subprocess.run([sys.executable, '-m', 'launch.select_cli', *args],
+                        capture_output=True, text=True, env=env, timeout=300,
+                        check=False)
+
+
+def test_export_writes_the_replay_format_and_caches_the_actions(workdir,
+                                                                tmp_path):
+  out = str(tmp_path / 'sweep.npz')
+  result = _ohs_select(f'--workdir={workdir}', f'--export={out}')
+  assert result.returncode == 0, result.stderr
+  with np.load(out) as data:
+    assert data['returns'].shape == (NUM_POLICIES, GT_EPISODES)
+    np.testing.assert_allclose(data['ope'], [10.0, 11.0, 12.0])
+    np.testing.assert_allclose(data['returns'][2], [10, 11, 12, 13, 14, 15])
+    assert data['actions'].shape == (4 * 40, NUM_POLICIES, 1)  # all states
+    actions = data['actions']
+  cache = os.path.join(workdir, 'selection', 'actions.npz')
+  mtime = os.path.getmtime(cache)
+  policies = select_data.workdir_policies(select_data.open_store(workdir))
+  np.testing.assert_array_equal(policies.actions(workdir), actions)
+  assert os.path.getmtime(cache) == mtime  # computed once per sweep
+  # Distinct snapshots act differently on the shared states.
+  assert np.abs(actions[:, 0] - actions[:, 2]).mean() > 1e-4
+
+
+def test_replay_on_the_workdir_prints_one_json_object(workdir):
+  result = _ohs_select(f'--workdir={workdir}', '--repetitions=4',
+                       '--budget=6', '--subset=0', '--seed=1')
+  assert result.returncode == 0, result.stderr
+  out = json.loads(result.stdout)
+  assert out['budget'] == list(range(7))
+  # OPE ranks the policies in their true order: no regret at any budget.
+  assert out['strategies']['ope']['mean_regret'] == [0.0] * 7
+  assert {'a_ops', 'uniform', 'ope', 'gp_no_kernel'} <= set(
+      out['strategies'])
+
+
+def test_bad_flags_are_one_sentence_and_exit_2(workdir, tmp_path):
+  for args, needle in (
+      ((), 'exactly one of'),
+      ((f'--workdir={tmp_path}',), 'results.sqlite does not exist'),
+      ((f'--workdir={workdir}', '--online_episodes=0'), 'at least 1'),
+      ((f'--replay={tmp_path}/x.npz',), 'is not a file')):
+    result = _ohs_select(*args)
+    assert result.returncode == 2, result
+    assert needle in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_live_episodes_resume_without_spending_one_twice(workdir):
+  policies = select_data.workdir_policies(select_data.open_store(workdir))
+  actor = select_program.OnlineActor(TASK, policies.discount,
+                                     policies.time_limit)
+  calls = []
+
+  def run_episode(i, path, seed):
+    calls.append(seed)
+    return actor.episode(path, seed)
+
+  config = select_program.LiveConfig(workdir=workdir, online_episodes=3)
+  first = select_program.select_online(config, run_episode)
+  assert first['episodes'] == 3 and len(calls) == 3
+  rows = select_data.open_store(workdir).online_episodes()
+  # A crash after these three: the rerun with N = 5 runs two more only.
+  config = select_program.LiveConfig(workdir=workdir, online_episodes=5)
+  second = select_program.select_online(config, run_episode)
+  rows_after = select_data.open_store(workdir).online_episodes()
+  assert len(calls) == 5 and second['episodes'] == 5
+  assert [r['step'] for r in rows_after] == [0, 1, 2, 3, 4]
+  assert [r['seed'] for r in rows_after] == [
+      specs.ONLINE_SEED_BASE + s for s in range(5)]
+  assert calls == [r['seed'] for r in rows_after]
+  assert rows_after[:3] == rows  # the first three are untouched
+  # Returns are real 50-step episodes with rewards in [0, 1].
+  assert all(0.0 <= r['discounted_return'] < 50.0 for r in rows_after)
+  # The same seed and policy give the same return (a deterministic episode).
+  row = rows_after[0]
+  path = policies.paths[policies.policy_ids.index(row['policy_id'])]
+  assert actor.episode(path, row['seed']) == row['discounted_return']
+  assert sum(second['episodes_per_policy'].values()) == 5
+  assert second['pick'] in policies.policy_ids
+  assert second['regret'] >= 0.0
+  # Already at N: nothing runs.
+  select_program.select_online(config, run_episode)
+  assert len(calls) == 5
