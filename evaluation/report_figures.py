@@ -14,6 +14,7 @@ from typing import Any, Callable, List, Mapping, Optional, Sequence
 from matplotlib import figure as mpl_figure
 
 from evaluation import figures
+from evaluation import selection_figures
 
 # {cell_id: [{"step", "critic_loss", ...}]}, as write_report takes them.
 LearnerCurves = Optional[Mapping[str, Sequence[Mapping[str, float]]]]
@@ -122,6 +123,22 @@ FIGURES = (
         'per algorithm).',
         lambda r, curves: figures.learner_curves(curves or {},
                                                  r['policies'])),
+    FigureEntry(
+        'selection_regret', 'selection_regret.png',
+        'Active selection: regret against online episodes',
+        'Normalised regret of the pick after each number of online episodes, '
+        'replayed on the stored ground-truth returns (mean over repetitions, '
+        'band: its 95% interval); A-OPS against uniform online evaluation, '
+        'OPE alone and the GP without the policy kernel (ohs-select).',
+        lambda r, _: selection_figures.regret_vs_budget(
+            selection_figures.section(r).get('replay'))),
+    FigureEntry(
+        'selection_live', 'selection_live.png',
+        'Active selection: where the live episodes went',
+        'Online episodes per policy of ohs-select --online_episodes; the '
+        'highlighted bar is its pick.',
+        lambda r, _: selection_figures.live_allocation(
+            selection_figures.section(r).get('live'))),
 )
 
 

@@ -320,7 +320,10 @@ def write_workdir_report(
     writer: the report writer (evaluation.report.write_report if None).
     partial: the sweep is still running: the page says so, with its progress.
   """
-  from launch import learner_logs  # pylint: disable=g-import-not-at-top
+  # pylint: disable=g-import-not-at-top
+  from launch import learner_logs
+  from launch import select_report
+  # pylint: enable=g-import-not-at-top
   if writer is None:
     from evaluation import report  # pylint: disable=g-import-not-at-top
     writer = report.write_report
@@ -348,6 +351,8 @@ def write_workdir_report(
         'tasks': len(tasks),
         'finished': sum(t['status'] in (results_store.DONE,
                                         results_store.FAILED) for t in tasks)}
+  run['active_selection'] = select_report.selection_section(workdir, store,
+                                                           partial)
   return writer(os.path.join(workdir, 'report'), run, store.report_policies(),
                 fqe_curves=store.fqe_curves(),
                 learner_curves=learner_logs.read_learner_curves(workdir))

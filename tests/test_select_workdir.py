@@ -10,14 +10,19 @@ import json
 import os
 import subprocess
 import sys
+import time
 
+from absl.testing import absltest
+import launchpad as lp
 import numpy as np
 import pytest
 
 from agents import training
+from launch import coordinator
 from launch import results_store
 from launch import select_data
 from launch import select_program
+from launch import select_report
 from offline import dataset as dataset_lib
 from offline import rlu_format
 from offline import specs
@@ -54,7 +59,9 @@ def workdir(tmp_path_factory):
         cell_id=f'bc_{i}', cell_dir=os.path.join(work, 'checkpoints', str(i)),
         policies_dir=os.path.join(work, 'policies'), seed=i)
     store.add_policy(policy_id, f'bc_{i}', 'bc', {}, steps, path)
-    store.add_statistics(policy_id, 'ope', 100, {'v_s0': 10.0 + i})
+    store.add_statistics(policy_id, 'ope', 100, {
+        'v_s0': 10.0 + i, 'avg_q': 10.0 + i, 'td_err': 0.1,
+        'soft_opc': {'0.5': {'threshold': 0.5, 'value': 0.5}}})
     returns = [float(5 * i + j) for j in range(GT_EPISODES)]
     store.add_ground_truth(policy_id, {
         'mean': float(np.mean(returns)), 'stderr': 1.0,
@@ -155,3 +162,63 @@ def test_live_episodes_resume_without_spending_one_twice(workdir):
   # Already at N: nothing runs.
   select_program.select_online(config, run_episode)
   assert len(calls) == 5
+
+
+class _Case(absltest.TestCase):
+  """A TestCase for Launchpad's test_mt cleanup; the test itself is below."""
+
+  __test__ = False  # not a test of its own
+
+  def runTest(self):
+    pass
+
+
+def test_the_live_program_spends_the_budget_through_its_actor_node(workdir):
+  case = _Case()
+  store = select_data.open_store(workdir)
+  before = len(store.online_episodes())
+  policies = select_data.workdir_policies(store)
+  config = select_program.LiveConfig(workdir=workdir,
+                                     online_episodes=before + 2)
+  program = select_program.make_program(config, TASK, policies.discount,
+                                        policies.time_limit,
+                                        stop_program=False)
+  try:
+    lp.launch(program, launch_type='test_mt', test_case=case,
+              serialize_py_nodes=False)
+    deadline = time.time() + 300
+    while len(store.online_episodes()) < before + 2:
+      assert time.time() < deadline, store.online_episodes()
+      time.sleep(0.5)
+  finally:
+    case.doCleanups()
+  rows = store.online_episodes()
+  assert [r['step'] for r in rows] == list(range(before + 2))
+
+
+def test_the_report_shows_replay_curves_and_the_live_episodes(workdir,
+                                                              monkeypatch):
+  actor = select_program.OnlineActor(TASK, 0.99, 0.5)
+  select_program.select_online(  # at least one live episode
+      select_program.LiveConfig(workdir=workdir, online_episodes=1),
+      lambda i, path, seed: actor.episode(path, seed))
+  store = select_data.open_store(workdir)
+  # Six returns per policy are below the report's minimum: replay is skipped.
+  section = select_report.selection_section(workdir, store)
+  assert section['replay'] is None
+  assert 'at least 10 ground-truth returns' in section['replay_skipped']
+  assert section['live']['episodes'] == len(store.online_episodes())
+  monkeypatch.setattr(select_report, 'REPORT_MIN_RETURNS', 2)
+  monkeypatch.setattr(select_report, 'REPORT_REPETITIONS', 3)
+  paths = coordinator.write_workdir_report(workdir, store)
+  with open(paths['report_json']) as f:
+    report = json.load(f)
+  replay = report['run']['active_selection']['replay']
+  assert replay['budget'] == list(range(select_report.REPORT_BUDGET + 1))
+  # OPE orders these three policies as their values do: OPE has no regret.
+  assert replay['strategies']['ope']['mean_normalized_regret'][-1] == 0.0
+  assert {'selection_regret', 'selection_live'} <= set(report['figures'])
+  cache = os.path.join(workdir, select_report.REPLAY_CACHE)
+  mtime = os.path.getmtime(cache)
+  select_report.selection_section(workdir, store)
+  assert os.path.getmtime(cache) == mtime  # the same inputs: the cache
