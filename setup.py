@@ -55,6 +55,7 @@ setuptools.setup(
             'ohs-fqe=agents.fqe.cli:run',
             'ohs-sweep=launch.sweep:run',
             'ohs-report=launch.report_cli:run',
+            'ohs-select=launch.select_cli:run',
         ],
     },
 )

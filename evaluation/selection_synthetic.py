@@ -17,7 +17,7 @@ from evaluation import selection_replay
 
 def synthetic_policy_set(num_policies: int = 64, num_returns: int = 100,
                          num_states: int = 200, action_size: int = 2,
-                         return_std: float = 10.0, ope_error: float = 15.0,
+                         return_std: float = 20.0, ope_error: float = 30.0,
                          seed: int = 0) -> selection_replay.PolicySet:
   """P policies with values in [0, 100] and OPE errors of `ope_error` scale.
 
