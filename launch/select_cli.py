@@ -21,6 +21,7 @@ prints the pick, its posterior mean and where the episodes went (and its
 regret when the sweep has ground truth).
 """
 
+import contextlib
 import json
 import os
 import sys
@@ -28,6 +29,7 @@ import sys
 from absl import flags
 
 from common import cli
+from common import quiet
 
 _REPLAY = flags.DEFINE_string(
     'replay', None, 'A replay .npz (returns [P, M], ope [P], actions '
@@ -115,9 +117,15 @@ def _live(workdir, policies):
   print(f'ohs-select: up to {config.online_episodes} online episodes over '
         f'{len(policies.policy_ids)} policies; node logs in {log_dir}',
         file=sys.stderr)
-  manager = lp.launch(program, launch_type=launch_type,
-                      terminal='output_to_files')
-  manager.wait()
+  # Launchpad's own messages go to the log directory unless --verbose, so
+  # stdout holds the JSON only.
+  launcher_log = (contextlib.nullcontext(sys.stderr)
+                  if quiet.verbose_requested() else
+                  open(os.path.join(log_dir, 'launcher'), 'a'))
+  with launcher_log as out, contextlib.redirect_stdout(out):
+    manager = lp.launch(program, launch_type=launch_type,
+                        terminal='output_to_files')
+    manager.wait()
   from launch import select_data  # pylint: disable=g-import-not-at-top
   store = select_data.open_store(workdir)
   return select_program.live_summary(

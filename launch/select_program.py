@@ -20,7 +20,9 @@ is stored with the first episode; a rerun on a workdir whose set changed
 (more policies since) refuses unless told to start over.
 """
 
+from concurrent import futures
 import dataclasses
+import threading
 from typing import Any, Callable, Dict, List, Optional
 
 from absl import logging
@@ -32,6 +34,7 @@ from launch import select_data
 from offline import specs
 
 SELECTION_KEY = 'online_selection'
+_WORK_STACK_BYTES = 64 * 1024 * 1024
 
 # (policy index, snapshot path, environment seed) -> discounted return.
 EpisodeFn = Callable[[int, str, int], float]
@@ -58,7 +61,12 @@ class SelectionMismatchError(ValueError):
 
 
 class OnlineActor:
-  """Runs one episode of a snapshot in its task's environment on request."""
+  """Runs one episode of a snapshot in its task's environment on request.
+
+  Courier calls arrive on its server's threads, whose small stacks crash
+  TensorFlow's SavedModel parser; the work runs on one thread of its own
+  with a normal stack (episodes run one at a time anyway).
+  """
 
   def __init__(self, task: str, discount: float,
                time_limit: Optional[float]):
@@ -66,9 +74,18 @@ class OnlineActor:
     self._discount = discount
     self._time_limit = time_limit
     self._policies: Dict[str, Any] = {}
+    previous = threading.stack_size(_WORK_STACK_BYTES)
+    try:
+      self._executor = futures.ThreadPoolExecutor(max_workers=1)
+      self._executor.submit(lambda: None).result()  # the thread, made now
+    finally:
+      threading.stack_size(previous)
 
   def episode(self, path: str, seed: int) -> float:
     """The discounted return of one episode of pi_e at `path`, env `seed`."""
+    return self._executor.submit(self._episode, path, seed).result()
+
+  def _episode(self, path: str, seed: int) -> float:
     # pylint: disable=g-import-not-at-top
     from agents import snapshots
     from evaluation import ground_truth

@@ -222,3 +222,16 @@ def test_the_report_shows_replay_curves_and_the_live_episodes(workdir,
   mtime = os.path.getmtime(cache)
   select_report.selection_section(workdir, store)
   assert os.path.getmtime(cache) == mtime  # the same inputs: the cache
+
+
+def test_the_live_command_runs_local_mp_and_prints_one_json_object(workdir):
+  # local_mp: the actor is its own process, Courier calls arrive on server
+  # threads (a SavedModel loaded on one once crashed the process).
+  store = select_data.open_store(workdir)
+  before = len(store.online_episodes())
+  result = _ohs_select(f'--workdir={workdir}',
+                       f'--online_episodes={before + 2}')
+  assert result.returncode == 0, result.stderr
+  out = json.loads(result.stdout)
+  assert out['episodes'] == before + 2
+  assert len(store.online_episodes()) == before + 2
