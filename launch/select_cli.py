@@ -21,7 +21,6 @@ prints the pick, its posterior mean and where the episodes went (and its
 regret when the sweep has ground truth).
 """
 
-import contextlib
 import json
 import os
 import sys
@@ -29,7 +28,6 @@ import sys
 from absl import flags
 
 from common import cli
-from common import quiet
 
 _REPLAY = flags.DEFINE_string(
     'replay', None, 'A replay .npz (returns [P, M], ope [P], actions '
@@ -117,12 +115,9 @@ def _live(workdir, policies):
   print(f'ohs-select: up to {config.online_episodes} online episodes over '
         f'{len(policies.policy_ids)} policies; node logs in {log_dir}',
         file=sys.stderr)
-  # Launchpad's own messages go to the log directory unless --verbose, so
-  # stdout holds the JSON only.
-  launcher_log = (contextlib.nullcontext(sys.stderr)
-                  if quiet.verbose_requested() else
-                  open(os.path.join(log_dir, 'launcher'), 'a'))
-  with launcher_log as out, contextlib.redirect_stdout(out):
+  # Launchpad's messages go to the log directory unless --verbose, so stdout
+  # holds the JSON only.
+  with lp_utils.launcher_messages(log_dir):
     manager = lp.launch(program, launch_type=launch_type,
                         terminal='output_to_files')
     manager.wait()

@@ -8,7 +8,6 @@ Launchpad's own --lp_launch_type (default here: local_mp) picks the launch type.
 """
 
 import collections
-import contextlib
 import dataclasses
 import json
 import os
@@ -21,7 +20,6 @@ from typing import Dict, List, Optional
 from absl import flags
 
 from common import cli
-from common import quiet
 from launch import coordinator as coordinator_lib
 from launch import results_store
 
@@ -305,12 +303,9 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
                           daemon=True)
   live.start()
   start = time.time()
-  # Launchpad prints where each node logs and how it stops them; that goes to
-  # WORKDIR/logs/launcher unless --verbose, so the terminal shows the bars.
-  launcher_log = (contextlib.nullcontext(sys.stdout)
-                  if quiet.verbose_requested() else
-                  open(os.path.join(log_dir, 'launcher'), 'a'))
-  with launcher_log as out, contextlib.redirect_stdout(out):
+  # Launchpad's messages go to WORKDIR/logs/launcher unless --verbose, so the
+  # terminal shows the bars.
+  with lp_utils.launcher_messages(log_dir):
     manager = lp.launch(program, launch_type=launch_type,
                         terminal='output_to_files')
     try:

@@ -175,3 +175,16 @@ def test_bad_policy_sets_are_refused_in_one_sentence():
   with pytest.raises(selection_replay.ReplayError, match=r'\[S, 3, A\]'):
     selection_replay.make_policy_set(np.zeros((3, 2)), np.zeros(3),
                                      actions=np.zeros((4, 2, 1)))
+
+
+def test_the_report_figures_draw_one_line_per_strategy_or_nothing():
+  from evaluation import selection_figures  # pylint: disable=g-import-not-at-top
+  summary = selection_replay.summarise(selection_replay.replay(
+      _small_set(), budget=5, repetitions=3, subset=6, seed=0))
+  fig = selection_figures.regret_vs_budget(summary)
+  assert len(fig.axes[0].get_lines()) == len(sel.STRATEGIES)
+  assert selection_figures.regret_vs_budget(None) is None
+  live = {'episodes': 3, 'pick': 'b', 'episodes_per_policy': {'a': 1, 'b': 2}}
+  bars = selection_figures.live_allocation(live).axes[0].patches
+  assert sorted(b.get_width() for b in bars) == [1, 2]
+  assert selection_figures.live_allocation({}) is None
