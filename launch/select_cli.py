@@ -53,6 +53,10 @@ _STRATEGIES = flags.DEFINE_list(
     'uniform, ope (default: all the file supports).')
 _UCB_BETA = flags.DEFINE_float(
     'ucb_beta', 2.0, 'UCB exploration weight: mean + beta * std.')
+_NETWORK = flags.DEFINE_enum(
+    'network', 'auto', ['auto', 'private', 'host'],
+    'Live: as ohs-sweep\'s --network (launch/netns.py): auto runs the nodes '
+    'in a private network namespace when the kernel allows it.')
 _NEW_SELECTION = flags.DEFINE_bool(
     'new_selection', False, 'Live: discard the online episodes recorded in '
     'the workdir and start over.')
@@ -157,8 +161,14 @@ def main(argv):
 
 def run():
   if any(arg.startswith('--online_episodes') for arg in sys.argv):
-    # Live mode: Launchpad defines --lp_launch_type (default here local_mp).
-    import launchpad  # pylint: disable=g-import-not-at-top,unused-import
+    # Live mode: its Courier servers answer on loopback only (re-executes the
+    # command in a private network namespace before any thread starts), and
+    # Launchpad defines --lp_launch_type (default here local_mp).
+    # pylint: disable=g-import-not-at-top
+    from launch import netns
+    netns.isolate_or_explain('launch.select_cli', sys.argv, 'ohs-select')
+    import launchpad  # pylint: disable=unused-import
+    # pylint: enable=g-import-not-at-top
   cli.run_main(main)
 
 
