@@ -131,14 +131,16 @@ FIGURES = (
         'band: its 95% interval); A-OPS against uniform online evaluation, '
         'OPE alone and the GP without the policy kernel (ohs-select).',
         lambda r, _: selection_figures.regret_vs_budget(
-            selection_figures.section(r).get('replay'))),
+            selection_figures.section(r).get('replay')),
+        applies=selection_figures.applies),
     FigureEntry(
         'selection_live', 'selection_live.png',
         'Active selection: where the live episodes went',
         'Online episodes per policy of ohs-select --online_episodes; the '
         'highlighted bar is its pick.',
         lambda r, _: selection_figures.live_allocation(
-            selection_figures.section(r).get('live'))),
+            selection_figures.section(r).get('live')),
+        applies=selection_figures.applies),
 )
 
 

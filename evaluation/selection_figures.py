@@ -37,6 +37,11 @@ def section(report: Mapping[str, Any]) -> Mapping[str, Any]:
   return (report.get('run') or {}).get('active_selection') or {}
 
 
+def applies(report: Mapping[str, Any]) -> bool:
+  """Whether the report comes with the section (a workdir's report does)."""
+  return 'active_selection' in (report.get('run') or {})
+
+
 def regret_vs_budget(replay: Optional[Mapping[str, Any]]
                      ) -> Optional[mpl_figure.Figure]:
   """Mean normalised regret of each strategy's pick against the budget."""

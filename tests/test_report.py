@@ -282,10 +282,11 @@ class WrittenReportTest(absltest.TestCase):
     self.assertIn('Recommended policy', page)
     self.assertNotIn('Selection only', page)
     self.assertIn('training 12.2 min\n(6 tasks, 40 s each).', page)
-    # One catalogue names the files, report.json and the page's figures.
-    self.assertEqual(rep['figures'], {f.name: f.file
-                                      for f in report_figures.FIGURES})
-    for entry in report_figures.FIGURES:
+    # One catalogue names the files, report.json and the page's figures
+    # (all but those of sections this report has none of).
+    drawn = [f for f in report_figures.FIGURES if f.applies(rep)]
+    self.assertEqual(rep['figures'], {f.name: f.file for f in drawn})
+    for entry in drawn:
       self.assertEqual(paths[entry.name], os.path.join(out, entry.file))
       self.assertIn(f'<div class="fig" id="{entry.name}"', page)
       caption = (f'<b>{markupsafe.escape(entry.title)}.</b> '
