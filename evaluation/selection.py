@@ -12,9 +12,12 @@ over `Estimates` (numpy arrays, one entry per policy): the pick is the argmax
 of the score, ties to the policy given first, NaN scores last
 (`evaluation.metrics.selection_order`, the same rule as every other pick of
 the report). A policy without an OPE mean (FQE not finished) scores NaN under
-every strategy. A policy without a bootstrap spread (B == 1, or an old run)
-falls back to its mean wherever a strategy needs the spread, so old results
-still rank (as the paper's argmax would).
+every strategy. When no policy has a bootstrap spread (B == 1, or an old
+run) the strategies that need one fall back to the mean, so old results
+still rank (as the paper's argmax would). When only some have one (the
+sweep's two stages: every policy screened by FQE, the best
+`bootstrap_candidates` fitted again as bootstrap replicates), those
+strategies rank the candidates only: the others score NaN.
 
 `STRATEGIES` is the one registry: name -> (function, one-line description);
 the report compares all of them and recommends by `DEFAULT_STRATEGY`.
@@ -73,7 +76,7 @@ def argmax_mean(estimates: Estimates) -> np.ndarray:
 
 def lower_confidence_bound(estimates: Estimates,
                            z: float = Z_ONE_SIDED_95) -> np.ndarray:
-  """mean - z * std, a pessimistic V(s0); the mean where std is missing.
+  """mean - z * std, a pessimistic V(s0) (see the module doc for no std).
 
   With z = 1.645 and a normal bootstrap distribution the policy's value is
   above its score with 95% probability, so a policy ranks high only when its
@@ -86,13 +89,15 @@ def lower_confidence_bound(estimates: Estimates,
   Returns:
     [N] scores.
   """
-  std = np.where(np.isfinite(estimates.std), estimates.std, 0.0)
-  return estimates.mean - z * std
+  has_std = np.isfinite(estimates.std)
+  if not has_std.any():
+    return estimates.mean.copy()
+  return np.where(has_std, estimates.mean - z * estimates.std, np.nan)
 
 
 def replicate_quantile(estimates: Estimates,
                        q: float = PESSIMISTIC_QUANTILE) -> np.ndarray:
-  """The q-quantile of each policy's replicates; the mean without replicates.
+  """The q-quantile of each policy's replicates (module doc: no replicates).
 
   The lower confidence bound without its normal assumption: one replicate
   that over-estimates far (a resample that FQE extrapolates from) does not
@@ -110,10 +115,13 @@ def replicate_quantile(estimates: Estimates,
   if not 0.0 <= q <= 1.0:
     raise ValueError(f'q must be a quantile in [0, 1], got {q}.')
   out = estimates.mean.copy()
+  has_replicates = np.isfinite(estimates.replicates).any(1)
+  if not has_replicates.any():
+    return out
   for i, row in enumerate(estimates.replicates):
     row = row[np.isfinite(row)]
-    if row.size and np.isfinite(out[i]):
-      out[i] = np.quantile(row, q)
+    out[i] = np.quantile(row, q) if row.size and np.isfinite(out[i]) else (
+        np.nan)
   return out
 
 

@@ -4,7 +4,10 @@ It is the only writer of WORKDIR/results.sqlite. Workers call it by Courier RPC:
 `request` leases tasks, `heartbeat` keeps leases alive, `report_*` deliver results.
 Tasks: `train` (one grid cell), `fqe` (one policy: ORL and OPE statistics) and
 `gt` (one policy: ground-truth returns). A snapshot's `fqe` and `gt` tasks are added
-the moment its learner reports it, so evaluation runs beside training.
+the moment its learner reports it, so evaluation runs beside training. When the grid
+asks for it, the `fqe` stage is a screen: once every policy has its OPE V(s0), the
+grid's `bootstrap_candidates` best get a `fqe_bootstrap` task each (FQE again, as
+bootstrap replicates, for the interval of each candidate's V(s0)).
 """
 
 import os
@@ -18,8 +21,8 @@ from absl import logging
 from launch import grids
 from launch import results_store
 
-TRAIN, FQE, GT = 'train', 'fqe', 'gt'
-KINDS = (TRAIN, FQE, GT)
+TRAIN, FQE, GT, BOOTSTRAP = 'train', 'fqe', 'gt', 'fqe_bootstrap'
+KINDS = (TRAIN, FQE, GT, BOOTSTRAP)
 
 DEFAULT_FQE_BATCH_SIZE = 16
 # A task handed out this many times, its worker dying each time, fails for good.
@@ -112,14 +115,15 @@ class Coordinator:
     """Leases up to `limit` tasks of `kinds`; `done` says the sweep is over.
 
     FQE tasks are handed out in batches of fqe_batch_size while training still
-    produces policies, so vectorised FQE fits many critics at once.
+    produces policies, so vectorised FQE fits many critics at once; bootstrap
+    tasks come only after training and the screen, never in the same batch.
     """
     self._last_contact[worker] = time.time()
     if self._finished.is_set():
       self._released.add(worker)
       return {'tasks': [], 'done': True}
     kinds = list(kinds)
-    if kinds == [FQE] and limit > 1:
+    if FQE in kinds and limit > 1:
       counts = self._store.counts()
       if not _training_finished(counts) and counts.get(FQE, {}).get(
           results_store.PENDING, 0) < min(limit, self._fqe_batch_size):
@@ -173,15 +177,30 @@ class Coordinator:
     self._store.add_ground_truth(policy_id, result)
     self.complete(worker, task_id)
 
+  def report_bootstrap(self, worker: str, task_id: str, policy_id: str,
+                       statistics: Dict[str, Any],
+                       error: Optional[str] = None) -> None:
+    """A candidate's bootstrap FQE: its replicates' V(s0) and interval."""
+    if statistics:
+      self._store.add_statistics(policy_id, results_store.BOOTSTRAP_SOURCE,
+                                 int(statistics.get('fqe_steps', 0)),
+                                 statistics)
+    if error is None:
+      self.complete(worker, task_id)
+    else:
+      self.fail(worker, task_id, error)
+
   def complete(self, worker: str, task_id: str) -> None:
     del worker
     self._store.complete(task_id)
+    self._queue_bootstrap()
     self._check_finished()
 
   def fail(self, worker: str, task_id: str, error: str) -> None:
     """A task failed for a reason retrying will not fix; record its cause."""
     logging.error('Task %s failed on %s: %s', task_id, worker, error)
     self._store.fail(task_id, error)
+    self._queue_bootstrap()
     self._check_finished()
 
   def counts(self) -> Dict[str, Dict[str, int]]:
@@ -238,6 +257,40 @@ class Coordinator:
         return
       time.sleep(0.5)
 
+  def _queue_bootstrap(self) -> None:
+    """Once the FQE screen is over, queues the candidates' bootstrap FQE.
+
+    The candidates are the grid's `bootstrap_candidates` policies of highest
+    OPE V(s0) (ties to the first policy id); they are chosen once, recorded
+    in the run, and a resumed sweep keeps them.
+    """
+    grid = self._config['grid']
+    wanted = int(grid.get('bootstrap_candidates', 0))
+    if not wanted or self._store.run_value('bootstrap_candidates') is not None:
+      return
+    counts = self._store.counts()
+    fqe = counts.get(FQE, {})
+    if (not _training_finished(counts) or fqe.get(results_store.PENDING, 0) or
+        fqe.get(results_store.LEASED, 0)):
+      return
+    with self._finish_lock:
+      if self._store.run_value('bootstrap_candidates') is not None:
+        return
+      scored = []
+      for policy in self._store.report_policies():
+        value = (policy['statistics'].get('ope') or {}).get('v_s0')
+        if value is not None and value == value:  # not NaN
+          scored.append((-float(value), policy['policy_id'], policy['path']))
+      candidates = sorted(scored)[:wanted]
+      for _, policy_id, path in candidates:
+        self._store.add_task(f'{BOOTSTRAP}/{policy_id}', BOOTSTRAP, {
+            'policy_id': policy_id, 'path': path,
+            'num_replicates': int(grid.get('bootstrap_replicates', 8))})
+      self._store.set_run_value('bootstrap_candidates',
+                                [c[1] for c in candidates])
+      logging.info('FQE screen done: bootstrap FQE of %d candidates queued.',
+                   len(candidates))
+
   def _check_finished(self) -> None:
     if self._finished.is_set() or not self._store.all_finished():
       return
@@ -263,7 +316,8 @@ def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
               train.get(results_store.LEASED, 0))
 
 
-STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth'}
+STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth',
+               BOOTSTRAP: 'bootstrap FQE'}
 
 
 def stage_times(tasks: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
@@ -275,7 +329,7 @@ def stage_times(tasks: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
   finished tasks of earlier runs with their own times.
   """
   out = []
-  for kind in (TRAIN, FQE, GT):
+  for kind in KINDS:
     done = [t for t in tasks if t['kind'] == kind and t['started'] is not None
             and t['finished'] is not None]
     if not done:

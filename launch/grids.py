@@ -73,6 +73,11 @@ class Grid:
     gt_episodes: ground-truth episodes per policy.
     discount: gamma, shared by the critics and the ground truth.
     time_limit: episode length in seconds for ground truth (None: the task's own).
+    bootstrap_candidates: after FQE of every policy (the screen), this many
+      policies of highest OPE V(s0) are fitted again with
+      `bootstrap_replicates` bootstrap replicates each, for the intervals the
+      selection strategies use (0: no second stage).
+    bootstrap_replicates: replicates per candidate.
   """
   name: str
   cells: Tuple[Cell, ...]
@@ -80,6 +85,8 @@ class Grid:
   gt_episodes: int = 100
   discount: float = 0.99
   time_limit: Optional[float] = None
+  bootstrap_candidates: int = 0
+  bootstrap_replicates: int = 8
 
   @property
   def num_policies(self) -> int:
@@ -96,6 +103,8 @@ class Grid:
         'gt_episodes': self.gt_episodes,
         'time_limit': self.time_limit,
         'fqe': self.fqe_dict,
+        'bootstrap_candidates': self.bootstrap_candidates,
+        'bootstrap_replicates': self.bootstrap_replicates,
         'cells': [{'algorithm': c.algorithm, 'hparams': c.hparams_dict,
                    'snapshot_steps': list(c.snapshot_steps)}
                   for c in self.cells],
@@ -131,6 +140,12 @@ def paper_grid() -> Grid:
       gt_episodes=100)
 
 
+# FQE of the `cpu` grid: FQEConfig's CPU network, fitted until the
+# convergence rule (agents/fqe/convergence.py) accepts each policy, at most
+# 16k updates (cheetah_run needed about 9k; RESULTS.md).
+CPU_FQE = (('convergence_tolerance', 0.01), ('num_steps', 16_000))
+
+
 def cpu_grid() -> Grid:
   """The default: Table 3's axes scaled to finish on a 2-core machine.
 
@@ -149,6 +164,11 @@ def cpu_grid() -> Grid:
   Ground truth uses 20 episodes per policy, below the paper's 100, to fit the
   30-minute budget; pass --gt_episodes=100 to match the paper (5x the
   ground-truth time).
+  FQE fits every policy until it converges (CPU_FQE), then fits the 8
+  policies of highest OPE V(s0) again as 8 bootstrap replicates each (64
+  critics, one stacked run): intervals for every policy (8 replicates of all
+  64) would cost 8x the FQE time, beyond the budget, and the pick is made
+  among the top candidates anyway.
   """
   return Grid(
       name='cpu',
@@ -158,8 +178,10 @@ def cpu_grid() -> Grid:
                   'learning_rate': (1e-3, 1e-4),
                   'target_update_period': (10,)},
           snapshot_steps=(1_000, 3_000)),
-      fqe=(),  # agents.fqe.FQEConfig's CPU defaults.
-      gt_episodes=20)
+      fqe=CPU_FQE,
+      gt_episodes=20,
+      bootstrap_candidates=8,
+      bootstrap_replicates=8)
 
 
 def tiny_grid() -> Grid:
@@ -174,7 +196,9 @@ def tiny_grid() -> Grid:
       fqe=(('hidden_size', 16), ('num_blocks', 1), ('num_steps', 200),
            ('batch_size', 32)),
       gt_episodes=2,
-      time_limit=0.5)
+      time_limit=0.5,
+      bootstrap_candidates=2,
+      bootstrap_replicates=2)
 
 
 BUILTIN = {'paper': paper_grid, 'cpu': cpu_grid, 'tiny': tiny_grid}
@@ -232,7 +256,9 @@ def grid_from_json(spec: Mapping[str, Any], name: str) -> Grid:
       fqe=tuple(sorted(spec.get('fqe', {}).items())),
       gt_episodes=int(spec.get('gt_episodes', 100)),
       discount=float(spec.get('discount', 0.99)),
-      time_limit=spec.get('time_limit'))
+      time_limit=spec.get('time_limit'),
+      bootstrap_candidates=spec.get('bootstrap_candidates', 0),
+      bootstrap_replicates=spec.get('bootstrap_replicates', 8))
 
 
 def _type_error(value: Any, default: Any) -> Optional[str]:
@@ -301,6 +327,11 @@ def check_grid(grid: Grid) -> Grid:
     defaults.replace(**grid.fqe_dict)
   except (ValueError, TypeError) as e:
     raise GridError(f'Grid {grid.name!r}: {e}') from None
+  for key, least in (('bootstrap_candidates', 0), ('bootstrap_replicates', 2)):
+    value = getattr(grid, key)
+    if not isinstance(value, int) or isinstance(value, bool) or value < least:
+      raise GridError(f'Grid {grid.name!r}: {key}={value!r} must be an '
+                      f'integer of at least {least}; fix the grid.')
   return grid
 
 

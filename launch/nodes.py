@@ -207,9 +207,14 @@ class LearnerWorker(_Worker):
 
 
 class FQEWorker(_Worker):
-  """Re-fits a critic per policy (vectorised over a batch) and computes statistics."""
+  """Re-fits a critic per policy (vectorised over a batch) and computes statistics.
 
-  KINDS = (coordinator_lib.FQE,)
+  `fqe` tasks: ORL statistics of the snapshot's own critic, then FQE of the
+  batch (the screen). `fqe_bootstrap` tasks (the screen's best candidates):
+  FQE again with bootstrap replicates, for the interval of V(s0).
+  """
+
+  KINDS = (coordinator_lib.FQE, coordinator_lib.BOOTSTRAP)
   ROLE = 'fqe'
 
   def __init__(self, coordinator, dataset_files: DatasetFiles,
@@ -226,7 +231,20 @@ class FQEWorker(_Worker):
     self._dataset = dataset_lib.load_dataset(self._dataset_files.path,
                                              self._dataset_files.task)
 
+  def _config(self, **changes):
+    from agents import fqe  # pylint: disable=g-import-not-at-top
+    return fqe.FQEConfig(**{'discount': self._settings.discount,
+                            **self._settings.fqe, **changes})
+
   def work(self, tasks):
+    screen = [t for t in tasks if t['kind'] == coordinator_lib.FQE]
+    bootstrap = [t for t in tasks if t['kind'] == coordinator_lib.BOOTSTRAP]
+    if screen:
+      self._screen(screen)
+    if bootstrap:
+      self._bootstrap(bootstrap)
+
+  def _screen(self, tasks):
     # pylint: disable=g-import-not-at-top
     from agents import fqe
     from agents import snapshots
@@ -236,10 +254,8 @@ class FQEWorker(_Worker):
     orl = [statistics.compute_statistics(
         s.critic_fn, s.policy_fn, self._dataset, self._settings.discount)
            for s in loaded]
-    fqe_config = fqe.FQEConfig(**{'discount': self._settings.discount,
-                                  **self._settings.fqe})
     results = fqe.vectorized_fitted_q_evaluation(loaded, self._dataset,
-                                                 fqe_config)
+                                                 self._config())
     for task, snapshot_stats, result in zip(tasks, orl, results):
       error = None
       if result.error is None:
@@ -249,6 +265,23 @@ class FQEWorker(_Worker):
       self._coordinator.report_statistics(
           self._name, task['task_id'], task['payload']['policy_id'],
           snapshot_stats, result.curve, error=error)
+
+  def _bootstrap(self, tasks):
+    # pylint: disable=g-import-not-at-top
+    from agents import fqe
+    from agents import snapshots
+    # pylint: enable=g-import-not-at-top
+    loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
+    replicates = int(tasks[0]['payload']['num_replicates'])
+    results = fqe.vectorized_fitted_q_evaluation(
+        loaded, self._dataset, self._config(num_replicates=replicates),
+        max_policies=max(1, fqe.DEFAULT_MAX_POLICIES // replicates))
+    for task, result in zip(tasks, results):
+      error = (None if result.error is None else
+               f'{type(result.error).__name__}: {result.error}')
+      self._coordinator.report_bootstrap(
+          self._name, task['task_id'], task['payload']['policy_id'],
+          result.statistics, error=error)
 
 
 class ActorWorker(_Worker):

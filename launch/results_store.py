@@ -20,6 +20,36 @@ PENDING, LEASED, DONE, FAILED = 'pending', 'leased', 'done', 'failed'
 RESULTS_FILE = 'results.sqlite'
 
 
+# The statistics source of the candidates' bootstrap FQE (launch.coordinator).
+BOOTSTRAP_SOURCE = 'ope_bootstrap'
+# The keys a candidate's bootstrap lends its 'ope' statistics.
+_BOOTSTRAP_KEYS = ('v_s0_std', 'v_s0_replicates', 'num_replicates',
+                   'confidence')
+
+
+def with_bootstrap(ope: Mapping[str, Any],
+                   boot: Mapping[str, Any]) -> Dict[str, Any]:
+  """A candidate's 'ope' statistics with its bootstrap's spread.
+
+  V(s0) stays the screen's estimate (FQE on the whole dataset, the one every
+  policy has, so rankings compare like with like); the bootstrap gives its
+  standard deviation and the normal interval around it, v_s0 +- z std with
+  z from the bootstrap's confidence. The bootstrap's own mean and steps are
+  kept as `v_s0_bootstrap_mean` and `bootstrap_fqe_steps`.
+  """
+  from scipy import stats as scipy_stats  # pylint: disable=g-import-not-at-top
+  out = dict(ope)
+  out.update({k: boot.get(k) for k in _BOOTSTRAP_KEYS})
+  out['v_s0_bootstrap_mean'] = boot.get('v_s0')
+  out['bootstrap_fqe_steps'] = boot.get('fqe_steps')
+  out['bootstrap_converged'] = boot.get('converged')
+  std, value = boot.get('v_s0_std'), ope.get('v_s0')
+  if std is not None and value is not None:
+    z = float(scipy_stats.norm.ppf(0.5 + float(boot['confidence']) / 2))
+    out['v_s0_ci'] = [value - z * std, value + z * std]
+  return out
+
+
 def results_path(workdir: str) -> str:
   """WORKDIR/results.sqlite, the one home of the results database's name."""
   return os.path.join(workdir, RESULTS_FILE)
@@ -346,6 +376,10 @@ class ResultsStore:
         'SELECT * FROM statistics ORDER BY policy_id, source, fqe_steps'):
       stats.setdefault(row['policy_id'], {})[row['source']] = json.loads(
           row['stats'])
+    for sources in stats.values():
+      boot = sources.pop(BOOTSTRAP_SOURCE, None)
+      if boot is not None and sources.get('ope'):
+        sources['ope'] = with_bootstrap(sources['ope'], boot)
     truth = {r['policy_id']: r for r in self._query(
         'SELECT * FROM ground_truth')}
     out = []

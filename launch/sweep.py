@@ -72,7 +72,7 @@ def _progress_loop(results: str, totals: Dict[str, int],
   """tqdm bars per stage on the launcher's terminal, read from results.sqlite."""
   import tqdm  # pylint: disable=g-import-not-at-top
   labels = {'train': 'train cells', 'fqe': 'FQE policies',
-            'gt': 'ground truth'}
+            'fqe_bootstrap': 'FQE bootstrap', 'gt': 'ground truth'}
   bars = {kind: tqdm.tqdm(total=n, desc=f'{labels[kind]:>13}', position=i,
                           unit='task', dynamic_ncols=True)
           for i, (kind, n) in enumerate(totals.items())}
@@ -289,6 +289,9 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   program = program_lib.make_program(config, dataset)
   gt = run_config['gt_episodes'] > 0
   totals = {'train': len(config.grid.cells), 'fqe': config.grid.num_policies}
+  if config.grid.bootstrap_candidates:
+    totals['fqe_bootstrap'] = min(config.grid.bootstrap_candidates,
+                                  config.grid.num_policies)
   if gt:
     totals['gt'] = config.grid.num_policies
   print(f'ohs-sweep: {config.task}, grid {config.grid.name} '

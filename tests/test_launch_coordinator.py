@@ -242,3 +242,63 @@ def test_reports_name_the_dataset_without_this_machines_paths(tmp_path,
           '$OHS_CACHE/datasets/cartpole_swingup')
   assert coordinator_lib.dataset_display_path(
       str(tmp_path / 'runs' / 'data'), str(workdir)) == '../data'
+
+
+def _bootstrap_config(candidates=2):
+  config = _config(gt_episodes=0)
+  config['grid'] = dict(config['grid'], bootstrap_candidates=candidates,
+                        bootstrap_replicates=3)
+  return config
+
+
+def _screen(c, values):
+  """Runs every FQE task, policy i's OPE V(s0) being values[i]."""
+  done = 0
+  while True:
+    tasks = c.request('f', ['fqe', 'fqe_bootstrap'], limit=16)['tasks']
+    if not tasks or tasks[0]['kind'] != 'fqe':
+      return tasks
+    for t in tasks:
+      pid = t['payload']['policy_id']
+      c.report_statistics('f', t['task_id'], pid, {'v_s0': 1.0}, [
+          {'fqe_steps': 10, 'statistics': {'v_s0': values[pid]}}])
+      done += 1
+
+
+def test_the_screens_best_policies_get_bootstrap_fqe(tmp_path):
+  c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=2))
+  _train_all(c)
+  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  values = dict(zip(ids, [3.0, 9.0, 1.0, 7.0]))
+  tasks = _screen(c, values)
+  # The two highest V(s0), best first, with the grid's replicates.
+  assert [t['payload']['policy_id'] for t in tasks] == [ids[1], ids[3]]
+  assert {t['kind'] for t in tasks} == {'fqe_bootstrap'}
+  assert tasks[0]['payload']['num_replicates'] == 3
+  assert not c.is_finished()
+  stats = {'v_s0': 8.5, 'v_s0_std': 0.5, 'confidence': 0.9,
+           'v_s0_replicates': [8.0, 8.5, 9.0], 'num_replicates': 3,
+           'fqe_steps': 40, 'converged': True}
+  for t in tasks:
+    c.report_bootstrap('f', t['task_id'], t['payload']['policy_id'], stats)
+  assert c.is_finished()
+  by_id = {p['policy_id']: p['statistics']['ope']
+           for p in c._store.report_policies()}
+  best = by_id[ids[1]]
+  # V(s0) stays the screen's; the interval is v_s0 +- 1.645 * std around it.
+  assert best['v_s0'] == 9.0 and best['v_s0_bootstrap_mean'] == 8.5
+  assert best['v_s0_ci'] == pytest.approx([9.0 - 0.8224, 9.0 + 0.8224],
+                                          abs=1e-3)
+  assert 'v_s0_std' not in by_id[ids[0]]  # screened out
+
+
+def test_bootstrap_candidates_are_chosen_once(tmp_path):
+  c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=1))
+  _train_all(c)
+  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  tasks = _screen(c, dict(zip(ids, [1.0, 2.0, 3.0, 4.0])))
+  assert [t['payload']['policy_id'] for t in tasks] == [ids[3]]
+  # A resumed sweep does not choose again (nor add tasks).
+  c2, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=1))
+  assert c2._store.run_value('bootstrap_candidates') == [ids[3]]
+  assert len(c2._store.tasks('fqe_bootstrap')) == 1

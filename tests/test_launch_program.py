@@ -66,6 +66,9 @@ class SweepProgramTest(absltest.TestCase):
     self.assertEqual(counts['train'], {'done': len(grid.cells)})
     self.assertEqual(counts['fqe'], {'done': grid.num_policies})
     self.assertEqual(counts['gt'], {'done': grid.num_policies})
+    # The screen's best two were fitted again as bootstrap replicates.
+    self.assertEqual(counts['fqe_bootstrap'],
+                     {'done': grid.bootstrap_candidates})
     policies = store.report_policies()
     self.assertLen(policies, grid.num_policies)
     self.assertEqual({p['algorithm'] for p in policies}, {'bc', 'crr', 'd4pg'})
@@ -73,9 +76,11 @@ class SweepProgramTest(absltest.TestCase):
       self.assertEqual(p['gt_episodes'], grid.gt_episodes)
       # 50 steps of rewards in [0, 1]: the discounted return lies in [0, 50).
       self.assertBetween(p['actual_value'], 0.0, 50.0)
-      for source in ('orl', 'ope'):
-        self.assertCountEqual(
-            p['statistics'][source], ['v_s0', 'soft_opc', 'avg_q', 'td_err'])
+      self.assertCountEqual(p['statistics']['orl'],
+                            ['v_s0', 'soft_opc', 'avg_q', 'td_err'])
+      self.assertContainsSubset(['v_s0', 'soft_opc', 'avg_q', 'td_err',
+                                 'fqe_steps', 'converged'],
+                                p['statistics']['ope'])
       self.assertTrue(os.path.isdir(os.path.join(p['path'], 'fqe_critic')))
     # Every task ran exactly once.
     self.assertEqual({t['runs'] for t in store.tasks()}, {1})
@@ -85,6 +90,14 @@ class SweepProgramTest(absltest.TestCase):
     with open(os.path.join(config.workdir, 'report', 'report.json')) as f:
       report = json.load(f)
     self.assertLen(report['policies'], grid.num_policies)
+    candidates = [p for p in policies if p['statistics']['ope'].get('v_s0_ci')]
+    self.assertLen(candidates, grid.bootstrap_candidates)
+    for p in candidates:
+      low, high = p['statistics']['ope']['v_s0_ci']
+      self.assertLess(low, p['statistics']['ope']['v_s0'])
+      self.assertGreater(high, p['statistics']['ope']['v_s0'])
+      self.assertEqual(p['statistics']['ope']['num_replicates'],
+                       grid.bootstrap_replicates)
 
 
 if __name__ == '__main__':

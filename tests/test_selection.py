@@ -12,7 +12,7 @@ NAN = float('nan')
 
 def _estimates():
   # Policy 0: good and sure; 1: highest mean, widest spread; 2: no bootstrap
-  # (an old run); 3: FQE not finished.
+  # (screened out of the bootstrap candidates); 3: FQE not finished.
   return selection.Estimates.of(
       mean=[10.0, 12.0, 11.0, NAN],
       std=[1.0, 4.0, NAN, 1.0],
@@ -37,20 +37,24 @@ class StrategyTest(absltest.TestCase):
 
   def test_lower_confidence_bound(self):
     got = selection.lower_confidence_bound(_estimates())
-    # 10 - 1.645 * 1, 12 - 1.645 * 4, 11 (no std: the mean).
-    self.assertScores(got, [8.355, 5.42, 11.0, NAN])
-    self.assertEqual(selection.pick(got), 2)
+    # 10 - 1.645 * 1, 12 - 1.645 * 4; policy 2 is no candidate.
+    self.assertScores(got, [8.355, 5.42, NAN, NAN])
+    self.assertEqual(selection.pick(got), 0)
     got = selection.lower_confidence_bound(_estimates(), z=0.25)
-    self.assertScores(got, [9.75, 11.0, 11.0, NAN])
-    self.assertEqual(selection.pick(got), 1)  # Tie with 2: the first wins.
+    self.assertScores(got, [9.75, 11.0, NAN, NAN])
+    self.assertEqual(selection.pick(got), 1)
+    tied = selection.Estimates.of([10.0, 11.0], std=[2.0, 6.0])
+    # 10 - 1 = 11 - 3 = 9 at z = 0.5: the first wins.
+    self.assertEqual(selection.pick(
+        selection.lower_confidence_bound(tied, z=0.5)), 0)
 
   def test_replicate_quantile(self):
     # Linear interpolation at position q * (B - 1): 0.2 for q = 0.05.
     got = selection.replicate_quantile(_estimates())
-    self.assertScores(got, [8.0 + 0.2 * 1.0, 2.0 + 0.2 * 4.0, 11.0, NAN])
-    self.assertEqual(selection.pick(got), 2)
+    self.assertScores(got, [8.0 + 0.2 * 1.0, 2.0 + 0.2 * 4.0, NAN, NAN])
+    self.assertEqual(selection.pick(got), 0)
     got = selection.replicate_quantile(_estimates(), q=0.5)  # The medians.
-    self.assertScores(got, [10.0, 12.0, 11.0, NAN])
+    self.assertScores(got, [10.0, 12.0, NAN, NAN])
     with self.assertRaisesRegex(ValueError, r'q must be a quantile'):
       selection.replicate_quantile(_estimates(), q=5)
 

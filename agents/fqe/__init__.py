@@ -16,6 +16,8 @@ Modules, one job each:
                      from
   stacked            K critics in stacked weights and their update
   sampler            batches of an in-memory dataset sampled in the graph
+  bootstrap          replicates as episode counts; the V(s0) interval
+  convergence        the stopping rule of each policy's fit
   member_statistics  the statistics of all K critics at once
   learning           FQELearner: the K critics' updates
   run                run_fqe / fitted_q_evaluation: the curve and FQEResults
@@ -43,6 +45,7 @@ _EXPORTS = {
     'fitted_q_evaluation': 'agents.fqe.run',
     'save_fqe_critic': 'agents.fqe.saving',
     'vectorized_fitted_q_evaluation': 'agents.fqe.vectorized',
+    'DEFAULT_MAX_POLICIES': 'agents.fqe.vectorized',
 }
 
 __all__ = sorted(_EXPORTS)

@@ -19,8 +19,10 @@ from common import cli
 
 # FQEConfig fields a flag may override (None: keep the config's value).
 _INT_FIELDS = ('num_steps', 'hidden_size', 'num_blocks', 'batch_size',
-               'target_update_period', 'eval_every', 'seed')
-_FLOAT_FIELDS = ('learning_rate', 'discount')
+               'target_update_period', 'eval_every', 'seed', 'num_replicates',
+               'convergence_window', 'min_steps')
+_FLOAT_FIELDS = ('learning_rate', 'discount', 'convergence_tolerance',
+                 'residual_tolerance', 'confidence')
 
 
 def define_flags() -> None:

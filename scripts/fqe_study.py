@@ -1,0 +1,117 @@
+"""Re-fits FQE on a finished sweep's policies with other settings, and scores it.
+
+For research on FQE itself (issue 16's measurements): loads every policy
+snapshot of a sweep's workdir, its dataset and its ground truth, runs the
+sweep's two FQE stages with the given settings (the screen: every policy,
+`--fqe`; then the `--candidates` of highest V(s0) again with `--replicates`
+bootstrap replicates, as `launch.coordinator` does), and prints one JSON
+object: wall time, steps and convergence, OPE V(s0) Spearman over all and
+per algorithm, each selection strategy's normalised regret@1/@5 and the
+interval calibration (the same code as the report). The sweep's own results
+are not changed.
+
+  python scripts/fqe_study.py --workdir=WD \
+      --fqe='{"convergence_tolerance": 0.01, "num_steps": 16000}' \
+      --candidates=8 --replicates=8 [--out=FILE.json]
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# pylint: disable=g-import-not-at-top,wrong-import-position
+from common import quiet
+
+quiet.configure()
+from agents import fqe
+from agents import snapshots
+from evaluation import report_json
+from launch import results_store
+from offline import dataset as dataset_lib
+# pylint: enable=g-import-not-at-top,wrong-import-position
+
+
+def study(workdir, fqe_settings, max_policies, candidates, replicates):
+  store = results_store.ResultsStore(results_store.results_path(workdir),
+                                     readonly=True)
+  run = store.run_config()
+  policies = [p for p in store.report_policies() if p['actual_value'] is not None]
+  dataset = dataset_lib.load_dataset(run['dataset']['path'], run['task'])
+  config = fqe.FQEConfig(**{'discount': run['discount'], **fqe_settings})
+  loaded = [snapshots.load_snapshot(p['path']) for p in policies]
+  start = time.time()
+  results = fqe.vectorized_fitted_q_evaluation(loaded, dataset, config,
+                                               max_policies=max_policies)
+  seconds = time.time() - start
+  curves = []
+  for policy, result in zip(policies, results):
+    policy['statistics'] = dict(policy['statistics'],
+                                ope=result.statistics or {})
+    curves += [{'policy_id': policy['policy_id'], 'fqe_steps': p['fqe_steps'],
+                'statistics': p['statistics']} for p in result.curve]
+  boot_seconds = 0.0
+  if candidates:
+    order = sorted(range(len(policies)), key=lambda i: -(
+        policies[i]['statistics']['ope'].get('v_s0', float('-inf'))))
+    chosen = order[:candidates]
+    start = time.time()
+    boot = fqe.vectorized_fitted_q_evaluation(
+        [loaded[i] for i in chosen], dataset,
+        config.replace(num_replicates=replicates),
+        max_policies=max(1, fqe.DEFAULT_MAX_POLICIES // replicates))
+    boot_seconds = time.time() - start
+    for i, result in zip(chosen, boot):
+      stats = policies[i]['statistics']
+      stats['ope'] = results_store.with_bootstrap(stats['ope'],
+                                                  result.statistics or {})
+  report = report_json.build_report(
+      {'task': run['task'], 'grid': run.get('grid'),
+       'discount': run['discount'], 'dataset': run['dataset']},
+      policies, curves)
+  spearman = {m['algorithm']: [m['spearman'], m['spearman_ci']]
+              for m in report['metrics']
+              if m['critic'] == 'ope' and m['statistic'] == 'v_s0'}
+  strategies = {s['name']: {
+      group: [r['normalized_regret_at_k'].get('1'),
+              r['normalized_regret_at_k'].get('5')]
+      for group, r in s['regret'].items()}
+                for s in report['strategies']}
+  steps = [r.fqe_steps for r in results]
+  return {'fqe': fqe_settings, 'policies': len(policies),
+          'candidates': candidates, 'replicates': replicates,
+          'seconds': round(seconds, 1),
+          'bootstrap_seconds': round(boot_seconds, 1),
+          'fqe_steps': {'min': min(steps), 'max': max(steps),
+                        'mean': sum(steps) / len(steps)},
+          'converged': sum(bool(r.converged) for r in results),
+          'spearman_ope_v_s0': spearman, 'strategies': strategies,
+          'calibration': report['calibration'],
+          'fqe_rank_correlation': [
+              c for c in report['fqe_rank_correlation']
+              if c['algorithm'] == 'all']}
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+  parser.add_argument('--workdir', required=True)
+  parser.add_argument('--fqe', default='{}', help='FQEConfig settings, JSON.')
+  parser.add_argument('--max_policies', type=int, default=16)
+  parser.add_argument('--candidates', type=int, default=8)
+  parser.add_argument('--replicates', type=int, default=8)
+  parser.add_argument('--out')
+  args = parser.parse_args()
+  out = study(args.workdir, json.loads(args.fqe), args.max_policies,
+              args.candidates, args.replicates)
+  text = json.dumps(out, indent=1)
+  print(text)
+  if args.out:
+    with open(args.out, 'w') as f:
+      f.write(text)
+
+
+if __name__ == '__main__':
+  main()
