@@ -249,23 +249,35 @@ def selection(policies) -> List[Dict[str, Any]]:
 
 
 def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
-  """Spearman of OPE V(s0) against actual value at each FQE step count."""
+  """Spearman of OPE V(s0) against actual value at each FQE step count.
+
+  A fit that stopped early (converged, its critic frozen) keeps its last
+  estimate at the later step counts, so every point ranks the same
+  policies: those whose curve has begun. `mean_v_s0` is their mean estimate.
+  """
   if not fqe_curves:
     return []
   by_id = {p['policy_id']: p for p in policies if has_ground_truth(p)}
-  by_steps: Dict[int, Dict[str, float]] = {}
+  curves: Dict[str, Dict[int, float]] = {}
   for point in fqe_curves:
     value = (point.get('statistics') or {}).get('v_s0')
     if point.get('policy_id') in by_id and is_number(value):
-      by_steps.setdefault(int(point['fqe_steps']), {})[
-          point['policy_id']] = float(value)
+      curves.setdefault(point['policy_id'], {})[
+          int(point['fqe_steps'])] = float(value)
+  all_steps = sorted({s for curve in curves.values() for s in curve})
   out = []
-  for steps in sorted(by_steps):
+  for steps in all_steps:
+    at_steps = {}
+    for policy_id, curve in curves.items():
+      reached = [s for s in curve if s <= steps]
+      if reached:
+        at_steps[policy_id] = curve[max(reached)]
     for group in groups(list(by_id.values())):
-      ids = [i for i in by_steps[steps] if in_group(by_id[i], group)]
-      stat = [by_steps[steps][i] for i in ids]
+      ids = [i for i in at_steps if in_group(by_id[i], group)]
+      stat = [at_steps[i] for i in ids]
       actual = [by_id[i]['actual_value'] for i in ids]
       out.append({'fqe_steps': steps, 'algorithm': group,
                   'statistic': 'v_s0', 'n_policies': len(ids),
+                  'mean_v_s0': float(np.mean(stat)) if stat else None,
                   'spearman': nan_to_none(metrics.spearman(stat, actual))})
   return out

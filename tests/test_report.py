@@ -164,6 +164,21 @@ class HandBuiltReportTest(absltest.TestCase):
     self.assertAlmostEqual(got[(20, 'bc')], 1.0)
     self.assertIsNone(got[(20, 'crr')])  # One policy: undefined.
 
+  def test_a_converged_fit_keeps_its_last_estimate_at_later_steps(self):
+    # Actual values a 10, b 5, c 8. 'a' converged at 10 steps (estimate 9);
+    # b and c go on to 20.
+    curves = [{'policy_id': pid, 'fqe_steps': steps, 'statistics': _stats(v)}
+              for pid, steps, v in (('a', 10, 9.0), ('b', 10, 8.5),
+                                    ('c', 10, 8.0), ('b', 20, 4.0),
+                                    ('c', 20, 6.0))]
+    rows = report_data.fqe_rank_correlation(_hand_policies(), curves)
+    got = {r['fqe_steps']: r for r in rows if r['algorithm'] == 'all'}
+    self.assertEqual(got[20]['n_policies'], 3)
+    # At 20: a 9, b 4, c 6 against 10, 5, 8: the same order.
+    self.assertAlmostEqual(got[20]['spearman'], 1.0)
+    self.assertAlmostEqual(got[20]['mean_v_s0'], (9 + 4 + 6) / 3)
+    self.assertAlmostEqual(got[10]['spearman'], 0.5)  # 9, 8.5, 8
+
   def test_bad_input_is_one_clear_error(self):
     policies = _hand_policies()
     del policies[1]['algorithm']
