@@ -20,61 +20,64 @@ def _rule(**overrides):
   return convergence.ConvergenceRule(**settings)
 
 
-def test_converges_after_window_stable_checks():
-  rule = _rule()
-  values = [50.0, 80.0, 95.0, 99.0, 99.5, 99.6, 99.6]
-  # Changes: 30, 15, 4, 0.5 (<= 0.995), 0.1 (<= 0.996): stable twice at
-  # the sixth check.
-  converged = [bool(rule.check(100 * (i + 1), [v], [1.0])[0])
-               for i, v in enumerate(values)]
-  assert converged == [False] * 5 + [True, False]
-  assert rule.converged_at[0] == 600 and rule.all_converged
+def _run(rule, values, residuals=None):
+  residuals = residuals or [1.0] * len(values)
+  return [bool(rule.check(i, [v], [r])[0])
+          for i, (v, r) in enumerate(zip(values, residuals))]
+
+
+def test_a_climb_is_not_converged_until_the_windows_agree():
+  # W = 2. At check 4, windows [80, 95] and [99, 99.5]: drift 11.75; the
+  # last four checks' steps 15, 4, 0.5 give sigma^2 = var / 2 = 28.6, se =
+  # sqrt(2 * 28.6 / 2) = 5.35: 11.75 > 0.99 + 2 * 5.35. At check 5, windows
+  # [95, 99] and [99.5, 99.6]: drift 2.55, steps 4, 0.5, 0.1, sigma^2 = 2.30,
+  # se 1.52: 2.55 <= 0.996 + 3.03.
+  assert _run(_rule(), [50.0, 80.0, 95.0, 99.0, 99.5, 99.6]) == [
+      False] * 5 + [True]
+
+
+def test_noise_around_a_level_converges_a_trend_does_not():
+  rng = np.random.default_rng(0)
+  noisy = list(12.0 + rng.normal(0, 1.5, 12))  # about 12% noise a check
+  assert any(_run(_rule(window=4), noisy))
+  climbing = [10.0 + 0.5 * i for i in range(12)]  # 0.5 a check, no noise
+  assert not any(_run(_rule(window=4), climbing))
+
+
+def test_window_mean_is_the_estimate():
+  history = np.array([[1.0, 10.0], [2.0, 20.0], [4.0, 40.0]])
+  np.testing.assert_allclose(convergence.window_mean(history, 2), [3.0, 30.0])
+  np.testing.assert_allclose(convergence.window_mean(history, 5),
+                             [7 / 3, 70 / 3])
 
 
 def test_a_moving_residual_keeps_the_fit_running():
   rule = _rule()
-  for i, residual in enumerate([1.0, 0.8, 0.6, 0.45]):
-    assert not rule.check(i, [10.0], [residual])[0]
-  rule.check(4, [10.0], [0.44])
-  assert rule.check(5, [10.0], [0.435])[0]  # 2.2% then 1.1%: stable twice
+  falling = [1.0, 0.8, 0.6, 0.45, 0.34, 0.26]  # steady 25% drops
+  assert not any(_run(rule, [10.0] * 6, falling))
 
 
 def test_a_residual_at_numerical_noise_is_stable():
-  rule = _rule()
   # F = (0.01 * 0.01 * 100)^2 = 1e-4: residuals far below it halve freely.
-  for i, residual in enumerate([4e-6, 2e-6, 1e-6]):
-    out = rule.check(i, [100.0], [residual])
-  assert out[0]
-  rule = _rule()
-  for i, residual in enumerate([4e-2, 2e-2, 1e-2]):  # above F: moving
-    out = rule.check(i, [100.0], [residual])
-  assert not out[0]
+  assert _run(_rule(), [100.0] * 4, [8e-6, 4e-6, 2e-6, 1e-6])[-1]
+  assert not _run(_rule(), [100.0] * 4, [8e-2, 4e-2, 2e-2, 1e-2])[-1]
 
 
 def test_a_slow_steady_climb_is_not_converged():
-  # The error shrinks by c = 0.6 a check: a change of 0.5 leaves 0.75 to go.
-  rule = _rule(contraction=0.6)
-  for i, v in enumerate([98.0, 98.6, 99.1, 99.5]):
-    out = rule.check(i, [v], [1.0])
-  assert not out[0]  # changes 0.6, 0.5, 0.4: 1.5, 1.25, 1.0 to go > 0.995
-  assert not rule.check(4, [99.7], [1.0])[0]  # 0.5 to go: stable once
-  assert rule.check(5, [99.8], [1.0])[0]  # 0.25 to go: stable twice
-  assert rule.converged_at[0] == 5
-
-
-def test_small_values_count_against_the_floor():
-  rule = _rule(value_floor=1.0)
-  for i, v in enumerate([0.0, 0.005, 0.0]):  # 0.5% of the floor of 1
-    out = rule.check(i, [v], [1.0])
-  assert out[0]
+  # W = 1: the error shrinks by c = 0.6 a check, so a change of 0.5 leaves
+  # 0.5 / 0.4 = 1.25 to go; with W = 1 there is no noise estimate.
+  rule = _rule(window=1, contraction=0.6)
+  assert _run(rule, [98.0, 98.6, 99.1, 99.5, 99.7]) == [False] * 4 + [True]
+  assert rule.converged_at[0] == 4  # 0.2 / 0.4 = 0.5 to go
 
 
 def test_min_steps_and_policies_are_separate():
-  rule = _rule(num_policies=2, min_steps=300)
-  for step in (100, 200, 300):
-    out = rule.check(step, [5.0, 5.0 + step], [1.0, 1.0])
-  np.testing.assert_array_equal(out, [True, False])
-  assert rule.converged_at[0] == 300
+  # W = 2: the first window test is at the fourth check (400).
+  rule = _rule(num_policies=2, min_steps=450)
+  for step in (100, 200, 300, 400, 500):
+    rule.check(step, [5.0, 5.0 + step], [1.0, 1.0])
+  np.testing.assert_array_equal(rule.converged, [True, False])
+  assert rule.converged_at[0] == 500
 
 
 def zero_policy(observation):

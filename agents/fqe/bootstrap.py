@@ -92,6 +92,11 @@ def _mean_statistics(member_stats: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
   return out
 
 
+# The keys `estimate` gives a policy's statistics.
+ESTIMATE_KEYS = ('v_s0', 'v_s0_std', 'v_s0_ci', 'confidence',
+                 'v_s0_replicates', 'num_replicates')
+
+
 def estimate(replicate_v_s0: np.ndarray, confidence: float) -> Dict[str, Any]:
   """The V(s0) keys of a policy's statistics from its replicates' V(s0)."""
   spread = interval(replicate_v_s0, confidence)

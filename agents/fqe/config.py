@@ -52,14 +52,15 @@ class FQEConfig:
       replicates of all policies in one stacked run; 1 fits the dataset
       itself (no interval).
     confidence: coverage of the reported V(s0) interval.
-    convergence_tolerance: stop a policy's fit once its V(s0) (mean over
-      replicates) has changed by at most this fraction of its value, and its
-      Bellman residual by at most `residual_tolerance`, between each of the
-      last `convergence_window` checks (`convergence.py`); `num_steps` is
-      then the cap. None: always run `num_steps`.
-    residual_tolerance: relative change of the Bellman residual allowed
-      between checks.
-    convergence_window: consecutive checks within tolerance needed.
+    convergence_tolerance: stop a policy's fit once the mean of its V(s0)
+      (mean over replicates) over the last `convergence_window` checks has
+      drifted from the window before by at most this fraction of its value
+      or by its noise, and its Bellman residual likewise by at most
+      `residual_tolerance` (`convergence.py`); V(s0) is then that window
+      mean and `num_steps` the cap. None: always run `num_steps`.
+    residual_tolerance: relative drift of the Bellman residual allowed
+      between windows.
+    convergence_window: checks per window.
     min_steps: no policy stops before this many updates.
   """
   hidden_size: int = 64
@@ -79,8 +80,8 @@ class FQEConfig:
   confidence: float = 0.9
   convergence_tolerance: Optional[float] = None
   residual_tolerance: float = 0.5
-  convergence_window: int = 2
-  min_steps: int = 1_000
+  convergence_window: int = 4
+  min_steps: int = 2_000
 
   def __post_init__(self):
     positive = ('hidden_size', 'num_blocks', 'num_steps', 'batch_size',

@@ -110,10 +110,12 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
   critics share no weights, gradients or clipping. With
   `config.convergence_tolerance` set, each policy stops at the check where
   `convergence.ConvergenceRule` accepts it (its critics frozen from then
-  on) and the run ends when all have; curve points between full
-  evaluations then hold V(s0) and the Bellman residual only (cheap, from
-  `FQELearner.check`), and the last point of each policy its full
-  statistics. Without it, every curve point holds the full statistics.
+  on) and the run ends when all have; curve points then hold V(s0) as the
+  mean of each replicate's last `convergence_window` checks (the estimate
+  the rule judges) and the Bellman residual (cheap, from
+  `FQELearner.check`), and the last point of each policy also its full
+  statistics (V(s0) that window mean). Without it, every curve point holds
+  the full statistics of the critics at that step.
 
   Args:
     policies: Snapshots, policy modules with `pi_e`, or TF callables.
@@ -141,6 +143,7 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
   curves = [[] for _ in range(num_policies)]
   steps_taken = np.zeros(num_policies, np.int64)
   done = np.zeros(num_policies, bool)  # converged or diverged
+  history = []  # [P, R] replicate V(s0) at each check
   for eval_step in config.eval_steps:
     while learner.num_steps < eval_step:
       learner.step(min(config.steps_per_call, eval_step - learner.num_steps))
@@ -153,9 +156,12 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
         curves[p].append({'fqe_steps': eval_step, 'statistics': stats})
       continue
     replicate_v_s0, residual = learner.check()
+    history.append(replicate_v_s0)
+    # The estimate at a check: each replicate's mean over the last window.
+    averaged = convergence.window_mean(history, config.convergence_window)
     for p in live:
       curves[p].append({'fqe_steps': eval_step, 'statistics': _check_point(
-          replicate_v_s0[p], residual[p], config)})
+          averaged[p], residual[p], config)})
     rule.check(eval_step, replicate_v_s0.mean(1), residual)
     stopped = (rule.converged | diverged) & ~done
     learner.freeze(np.flatnonzero(stopped))
@@ -168,9 +174,13 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
                              [p for p in range(num_policies)
                               if not diverged[p]])
     for p, stats in final.items():
+      # V(s0) is the window mean at the policy's last check (its critics were
+      # frozen from then on); the final critic's own value is kept beside.
+      last = curves[p][-1]['statistics']
       curves[p][-1]['statistics'] = dict(
-          stats, bellman_residual=curves[p][-1]['statistics'].get(
-              'bellman_residual'))
+          stats, v_s0_final_critic=stats['v_s0'],
+          **{k: last[k] for k in bootstrap.ESTIMATE_KEYS},
+          bellman_residual=last.get('bellman_residual'))
   results = []
   for k, policy in enumerate(evaluated):
     error = None
