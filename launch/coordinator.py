@@ -365,7 +365,8 @@ def write_workdir_report(
     workdir: str,
     store: Optional[results_store.ResultsStore] = None,
     writer: Optional[Callable[..., Dict[str, str]]] = None,
-    partial: bool = False) -> Dict[str, str]:
+    partial: bool = False,
+    strategy: Optional[str] = None) -> Dict[str, str]:
   """Renders WORKDIR/report from results.sqlite (what `ohs-report` does).
 
   Args:
@@ -373,6 +374,8 @@ def write_workdir_report(
     store: its results store (opened read-only if None).
     writer: the report writer (evaluation.report.write_report if None).
     partial: the sweep is still running: the page says so, with its progress.
+    strategy: the selection strategy the recommendation uses (None: the
+      default, `evaluation.selection.DEFAULT_STRATEGY`).
   """
   # pylint: disable=g-import-not-at-top
   from launch import learner_logs
@@ -407,6 +410,8 @@ def write_workdir_report(
                                         results_store.FAILED) for t in tasks)}
   run['active_selection'] = select_report.selection_section(workdir, store,
                                                            partial)
+  extra = {} if strategy is None else {'strategy': strategy}
   return writer(os.path.join(workdir, 'report'), run, store.report_policies(),
                 fqe_curves=store.fqe_curves(),
-                learner_curves=learner_logs.read_learner_curves(workdir))
+                learner_curves=learner_logs.read_learner_curves(workdir),
+                **extra)

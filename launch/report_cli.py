@@ -12,20 +12,29 @@ from common import cli
 _WORKDIR = flags.DEFINE_string('workdir', None,
                                'The sweep\'s workdir (holds results.sqlite).')
 flags.mark_flag_as_required('workdir')
+_STRATEGY = flags.DEFINE_string(
+    'strategy', None,
+    'Selection strategy of the recommendation: argmax_mean (the paper\'s), '
+    'lower_confidence_bound, replicate_quantile or rank_consensus (default: '
+    'evaluation.selection.DEFAULT_STRATEGY; RESULTS.md says why).')
 
 
 def main(argv):
   del argv
   # pylint: disable=g-import-not-at-top
+  from evaluation import selection
   from launch import coordinator
   from launch import results_store
   # pylint: enable=g-import-not-at-top
+  if _STRATEGY.value is not None:
+    selection.check_strategy(_STRATEGY.value)
   path = results_store.results_path(_WORKDIR.value)
   if not os.path.exists(path):
     raise FileNotFoundError(
         f'{path} does not exist; give the --workdir of a sweep (ohs-sweep '
         'writes results.sqlite there).')
-  paths = coordinator.write_workdir_report(_WORKDIR.value)
+  paths = coordinator.write_workdir_report(_WORKDIR.value,
+                                           strategy=_STRATEGY.value)
   print(paths.get('html', os.path.join(_WORKDIR.value, 'report',
                                        'index.html')))
   return 0
