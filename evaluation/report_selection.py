@@ -156,7 +156,8 @@ def _why(strategy, policies, estimates, order) -> str:
     return ('FQE has not finished for any policy yet, so this is the highest '
             'ORL V(s0), from the learners\' own critics; every strategy '
             'needs FQE\'s estimates.')
-  reason = ('the default strategy, chosen by the measurements in RESULTS.md'
+  reason = ('the default strategy: on three cartpole datasets in RESULTS.md '
+            'its pick was closer to the best policy than the paper\'s argmax'
             if strategy == selection.DEFAULT_STRATEGY else
             'the strategy this report was asked to use')
   why = f'Ranked by {selection.STRATEGIES[strategy][1]}, {reason}'

@@ -173,8 +173,10 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
         'the best mean of the OPE and ORL V(s0) ranks'),
 }
 
-# The strategy the report recommends by; RESULTS.md gives the measurements
-# that justify it against the others.
+# The strategy the report recommends by: on three cartpole_swingup datasets
+# its pick's regret was below the argmax of the mean's on each (RESULTS.md,
+# issue 16), because the screen's best candidates are often the policies FQE
+# over-estimates most, and their replicates disagree most.
 DEFAULT_STRATEGY = 'lower_confidence_bound'
 
 

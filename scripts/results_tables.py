@@ -158,6 +158,52 @@ def claims(report) -> List[str]:
   return lines
 
 
+def strategies_table(report) -> List[str]:
+  """Each selection strategy's pick and normalised regret@1 / @5."""
+  rows = report.get('strategies') or []
+  if not rows:
+    return ['(no strategies in this report)']
+  groups = [g for g in ('all', 'bc', 'crr', 'd4pg')
+            if g in (rows[0].get('regret') or {})]
+  lines = ['| strategy | pick | ' + ' | '.join(
+      f'{g} nregret@1 / @5' for g in groups) + ' |',
+           '| --- | --- | ' + ' | '.join('---' for _ in groups) + ' |']
+  for row in rows:
+    regret = row.get('regret') or {}
+    cells = [f"{_f(regret[g]['normalized_regret_at_k'].get('1'))} / "
+             f"{_f(regret[g]['normalized_regret_at_k'].get('5'))}"
+             for g in groups]
+    name = row['name'] + (' (recommended)' if row.get('recommended') else '')
+    pick = (row.get('pick') or {}).get('policy_id')
+    lines.append(f'| {name} | {pick} | ' + ' | '.join(cells) + ' |')
+  return lines
+
+
+def trust(report) -> List[str]:
+  """Calibration of the intervals, FQE convergence and Fig. 8's last points."""
+  lines = []
+  calibration = (report.get('calibration') or {}).get('by_algorithm') or {}
+  for group, c in calibration.items():
+    if c.get('n_policies'):
+      lines.append(f"- {group}: {c['n_inside']} of {c['n_policies']} actual "
+                   f"values inside their {report['calibration']['confidence']:g}"
+                   f" interval (mean width {_f(c.get('mean_width'))})")
+  conv = report.get('convergence') or {}
+  if conv:
+    lines.append(f"- FQE converged: {conv.get('n_converged')} of "
+                 f"{conv.get('n_reported')} policies")
+  curve = [c for c in report.get('fqe_rank_correlation') or []
+           if c['algorithm'] == 'all']
+  if len(curve) >= 2:
+    (a, b) = curve[-2:]
+    lines.append(
+        f"- Fig. 8, last two points: {a['fqe_steps']} steps Spearman "
+        f"{_f(a['spearman'], 3)} mean V(s0) {_f(a.get('mean_v_s0'))}; "
+        f"{b['fqe_steps']} steps {_f(b['spearman'], 3)}, "
+        f"{_f(b.get('mean_v_s0'))}")
+  return lines or ['(nothing to report)']
+
+
 def main(argv) -> int:
   if len(argv) != 2:
     print(__doc__.strip().splitlines()[2], file=sys.stderr)
@@ -166,7 +212,8 @@ def main(argv) -> int:
     report = json.load(f)
   sections = [('Ranking', ranking_table), ('Errors', error_table),
               ('Actual values', spread), ('Wall time', stages),
-              ('Claims', claims)]
+              ('Claims', claims), ('Selection strategies', strategies_table),
+              ('Intervals and convergence', trust)]
   for title, fn in sections:
     print(f'### {title}\n')
     print('\n'.join(fn(report)))
