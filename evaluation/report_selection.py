@@ -157,7 +157,8 @@ def _why(strategy, policies, estimates, order) -> str:
             'ORL V(s0), from the learners\' own critics; every strategy '
             'needs FQE\'s estimates.')
   reason = ('the default strategy: on three cartpole datasets in RESULTS.md '
-            'its pick was closer to the best policy than the paper\'s argmax'
+            'its pick was closer to the best policy than the paper\'s argmax '
+            'on average (normalised regret 0.48 against 0.78)'
             if strategy == selection.DEFAULT_STRATEGY else
             'the strategy this report was asked to use')
   why = f'Ranked by {selection.STRATEGIES[strategy][1]}, {reason}'

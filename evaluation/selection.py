@@ -174,9 +174,10 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
 }
 
 # The strategy the report recommends by: on three cartpole_swingup datasets
-# its pick's regret was below the argmax of the mean's on each (RESULTS.md,
-# issue 16), because the screen's best candidates are often the policies FQE
-# over-estimates most, and their replicates disagree most.
+# its pick's normalised regret was 0.48 on average and 0.94 at worst, against
+# 0.78 and 1.00 for the argmax of the mean (RESULTS.md, issue 16): the
+# screen's best candidates are often the policies FQE over-estimates most,
+# and their replicates disagree most.
 DEFAULT_STRATEGY = 'lower_confidence_bound'
 
 
