@@ -199,15 +199,19 @@ def _supervise(manager, log_dir: str) -> bool:
   """
   # Launchpad 0.5 exposes no public view of its processes; read the manager's.
   workers = getattr(manager, '_active_workers', {})
+  # The processes already dealt with, held (not their id()s: a dead process
+  # dropped from the manager's list is freed, and CPython gives its id to the
+  # next object, often the replacement's Popen, whose death would then be
+  # skipped and a node that keeps dying would never end the run).
   handled = set()
   restarts = collections.Counter()
   while not manager.wait_for_stop(2.0):
     for label, procs in list(workers.items()):
       for proc in list(procs):
         code = proc.poll() if hasattr(proc, 'poll') else None
-        if code is None or id(proc) in handled:
+        if code is None or proc in handled:
           continue
-        handled.add(id(proc))
+        handled.add(proc)
         node = label  # local_mp labels a process 'group/index', its log's name
         group = node.split('/')[0]
         log = os.path.join(log_dir, node)
