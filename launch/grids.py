@@ -166,9 +166,9 @@ def cpu_grid() -> Grid:
   ground-truth time).
   FQE fits every policy until it converges (CPU_FQE), then fits the 8
   policies of highest OPE V(s0) again as 8 bootstrap replicates each (64
-  critics, one stacked run): intervals for every policy (8 replicates of all
-  64) would cost 8x the FQE time, beyond the budget, and the pick is made
-  among the top candidates anyway.
+  critics, in stacked runs of 16): intervals for every policy (8 replicates
+  of all 64) would cost 8x the FQE time, beyond the budget, and the pick is
+  made among the top candidates anyway.
   """
   return Grid(
       name='cpu',

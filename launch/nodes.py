@@ -274,8 +274,7 @@ class FQEWorker(_Worker):
     loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
     replicates = int(tasks[0]['payload']['num_replicates'])
     results = fqe.vectorized_fitted_q_evaluation(
-        loaded, self._dataset, self._config(num_replicates=replicates),
-        max_policies=max(1, fqe.DEFAULT_MAX_POLICIES // replicates))
+        loaded, self._dataset, self._config(num_replicates=replicates))
     for task, result in zip(tasks, results):
       error = (None if result.error is None else
                f'{type(result.error).__name__}: {result.error}')

@@ -61,8 +61,7 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates):
     start = time.time()
     boot = fqe.vectorized_fitted_q_evaluation(
         [loaded[i] for i in chosen], dataset,
-        config.replace(num_replicates=replicates),
-        max_policies=max(1, fqe.DEFAULT_MAX_POLICIES // replicates))
+        config.replace(num_replicates=replicates), max_policies=max_policies)
     boot_seconds = time.time() - start
     for i, result in zip(chosen, boot):
       stats = policies[i]['statistics']

@@ -185,3 +185,24 @@ def test_all_members_statistics_equal_each_members_own(dataset, irregular):
       assert batched[k]['soft_opc'][key]['value'] == pytest.approx(
           entry['value'], rel=1e-5, abs=1e-6)
   assert batched[0]['v_s0'] != pytest.approx(batched[1]['v_s0'], rel=1e-3)
+
+
+def test_replicates_count_against_the_critics_per_graph(dataset,
+                                                       monkeypatch):
+  from agents.fqe import run  # pylint: disable=g-import-not-at-top
+  sizes = []
+  real = run.run_fqe
+
+  def recording(group, *args, **kwargs):
+    sizes.append(len(group))
+    return real(group, *args, **kwargs)
+
+  monkeypatch.setattr(run, 'run_fqe', recording)
+  config = TINY.replace(num_replicates=2)
+  grouped = fqe.vectorized_fitted_q_evaluation(
+      [policy_a, policy_b, policy_a], dataset, config, max_policies=4)
+  assert sizes == [2, 1]  # 4 critics a graph: 2 policies of 2 replicates
+  # A policy's replicates do not depend on its graph mates.
+  np.testing.assert_allclose(grouped[0].statistics['v_s0_replicates'],
+                             grouped[2].statistics['v_s0_replicates'],
+                             rtol=1e-4)

@@ -45,7 +45,6 @@ _EXPORTS = {
     'fitted_q_evaluation': 'agents.fqe.run',
     'save_fqe_critic': 'agents.fqe.saving',
     'vectorized_fitted_q_evaluation': 'agents.fqe.vectorized',
-    'DEFAULT_MAX_POLICIES': 'agents.fqe.vectorized',
 }
 
 __all__ = sorted(_EXPORTS)

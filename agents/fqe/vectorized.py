@@ -21,7 +21,9 @@ from acme.utils import loggers
 from agents.fqe import config as config_lib
 from agents.fqe import run
 
-# Most policies fitted in one graph; longer lists run in groups of this size.
+# Most critics fitted in one graph: that many policies, or with R bootstrap
+# replicates each max(1, DEFAULT_MAX_POLICIES // R) policies; longer lists run
+# in groups.
 DEFAULT_MAX_POLICIES = 16
 
 
@@ -42,7 +44,9 @@ def vectorized_fitted_q_evaluation(
     iterator: optional source of Transition batches (for example Reverb)
       instead of sampling the in-memory dataset inside the graph.
     logger: Acme logger for the training fetches.
-    max_policies: policies per graph; memory grows with it.
+    max_policies: critics per graph (memory grows with it): that many
+      policies, or with `config.num_replicates` R > 1, max(1, max_policies //
+      R) policies of R critics each.
 
   Returns:
     One FQEResult per policy, in order; check `result.error` (an
@@ -55,9 +59,10 @@ def vectorized_fitted_q_evaluation(
   if max_policies < 1:
     raise ValueError(f'max_policies must be positive, got {max_policies}.')
   policies = list(policies)
+  group_size = max(1, max_policies // config.num_replicates)
   results = []
-  for start in range(0, len(policies), max_policies):
-    group = policies[start:start + max_policies]
+  for start in range(0, len(policies), group_size):
+    group = policies[start:start + group_size]
     results.extend(run.run_fqe(group, dataset, config, iterator=iterator,
                                logger=logger, first_index=start))
   return results
