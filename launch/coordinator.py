@@ -276,18 +276,13 @@ class Coordinator:
     with self._finish_lock:
       if self._store.run_value('bootstrap_candidates') is not None:
         return
-      scored = []
-      for policy in self._store.report_policies():
-        value = (policy['statistics'].get('ope') or {}).get('v_s0')
-        if value is not None and value == value:  # not NaN
-          scored.append((-float(value), policy['policy_id'], policy['path']))
-      candidates = sorted(scored)[:wanted]
-      for _, policy_id, path in candidates:
-        self._store.add_task(f'{BOOTSTRAP}/{policy_id}', BOOTSTRAP, {
-            'policy_id': policy_id, 'path': path,
+      candidates = bootstrap_candidates(self._store.report_policies(), wanted)
+      for policy in candidates:
+        self._store.add_task(f'{BOOTSTRAP}/{policy["policy_id"]}', BOOTSTRAP, {
+            'policy_id': policy['policy_id'], 'path': policy['path'],
             'num_replicates': int(grid.get('bootstrap_replicates', 8))})
       self._store.set_run_value('bootstrap_candidates',
-                                [c[1] for c in candidates])
+                                [p['policy_id'] for p in candidates])
       logging.info('FQE screen done: bootstrap FQE of %d candidates queued.',
                    len(candidates))
 
@@ -307,6 +302,22 @@ class Coordinator:
                         traceback.format_exc())
       self._store.set_run_value('finished', time.time())
       self._finished.set()
+
+
+def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
+                         wanted: int) -> List[Mapping[str, Any]]:
+  """The `wanted` report.json policies of highest OPE V(s0), best first.
+
+  Ties go to the lower policy id; policies without a finite OPE V(s0) (FQE
+  diverged or failed) are never candidates.
+  """
+  scored = []
+  for policy in policies:
+    value = (policy['statistics'].get('ope') or {}).get('v_s0')
+    if value is not None and value == value:  # not NaN
+      scored.append((-float(value), policy['policy_id'], policy))
+  return [policy for _, _, policy in sorted(scored, key=lambda t: t[:2])
+          [:wanted]]
 
 
 def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:

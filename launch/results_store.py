@@ -37,7 +37,7 @@ def with_bootstrap(ope: Mapping[str, Any],
   z from the bootstrap's confidence. The bootstrap's own mean and steps are
   kept as `v_s0_bootstrap_mean` and `bootstrap_fqe_steps`.
   """
-  from scipy import stats as scipy_stats  # pylint: disable=g-import-not-at-top
+  from agents.fqe import bootstrap  # pylint: disable=g-import-not-at-top
   out = dict(ope)
   out.update({k: boot.get(k) for k in _BOOTSTRAP_KEYS})
   out['v_s0_bootstrap_mean'] = boot.get('v_s0')
@@ -45,8 +45,8 @@ def with_bootstrap(ope: Mapping[str, Any],
   out['bootstrap_converged'] = boot.get('converged')
   std, value = boot.get('v_s0_std'), ope.get('v_s0')
   if std is not None and value is not None:
-    z = float(scipy_stats.norm.ppf(0.5 + float(boot['confidence']) / 2))
-    out['v_s0_ci'] = [value - z * std, value + z * std]
+    out['v_s0_ci'] = bootstrap.normal_interval(value, std,
+                                               float(boot['confidence']))
   return out
 
 

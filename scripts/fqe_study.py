@@ -30,6 +30,7 @@ quiet.configure()
 from agents import fqe
 from agents import snapshots
 from evaluation import report_json
+from launch import coordinator
 from launch import results_store
 from offline import dataset as dataset_lib
 # pylint: enable=g-import-not-at-top,wrong-import-position
@@ -55,9 +56,9 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates):
                 'statistics': p['statistics']} for p in result.curve]
   boot_seconds = 0.0
   if candidates:
-    order = sorted(range(len(policies)), key=lambda i: -(
-        policies[i]['statistics']['ope'].get('v_s0', float('-inf'))))
-    chosen = order[:candidates]
+    index = {p['policy_id']: i for i, p in enumerate(policies)}
+    chosen = [index[p['policy_id']] for p in
+              coordinator.bootstrap_candidates(policies, candidates)]
     start = time.time()
     boot = fqe.vectorized_fitted_q_evaluation(
         [loaded[i] for i in chosen], dataset,

@@ -302,3 +302,12 @@ def test_bootstrap_candidates_are_chosen_once(tmp_path):
   c2, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=1))
   assert c2._store.run_value('bootstrap_candidates') == [ids[3]]
   assert len(c2._store.tasks('fqe_bootstrap')) == 1
+
+
+def test_bootstrap_candidates_skip_policies_without_an_estimate():
+  def policy(pid, v_s0):
+    return {'policy_id': pid, 'statistics': {'ope': {'v_s0': v_s0}}}
+  policies = [policy('b', 5.0), policy('a', 5.0), policy('c', float('nan')),
+              policy('d', None), policy('e', 7.0)]
+  got = coordinator_lib.bootstrap_candidates(policies, 3)
+  assert [p['policy_id'] for p in got] == ['e', 'a', 'b']  # ties: lower id

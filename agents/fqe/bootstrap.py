@@ -15,7 +15,7 @@ Resamples depend on (seed, replicate) only and are the same for every
 policy, so policies are compared on the same resamples.
 """
 
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 from scipy import stats as scipy_stats
@@ -53,6 +53,13 @@ def replicate_v_s0(q_s0: np.ndarray, counts: np.ndarray) -> np.ndarray:
   return np.sum(q_s0 * counts, 1) / np.sum(counts, 1)
 
 
+def normal_interval(center: float, std: float,
+                    confidence: float) -> List[float]:
+  """[center - z * std, center + z * std], z the two-sided normal quantile."""
+  z = float(scipy_stats.norm.ppf(0.5 + confidence / 2))
+  return [center - z * std, center + z * std]
+
+
 def interval(replicates: np.ndarray,
              confidence: float) -> Dict[str, Optional[float]]:
   """Mean, standard deviation and a normal interval of replicate estimates.
@@ -74,9 +81,8 @@ def interval(replicates: np.ndarray,
   if replicates.size < 2:
     return {'mean': mean, 'std': None, 'low': None, 'high': None}
   std = float(np.std(replicates, ddof=1))
-  z = float(scipy_stats.norm.ppf(0.5 + confidence / 2))
-  return {'mean': mean, 'std': std, 'low': mean - z * std,
-          'high': mean + z * std}
+  low, high = normal_interval(mean, std, confidence)
+  return {'mean': mean, 'std': std, 'low': low, 'high': high}
 
 
 def _mean_statistics(member_stats: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
