@@ -126,9 +126,10 @@ class FQELearner(compiled_learner.CompiledLearner):
           self.critic, self._policies, dataset, next_actions, config.discount,
           self.num_replicates)
     else:
+      next_actions = None  # pi_p(s') is computed on each batch instead.
       self.member_statistics = None  # Statistics per member (q_fn) instead.
       self._next_actions = tf.function(self._iterator_next_actions)
-    self._make_check(dataset, config)
+    self._make_check(dataset, config, next_actions)
     self._q_mean = tf.function(
         self.critic.member_mean,
         input_signature=[tf.TensorSpec([], tf.int32),
@@ -215,8 +216,16 @@ class FQELearner(compiled_learner.CompiledLearner):
       active[self.members_of(policy)] = False
     self._active.assign(active)
 
-  def _make_check(self, dataset, config: config_lib.FQEConfig) -> None:
-    """Prepares `check()`: pi_p at the initial states and a residual sample."""
+  def _make_check(self, dataset, config: config_lib.FQEConfig,
+                  next_actions: Optional[np.ndarray]) -> None:
+    """Prepares `check()`: pi_p at the initial states and a residual sample.
+
+    Args:
+      dataset: the `OfflineDataset`.
+      config: the FQE settings.
+      next_actions: pi_p(s') of every transition, [P, N, A], when already
+        computed (in-memory runs); else pi_p is evaluated on the sample.
+    """
     transitions = dataset.transitions
     initial = np.asarray(dataset.episodes.initial_observations, np.float32)
     size = int(transitions.reward.shape[0])
@@ -229,9 +238,13 @@ class FQELearner(compiled_learner.CompiledLearner):
     repeat = lambda x: np.repeat(x, self.num_replicates, axis=0)
     initial_actions = repeat(np.stack(
         [policies_lib.policy_actions(p, initial) for p in self._policies]))
-    next_actions = repeat(np.stack(
-        [policies_lib.policy_actions(p, sample['next_observation'])
-         for p in self._policies]))
+    if next_actions is not None:
+      sample_next_actions = next_actions[:, rows]
+    else:
+      sample_next_actions = np.stack(
+          [policies_lib.policy_actions(p, sample['next_observation'])
+           for p in self._policies])
+    sample_next_actions = repeat(sample_next_actions)
     discount = config.discount
 
     def check():
@@ -242,13 +255,23 @@ class FQELearner(compiled_learner.CompiledLearner):
           tf.tile(tf.constant(sample['action'])[None],
                   [self.num_members, 1, 1]))
       q_next = self.critic.members_mean(tf.constant(sample['next_observation']),
-                                        tf.constant(next_actions))
+                                        tf.constant(sample_next_actions))
       target = (sample['reward'] + discount * sample['discount'] * q_next)
       residual = tf.reduce_mean(tf.square(target - q_sa), 1)
       return v_s0, residual
 
     self._check = tf.function(check, jit_compile=config.jit_compile,
                               autograph=False)
+
+  def replicate_v_s0(self, q_s0: np.ndarray) -> np.ndarray:
+    """Each member's V(s0) over its resample.
+
+    Args:
+      q_s0: [M, E] Q(s0, pi(s0)) of the members of whole policies, in
+        member order (M a multiple of the replicates).
+    """
+    policies = q_s0.shape[0] // self.num_replicates
+    return bootstrap.replicate_v_s0(q_s0, np.tile(self.counts, [policies, 1]))
 
   def check(self):
     """What the convergence rule reads, now.
@@ -259,9 +282,7 @@ class FQELearner(compiled_learner.CompiledLearner):
        mean over the policy's replicates).
     """
     q_s0, residual = self._check()
-    q_s0 = q_s0.numpy().astype(np.float64)
-    counts = np.tile(self.counts, [len(self._policies), 1])
-    v_s0 = bootstrap.replicate_v_s0(q_s0, counts)
+    v_s0 = self.replicate_v_s0(q_s0.numpy().astype(np.float64))
     residual = residual.numpy().astype(np.float64)
     return (v_s0.reshape([-1, self.num_replicates]),
             residual.reshape([-1, self.num_replicates]).mean(1))

@@ -73,21 +73,18 @@ def _full_statistics(learner: learning.FQELearner, evaluated, dataset,
   if learner.member_statistics is not None:
     member_stats, q_s0 = learner.member_statistics.statistics_and_initial_values(
         members)
+    replicate_v_s0 = learner.replicate_v_s0(q_s0)
   else:  # An iterator run: one replicate, evaluated through numpy.
     member_stats = [statistics_lib.compute_statistics(
         learner.q_fn(m), evaluated[m].numpy_fn, dataset, config.discount)
                     for m in members]
-    q_s0 = np.asarray([[s['v_s0']] for s in member_stats])
+    replicate_v_s0 = np.array([s['v_s0'] for s in member_stats])
   replicates = learner.num_replicates
   out = {}
   for i, policy in enumerate(policies):
     rows = slice(i * replicates, (i + 1) * replicates)
-    counts = learner.counts if learner.member_statistics is not None else (
-        np.ones_like(q_s0[rows]))
-    replicate_v_s0 = bootstrap.replicate_v_s0(q_s0[rows], counts)
-    out[policy] = bootstrap.policy_statistics(member_stats[rows],
-                                              replicate_v_s0,
-                                              config.confidence)
+    out[policy] = bootstrap.policy_statistics(
+        member_stats[rows], replicate_v_s0[rows], config.confidence)
   return out
 
 
