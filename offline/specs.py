@@ -1,15 +1,33 @@
-"""The nine DM Control Suite tasks of RL Unplugged: specs and their environments.
+"""The tasks: their specs, their network observations and their environments.
 
 One table holds what the dataset format and the environment must agree on: the
-observation keys and shapes, and the action size. Observations are flattened in
-sorted key order (the order of `tree.flatten` and `acme.tf.utils.batch_concat`), so a
-flattened dataset observation and a flattened environment observation line up.
+observation keys and shapes, which of them are uint8 camera images, and the
+action size. The nine DM Control Suite state tasks of RL Unplugged come first;
+the pixel tasks (issue 18) follow.
+
+What networks see, the *network observation*, is decided here and only here:
+
+- a state task (no image keys): one flat float32 vector per step, the keys
+  flattened in sorted order (the order of `tree.flatten` and
+  `acme.tf.utils.batch_concat`), so a flattened dataset observation and a
+  flattened environment observation line up;
+- a pixel task: a dict with `STATE_KEY` -> the flat float32 vector of its
+  non-image keys (absent when it has none) and, for each image key, its uint8
+  [H, W, C] frames unchanged (scaled to float inside the networks' graph,
+  `agents.encoders`).
+
+`TaskSpec.observation_spec()` describes that nest and `network_observation`
+builds it from an environment's or a dataset's observation dict.
 """
 
 import dataclasses
-from typing import Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
+
+# The key of the flat proprioceptive vector in a pixel task's network
+# observation.
+STATE_KEY = 'state'
 
 
 # The fields of a transition, in the order of acme.types.Transition (extras
@@ -42,6 +60,15 @@ class TaskSpec:
       per-step shape.
     action_size: number of action dimensions, each in [-1, 1].
     reward_range: (min, max) reward per step (dm_control rewards lie in [0, 1]).
+    image_keys: the keys of `observation_shapes` that hold uint8 [H, W, C]
+      camera images (stored as bytes in RL Unplugged shards); () for a state
+      task.
+    family: which environment builder `make_environment` uses: 'suite'
+      (dm_control.suite state), 'suite_pixels' (a suite task rendered),
+      'locomotion' (dm_control.locomotion) or 'manipulation'
+      (dm_control.manipulation).
+    rlu_path: the shard directory under an RL Unplugged root
+      (`dm_control_suite/<name>` for the suite).
   """
   name: str
   domain: str
@@ -49,6 +76,9 @@ class TaskSpec:
   observation_shapes: Mapping[str, Tuple[int, ...]]
   action_size: int
   reward_range: Tuple[float, float] = (0.0, 1.0)
+  image_keys: Tuple[str, ...] = ()
+  family: str = 'suite'
+  rlu_path: Optional[str] = None
 
   @property
   def observation_keys(self) -> Tuple[str, ...]:
@@ -56,8 +86,45 @@ class TaskSpec:
     return tuple(sorted(self.observation_shapes))
 
   @property
+  def has_images(self) -> bool:
+    return bool(self.image_keys)
+
+  @property
+  def state_keys(self) -> Tuple[str, ...]:
+    """The non-image keys, sorted: the parts of the flat state vector."""
+    return tuple(k for k in self.observation_keys if k not in self.image_keys)
+
+  @property
+  def state_size(self) -> int:
+    """Size of the flat float32 vector of the non-image keys."""
+    return int(sum(np.prod(self.observation_shapes[k])
+                   for k in self.state_keys))
+
+  @property
   def observation_size(self) -> int:
-    return int(sum(np.prod(s) for s in self.observation_shapes.values()))
+    """Size of a state task's flat observation; pixel tasks have none."""
+    if self.has_images:
+      raise ValueError(
+          f'Task {self.name!r} has image observations {list(self.image_keys)}, '
+          'so it has no flat observation size; use observation_spec().')
+    return self.state_size
+
+  @property
+  def shard_directory(self) -> str:
+    """Where the task's shards sit under an RL Unplugged root."""
+    return self.rlu_path or f'dm_control_suite/{self.name}'
+
+  def observation_spec(self) -> Any:
+    """The network observation's spec: a dm_env Array or a dict of them."""
+    from dm_env import specs as dm_specs  # pylint: disable=g-import-not-at-top
+    state = dm_specs.Array((self.state_size,), np.float32, STATE_KEY)
+    if not self.has_images:
+      return dm_specs.Array((self.state_size,), np.float32, 'observation')
+    spec = {k: dm_specs.Array(tuple(self.observation_shapes[k]), np.uint8, k)
+            for k in self.image_keys}
+    if self.state_keys:
+      spec[STATE_KEY] = state
+    return spec
 
 
 def _spec(name, domain, task, obs, action_size) -> TaskSpec:
@@ -69,7 +136,7 @@ _MANIPULATOR_OBS = dict(arm_pos=(16,), arm_vel=(8,), touch=(5,), hand_pos=(4,),
                         object_pos=(4,), object_vel=(3,), target_pos=(4,))
 _WALKER_OBS = dict(orientations=(14,), velocity=(9,), height=(1,))
 
-TASKS: Dict[str, TaskSpec] = {
+STATE_TASKS: Dict[str, TaskSpec] = {
     s.name: s for s in [
         _spec('cartpole_swingup', 'cartpole', 'swingup',
               dict(position=(3,), velocity=(2,)), 1),
@@ -95,6 +162,45 @@ TASKS: Dict[str, TaskSpec] = {
 }
 
 
+def _pixel_spec(name, domain, task, family, obs, image_keys, action_size,
+                rlu_path=None) -> TaskSpec:
+  return TaskSpec(name=name, domain=domain, task=task,
+                  observation_shapes=dict(obs), action_size=action_size,
+                  image_keys=tuple(sorted(image_keys)), family=family,
+                  rlu_path=rlu_path)
+
+
+# The DM Locomotion CMU humanoid's observations as RL Unplugged stores them
+# (../shared/reference/rl_unplugged_format.md): eight proprioceptive keys and
+# the 64x64 egocentric camera.
+_HUMANOID_OBS = {
+    'walker/joints_vel': (56,), 'walker/sensors_velocimeter': (3,),
+    'walker/sensors_gyro': (3,), 'walker/joints_pos': (56,),
+    'walker/world_zaxis': (3,), 'walker/body_height': (1,),
+    'walker/sensors_accelerometer': (3,), 'walker/end_effectors_pos': (12,),
+    'walker/egocentric_camera': (64, 64, 3),
+}
+
+PIXEL_TASKS: Dict[str, TaskSpec] = {
+    s.name: s for s in [
+        # The CPU-sized pixel task: cartpole swing-up seen only through one
+        # 64x64 frame of its fixed camera per step.
+        _pixel_spec('cartpole_swingup_pixels', 'cartpole', 'swingup',
+                    'suite_pixels', {'pixels': (64, 64, 3)}, ['pixels'], 1),
+        _pixel_spec('humanoid_corridor', 'cmu_humanoid', 'corridor',
+                    'locomotion', _HUMANOID_OBS,
+                    ['walker/egocentric_camera'], 56,
+                    'dm_locomotion/humanoid_corridor/seq2'),
+        _pixel_spec('humanoid_gaps', 'cmu_humanoid', 'gaps',
+                    'locomotion', _HUMANOID_OBS,
+                    ['walker/egocentric_camera'], 56,
+                    'dm_locomotion/humanoid_gaps/seq2'),
+    ]
+}
+# Every task: the state tasks, then the pixel tasks.
+TASKS: Dict[str, TaskSpec] = {**STATE_TASKS, **PIXEL_TASKS}
+
+
 def task_spec(name: str) -> TaskSpec:
   """Returns the spec of a task, or raises with the list of known tasks."""
   try:
@@ -103,6 +209,32 @@ def task_spec(name: str) -> TaskSpec:
     raise UnknownTaskError(
         f'Unknown task {name!r}; known tasks are: {", ".join(sorted(TASKS))}.'
     ) from None
+
+
+def network_observation(observation: Mapping[str, np.ndarray],
+                        spec: TaskSpec,
+                        batch_dims: int = 0) -> Any:
+  """An environment's or a dataset's observation dict as networks see it.
+
+  Args:
+    observation: key (without the 'observation/' prefix) to array of shape
+      batch_shape + step_shape; keys outside the spec are ignored.
+    spec: the task's spec.
+    batch_dims: how many leading axes are batch axes (0 for a single step).
+
+  Returns:
+    For a state task the flat float32 vector(s) (`flatten_observation`); for
+    a pixel task a dict of `STATE_KEY` -> flat float32 state (when the task
+    has non-image keys) and each image key -> its uint8 frames.
+  """
+  if not spec.has_images:
+    return flatten_observation(
+        {k: observation[k] for k in spec.observation_keys}, batch_dims)
+  out = {k: np.asarray(observation[k], np.uint8) for k in spec.image_keys}
+  if spec.state_keys:
+    out[STATE_KEY] = flatten_observation(
+        {k: observation[k] for k in spec.state_keys}, batch_dims)
+  return out
 
 
 def flatten_observation(observation: Mapping[str, np.ndarray],

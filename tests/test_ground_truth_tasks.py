@@ -7,7 +7,7 @@ from evaluation import ground_truth
 from offline import specs
 
 
-@pytest.mark.parametrize('task', sorted(specs.TASKS))
+@pytest.mark.parametrize('task', sorted(specs.STATE_TASKS))
 def test_fast_path_equals_fresh_wrapped_environments(task):
   spec = specs.task_spec(task)
   batches = []
