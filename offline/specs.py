@@ -280,11 +280,30 @@ def make_environment(task: str,
   from dm_control import suite  # pylint: disable=g-import-not-at-top
 
   spec = task_spec(task)
+  if spec.family not in ('suite', 'suite_pixels'):
+    raise NotImplementedError(
+        f'Task {task!r} ({spec.family}) has no environment builder yet.')
   task_kwargs = {'random': seed}
   if time_limit is not None:
     task_kwargs['time_limit'] = time_limit
   env = suite.load(spec.domain, spec.task, task_kwargs=task_kwargs)
+  if spec.family == 'suite_pixels':
+    env = _render_suite(env, spec)
   env = wrappers.SinglePrecisionWrapper(env)
   env = wrappers.CanonicalSpecWrapper(env, clip=True)
   return env
 
+
+def _render_suite(env, spec: TaskSpec):
+  """A suite environment seen only through its camera: {'pixels': uint8}.
+
+  dm_control's pixels wrapper renders camera 0 (cartpole's fixed camera)
+  after every reset and step; needs an OpenGL backend (MUJOCO_GL=egl or
+  osmesa).
+  """
+  from dm_control.suite.wrappers import pixels  # pylint: disable=g-import-not-at-top
+  (key,) = spec.image_keys
+  height, width, _ = spec.observation_shapes[key]
+  return pixels.Wrapper(env, pixels_only=True, observation_key=key,
+                        render_kwargs=dict(height=height, width=width,
+                                           camera_id=0))
