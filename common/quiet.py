@@ -17,6 +17,12 @@ _QUIET_CATEGORIES = (DeprecationWarning, PendingDeprecationWarning)
 _state = {'showwarning': None, 'set_pythonwarnings': False}
 
 
+def default_gl_backend() -> str:
+  """'egl' when libEGL can be loaded, else 'disable' (no rendering)."""
+  import ctypes.util  # pylint: disable=g-import-not-at-top
+  return 'egl' if ctypes.util.find_library('EGL') else 'disable'
+
+
 def verbose_requested() -> bool:
   return os.environ.get(_VERBOSE_ENV, '').lower() in ('1', 'true', 'yes')
 
@@ -85,8 +91,10 @@ def configure(verbose: bool = False) -> None:
   # No GPU here: stop TensorFlow probing for CUDA libraries.
   os.environ.setdefault('CUDA_VISIBLE_DEVICES', '')
   os.environ.setdefault('GRPC_VERBOSITY', 'ERROR')
-  # Nothing here renders: stop dm_control probing for a display.
-  os.environ.setdefault('MUJOCO_GL', 'disable')
+  # Pixel tasks render headless through EGL (Debian's libegl1, libegl-mesa0
+  # and libgl1-mesa-dri, which the README's set-up installs); without EGL,
+  # stop dm_control probing for a display. MUJOCO_GL=osmesa selects OSMesa.
+  os.environ.setdefault('MUJOCO_GL', default_gl_backend())
   if 'PYTHONWARNINGS' not in os.environ:
     os.environ['PYTHONWARNINGS'] = 'ignore'
     _state['set_pythonwarnings'] = True
