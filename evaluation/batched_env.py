@@ -1,20 +1,25 @@
 """M environments of one task, stepped in lockstep for batched rollouts.
 
-A slot is one environment behind a small interface: `observation_size`,
-`action_size`, `reset(seed, observation_row)` and `step(action,
-observation_row) -> (reward, last)`, both writing the flat float32
-observation into a row of the caller's [M, obs] buffer, so the caller makes
-one batched policy call per step for all M slots.
+A slot is one environment behind a small interface: `action_size`,
+`observation_example` (one step's network observation, to size the batch
+buffers), `reset(seed) -> observation` and `step(action) -> (observation,
+reward, last)`, each observation the task's network observation
+(`offline.specs.network_observation`: a flat float32 vector for a state task,
+a dict with uint8 images for a pixel task). The caller writes slot j's
+observation into row j of its [M, ...] buffers and makes one batched policy
+call per step for all M slots.
 
-For the task's own environment (`task_slots`) each slot steps the bare
+For a state task's own environment (`task_slots`) each slot steps the bare
 dm_control environment, and the dataset's wrapping (single precision, actions
 clipped and rescaled from [-1, 1]) is applied by hand: to the whole batch of
 actions at once (`CanonicalActions`) and to each observation and reward in
 the slot. That is bit-for-bit the wrapped environment without its per-step
 Python cost. The M environments are deep copies of one built environment,
 reseeded per episode, which is also bit-for-bit a freshly built one (tested
-for every task) and cheaper to make. Any other dm_env environment
-(`factory_slots`) is made afresh per episode by a factory and flattened as
+for every state task) and cheaper to make. Pixel tasks, whose cost is the
+rendering, and any other dm_env environment (`factory_slots`) are made afresh
+per episode by a factory; a pixel task's observations become its network
+observation and any other environment's are flattened as
 `offline.specs.flatten_observation` does.
 """
 
@@ -38,23 +43,24 @@ class ControlSlot:
   def __init__(self, environment, keys, observation_size, action_size):
     self._environment = environment
     self._keys = keys
-    self.observation_size = observation_size
+    self.observation_example = np.zeros((observation_size,), np.float32)
     self.action_size = action_size
 
-  def reset(self, seed, observation_row):
+  def reset(self, seed):
     # In place, so every reference to the task's RandomState sees it; the
     # same as the RandomState(seed) a freshly built environment starts with.
     self._environment.task.random.seed(seed)
-    self._write(self._environment.reset().observation, observation_row)
+    return self._flat(self._environment.reset().observation)
 
-  def step(self, action, observation_row):
+  def step(self, action):
     timestep = self._environment.step(action)
-    self._write(timestep.observation, observation_row)
-    return float(np.float32(timestep.reward)), timestep.last()
+    return (self._flat(timestep.observation),
+            float(np.float32(timestep.reward)), timestep.last())
 
-  def _write(self, observation, row):
+  def _flat(self, observation):
     # Sorted keys, each raveled, cast to float32: flatten_observation's order.
-    row[:] = np.concatenate([np.ravel(observation[k]) for k in self._keys])
+    return np.concatenate([np.ravel(observation[k]) for k in self._keys]
+                          ).astype(np.float32, copy=False)
 
 
 class CanonicalActions:
@@ -76,26 +82,35 @@ class CanonicalActions:
 class EnvironmentSlot:
   """Any dm_env environment, made afresh for every episode by a factory."""
 
-  def __init__(self, factory, first):
-    """Args: factory: seed -> environment; first: (seed, its environment)."""
+  def __init__(self, factory, first, to_network=None):
+    """Args.
+
+    Args:
+      factory: seed -> environment.
+      first: (seed, its environment), used by the slot that resets with it.
+      to_network: environment observation -> network observation; default
+        flattened as `offline.specs.flatten_observation` does.
+    """
     self._factory = factory
     self._environment = None
     self._pending = first  # Used by whichever slot resets with that seed.
-    self.observation_size = _observation_size(first[1].observation_spec())
+    self._to_network = to_network or _flatten
+    self.observation_example = _zeros_like_spec(
+        first[1].observation_spec(), self._to_network)
     self.action_size = int(np.prod(first[1].action_spec().shape))
 
-  def reset(self, seed, observation_row):
+  def reset(self, seed):
     if self._pending is not None and self._pending[0] == seed:
       self._environment = self._pending[1]
     else:
       self._environment = self._factory(seed)
     self._pending = None
-    observation_row[:] = _flatten(self._environment.reset().observation)
+    return self._to_network(self._environment.reset().observation)
 
-  def step(self, action, observation_row):
+  def step(self, action):
     timestep = self._environment.step(action)
-    observation_row[:] = _flatten(timestep.observation)
-    return float(timestep.reward), timestep.last()
+    return (self._to_network(timestep.observation), float(timestep.reward),
+            timestep.last())
 
 
 def task_slots(task, first_seed, time_limit, num_slots):
@@ -114,12 +129,14 @@ def task_slots(task, first_seed, time_limit, num_slots):
   Raises:
     offline.specs.UnknownTaskError: `task` is not a known task.
   """
-  specs.task_spec(task)  # Raises UnknownTaskError with the known tasks.
+  spec = specs.task_spec(task)  # Raises UnknownTaskError with the tasks.
   factory = lambda s: specs.make_environment(task, s, time_limit)
   environment = factory(first_seed)
-  bare = unwrap_dm_control(environment)
-  if bare is None:  # make_environment changed: take the general path.
-    return factory_slots(factory, num_slots, (first_seed, environment))
+  bare = None if spec.has_images else unwrap_dm_control(environment)
+  if bare is None:  # Pixels, or make_environment changed: the general path.
+    return factory_slots(
+        factory, num_slots, (first_seed, environment),
+        to_network=lambda o: specs.network_observation(o, spec))
   control_env, action_spec = bare
   observation_spec = control_env.observation_spec()
   keys = sorted(observation_spec)
@@ -133,7 +150,7 @@ def task_slots(task, first_seed, time_limit, num_slots):
   return slots, CanonicalActions(action_spec)
 
 
-def factory_slots(factory, num_slots, first):
+def factory_slots(factory, num_slots, first, to_network=None):
   """Slots making a fresh environment per episode; `first` is already made.
 
   Args:
@@ -141,11 +158,14 @@ def factory_slots(factory, num_slots, first):
     num_slots: M, how many slots.
     first: `(seed, environment)` already made by `factory`; the slot that
       resets with that seed uses it.
+    to_network: environment observation -> network observation; default
+      flat float32 (`offline.specs.flatten_observation`).
 
   Returns:
     `(slots, to_env_actions)`, the actions passed through unchanged.
   """
-  slots = [EnvironmentSlot(factory, first) for _ in range(num_slots)]
+  slots = [EnvironmentSlot(factory, first, to_network)
+           for _ in range(num_slots)]
   return slots, lambda actions: actions
 
 
@@ -176,6 +196,30 @@ def unwrap_dm_control(environment):
   if not isinstance(bare.observation_spec(), collections_abc.Mapping):
     return None
   return bare, single.action_spec()
+
+
+def new_buffers(example, num_slots):
+  """Zeros [M, ...] for each leaf of one step's network observation."""
+  import tree  # pylint: disable=g-import-not-at-top
+  return tree.map_structure(
+      lambda x: np.zeros((num_slots,) + np.shape(x), np.asarray(x).dtype),
+      example)
+
+
+def write_row(buffers, row, observation):
+  """Writes one step's network observation into row `row` of the buffers."""
+  import tree  # pylint: disable=g-import-not-at-top
+  def write(buffer, value):
+    buffer[row] = value
+  tree.map_structure(write, buffers, observation)
+
+
+def _zeros_like_spec(observation_spec, to_network):
+  """One step's network observation of zeros, from an environment's spec."""
+  import tree  # pylint: disable=g-import-not-at-top
+  zeros = tree.map_structure(lambda s: np.zeros(s.shape, s.dtype),
+                             observation_spec)
+  return to_network(zeros)
 
 
 def _observation_size(observation_spec) -> int:

@@ -22,6 +22,7 @@ import time
 from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
+import tree
 
 from evaluation import batched_env
 from offline import specs
@@ -153,7 +154,9 @@ def ground_truth_return(
   any `num_envs` gives the same returns bit for bit.
 
   Args:
-    policy_fn: numpy callable, flat observations [B, obs] float32 -> actions
+    policy_fn: numpy callable, a batch of network observations (flat
+      [B, obs] float32 for a state task, a dict with uint8 images for a
+      pixel task; `offline.specs.network_observation`) -> actions
       [B, A] in [-1, 1] (clipped to it, as the dataset's environment does).
     task: an `offline.specs.TASKS` name (a label only if
       `environment_factory` is given).
@@ -290,7 +293,8 @@ def _run_episodes(slots, seeds, policy_fn, to_env_actions, discount, task,
   num_slots = len(slots)
   num_episodes = len(seeds)
   action_size = slots[0].action_size
-  observations = np.zeros((num_slots, slots[0].observation_size), np.float32)
+  observations = batched_env.new_buffers(slots[0].observation_example,
+                                         num_slots)
   discounted = np.zeros(num_episodes, np.float64)
   undiscounted = np.zeros(num_episodes, np.float64)
   lengths = np.zeros(num_episodes, np.int64)
@@ -301,7 +305,7 @@ def _run_episodes(slots, seeds, policy_fn, to_env_actions, discount, task,
   def start(j):
     nonlocal next_episode
     if next_episode < num_episodes:
-      slots[j].reset(seeds[next_episode], observations[j])
+      batched_env.write_row(observations, j, slots[j].reset(seeds[next_episode]))
       running[j] = _Episode(next_episode)
       next_episode += 1
     else:
@@ -325,7 +329,8 @@ def _run_episodes(slots, seeds, policy_fn, to_env_actions, discount, task,
     first_call = False
     env_actions = to_env_actions(actions)
     for j in active:
-      reward, last = slots[j].step(env_actions[j], observations[j])
+      observation, reward, last = slots[j].step(env_actions[j])
+      batched_env.write_row(observations, j, observation)
       episode = running[j]
       episode.discounted += episode.weight * reward
       episode.undiscounted += reward
@@ -355,7 +360,8 @@ class _Episode:
 
 def _call_policy(policy_fn, batch, action_size, task, first_call):
   """Calls the policy and checks its output; explains a spec mismatch."""
-  size = batch.shape
+  size = _shapes(batch)
+  rows = len(tree.flatten(batch)[0])
   try:
     actions = policy_fn(batch)
   except Exception as e:  # pylint: disable=broad-except
@@ -367,17 +373,24 @@ def _call_policy(policy_fn, batch, action_size, task, first_call):
         f'trained on.') from e
   # A copy: the observation buffer is rewritten while the actions are used.
   actions = np.array(actions, dtype=np.float32)
-  if actions.shape != (size[0], action_size):
+  if actions.shape != (rows, action_size):
     raise PolicySpecError(
         f'The policy returned actions of shape {actions.shape} for '
         f'observations of shape {size}, but task {task} takes actions of '
-        f'shape ({size[0]}, {action_size}); evaluate it on the task it was '
+        f'shape ({rows}, {action_size}); evaluate it on the task it was '
         f'trained on.')
   if not np.isfinite(actions).all():
     raise NonFiniteActionError(
         f'The policy returned non-finite actions on task {task}; its '
         f'parameters have probably diverged, so it has no ground truth.')
   return actions
+
+
+def _shapes(batch):
+  """A batch's shape, or the shapes of a nest's leaves, for messages."""
+  if isinstance(batch, np.ndarray):
+    return batch.shape
+  return tree.map_structure(lambda x: tuple(np.shape(x)), batch)
 
 
 def _stderr(x: np.ndarray) -> float:

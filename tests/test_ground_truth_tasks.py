@@ -33,3 +33,40 @@ def test_fast_path_equals_fresh_wrapped_environments(task):
   # Seeds matter: episodes 0 and 1 start from different states.
   assert batches[0].shape == (2, spec.observation_size)
   assert not np.array_equal(batches[0][0], batches[0][1])
+
+
+def test_pixel_task_renders_the_state_task_s_episodes():
+  """cartpole from pixels is cartpole: the same seeds give the same returns.
+
+  An open-loop policy (actions from the step count only) gets bit-for-bit the
+  state task's returns, while it is called with uint8 [M, 64, 64, 3] frames
+  that change from step to step.
+  """
+  calls = {'frames': []}
+
+  def open_loop(step_counter):
+    def policy(observations):
+      step_counter[0] += 1
+      batch = len(tree_first(observations))
+      return np.full((batch, 1), np.sin(0.1 * step_counter[0]), np.float32)
+    return policy
+
+  def tree_first(observations):
+    if isinstance(observations, dict):
+      calls['frames'].append(observations['pixels'][0].copy())
+      assert observations['pixels'].dtype == np.uint8
+      assert observations['pixels'].shape[1:] == (64, 64, 3)
+      return observations['pixels']
+    return observations
+
+  kwargs = dict(num_episodes=2, num_envs=2, discount=0.9, time_limit=0.3)
+  pixels = ground_truth.ground_truth_return(
+      open_loop([0]), 'cartpole_swingup_pixels', **kwargs)
+  state = ground_truth.ground_truth_return(
+      open_loop([0]), 'cartpole_swingup', **kwargs)
+  np.testing.assert_array_equal(pixels.discounted_returns,
+                                state.discounted_returns)
+  assert pixels.episode_lengths.tolist() == [30, 30]
+  # The frames follow the cart: the first and the last differ.
+  assert np.abs(calls['frames'][0].astype(int) -
+                calls['frames'][-1].astype(int)).sum() > 0
