@@ -93,24 +93,31 @@ def matern12(distances: np.ndarray,
   return np.exp(-np.asarray(distances, np.float64) / lengthscale)
 
 
-def sample_states(observations: np.ndarray, num_states: int = DEFAULT_NUM_STATES,
-                  seed: int = DEFAULT_STATE_SEED) -> np.ndarray:
-  """A fixed sample of dataset states: [min(S, N), obs], without replacement."""
-  observations = np.asarray(observations)
+def sample_states(observations, num_states: int = DEFAULT_NUM_STATES,
+                  seed: int = DEFAULT_STATE_SEED):
+  """A fixed sample of dataset states, [min(S, N), ...], without replacement.
+
+  `observations` is a batch of network observations: a flat [N, obs] array,
+  or a nest whose leaves (`offline.frames.IndexedFrames` among them) index
+  by rows; the sample has the same structure with numpy leaves.
+  """
+  import tree  # pylint: disable=g-import-not-at-top
+  if isinstance(observations, (list, tuple)):
+    observations = np.asarray(observations)
+  size = len(tree.flatten(observations)[0])
   rng = np.random.default_rng(seed)
-  count = min(int(num_states), observations.shape[0])
-  index = np.sort(rng.choice(observations.shape[0], count, replace=False))
-  return observations[index]
+  count = min(int(num_states), size)
+  index = np.sort(rng.choice(size, count, replace=False))
+  return tree.map_structure(lambda x: np.asarray(x[index]), observations)
 
 
-def policy_actions(paths: Sequence[str], states: np.ndarray) -> np.ndarray:
+def policy_actions(paths: Sequence[str], states) -> np.ndarray:
   """[S, P, A] pi_e actions of the snapshots at `paths` on `states`.
 
   One batched call per policy on all S states (snapshots load one at a time,
   so memory holds a single policy's graph).
   """
   from agents import snapshots  # pylint: disable=g-import-not-at-top
-  states = np.asarray(states, np.float32)
   columns = []
   for path in paths:
     policy = snapshots.load_snapshot(path).policy_fn
@@ -155,7 +162,7 @@ def workdir_actions(workdir: str, policy_ids: Sequence[str],
   actions = policy_actions(paths, states)
   os.makedirs(os.path.dirname(cache), exist_ok=True)
   tmp = cache + '.tmp.npz'
-  np.savez(tmp, actions=actions, policy_ids=np.asarray(policy_ids),
-           states=states)
+  extra = {'states': states} if isinstance(states, np.ndarray) else {}
+  np.savez(tmp, actions=actions, policy_ids=np.asarray(policy_ids), **extra)
   os.replace(tmp, cache)  # A reader never sees half a file.
   return actions
