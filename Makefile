@@ -6,6 +6,7 @@ PY := .venv/bin/python
 
 venv:
 	@scripts/bootstrap.sh
+	@scripts/install_render_libs.sh
 
 # All tests, the slow end-to-end ones included (what CI runs).
 test: venv
