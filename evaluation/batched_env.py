@@ -100,12 +100,19 @@ class EnvironmentSlot:
     self.action_size = int(np.prod(first[1].action_spec().shape))
 
   def reset(self, seed):
+    self.close()
     if self._pending is not None and self._pending[0] == seed:
       self._environment = self._pending[1]
     else:
       self._environment = self._factory(seed)
     self._pending = None
     return self._to_network(self._environment.reset().observation)
+
+  def close(self):
+    """Frees the current environment (and its rendering contexts)."""
+    if self._environment is not None:
+      free_environment(self._environment)
+      self._environment = None
 
   def step(self, action):
     timestep = self._environment.step(action)
@@ -196,6 +203,28 @@ def unwrap_dm_control(environment):
   if not isinstance(bare.observation_spec(), collections_abc.Mapping):
     return None
   return bare, single.action_spec()
+
+
+def free_environment(environment) -> None:
+  """Closes a dm_env environment and frees its MuJoCo rendering contexts.
+
+  A context left to the interpreter's exit is freed by dm_control's atexit
+  hook after EGL has gone, which prints an EGL_BAD_ACCESS traceback into the
+  user's terminal; freeing it here, while everything is alive, does not.
+  """
+  physics = getattr(environment, 'physics', None)
+  environment.close()
+  if physics is not None and getattr(physics, '_contexts', None):
+    with physics._contexts_lock:  # pylint: disable=protected-access
+      physics._free_rendering_contexts()  # pylint: disable=protected-access
+
+
+def close_slots(slots) -> None:
+  """Frees every slot's environment (slots without `close` keep theirs)."""
+  for slot in slots:
+    close = getattr(slot, 'close', None)
+    if close is not None:
+      close()
 
 
 def new_buffers(example, num_slots):

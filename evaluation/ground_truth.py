@@ -192,8 +192,11 @@ def ground_truth_return(
     first = (seeds[0], environment_factory(seeds[0]))
     slots, to_env_actions = batched_env.factory_slots(
         environment_factory, num_envs, first)
-  returns = _run_episodes(
-      slots, seeds, policy_fn, to_env_actions, discount, task, progress)
+  try:
+    returns = _run_episodes(
+        slots, seeds, policy_fn, to_env_actions, discount, task, progress)
+  finally:
+    batched_env.close_slots(slots)
   disc, undisc, lengths, policy_time = returns
   return GroundTruth(
       task=task, discount=float(discount), discounted_returns=disc,

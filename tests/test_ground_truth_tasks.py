@@ -70,3 +70,23 @@ def test_pixel_task_renders_the_state_task_s_episodes():
   # The frames follow the cart: the first and the last differ.
   assert np.abs(calls['frames'][0].astype(int) -
                 calls['frames'][-1].astype(int)).sum() > 0
+
+
+def test_pixel_ground_truth_leaves_nothing_on_stderr_at_exit():
+  """Rendering contexts are freed by the run, not by dm_control's atexit
+  hook (which prints an EGL traceback once EGL has gone)."""
+  import subprocess  # pylint: disable=g-import-not-at-top
+  import sys  # pylint: disable=g-import-not-at-top
+  code = (
+      'import numpy as np\n'
+      'from evaluation import ground_truth\n'
+      'policy = lambda o: np.zeros((len(o["pixels"]), 1), np.float32)\n'
+      'g = ground_truth.ground_truth_return(policy, "cartpole_swingup_pixels",'
+      ' num_episodes=4, num_envs=4, time_limit=0.2)\n'
+      'import tensorflow\n'
+      'print(g.num_episodes)\n')
+  done = subprocess.run([sys.executable, '-c', code], capture_output=True,
+                        text=True, timeout=120, check=False)
+  assert done.returncode == 0, done.stderr
+  assert done.stdout.strip() == '4'
+  assert done.stderr == ''
