@@ -74,17 +74,26 @@ def test_pixel_task_renders_the_state_task_s_episodes():
 
 def test_pixel_ground_truth_leaves_nothing_on_stderr_at_exit():
   """Rendering contexts are freed by the run, not by dm_control's atexit
-  hook (which prints an EGL traceback once EGL has gone)."""
+  hook (which prints an EGL traceback once EGL has gone).
+
+  The run is in a thread, as in an actor node (Courier serves calls on
+  threads): that is when dm_control's exit clean-up fails.
+  """
   import subprocess  # pylint: disable=g-import-not-at-top
   import sys  # pylint: disable=g-import-not-at-top
   code = (
+      'import threading\n'
       'import numpy as np\n'
       'from evaluation import ground_truth\n'
       'policy = lambda o: np.zeros((len(o["pixels"]), 1), np.float32)\n'
-      'g = ground_truth.ground_truth_return(policy, "cartpole_swingup_pixels",'
-      ' num_episodes=4, num_envs=4, time_limit=0.2)\n'
-      'import tensorflow\n'
-      'print(g.num_episodes)\n')
+      'out = []\n'
+      'run = lambda: out.append(ground_truth.ground_truth_return(policy, '
+      '"cartpole_swingup_pixels", num_episodes=4, num_envs=4, '
+      'time_limit=0.2))\n'
+      'thread = threading.Thread(target=run)\n'
+      'thread.start()\n'
+      'thread.join()\n'
+      'print(out[0].num_episodes)\n')
   done = subprocess.run([sys.executable, '-c', code], capture_output=True,
                         text=True, timeout=120, check=False)
   assert done.returncode == 0, done.stderr
