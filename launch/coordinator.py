@@ -111,14 +111,19 @@ class Coordinator:
     return released
 
   def request(self, worker: str, kinds: Sequence[str],
-              limit: int = 1) -> Dict[str, Any]:
+              limit: int = 1,
+              peak_rss_mib: Optional[float] = None) -> Dict[str, Any]:
     """Leases up to `limit` tasks of `kinds`; `done` says the sweep is over.
 
     FQE tasks are handed out in batches of fqe_batch_size while training still
     produces policies, so vectorised FQE fits many critics at once; bootstrap
     tasks come only after training and the screen, never in the same batch.
+    `peak_rss_mib` is the worker process's peak resident memory so far (for
+    the report's memory per stage).
     """
     self._last_contact[worker] = time.time()
+    if peak_rss_mib is not None:
+      self._store.record_memory(worker, peak_rss_mib)
     if self._finished.is_set():
       self._released.add(worker)
       return {'tasks': [], 'done': True}
@@ -135,9 +140,12 @@ class Coordinator:
       self._check_finished()
     return {'tasks': tasks, 'done': self._finished.is_set() and not tasks}
 
-  def heartbeat(self, worker: str, task_ids: Sequence[str]) -> None:
+  def heartbeat(self, worker: str, task_ids: Sequence[str],
+                peak_rss_mib: Optional[float] = None) -> None:
     self._last_contact[worker] = time.time()
     self._store.heartbeat(task_ids, worker, self._lease_seconds)
+    if peak_rss_mib is not None:
+      self._store.record_memory(worker, peak_rss_mib)
 
   def report_snapshot(self, worker: str, task_id: str, policy_id: str,
                       path: str, learner_steps: int) -> None:
@@ -331,14 +339,27 @@ STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth',
                BOOTSTRAP: 'bootstrap FQE'}
 
 
-def stage_times(tasks: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
-  """Per task kind: how many finished, the span and the mean task time.
+# The worker role (`nodes.*Worker.ROLE`) that runs each kind of task.
+STAGE_ROLES = {TRAIN: 'learner', FQE: 'fqe', GT: 'actor', BOOTSTRAP: 'fqe'}
+
+
+def stage_times(tasks: Sequence[Mapping[str, Any]],
+                node_memory: Sequence[Mapping[str, Any]] = ()
+                ) -> List[Dict[str, Any]]:
+  """Per task kind: how many finished, the span, the mean task time, memory.
 
   The span runs from the kind's first start to its last finish (stages
   overlap: FQE and ground truth of a snapshot start as soon as it exists).
   Times are those of each task's last run, so a resumed run counts the
-  finished tasks of earlier runs with their own times.
+  finished tasks of earlier runs with their own times. `peak_rss_mib` is the
+  largest peak resident memory of one process of the stage's role (the
+  stage's workers report theirs; None when none did, and under test_mt,
+  where every node is a thread of one process, it is that process's).
   """
+  peaks = {}
+  for node in node_memory:
+    role = results_store.node_of(node['worker']).split('/')[0]
+    peaks[role] = max(peaks.get(role, 0.0), float(node['peak_rss_mib']))
   out = []
   for kind in KINDS:
     done = [t for t in tasks if t['kind'] == kind and t['started'] is not None
@@ -352,7 +373,9 @@ def stage_times(tasks: Sequence[Mapping[str, Any]]) -> List[Dict[str, Any]]:
         'span_minutes': round((last - first) / 60, 2),
         'mean_task_seconds': round(
             sum(t['finished'] - t['started'] for t in done) / len(done), 1),
-        'first_start': first, 'last_finish': last})
+        'first_start': first, 'last_finish': last,
+        'peak_rss_mib': (round(peaks[STAGE_ROLES[kind]], 1)
+                         if STAGE_ROLES[kind] in peaks else None)})
   return out
 
 
@@ -412,7 +435,7 @@ def write_workdir_report(
       'failed_tasks': [
           {'task_id': t['task_id'], 'error': t['error']}
           for t in tasks if t['status'] == results_store.FAILED],
-      'stages': stage_times(tasks),
+      'stages': stage_times(tasks, store.node_memory()),
   }
   if partial:
     run['partial'] = {

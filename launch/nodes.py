@@ -85,7 +85,8 @@ def heartbeats(coordinator, worker: str, task_ids: Sequence[str],
   def beat():
     while not stop.wait(period):
       try:
-        coordinator.heartbeat(worker, list(task_ids))
+        coordinator.heartbeat(worker, list(task_ids),
+                              peak_rss_mib=peak_rss_mib())
       except Exception:  # pylint: disable=broad-except
         logging.warning('heartbeat failed:\n%s', traceback.format_exc())
 
@@ -96,6 +97,12 @@ def heartbeats(coordinator, worker: str, task_ids: Sequence[str],
   finally:
     stop.set()
     thread.join()
+
+
+def peak_rss_mib() -> float:
+  """This process's peak resident memory so far, in MiB (Linux: KiB units)."""
+  import resource  # pylint: disable=g-import-not-at-top
+  return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _stopping(seconds: float) -> bool:
@@ -131,7 +138,8 @@ class _Worker:
     self.setup()
     while True:
       reply = self._coordinator.request(self._name, list(self.KINDS),
-                                        self._batch_size)
+                                        self._batch_size,
+                                        peak_rss_mib=peak_rss_mib())
       if reply['done']:
         return
       tasks = reply['tasks']

@@ -79,6 +79,8 @@ CREATE TABLE IF NOT EXISTS statistics (
 CREATE TABLE IF NOT EXISTS ground_truth (
   policy_id TEXT PRIMARY KEY, mean REAL NOT NULL, stderr REAL,
   episodes INTEGER NOT NULL, result TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS nodes (
+  worker TEXT PRIMARY KEY, peak_rss_mib REAL NOT NULL, updated REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS online_episodes (
   step INTEGER PRIMARY KEY, policy_id TEXT NOT NULL, seed INTEGER NOT NULL,
   discounted_return REAL NOT NULL, created REAL NOT NULL);
@@ -271,6 +273,26 @@ class ResultsStore:
             'UPDATE tasks SET lease_expires=? WHERE task_id=? AND worker=? '
             'AND status=?', (self._clock() + lease_seconds, task_id, worker,
                              LEASED))
+
+  def record_memory(self, worker: str, peak_rss_mib: float) -> None:
+    """Keeps the largest peak resident memory a worker process reported."""
+    with self._transaction() as db:
+      db.execute(
+          'INSERT INTO nodes (worker, peak_rss_mib, updated) VALUES (?, ?, ?) '
+          'ON CONFLICT(worker) DO UPDATE SET peak_rss_mib=MAX(peak_rss_mib, '
+          'excluded.peak_rss_mib), updated=excluded.updated',
+          (worker, float(peak_rss_mib), self._clock()))
+
+  def node_memory(self) -> List[Dict[str, Any]]:
+    """Every worker's peak resident memory (MiB), as reported so far.
+
+    Empty for a workdir made before the nodes table existed (read-only).
+    """
+    try:
+      rows = self._query('SELECT worker, peak_rss_mib FROM nodes')
+    except sqlite3.OperationalError:
+      return []
+    return [dict(r) for r in rows]
 
   def complete(self, task_id: str) -> None:
     with self._transaction() as db:

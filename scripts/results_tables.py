@@ -84,10 +84,13 @@ def spread(report) -> List[str]:
 
 def stages(report) -> List[str]:
   lines = ['| stage | tasks | span (first start to last finish) | '
-           'mean task time |', '| --- | --- | --- | --- |']
+           'mean task time | peak memory per process |',
+           '| --- | --- | --- | --- | --- |']
   for s in report.get('run', {}).get('stages') or []:
+    peak = s.get('peak_rss_mib')
+    peak = f'{peak:.0f} MiB' if peak else 'not recorded'
     lines.append(f"| {s['stage']} | {s['tasks']} | {s['span_minutes']:.1f} min"
-                 f" | {s['mean_task_seconds']:.0f} s |")
+                 f" | {s['mean_task_seconds']:.0f} s | {peak} |")
   return lines
 
 

@@ -311,3 +311,26 @@ def test_bootstrap_candidates_skip_policies_without_an_estimate():
               policy('d', None), policy('e', 7.0)]
   got = coordinator_lib.bootstrap_candidates(policies, 3)
   assert [p['policy_id'] for p in got] == ['e', 'a', 'b']  # ties: lower id
+
+
+def test_stage_memory_is_the_largest_peak_of_the_stage_s_workers(tmp_path):
+  """Workers report their peak memory with each request and heartbeat; the
+  store keeps each worker's largest; a stage shows its role's largest."""
+  c = coordinator_lib.Coordinator(str(tmp_path), config=_config(),
+                                  stop_program=False, write_report=False)
+  c.request('learner-0@h:1', ['train'], peak_rss_mib=900.0)
+  c.request('learner-0@h:1', ['train'], peak_rss_mib=700.0)  # no lower
+  c.request('learner-1@h:2', ['train'], peak_rss_mib=1200.5)
+  c.heartbeat('fqe-0@h:3', [], peak_rss_mib=2500.0)
+  c.request('actor-0@h:4', ['gt'])  # reported nothing
+  memory = {n['worker']: n['peak_rss_mib']
+            for n in c._store.node_memory()}  # pylint: disable=protected-access
+  assert memory == {'learner-0@h:1': 900.0, 'learner-1@h:2': 1200.5,
+                    'fqe-0@h:3': 2500.0}
+  tasks = [{'kind': k, 'started': 0.0, 'finished': 60.0}
+           for k in ('train', 'fqe', 'gt', 'fqe_bootstrap')]
+  stages = coordinator_lib.stage_times(tasks, list(
+      c._store.node_memory()))  # pylint: disable=protected-access
+  peaks = {s['kind']: s['peak_rss_mib'] for s in stages}
+  assert peaks == {'train': 1200.5, 'fqe': 2500.0, 'gt': None,
+                   'fqe_bootstrap': 2500.0}
