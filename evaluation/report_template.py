@@ -59,7 +59,7 @@ dataset <code>{{ r.dataset_path }}</code>{% if summary %} ({{ summary }}){% endi
 {{ r.counts.with_ground_truth }} with ground truth.
 {% if r.stages %}<br>Wall time per stage (first start to last finish; stages
 overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) }} min
-({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.peak_rss_mib %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
+({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.get('peak_rss_mib') %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
 </div>
 
 {% if r.partial %}
