@@ -3,17 +3,26 @@
 `load_dataset(path, task)` reads RL Unplugged shards in file order (never
 shuffled, so episodes stay together), checks everything a learner or a
 statistic relies on, and returns an `OfflineDataset` of numpy arrays.
+
+A pixel task's camera frames (uint8 bytes features) are decoded straight into
+one preallocated uint8 array per image key, each step's frame once (the
+shards are counted first, so the array is allocated once and never copied),
+and transitions see them through `offline.frames.IndexedFrames`: a dataset of
+F frames holds F * H * W * C bytes of frames plus 8 bytes per transition per
+index, never float32 frames and never a second copy for next observations.
 """
 
 import dataclasses
 import os
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 from acme import types
 import numpy as np
+import tree
 
 from offline import dataset_metadata
 from offline import errors
+from offline import frames as frames_lib
 from offline import rlu_format
 from offline import specs
 
@@ -23,12 +32,13 @@ class EpisodeView:
   """Which transitions form which episode, and what V(s0) and Soft OPC need.
 
   Attributes:
-    initial_observations: [E, obs] the flat first observation of each episode.
+    initial_observations: [E, obs] the flat first observation of each episode
+      (a pixel task: the network-observation dict, images `IndexedFrames`).
     returns: [E] undiscounted sum of each episode's rewards.
     lengths: [E] number of transitions in each episode.
     transition_episode: [N] index of the episode of each transition.
   """
-  initial_observations: np.ndarray
+  initial_observations: Any
   returns: np.ndarray
   lengths: np.ndarray
   transition_episode: np.ndarray
@@ -64,7 +74,8 @@ class OfflineDataset:
         'path': self.path,
         'episodes': self.episodes.num_episodes,
         'transitions': self.num_transitions,
-        'initial_states': int(self.episodes.initial_observations.shape[0]),
+        'initial_states': int(len(tree.flatten(
+            self.episodes.initial_observations)[0])),
         'mean_episode_return': float(returns.mean()),
         'median_episode_return': float(np.median(returns)),
         'min_episode_return': float(returns.min()),
@@ -72,13 +83,28 @@ class OfflineDataset:
         'mean_episode_length': float(self.episodes.lengths.mean()),
         'observation_keys': {k: list(v) for k, v in
                              sorted(spec.observation_shapes.items())},
-        'observation_size': int(self.transitions.observation.shape[1]),
+        'observation_size': (None if spec.has_images else
+                             int(self.transitions.observation.shape[1])),
+        'state_size': spec.state_size,
+        'image_keys': {k: {'shape': list(spec.observation_shapes[k]),
+                           'dtype': 'uint8'} for k in spec.image_keys},
+        **self._frame_summary(),
         'action_shape': list(self.transitions.action.shape[1:]),
         'reward_min': float(reward.min()),
         'reward_max': float(reward.max()),
         'terminal_transitions': int(np.sum(self.transitions.discount == 0.)),
         'metadata': self.metadata(),
     }
+
+
+  def _frame_summary(self) -> Dict[str, Any]:
+    """Frames stored and their bytes (pixel tasks only)."""
+    obs = self.transitions.observation
+    if not isinstance(obs, dict):
+      return {}
+    images = [v for v in obs.values() if frames_lib.is_indexed(v)]
+    return {'frames': int(images[0].frames.shape[0]),
+            'frame_bytes': int(sum(v.frames.nbytes for v in images))}
 
 
 def load_dataset(path: str, task: str) -> OfflineDataset:
@@ -100,6 +126,8 @@ def load_dataset(path: str, task: str) -> OfflineDataset:
   """
   spec = specs.task_spec(task)
   shards = rlu_format.find_shards(path, task)
+  if spec.has_images:
+    return _load_pixels(path, spec, shards)
   windows = [_read_windows(shard, spec) for shard in shards]
   windows = [w for w in windows if w['length'].size]
   if not windows:
@@ -116,24 +144,45 @@ def load_dataset(path: str, task: str) -> OfflineDataset:
   return _build(path, task, merged)
 
 
-def _read_windows(shard: str, spec: specs.TaskSpec) -> Dict[str, Any]:
-  """Decodes one shard into per-window arrays; raises naming the shard."""
+def _corrupt(shard: str, e: Exception) -> errors.DatasetError:
+  return errors.DatasetError(
+      f'Shard {shard!r} is truncated or corrupt ({type(e).__name__}); '
+      'replace or regenerate that file.')
+
+
+def _read_windows(shard: str, spec: specs.TaskSpec,
+                  on_bytes=None, batch_size: int = 8192) -> Dict[str, Any]:
+  """Decodes one shard into per-window arrays; raises naming the shard.
+
+  The float keys (for a pixel task its state keys) come back as arrays; each
+  batch of a pixel task's image bytes goes to `on_bytes` (see
+  `rlu_format.read_shard`) in the same pass.
+  """
   import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  prefix = rlu_format.OBSERVATION_PREFIX
   try:
-    keys = rlu_format.first_example_keys(shard)
-    if not keys:
+    kinds = rlu_format.first_example_kinds(shard)
+    if not kinds:
       return {'length': np.zeros((0,))}
+    keys = sorted(kinds)
     _check_keys(keys, spec, shard)
-    obs_keys = [rlu_format.OBSERVATION_PREFIX + k
-                for k in spec.observation_shapes]
+    for key in spec.image_keys:
+      if kinds[prefix + key] != 'bytes_list':
+        raise errors.DatasetError(
+            f'Shard {shard!r} stores {prefix + key!r} as {kinds[prefix + key]}'
+            f' but task {spec.name!r} expects uint8 camera frames stored as '
+            'bytes (one string per step, as RL Unplugged stores them); '
+            'regenerate the data with ohs-make-dataset or check --task.')
+    obs_keys = [prefix + k for k in spec.observation_shapes
+                if k not in spec.image_keys]
     step_keys = [k for k in rlu_format.STEP_KEYS if k in keys]
-    raw = rlu_format.read_shard(shard, obs_keys + step_keys)
+    raw = rlu_format.read_shard(
+        shard, obs_keys + step_keys, batch_size=batch_size,
+        bytes_keys=[prefix + k for k in spec.image_keys], on_bytes=on_bytes)
   except (tf.errors.OpError, ValueError) as e:
     if isinstance(e, errors.DatasetError):
       raise
-    raise errors.DatasetError(
-        f'Shard {shard!r} is truncated or corrupt ({type(e).__name__}); '
-        'replace or regenerate that file.') from e
+    raise _corrupt(shard, e) from e
 
   length = raw['step_type'][1]
   if np.any((length < 1) | (length > 2)):
@@ -197,10 +246,152 @@ def _check_keys(keys: List[str], spec: specs.TaskSpec, shard: str) -> None:
           'Unplugged DM Control shard.')
 
 
-def _build(path: str, task: str, w: Dict[str, Any]) -> OfflineDataset:
+class _FrameReader:
+  """Decodes a pixel task's frame bytes into one preallocated uint8 array.
+
+  Row w of `frames[key]` is the first step's frame of window w (global, over
+  all shards in order). A 2-step window's second frame is checked against
+  the next window's first; where the next window starts another episode (the
+  shard has no final 1-step window) it is kept in `extra` as that
+  transition's next frame.
+  """
+
+  def __init__(self, spec: specs.TaskSpec, total: int):
+    self.spec = spec
+    self.frames = {k: np.empty((total,) + tuple(spec.observation_shapes[k]),
+                               np.uint8) for k in spec.image_keys}
+    # key -> {global window index: its second frame}, resolved in finish().
+    self.pending = {k: {} for k in spec.image_keys}
+    self.extra = {k: {} for k in spec.image_keys}
+    self.shard = ''
+    self.offset = 0
+
+  def __call__(self, feature: str, strings, lengths: np.ndarray,
+               start: int) -> None:
+    import tensorflow as tf  # pylint: disable=g-import-not-at-top
+    key = feature[len(rlu_format.OBSERVATION_PREFIX):]
+    shape = tuple(self.spec.observation_shapes[key])
+    size = int(np.prod(shape))
+    if np.any((lengths < 1) | (lengths > 2)):
+      return  # _read_windows names the bad window lengths.
+    nbytes = tf.strings.length(strings).numpy()
+    bad = np.flatnonzero(nbytes != size)
+    if bad.size:
+      got = int(nbytes[bad[0]])
+      raise errors.DatasetError(
+          f'Shard {self.shard!r} has a frame of {got} bytes{_guess(got)} in '
+          f'{feature!r} where task {self.spec.name!r} expects uint8 '
+          f'{"x".join(map(str, shape))} frames ({size} bytes); check --task '
+          'or regenerate that shard at the task\'s image size.')
+    flat = tf.io.decode_raw(strings, tf.uint8).numpy().reshape((-1,) + shape)
+    firsts = np.cumsum(lengths) - lengths
+    begin = self.offset + start
+    out = self.frames[key]
+    out[begin:begin + lengths.shape[0]] = flat[firsts]
+    pairs = np.flatnonzero(lengths == 2)
+    inside = pairs[pairs + 1 < lengths.shape[0]]
+    second = flat[firsts[inside] + 1]
+    same = np.all((second == flat[firsts[inside + 1]]).reshape(
+        second.shape[0], -1), axis=1)
+    for i in inside[~same]:
+      self.pending[key][begin + int(i)] = flat[firsts[i] + 1].copy()
+    if pairs.size and pairs[-1] + 1 == lengths.shape[0]:
+      last = int(pairs[-1])
+      self.pending[key][begin + last] = flat[firsts[last] + 1].copy()
+
+  def finish(self, path: str, step_type: np.ndarray) -> None:
+    """Resolves the pending second frames (step_type: per global window)."""
+    for key, pending in self.pending.items():
+      frames = self.frames[key]
+      for w, frame in sorted(pending.items()):
+        if w + 1 < frames.shape[0] and np.array_equal(frames[w + 1], frame):
+          continue
+        if w + 1 < frames.shape[0] and step_type[w + 1] != rlu_format.FIRST:
+          raise errors.DatasetError(
+              f'Dataset {path!r}: the frame after window {w} of '
+              f'{key!r} does not continue it; keep each episode\'s windows '
+              'in order in the shards (as RL Unplugged writes them).')
+        self.extra[key][w] = frame
+      pending.clear()
+
+
+def _guess(nbytes: int) -> str:
+  """' (32x32x3?)' when the size looks like a square RGB frame."""
+  side = int(round((nbytes / 3) ** 0.5))
+  return f' ({side}x{side}x3?)' if side * side * 3 == nbytes else ''
+
+
+def _load_pixels(path: str, spec: specs.TaskSpec,
+                 shards: List[str]) -> OfflineDataset:
+  """`load_dataset` for a task with camera images (see the module doc)."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  counts = []
+  for shard in shards:
+    try:
+      counts.append(rlu_format.count_records(shard))
+    except tf.errors.OpError as e:
+      raise _corrupt(shard, e) from e
+  reader = _FrameReader(spec, sum(counts))
+  windows = []
+  for shard, count in zip(shards, counts):
+    reader.shard = shard
+    # Small batches: a batch's frames are decoded (twice over, the windows
+    # overlap) before being copied into place.
+    w = _read_windows(shard, spec, on_bytes=reader, batch_size=512)
+    if w['length'].size != count:
+      raise errors.DatasetError(
+          f'Shard {shard!r} changed while it was read; read it again.')
+    reader.offset += count
+    if w['length'].size:
+      windows.append(w)
+  if not windows:
+    raise errors.DatasetError(
+        f'Dataset {path!r} has no transitions; its shards are empty.')
+  merged = {k: np.concatenate([w[k] for w in windows]) for k in windows[0]
+            if k not in ('observation', 'next_observation')}
+  for field in ('observation', 'next_observation'):
+    merged[field] = {k: np.concatenate([w[field][k] for w in windows])
+                     for k in spec.state_keys}
+  reader.finish(path, merged['step_type'])
+  return _build(path, spec.name, merged, reader)
+
+
+def _take(value: Any, index: np.ndarray) -> Any:
+  """Rows `index` of an array, or an IndexedFrames sharing its frames."""
+  if frames_lib.is_indexed(value):
+    return value.take(index)
+  return value[index]
+
+
+def _image_observations(reader: _FrameReader, pairs: np.ndarray):
+  """(observation, next_observation) IndexedFrames per image key."""
+  window = np.flatnonzero(pairs)
+  observation, next_observation = {}, {}
+  for key, frames in reader.frames.items():
+    next_index = window + 1
+    extra = reader.extra[key]
+    if extra:
+      # Only shards without final 1-step windows: those episodes' last frames
+      # are appended (one copy of the frames, once).
+      where = {w: i for i, w in enumerate(window)}
+      rows = [where[w] for w in sorted(extra)]
+      next_index[rows] = frames.shape[0] + np.arange(len(rows))
+      frames = np.concatenate([frames, np.stack(
+          [extra[w] for w in sorted(extra)])])
+    observation[key] = frames_lib.IndexedFrames(frames, window)
+    next_observation[key] = frames_lib.IndexedFrames(frames, next_index)
+  return observation, next_observation
+
+
+def _build(path: str, task: str, w: Dict[str, Any],
+           reader: Optional[_FrameReader] = None) -> OfflineDataset:
   """Turns merged windows (file order) into transitions and episodes."""
+  spec = specs.task_spec(task)
   pairs = w['length'] == 2
   step_type = w['step_type'][pairs]
+  if step_type.size == 0:
+    raise errors.DatasetError(
+        f'Dataset {path!r} has no transitions; its episodes have one step.')
   if step_type[0] != rlu_format.FIRST:
     raise errors.DatasetError(
         f'Dataset {path!r} starts in the middle of an episode; its first '
@@ -210,8 +401,12 @@ def _build(path: str, task: str, w: Dict[str, Any]) -> OfflineDataset:
     return specs.flatten_observation(
         {k: v[pairs] for k, v in obs.items()}, batch_dims=1)
 
-  observation = flat(w['observation'])
-  next_observation = flat(w['next_observation'])
+  num = int(np.sum(pairs))
+  if reader is None or spec.state_keys:
+    observation = flat(w['observation'])
+    next_observation = flat(w['next_observation'])
+  else:
+    observation = next_observation = np.zeros((num, 0), np.float32)
   starts = step_type == rlu_format.FIRST
   transition_episode = np.cumsum(starts) - 1
   # Within an episode each transition must continue the one before it.
@@ -228,6 +423,13 @@ def _build(path: str, task: str, w: Dict[str, Any]) -> OfflineDataset:
   returns = np.bincount(transition_episode, weights=reward,
                         minlength=num_episodes).astype(np.float32)
   lengths = np.bincount(transition_episode, minlength=num_episodes)
+  if reader is not None:
+    images, next_images = _image_observations(reader, pairs)
+    state = {specs.STATE_KEY: observation} if spec.state_keys else {}
+    next_state = ({specs.STATE_KEY: next_observation} if spec.state_keys
+                  else {})
+    observation = {**images, **state}
+    next_observation = {**next_images, **next_state}
   transitions = types.Transition(
       observation=observation,
       action=w['action'][pairs].astype(np.float32),
@@ -236,7 +438,8 @@ def _build(path: str, task: str, w: Dict[str, Any]) -> OfflineDataset:
       next_observation=next_observation,
       extras=())
   episodes = EpisodeView(
-      initial_observations=observation[starts],
+      initial_observations=tree.map_structure(
+          lambda x: _take(x, np.flatnonzero(starts)), observation),
       returns=returns,
       lengths=lengths.astype(np.int64),
       transition_episode=transition_episode.astype(np.int64))

@@ -3,7 +3,10 @@
 The layout follows `rl_unplugged/dm_control_suite.py`: every Example holds a
 window of one or two consecutive steps of an episode, each key a float list of
 `length * prod(shape)` values (`observation/<name>`, `action`, `reward`,
-`discount`, `episodic_reward`, `step_type`). The reward and discount stored on a
+`discount`, `episodic_reward`, `step_type`), except camera images: a uint8
+image key (DM Locomotion's `observation/walker/egocentric_camera`) is a bytes
+list of `length` strings, one per step, each the frame's raw uint8 [H, W, C]
+bytes (read back with `tf.io.decode_raw(..., tf.uint8)` and a reshape). The reward and discount stored on a
 step are the result of that step's action, so a window (t, t+1) is the
 transition (o_t, a_t, r_t, d_t, o_{t+1}). An episode of T transitions is written
 as T + 1 windows: T of length 2 and a last one of length 1.
@@ -16,7 +19,8 @@ import dataclasses
 import os
 import re
 import shutil
-from typing import Dict, Iterable, Iterator, List, Mapping, Optional, Sequence
+from typing import (Any, Callable, Dict, Iterable, Iterator, List, Mapping,
+                    Optional, Sequence)
 
 import numpy as np
 
@@ -35,7 +39,8 @@ class Episode:
   """One episode as numpy arrays, T transitions and T + 1 observations.
 
   Attributes:
-    observations: key (without prefix) -> [T + 1, *shape] float32.
+    observations: key (without prefix) -> [T + 1, *shape] float32, or uint8
+      for camera images (written as bytes, one string per step).
     actions: [T, A] float32, the action taken at each of the first T steps.
     rewards: [T] float32, the reward that followed each action.
     discounts: [T] float32, 0.0 after a true terminal, else 1.0.
@@ -62,7 +67,8 @@ def find_shards(directory: str, task: Optional[str] = None) -> List[str]:
   """The dataset's shard files in order, or raises naming the directory.
 
   Accepts the shard directory itself or an RL Unplugged root holding
-  `dm_control_suite/<task>/`.
+  `dm_control_suite/<task>/` (a pixel task: its `shard_directory`, for
+  example `dm_locomotion/humanoid_corridor/seq2/`).
 
   Args:
     directory: a directory of `train-XXXXX-of-YYYYY` files, or their root.
@@ -80,7 +86,11 @@ def find_shards(directory: str, task: Optional[str] = None) -> List[str]:
         'ohs-make-dataset).')
   candidates = [directory]
   if task:
-    candidates.append(os.path.join(directory, 'dm_control_suite', task))
+    from offline import specs  # pylint: disable=g-import-not-at-top
+    spec = specs.TASKS.get(task)
+    candidates.append(os.path.join(
+        directory, spec.shard_directory if spec else
+        os.path.join('dm_control_suite', task)))
   for candidate in candidates:
     if not os.path.isdir(candidate):
       continue
@@ -120,13 +130,21 @@ def episode_windows(episode: Episode,
 
 
 def serialize_window(window: Mapping[str, np.ndarray]) -> bytes:
-  """One window as a serialised tf.Example, the same bytes in every process."""
+  """One window as a serialised tf.Example, the same bytes in every process.
+
+  uint8 arrays (camera images) become a bytes list with one string per step
+  (RL Unplugged's uint8 features); everything else a float list.
+  """
   import tensorflow as tf  # pylint: disable=g-import-not-at-top
-  feature = {
-      k: tf.train.Feature(float_list=tf.train.FloatList(
+  feature = {}
+  for k, v in window.items():
+    v = np.asarray(v)
+    if v.dtype == np.uint8:
+      feature[k] = tf.train.Feature(bytes_list=tf.train.BytesList(
+          value=[np.ascontiguousarray(step).tobytes() for step in v]))
+    else:
+      feature[k] = tf.train.Feature(float_list=tf.train.FloatList(
           value=np.asarray(v, np.float32).ravel()))
-      for k, v in window.items()
-  }
   # deterministic=True: a protobuf map's serialised order otherwise changes
   # from process to process, and with it the shards' bytes.
   return tf.train.Example(features=tf.train.Features(
@@ -205,31 +223,68 @@ def first_example_keys(shard: str) -> List[str]:
   return []
 
 
+def first_example_kinds(shard: str) -> Dict[str, str]:
+  """Feature key -> 'float_list', 'bytes_list' or 'int64_list' of the first
+  Example ({} for an empty shard)."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  for record in tf.data.TFRecordDataset(shard, compression_type='GZIP').take(1):
+    example = tf.train.Example.FromString(record.numpy())
+    return {k: f.WhichOneof('kind')
+            for k, f in example.features.feature.items()}
+  return {}
+
+
+def count_records(shard: str) -> int:
+  """The number of Examples (windows) in a shard, without parsing them."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  ds = tf.data.TFRecordDataset(shard, compression_type='GZIP',
+                               buffer_size=1 << 22)
+  return int(ds.reduce(np.int64(0), lambda count, _: count + 1))
+
+
 def read_shard(shard: str, keys: Iterable[str],
-               batch_size: int = 8192) -> Dict[str, np.ndarray]:
+               batch_size: int = 8192,
+               bytes_keys: Sequence[str] = (),
+               on_bytes: Optional[Callable[[str, Any, np.ndarray, int],
+                                           None]] = None
+              ) -> Dict[str, np.ndarray]:
   """Reads every Example of a shard, in file order.
 
   Args:
     shard: path of a GZIP TFRecord shard.
-    keys: feature keys to read (with the 'observation/' prefix).
+    keys: float feature keys to read (with the 'observation/' prefix).
     batch_size: Examples parsed per call.
+    bytes_keys: bytes features (uint8 camera images) parsed in the same pass
+      but not kept: each batch goes to `on_bytes`.
+    on_bytes: called per batch and bytes key with (key, the tf.string tensor
+      of the batch's strings, [batch] strings per window, index of the
+      batch's first window in the shard).
 
   Returns:
     key -> (flat float32 values of all windows concatenated, [num_windows]
-    number of values of each window). Decoded with tf.io.RaggedFeature so a
-    window's true size is checked rather than padded.
+    number of values of each window) for the float keys. Decoded with
+    tf.io.RaggedFeature so a window's true size is checked rather than padded.
   """
   import tensorflow as tf  # pylint: disable=g-import-not-at-top
   keys = list(keys)
+  bytes_keys = list(bytes_keys)
   features = {k: tf.io.RaggedFeature(tf.float32) for k in keys}
+  features.update({k: tf.io.RaggedFeature(tf.string) for k in bytes_keys})
   values = {k: [] for k in keys}
   sizes = {k: [] for k in keys}
   ds = tf.data.TFRecordDataset(shard, compression_type='GZIP')
   ds = ds.batch(batch_size).map(lambda x: tf.io.parse_example(x, features))
+  start = 0
   for batch in ds:
     for k in keys:
       values[k].append(batch[k].flat_values.numpy())
       sizes[k].append(batch[k].row_lengths().numpy())
+    rows = 0
+    for k in bytes_keys:
+      lengths = batch[k].row_lengths().numpy()
+      rows = lengths.shape[0]
+      on_bytes(k, batch[k].flat_values, lengths, start)
+    start += rows
   out = {}
   for k in keys:
     if values[k]:
