@@ -5,7 +5,11 @@ every episode of every whole run saved, so the data mixes poor and good
 behaviour. One run here is one `run_episodes` call; it returns every episode
 it played. D4PG runs use `offline.synchronous_d4pg`: Acme's D4PG learner and
 behaviour policy with a synchronous, seeded replay, so a run is a function of
-its seed. `ACME_REFERENCE` ('d4pg_acme', not a dataset behaviour) is Acme's
+its seed. Pixel tasks (camera frames kept uint8) play 'random' only: no
+online learner runs on their pixels on 2 cores, so their generated datasets
+exercise the pipeline and are not for results (cartpole_swingup_pixels can
+instead render a state dataset's episodes, `offline.rendering`).
+`ACME_REFERENCE` ('d4pg_acme', not a dataset behaviour) is Acme's
 own single-process agent with Reverb, as generation used before; it is kept
 for the benchmark that compares the two (benchmarks/generation_speed.py) and
 is not reproducible from run to run.
@@ -112,6 +116,15 @@ def make_acme_d4pg_agent(environment, seed: int,
   return agent
 
 
+def _stored(value) -> np.ndarray:
+  """A step's observation as stored: uint8 frames as they are, else flat
+  float32."""
+  value = np.asarray(value)
+  if value.dtype == np.uint8:
+    return value
+  return np.asarray(value, np.float32).ravel()
+
+
 def run_episodes(task: str,
                  behaviour: str,
                  num_episodes: int,
@@ -142,8 +155,14 @@ def run_episodes(task: str,
   if behaviour not in BEHAVIOURS + (ACME_REFERENCE,):
     raise ValueError(f'Unknown behaviour {behaviour!r}; use one of '
                      f'{", ".join(BEHAVIOURS)}.')
-  environment = specs.make_environment(task, seed=seed, time_limit=time_limit)
   spec = specs.task_spec(task)
+  if spec.has_images and behaviour != 'random':
+    raise ValueError(
+        f'--behaviour={behaviour} cannot play pixel task {task!r} (D4PG here '
+        'learns from flat state); use --behaviour=random, or for '
+        'cartpole_swingup_pixels --from_state_dataset to render a state '
+        'dataset\'s episodes.')
+  environment = specs.make_environment(task, seed=seed, time_limit=time_limit)
   if behaviour == 'd4pg':
     agent = make_d4pg_agent(environment, seed, samples_per_insert,
                             min_replay_size)
@@ -157,8 +176,7 @@ def run_episodes(task: str,
     start = time.time()
     timestep = environment.reset()
     agent.observe_first(timestep)
-    observations = {k: [np.asarray(v, np.float32).ravel()]
-                    for k, v in timestep.observation.items()}
+    observations = {k: [_stored(v)] for k, v in timestep.observation.items()}
     actions, rewards, discounts = [], [], []
     while not timestep.last():
       action = np.asarray(agent.select_action(timestep.observation),
@@ -167,7 +185,7 @@ def run_episodes(task: str,
       agent.observe(action, next_timestep=timestep)
       agent.update()
       for k, v in timestep.observation.items():
-        observations[k].append(np.asarray(v, np.float32).ravel())
+        observations[k].append(_stored(v))
       actions.append(action)
       rewards.append(timestep.reward)
       discounts.append(timestep.discount)

@@ -95,7 +95,14 @@ class GenerationConfig:
 
   def validate(self) -> None:
     """Raises ValueError (naming the flag) for a config that cannot be made."""
-    specs.task_spec(self.task)
+    spec = specs.task_spec(self.task)
+    if spec.has_images and self.behaviour != 'random':
+      raise ValueError(
+          f'--behaviour={self.behaviour} cannot play pixel task '
+          f'{self.task!r} (D4PG here learns from state); pass '
+          '--behaviour=random (a dataset for function, not results), or for '
+          'cartpole_swingup_pixels --from_state_dataset=<a cartpole_swingup '
+          'dataset>.')
     if self.behaviour not in generation.BEHAVIOURS:
       raise ValueError(f'--behaviour={self.behaviour!r} is unknown; use one '
                        f'of {", ".join(generation.BEHAVIOURS)}.')

@@ -12,6 +12,23 @@ process each; default one per core).
   ohs-make-dataset --output=/tmp/tiny --behaviour=random --episodes=6 \\
       --runs=2 --time_limit=0.2
 
+Pixel tasks (camera frames stored as uint8 bytes, rendered with
+MUJOCO_GL=egl or osmesa):
+
+  cartpole_swingup_pixels: --from_state_dataset=<a cartpole_swingup dataset>
+      renders that dataset's very episodes (same actions, rewards and
+      transitions; offline/rendering.py), so pixel and state learners compare
+      on the same data:
+        ohs-make-dataset --task=cartpole_swingup_pixels \\
+            --from_state_dataset=/tmp/cartpole --output=/tmp/cartpole_pixels
+  humanoid_corridor, humanoid_gaps, jaco_lift_brick (and
+  cartpole_swingup_pixels without --from_state_dataset): --behaviour=random
+      only (uniform random actions). No online learner learns these from
+      pixels on 2 cores, so these datasets are FOR FUNCTION, NOT FOR RESULTS:
+      they exercise the pipeline end to end; rankings on them mean nothing.
+      (A humanoid step with its camera takes about 40 ms, 1000 steps an
+      episode: use --time_limit for small ones.)
+
 This module is the command line only.
 """
 
@@ -50,7 +67,9 @@ def define_flags() -> None:
                        'learns, 150 for cheetah_run; just enough for '
                        '--episodes for random).')
   flags.DEFINE_enum('behaviour', 'd4pg', ['d4pg', 'random'],
-                    'Behaviour policy: online D4PG or uniform random actions.')
+                    'Behaviour policy: online D4PG or uniform random actions '
+                    '(pixel tasks: random only, datasets for function, not '
+                    'results).')
   flags.DEFINE_float('time_limit', None,
                      'Episode length in seconds (default: the task\'s, 1000 '
                      'steps); shorter for tests.')
@@ -68,6 +87,10 @@ def define_flags() -> None:
   flags.DEFINE_integer('jobs', None, 'Runs played side by side, one process '
                        'each (default: one per core, at most --runs). The '
                        'dataset is the same for any value.')
+  flags.DEFINE_string('from_state_dataset', None,
+                      'cartpole_swingup_pixels only: render the episodes of '
+                      'this cartpole_swingup dataset instead of playing new '
+                      'ones (the run flags are then unused).')
   flags.DEFINE_bool('overwrite', False, 'Replace an existing dataset.')
   flags.DEFINE_bool('progress', True, 'Show a progress bar.')
 
@@ -76,6 +99,8 @@ def main(argv: Sequence[str]) -> int:
   if len(argv) > 1:
     raise ValueError(f'Unexpected arguments {argv[1:]}; use --flags only.')
   f = flags.FLAGS
+  if f.from_state_dataset:
+    return _render(f)
   config = generation_config.GenerationConfig(
       task=f.task, episodes=f.episodes, runs=f.runs, behaviour=f.behaviour,
       episodes_per_run=f.episodes_per_run, time_limit=f.time_limit,
@@ -92,6 +117,25 @@ def main(argv: Sequence[str]) -> int:
       'output': os.path.abspath(output),
       'episodes': metadata['episodes'],
       'transitions': metadata['transitions'],
+      'episode_return_min': metadata['episode_return_min'],
+      'episode_return_median': metadata['episode_return_median'],
+      'episode_return_max': metadata['episode_return_max'],
+  }))
+  return 0
+
+
+def _render(f) -> int:
+  """--from_state_dataset: a pixel dataset of a state dataset's episodes."""
+  from offline import rendering  # pylint: disable=g-import-not-at-top
+  output = f.output or dataset_cache.default_dataset_path(f.task)
+  metadata = rendering.render_state_dataset(
+      f.from_state_dataset, output, task=f.task, num_shards=f.shards,
+      overwrite=f.overwrite, progress=f.progress)
+  print(json.dumps({
+      'output': os.path.abspath(output),
+      'episodes': metadata['episodes'],
+      'transitions': metadata['transitions'],
+      'rendered_from': metadata['rendered_from']['path'],
       'episode_return_min': metadata['episode_return_min'],
       'episode_return_median': metadata['episode_return_median'],
       'episode_return_max': metadata['episode_return_max'],

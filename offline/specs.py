@@ -311,6 +311,7 @@ def make_environment(task: str,
            _manipulation_environment)(spec, seed, time_limit)
     # RL Unplugged's order: actions to [-1, 1] (clipped), single precision,
     # then only the spec's keys.
+    free_rendering_at_exit(env.physics)
     env = wrappers.CanonicalSpecWrapper(env, clip=True)
     env = wrappers.SinglePrecisionWrapper(env)
     return _KeepKeys(env, spec.observation_shapes)
@@ -322,6 +323,7 @@ def make_environment(task: str,
     task_kwargs['time_limit'] = time_limit
   env = suite.load(spec.domain, spec.task, task_kwargs=task_kwargs)
   if spec.family == 'suite_pixels':
+    free_rendering_at_exit(env.physics)
     env = _render_suite(env, spec)
   env = wrappers.SinglePrecisionWrapper(env)
   env = wrappers.CanonicalSpecWrapper(env, clip=True)
@@ -341,6 +343,47 @@ def _render_suite(env, spec: TaskSpec):
   return pixels.Wrapper(env, pixels_only=True, observation_key=key,
                         render_kwargs=dict(height=height, width=width,
                                            camera_id=0))
+
+
+_RENDERING = {'physics': None, 'hooked': False}
+
+
+def free_rendering_at_exit(physics) -> None:
+  """Frees `physics`' rendering contexts before interpreter exit, not after.
+
+  dm_control frees a live OpenGL context in an `atexit` handler, which runs
+  after `threading` has shut its thread-pool executors down: with an
+  offloading render executor (OSMesa, GLFW) that printed `RuntimeError:
+  cannot schedule new futures after shutdown` into users' terminals at every
+  exit. A hook registered with `threading._register_atexit` runs before that
+  shutdown and frees them first. (EGL, the default here, renders on the
+  calling thread and never hit it.)
+  """
+  import threading  # pylint: disable=g-import-not-at-top
+  import weakref  # pylint: disable=g-import-not-at-top
+  if _RENDERING['physics'] is None:
+    _RENDERING['physics'] = weakref.WeakSet()
+  if isinstance(physics, weakref.ProxyTypes):
+    physics = physics.__repr__.__self__  # The object behind the proxy.
+  _RENDERING['physics'].add(physics)
+  if _RENDERING['hooked']:
+    return
+  register = getattr(threading, '_register_atexit', None)
+  if register is None:  # Python < 3.9: nothing to do before shutdown.
+    return
+  # Imported first so that its own exit hook is registered before ours and
+  # so runs after it (threading runs them last-in first-out).
+  import concurrent.futures.thread  # pylint: disable=g-import-not-at-top,unused-import
+  register(_free_rendering)
+  _RENDERING['hooked'] = True
+
+
+def _free_rendering() -> None:
+  for physics in list(_RENDERING['physics'] or ()):
+    try:
+      physics.free()
+    except Exception:  # pylint: disable=broad-except
+      pass  # Exiting: nothing more to do about it.
 
 
 def _locomotion_environment(spec: TaskSpec, seed: Optional[int],
