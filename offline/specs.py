@@ -311,7 +311,7 @@ def make_environment(task: str,
            _manipulation_environment)(spec, seed, time_limit)
     # RL Unplugged's order: actions to [-1, 1] (clipped), single precision,
     # then only the spec's keys.
-    free_rendering_at_exit(env.physics)
+    free_rendering_at_exit(env)
     env = wrappers.CanonicalSpecWrapper(env, clip=True)
     env = wrappers.SinglePrecisionWrapper(env)
     return _KeepKeys(env, spec.observation_shapes)
@@ -323,7 +323,7 @@ def make_environment(task: str,
     task_kwargs['time_limit'] = time_limit
   env = suite.load(spec.domain, spec.task, task_kwargs=task_kwargs)
   if spec.family == 'suite_pixels':
-    free_rendering_at_exit(env.physics)
+    free_rendering_at_exit(env)
     env = _render_suite(env, spec)
   env = wrappers.SinglePrecisionWrapper(env)
   env = wrappers.CanonicalSpecWrapper(env, clip=True)
@@ -345,11 +345,11 @@ def _render_suite(env, spec: TaskSpec):
                                            camera_id=0))
 
 
-_RENDERING = {'physics': None, 'hooked': False}
+_RENDERING = {'owners': None, 'hooked': False}
 
 
-def free_rendering_at_exit(physics) -> None:
-  """Frees `physics`' rendering contexts before interpreter exit, not after.
+def free_rendering_at_exit(owner) -> None:
+  """Frees the rendering contexts of `owner`'s physics before exit, not after.
 
   dm_control frees a live OpenGL context in an `atexit` handler, which runs
   after `threading` has shut its thread-pool executors down: with an
@@ -358,14 +358,17 @@ def free_rendering_at_exit(physics) -> None:
   exit. A hook registered with `threading._register_atexit` runs before that
   shutdown and frees them first. (EGL, the default here, renders on the
   calling thread and never hit it.)
+
+  Args:
+    owner: a dm_control environment (its physics at exit is freed; composer
+      recompiles its physics on reset, so the environment is tracked, not
+      one physics) or a `Physics`.
   """
   import threading  # pylint: disable=g-import-not-at-top
   import weakref  # pylint: disable=g-import-not-at-top
-  if _RENDERING['physics'] is None:
-    _RENDERING['physics'] = weakref.WeakSet()
-  if isinstance(physics, weakref.ProxyTypes):
-    physics = physics.__repr__.__self__  # The object behind the proxy.
-  _RENDERING['physics'].add(physics)
+  if _RENDERING['owners'] is None:
+    _RENDERING['owners'] = weakref.WeakSet()
+  _RENDERING['owners'].add(owner)
   if _RENDERING['hooked']:
     return
   register = getattr(threading, '_register_atexit', None)
@@ -379,11 +382,12 @@ def free_rendering_at_exit(physics) -> None:
 
 
 def _free_rendering() -> None:
-  for physics in list(_RENDERING['physics'] or ()):
+  for owner in list(_RENDERING['owners'] or ()):
+    physics = getattr(owner, '_physics', owner)
     try:
       physics.free()
     except Exception:  # pylint: disable=broad-except
-      pass  # Exiting: nothing more to do about it.
+      pass  # Exiting (or freed already): nothing more to do about it.
 
 
 def _locomotion_environment(spec: TaskSpec, seed: Optional[int],
