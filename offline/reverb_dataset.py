@@ -13,21 +13,32 @@ A dataset program has one `lp.ReverbNode(make_tables_fn(...))` and one
   starve the learner; fetching once and sampling locally is as fast as the
   in-process path (figures: BENCHMARKS.md, benchmarks/data_throughput.py).
 
+Pixel tasks (observations a dict of 'state' and uint8 images) use the same
+tables and calls: TABLE's items are Transitions of that nest, written step by
+step so that an item's observation and next observation are two consecutive
+steps of one stream (Reverb shares the chunks: no frame is sent or held
+twice); WHOLE_TABLE's item is the compact dataset (`compact_signature`: each
+frame once, plus the rows each transition reads), which `fetch_whole` turns
+back into IndexedFrames. Every function keeps its signature; `make_tables`
+takes an observation size (state tasks, as before) or a task spec.
+
 Note for local runs: a Reverb 0.7 server listens on all interfaces without
 authentication, and its Python API takes no bind address.
 """
 
 import functools
 import time
-from typing import Iterator, List, Optional
+from typing import Any, Dict, Iterator, List, Optional
 
 from acme import types
 import numpy as np
 import reverb
 import tensorflow as tf
+import tree
 
 from offline import dataset as dataset_lib
 from offline import errors
+from offline import frames as frames_lib
 from offline import specs
 from offline import tf_dataset
 
@@ -36,23 +47,83 @@ WHOLE_TABLE = 'offline_dataset'
 MODES = ('local', 'stream')
 
 
-def transition_signature(observation_size: int, action_size: int,
+def _observation_signature(observation, leading) -> Any:
+  """TensorSpecs of observations: an int (flat float32) or a task spec."""
+  if isinstance(observation, (int, np.integer)):
+    return tf.TensorSpec(leading + (int(observation),), tf.float32)
+  if isinstance(observation, str):
+    observation = specs.task_spec(observation)
+  if isinstance(observation, specs.TaskSpec):
+    observation = observation.observation_spec()
+  return tree.map_structure(
+      lambda a: tf.TensorSpec(leading + tuple(a.shape), tf.as_dtype(a.dtype)),
+      observation)
+
+
+def transition_signature(observation_size, action_size: int,
                          leading=()) -> types.Transition:
-  """The TensorSpecs of a Transition with flat observations."""
+  """The TensorSpecs of a Transition.
+
+  Args:
+    observation_size: the flat observation size (a state task), or a
+      `specs.TaskSpec`, task name or `observation_spec()` nest (any task:
+      a pixel task's dict of 'state' and uint8 images).
+    action_size: A.
+    leading: leading dimensions of every field.
+  """
   leading = tuple(leading)
+  observation = _observation_signature(observation_size, leading)
   return types.Transition(
-      observation=tf.TensorSpec(leading + (observation_size,), tf.float32),
+      observation=observation,
       action=tf.TensorSpec(leading + (action_size,), tf.float32),
       reward=tf.TensorSpec(leading, tf.float32),
       discount=tf.TensorSpec(leading, tf.float32),
-      next_observation=tf.TensorSpec(leading + (observation_size,),
-                                     tf.float32),
+      next_observation=observation,
       extras=())
 
 
-def make_tables(num_transitions: int, observation_size: int,
-                action_size: int) -> List[reverb.Table]:
-  """The two tables of a fixed dataset (see the module docstring)."""
+def compact_signature(spec: specs.TaskSpec, num_transitions: int,
+                      num_frames: Optional[int] = None) -> Dict[str, Any]:
+  """A pixel dataset in one item: each frame once, rows per transition.
+
+  `frames[key]` [F, H, W, C] uint8, `index[key]` / `next_index[key]` [N]
+  int64 (the rows of a transition's observation and next observation),
+  `state` / `next_state` [N, state_size] float32 (when the task has state
+  keys), `action` [N, A], `reward` [N], `discount` [N].
+  """
+  n = int(num_transitions)
+  out = {
+      'frames': {k: tf.TensorSpec((num_frames,) + tuple(
+          spec.observation_shapes[k]), tf.uint8) for k in spec.image_keys},
+      'index': {k: tf.TensorSpec((n,), tf.int64) for k in spec.image_keys},
+      'next_index': {k: tf.TensorSpec((n,), tf.int64)
+                     for k in spec.image_keys},
+      'action': tf.TensorSpec((n, spec.action_size), tf.float32),
+      'reward': tf.TensorSpec((n,), tf.float32),
+      'discount': tf.TensorSpec((n,), tf.float32),
+  }
+  if spec.state_keys:
+    out['state'] = tf.TensorSpec((n, spec.state_size), tf.float32)
+    out['next_state'] = out['state']
+  return out
+
+
+def make_tables(num_transitions: int, observation_size,
+                action_size: int,
+                num_frames: Optional[int] = None) -> List[reverb.Table]:
+  """The two tables of a fixed dataset (see the module docstring).
+
+  Args:
+    num_transitions: N, the dataset's transitions.
+    observation_size: the flat observation size of a state task (as before
+      issue 18), or a pixel task's `specs.TaskSpec` (or name).
+    action_size: A.
+    num_frames: a pixel dataset's frames per image key (None: any).
+  """
+  if isinstance(observation_size, str):
+    observation_size = specs.task_spec(observation_size)
+  pixels = (isinstance(observation_size, specs.TaskSpec) and
+            observation_size.has_images)
   transitions = reverb.Table(
       name=TABLE,
       sampler=reverb.selectors.Uniform(),
@@ -66,16 +137,70 @@ def make_tables(num_transitions: int, observation_size: int,
       remover=reverb.selectors.Fifo(),
       max_size=1,
       rate_limiter=reverb.rate_limiters.MinSize(1),
-      signature=transition_signature(observation_size, action_size,
-                                     (num_transitions,)))
+      signature=(compact_signature(observation_size, num_transitions,
+                                   num_frames) if pixels else
+                 transition_signature(observation_size, action_size,
+                                      (num_transitions,))))
   return [transitions, whole]
 
 
 def make_tables_fn(dataset: dataset_lib.OfflineDataset):
   """A picklable `priority_tables_fn` for `lp.ReverbNode` sized to `dataset`."""
+  spec = specs.task_spec(dataset.task)
+  if spec.has_images:
+    return functools.partial(make_tables, dataset.num_transitions, spec.name,
+                             spec.action_size, _num_frames(dataset))
   return functools.partial(make_tables, dataset.num_transitions,
                            int(dataset.transitions.observation.shape[1]),
                            int(dataset.transitions.action.shape[1]))
+
+
+def _images(observation) -> Dict[str, frames_lib.IndexedFrames]:
+  if not isinstance(observation, dict):
+    return {}
+  return {k: v for k, v in observation.items() if frames_lib.is_indexed(v)}
+
+
+def _num_frames(dataset: dataset_lib.OfflineDataset) -> Optional[int]:
+  sizes = {v.frames.shape[0]
+           for v in _images(dataset.transitions.observation).values()}
+  return sizes.pop() if len(sizes) == 1 else None
+
+
+def compact(dataset: dataset_lib.OfflineDataset) -> Dict[str, Any]:
+  """A pixel dataset as `compact_signature`'s numpy arrays (no copy)."""
+  t = dataset.transitions
+  images = _images(t.observation)
+  next_images = _images(t.next_observation)
+  out = {
+      'frames': {k: v.frames for k, v in images.items()},
+      'index': {k: v.index for k, v in images.items()},
+      'next_index': {k: v.index for k, v in next_images.items()},
+      'action': t.action, 'reward': t.reward, 'discount': t.discount,
+  }
+  if specs.STATE_KEY in t.observation:
+    out['state'] = t.observation[specs.STATE_KEY]
+    out['next_state'] = t.next_observation[specs.STATE_KEY]
+  return out
+
+
+def from_compact(data: Dict[str, Any]) -> types.Transition:
+  """`compact`'s arrays back as a Transition with IndexedFrames leaves."""
+  data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+  observation, next_observation = {}, {}
+  for key, frames in data['frames'].items():
+    frames = np.asarray(frames)
+    observation[key] = frames_lib.IndexedFrames(frames, data['index'][key])
+    next_observation[key] = frames_lib.IndexedFrames(
+        frames, data['next_index'][key])
+  if 'state' in data:
+    observation[specs.STATE_KEY] = np.asarray(data['state'])
+    next_observation[specs.STATE_KEY] = np.asarray(data['next_state'])
+  return types.Transition(
+      observation=observation, action=np.asarray(data['action']),
+      reward=np.asarray(data['reward']),
+      discount=np.asarray(data['discount']),
+      next_observation=next_observation, extras=())
 
 
 def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
@@ -91,6 +216,8 @@ def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
   Returns:
     The number of transition items inserted.
   """
+  if _images(dataset.transitions.observation):
+    return _fill_pixels(client, dataset, whole)
   t = dataset.transitions
   fields = specs.TRANSITION_FIELDS
   columns = [np.asarray(getattr(t, name)) for name in fields]
@@ -112,6 +239,66 @@ def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
           TABLE, 1.0,
           types.Transition(**{name: step[name][-1] for name in fields},
                            extras=()))
+    writer.flush()
+  return dataset.num_transitions
+
+
+def _fill_pixels(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
+                 whole: Optional[bool]) -> int:
+  """`fill` for a pixel dataset: steps appended once, items over two steps.
+
+  Each appended step holds one row of the observation nest (each frame
+  once) and the action, reward and discount of the transition that starts
+  there; a transition's item takes its observation (and action, reward,
+  discount) from the step before and its next observation from the step
+  just appended. Only a transition whose observation is not the previous
+  one's next observation (a new episode) appends an extra step first.
+  """
+  t = dataset.transitions
+  if whole or (whole is None and fits_one_item(dataset)):
+    with client.trajectory_writer(num_keep_alive_refs=1) as writer:
+      writer.append(compact(dataset))
+      writer.create_item(WHOLE_TABLE, 1.0,
+                         tree.map_structure(lambda c: c[-1], writer.history))
+      writer.flush()
+  images, next_images = _images(t.observation), _images(t.next_observation)
+  keys = sorted(images)
+  first = images[keys[0]]
+  state = t.observation.get(specs.STATE_KEY)
+  next_state = t.next_observation.get(specs.STATE_KEY)
+  size = first.frames.shape[0]
+  # The transition that starts at each row of the frames (-1: none).
+  starts = np.full((size,), -1, np.int64)
+  starts[first.index] = np.arange(first.index.shape[0])
+  zeros = (np.zeros_like(t.action[0]), np.float32(0.), np.float32(0.))
+
+  def step(row: int, state_row):
+    observation = {k: images[k].frames[row] for k in keys}
+    if state_row is not None:
+      observation[specs.STATE_KEY] = state_row
+    i = starts[row]
+    action, reward, discount = zeros if i < 0 else (
+        t.action[i], t.reward[i], t.discount[i])
+    return {'observation': observation, 'action': action, 'reward': reward,
+            'discount': discount}
+
+  with client.trajectory_writer(num_keep_alive_refs=2) as writer:
+    last = -1
+    for i in range(dataset.num_transitions):
+      row, next_row = int(first.index[i]), int(next_images[keys[0]].index[i])
+      if row != last:
+        writer.append(step(row, None if state is None else state[i]))
+      writer.append(step(next_row, None if next_state is None
+                         else next_state[i]))
+      last = next_row
+      h = writer.history
+      writer.create_item(TABLE, 1.0, types.Transition(
+          observation=tree.map_structure(lambda c: c[-2], h['observation']),
+          action=h['action'][-2], reward=h['reward'][-2],
+          discount=h['discount'][-2],
+          next_observation=tree.map_structure(lambda c: c[-1],
+                                              h['observation']),
+          extras=()))
     writer.flush()
   return dataset.num_transitions
 
@@ -145,7 +332,10 @@ def fetch_whole(client: reverb.Client) -> types.Transition:
   """The whole dataset as a Transition of numpy arrays, in one fetch."""
   sample = next(client.sample(WHOLE_TABLE, 1, emit_timesteps=False,
                               unpack_as_table_signature=True))
-  return _as_transition(sample.data, np.asarray)
+  data = sample.data
+  if isinstance(data, dict) and 'frames' in data:
+    return from_compact(data)
+  return _as_transition(data, np.asarray)
 
 
 def _as_transition(data, convert=lambda x: x) -> types.Transition:
@@ -230,5 +420,9 @@ class DatasetLoader:
 def fits_one_item(dataset: dataset_lib.OfflineDataset,
                   max_bytes: int = 2 ** 30) -> bool:
   """Whether the whole dataset is small enough for one WHOLE_TABLE item."""
-  return sum(np.asarray(getattr(dataset.transitions, n)).nbytes
-             for n in specs.TRANSITION_FIELDS) <= max_bytes
+  if _images(dataset.transitions.observation):
+    leaves = tree.flatten(compact(dataset))
+  else:
+    leaves = [getattr(dataset.transitions, n)
+              for n in specs.TRANSITION_FIELDS]
+  return sum(np.asarray(x).nbytes for x in leaves) <= max_bytes

@@ -298,6 +298,50 @@ class PixelBatchesTest(_TempDirTest):
                                   data.transitions.next_observation)
 
 
+class PixelReverbTest(_TempDirTest):
+
+  def test_tables_serve_the_nest_in_both_modes_and_whole_keeps_frames_once(
+      self):
+    import reverb  # pylint: disable=g-import-not-at-top
+    from offline import reverb_dataset  # pylint: disable=g-import-not-at-top
+    rng = np.random.default_rng(10)
+    path = os.path.join(self.tmpdir(), 'data')
+    rlu_format.write_shards(path, [_episode(rng, HUMANOID, n) for n in (9, 6)],
+                            num_shards=2)
+    data = dataset_lib.load_dataset(path, HUMANOID)
+    t = data.transitions
+    server = reverb.Server(reverb_dataset.make_tables_fn(data)(), port=None)
+    self.addCleanup(server.stop)
+    address = f'localhost:{server.port}'
+    client = reverb.Client(address)
+    self.assertEqual(reverb_dataset.fill(client, data), 15)
+    info = client.server_info()
+    self.assertEqual(info[reverb_dataset.TABLE].current_size, 15)
+    self.assertEqual(info[reverb_dataset.WHOLE_TABLE].current_size, 1)
+    whole = reverb_dataset.fetch_whole(client)
+    self.assertIs(whole.observation[CAMERA].frames,
+                  whole.next_observation[CAMERA].frames)
+    self.assertEqual(whole.observation[CAMERA].frames.shape, (17, 64, 64, 3))
+    for field in ('observation', 'next_observation'):
+      tree.map_structure(np.testing.assert_array_equal,
+                         tree.map_structure(np.asarray, getattr(whole, field)),
+                         tree.map_structure(np.asarray, getattr(t, field)))
+    row = {float(r): i for i, r in enumerate(t.reward)}
+    for mode in reverb_dataset.MODES:
+      batch = next(reverb_dataset.make_iterator(
+          address, batch_size=8, mode=mode, num_transitions=15))
+      self.assertEqual(batch.observation[CAMERA].dtype, tf.uint8, mode)
+      self.assertEqual(batch.observation[CAMERA].shape, (8, 64, 64, 3))
+      for j, r in enumerate(batch.reward.numpy()):
+        i = row[float(r)]
+        for field in ('observation', 'next_observation'):
+          for key in (CAMERA, specs.STATE_KEY):
+            np.testing.assert_array_equal(
+                getattr(batch, field)[key][j], getattr(t, field)[key][i],
+                f'{mode} {field} {key}')
+        np.testing.assert_array_equal(batch.action[j], t.action[i])
+
+
 @absltest.skipUnless(_CAN_RENDER, 'needs an OpenGL backend (libEGL)')
 class PixelEnvironmentTest(_TempDirTest):
 
