@@ -5,8 +5,8 @@ shuffled, so episodes stay together), checks everything a learner or a
 statistic relies on, and returns an `OfflineDataset` of numpy arrays.
 
 A pixel task's camera frames (uint8 bytes features) are decoded straight into
-one preallocated uint8 array per image key, each step's frame once (the
-shards are counted first, so the array is allocated once and never copied),
+one uint8 array per image key, each step's frame once (grown in place by
+realloc, never copied into a second array),
 and transitions see them through `offline.frames.IndexedFrames`: a dataset of
 F frames holds F * H * W * C bytes of frames plus 8 bytes per transition per
 index, never float32 frames and never a second copy for next observations.
@@ -247,24 +247,35 @@ def _check_keys(keys: List[str], spec: specs.TaskSpec, shard: str) -> None:
 
 
 class _FrameReader:
-  """Decodes a pixel task's frame bytes into one preallocated uint8 array.
+  """Decodes a pixel task's frame bytes into one uint8 array per key.
 
   Row w of `frames[key]` is the first step's frame of window w (global, over
-  all shards in order). A 2-step window's second frame is checked against
-  the next window's first; where the next window starts another episode (the
-  shard has no final 1-step window) it is kept in `extra` as that
-  transition's next frame.
+  all shards in order). The array grows in place (`ndarray.resize`: realloc,
+  which for arrays this large remaps pages rather than copying them, so the
+  peak stays the frames' size) from a first guess (the metadata's count for
+  a generated dataset) and is trimmed at the end. A 2-step window's second
+  frame is checked against the next window's first; where the next window
+  starts another episode (the shard has no final 1-step window) it is kept
+  in `extra` as that transition's next frame.
   """
 
-  def __init__(self, spec: specs.TaskSpec, total: int):
+  def __init__(self, spec: specs.TaskSpec, capacity: int):
     self.spec = spec
-    self.frames = {k: np.empty((total,) + tuple(spec.observation_shapes[k]),
-                               np.uint8) for k in spec.image_keys}
+    self.frames = {k: np.empty((max(int(capacity), 1),) + tuple(
+        spec.observation_shapes[k]), np.uint8) for k in spec.image_keys}
     # key -> {global window index: its second frame}, resolved in finish().
     self.pending = {k: {} for k in spec.image_keys}
     self.extra = {k: {} for k in spec.image_keys}
     self.shard = ''
     self.offset = 0
+    self.size = 0
+
+  def _reserve(self, key: str, rows: int) -> np.ndarray:
+    frames = self.frames[key]
+    if frames.shape[0] < rows:
+      frames.resize((max(rows, frames.shape[0] * 3 // 2 + 1024),) +
+                    frames.shape[1:], refcheck=False)
+    return frames
 
   def __call__(self, feature: str, strings, lengths: np.ndarray,
                start: int) -> None:
@@ -286,13 +297,15 @@ class _FrameReader:
     flat = tf.io.decode_raw(strings, tf.uint8).numpy().reshape((-1,) + shape)
     firsts = np.cumsum(lengths) - lengths
     begin = self.offset + start
-    out = self.frames[key]
-    out[begin:begin + lengths.shape[0]] = flat[firsts]
+    end = begin + lengths.shape[0]
+    out = self._reserve(key, end)
+    np.take(flat, firsts, axis=0, out=out[begin:end])
+    self.size = max(self.size, end)
     pairs = np.flatnonzero(lengths == 2)
     inside = pairs[pairs + 1 < lengths.shape[0]]
-    second = flat[firsts[inside] + 1]
-    same = np.all((second == flat[firsts[inside + 1]]).reshape(
-        second.shape[0], -1), axis=1)
+    words = _words(flat)
+    same = np.all(words[firsts[inside] + 1] == words[firsts[inside + 1]],
+                  axis=1)
     for i in inside[~same]:
       self.pending[key][begin + int(i)] = flat[firsts[i] + 1].copy()
     if pairs.size and pairs[-1] + 1 == lengths.shape[0]:
@@ -300,7 +313,14 @@ class _FrameReader:
       self.pending[key][begin + last] = flat[firsts[last] + 1].copy()
 
   def finish(self, path: str, step_type: np.ndarray) -> None:
-    """Resolves the pending second frames (step_type: per global window)."""
+    """Trims the frames, resolves the pending second frames.
+
+    Args:
+      path: the dataset, for messages.
+      step_type: the step type of every window's first step (global).
+    """
+    for key, frames in self.frames.items():
+      frames.resize((step_type.shape[0],) + frames.shape[1:], refcheck=False)
     for key, pending in self.pending.items():
       frames = self.frames[key]
       for w, frame in sorted(pending.items()):
@@ -315,6 +335,15 @@ class _FrameReader:
       pending.clear()
 
 
+def _words(frames: np.ndarray) -> np.ndarray:
+  """[n, ...] uint8 frames as [n, words] rows, 8 bytes a word when they fit
+  (comparing frames 8 bytes at a time)."""
+  rows = frames.reshape(frames.shape[0], -1)
+  if rows.shape[1] % 8 == 0 and rows.flags.c_contiguous:
+    return rows.view(np.uint64)
+  return rows
+
+
 def _guess(nbytes: int) -> str:
   """' (32x32x3?)' when the size looks like a square RGB frame."""
   side = int(round((nbytes / 3) ** 0.5))
@@ -324,24 +353,17 @@ def _guess(nbytes: int) -> str:
 def _load_pixels(path: str, spec: specs.TaskSpec,
                  shards: List[str]) -> OfflineDataset:
   """`load_dataset` for a task with camera images (see the module doc)."""
-  import tensorflow as tf  # pylint: disable=g-import-not-at-top
-  counts = []
-  for shard in shards:
-    try:
-      counts.append(rlu_format.count_records(shard))
-    except tf.errors.OpError as e:
-      raise _corrupt(shard, e) from e
-  reader = _FrameReader(spec, sum(counts))
+  meta = dataset_metadata.read(rlu_format.dataset_directory(shards[0]))
+  guess = (int(meta.get('transitions', 0)) + int(meta.get('episodes', 0))
+           if meta.get('task') == spec.name else 0)
+  reader = _FrameReader(spec, guess or 4096)
   windows = []
-  for shard, count in zip(shards, counts):
+  for shard in shards:
     reader.shard = shard
     # Small batches: a batch's frames are decoded (twice over, the windows
     # overlap) before being copied into place.
-    w = _read_windows(shard, spec, on_bytes=reader, batch_size=512)
-    if w['length'].size != count:
-      raise errors.DatasetError(
-          f'Shard {shard!r} changed while it was read; read it again.')
-    reader.offset += count
+    w = _read_windows(shard, spec, on_bytes=reader, batch_size=1024)
+    reader.offset += w['length'].size
     if w['length'].size:
       windows.append(w)
   if not windows:

@@ -102,6 +102,11 @@ def find_shards(directory: str, task: Optional[str] = None) -> List[str]:
       'directory that holds the RL Unplugged shard files.')
 
 
+def dataset_directory(shard: str) -> str:
+  """The directory of a shard (where metadata.json sits)."""
+  return os.path.dirname(os.path.abspath(shard))
+
+
 def episode_windows(episode: Episode,
                     episodic_reward: Optional[float] = None
                    ) -> Iterator[Dict[str, np.ndarray]]:
