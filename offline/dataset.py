@@ -5,8 +5,8 @@ shuffled, so episodes stay together), checks everything a learner or a
 statistic relies on, and returns an `OfflineDataset` of numpy arrays.
 
 A pixel task's camera frames (uint8 bytes features) are decoded straight into
-one uint8 array per image key, each step's frame once (grown in place by
-realloc, never copied into a second array),
+one uint8 array per image key, each step's frame once (allocated once at
+its final size, page-aligned so TensorFlow shares it without a copy),
 and transitions see them through `offline.frames.IndexedFrames`: a dataset of
 F frames holds F * H * W * C bytes of frames plus 8 bytes per transition per
 index, never float32 frames and never a second copy for next observations.
@@ -250,31 +250,34 @@ class _FrameReader:
   """Decodes a pixel task's frame bytes into one uint8 array per key.
 
   Row w of `frames[key]` is the first step's frame of window w (global, over
-  all shards in order). The array grows in place (`ndarray.resize`: realloc,
-  which for arrays this large remaps pages rather than copying them, so the
-  peak stays the frames' size) from a first guess (the metadata's count for
-  a generated dataset) and is trimmed at the end. A 2-step window's second
-  frame is checked against the next window's first; where the next window
-  starts another episode (the shard has no final 1-step window) it is kept
-  in `extra` as that transition's next frame.
+  all shards in order). The arrays are allocated once at their final size
+  (the caller counts the windows), in anonymous memory maps: page-aligned,
+  so TensorFlow takes them without a copy (`tf.convert_to_tensor` aliases
+  aligned numpy memory), outside the malloc heap, and untouched rows cost
+  nothing. A 2-step window's second frame is checked against the next
+  window's first; where the next window starts another episode (the shard
+  has no final 1-step window) it is kept in `extra` as that transition's
+  next frame.
   """
 
   def __init__(self, spec: specs.TaskSpec, capacity: int):
     self.spec = spec
-    self.frames = {k: np.empty((max(int(capacity), 1),) + tuple(
-        spec.observation_shapes[k]), np.uint8) for k in spec.image_keys}
+    self.frames = {k: aligned_empty((max(int(capacity), 1),) + tuple(
+        spec.observation_shapes[k])) for k in spec.image_keys}
     # key -> {global window index: its second frame}, resolved in finish().
     self.pending = {k: {} for k in spec.image_keys}
     self.extra = {k: {} for k in spec.image_keys}
     self.shard = ''
     self.offset = 0
-    self.size = 0
 
   def _reserve(self, key: str, rows: int) -> np.ndarray:
+    """Room for `rows` frames (a copy only if the count was wrong)."""
     frames = self.frames[key]
     if frames.shape[0] < rows:
-      frames.resize((max(rows, frames.shape[0] * 3 // 2 + 1024),) +
-                    frames.shape[1:], refcheck=False)
+      bigger = aligned_empty((max(rows, frames.shape[0] * 3 // 2),) +
+                             frames.shape[1:])
+      bigger[:frames.shape[0]] = frames
+      self.frames[key] = frames = bigger
     return frames
 
   def __call__(self, feature: str, strings, lengths: np.ndarray,
@@ -300,7 +303,6 @@ class _FrameReader:
     end = begin + lengths.shape[0]
     out = self._reserve(key, end)
     np.take(flat, firsts, axis=0, out=out[begin:end])
-    self.size = max(self.size, end)
     pairs = np.flatnonzero(lengths == 2)
     inside = pairs[pairs + 1 < lengths.shape[0]]
     words = _words(flat)
@@ -320,7 +322,7 @@ class _FrameReader:
       step_type: the step type of every window's first step (global).
     """
     for key, frames in self.frames.items():
-      frames.resize((step_type.shape[0],) + frames.shape[1:], refcheck=False)
+      self.frames[key] = frames[:step_type.shape[0]]  # A view: no copy.
     for key, pending in self.pending.items():
       frames = self.frames[key]
       for w, frame in sorted(pending.items()):
@@ -333,6 +335,29 @@ class _FrameReader:
               'in order in the shards (as RL Unplugged writes them).')
         self.extra[key][w] = frame
       pending.clear()
+
+
+def aligned_empty(shape) -> np.ndarray:
+  """An uninitialised uint8 array in its own anonymous memory map.
+
+  Page-aligned (TensorFlow then shares it instead of copying), returned to
+  the system when the array goes, and only the rows written cost memory.
+  """
+  import mmap  # pylint: disable=g-import-not-at-top
+  shape = tuple(int(d) for d in shape)
+  size = int(np.prod(shape))
+  if size == 0:
+    return np.zeros(shape, np.uint8)
+  return np.frombuffer(mmap.mmap(-1, size), np.uint8).reshape(shape)
+
+
+def _release_free_heap() -> None:
+  """Gives the heap the parsing freed back to the system (glibc only)."""
+  import ctypes  # pylint: disable=g-import-not-at-top
+  try:
+    ctypes.CDLL(None).malloc_trim(0)
+  except (OSError, AttributeError):
+    pass
 
 
 def _words(frames: np.ndarray) -> np.ndarray:
@@ -353,16 +378,25 @@ def _guess(nbytes: int) -> str:
 def _load_pixels(path: str, spec: specs.TaskSpec,
                  shards: List[str]) -> OfflineDataset:
   """`load_dataset` for a task with camera images (see the module doc)."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  # The frames' count: a generated dataset's metadata says it; otherwise
+  # one pass over the shards counts the windows (decompression only).
   meta = dataset_metadata.read(rlu_format.dataset_directory(shards[0]))
-  guess = (int(meta.get('transitions', 0)) + int(meta.get('episodes', 0))
+  count = (int(meta.get('transitions', 0)) + int(meta.get('episodes', 0))
            if meta.get('task') == spec.name else 0)
-  reader = _FrameReader(spec, guess or 4096)
+  if not count:
+    for shard in shards:
+      try:
+        count += rlu_format.count_records(shard)
+      except tf.errors.OpError as e:
+        raise _corrupt(shard, e) from e
+  reader = _FrameReader(spec, count)
   windows = []
   for shard in shards:
     reader.shard = shard
     # Small batches: a batch's frames are decoded (twice over, the windows
     # overlap) before being copied into place.
-    w = _read_windows(shard, spec, on_bytes=reader, batch_size=1024)
+    w = _read_windows(shard, spec, on_bytes=reader, batch_size=256)
     reader.offset += w['length'].size
     if w['length'].size:
       windows.append(w)
@@ -375,7 +409,10 @@ def _load_pixels(path: str, spec: specs.TaskSpec,
     merged[field] = {k: np.concatenate([w[field][k] for w in windows])
                      for k in spec.state_keys}
   reader.finish(path, merged['step_type'])
-  return _build(path, spec.name, merged, reader)
+  dataset = _build(path, spec.name, merged, reader)
+  del merged, windows
+  _release_free_heap()
+  return dataset
 
 
 def _take(value: Any, index: np.ndarray) -> Any:
@@ -398,8 +435,10 @@ def _image_observations(reader: _FrameReader, pairs: np.ndarray):
       where = {w: i for i, w in enumerate(window)}
       rows = [where[w] for w in sorted(extra)]
       next_index[rows] = frames.shape[0] + np.arange(len(rows))
-      frames = np.concatenate([frames, np.stack(
-          [extra[w] for w in sorted(extra)])])
+      grown = aligned_empty((frames.shape[0] + len(rows),) + frames.shape[1:])
+      grown[:frames.shape[0]] = frames
+      grown[frames.shape[0]:] = np.stack([extra[w] for w in sorted(extra)])
+      frames = grown
     observation[key] = frames_lib.IndexedFrames(frames, window)
     next_observation[key] = frames_lib.IndexedFrames(frames, next_index)
   return observation, next_observation

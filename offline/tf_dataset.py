@@ -39,6 +39,8 @@ class _Gathered:
 
 
 def _frames_tensor(frames: np.ndarray) -> tf.Tensor:
+  """The frames as a tensor: shared, not copied, when they are 64-byte
+  aligned (as `load_dataset` allocates them); else one copy."""
   return tf.convert_to_tensor(frames)
 
 
