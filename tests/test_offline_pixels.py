@@ -436,6 +436,39 @@ class PixelGenerationTest(_TempDirTest):
     data = self._make('jaco_lift_brick', 0.13)  # 40 ms control steps.
     self.assertGreaterEqual(data.num_transitions, 2 * 3)
 
+  def test_cli_makes_a_pixel_dataset_quietly_and_info_describes_it(self):
+    script = os.path.join(os.path.dirname(sys.executable), 'ohs-make-dataset')
+    if not os.path.exists(script):
+      self.skipTest('console scripts are not installed')
+    help_text = subprocess.run([script, '--help'], capture_output=True,
+                               text=True, check=False, timeout=120).stdout
+    self.assertIn('FOR FUNCTION, NOT FOR RESULTS', help_text)
+    self.assertIn('--from_state_dataset', help_text)
+    out = os.path.join(self.tmpdir(), 'cli')
+    result = subprocess.run(
+        [script, f'--task={CARTPOLE}', '--behaviour=random', '--episodes=2',
+         '--runs=1', '--time_limit=0.2', '--shards=1', f'--output={out}',
+         '--progress=false'], capture_output=True, text=True, check=False,
+        timeout=300)
+    self.assertEqual(result.returncode, 0, result.stderr)
+    self.assertEqual(result.stderr, '')  # No exit-time clean-up errors.
+    self.assertEqual(json.loads(result.stdout)['transitions'], 2 * 20)
+    info = subprocess.run(
+        [sys.executable, '-m', 'offline.dataset_info', f'--dataset={out}',
+         f'--task={CARTPOLE}'], capture_output=True, text=True, check=False,
+        timeout=120)
+    self.assertEqual(info.returncode, 0, info.stderr)
+    summary = json.loads(info.stdout)
+    self.assertEqual(summary['image_keys'],
+                     {'pixels': {'shape': [64, 64, 3], 'dtype': 'uint8'}})
+    self.assertEqual(summary['frames'], 2 * 21)
+    refused = subprocess.run(
+        [script, f'--task={CARTPOLE}', f'--output={out}-d4pg'],
+        capture_output=True, text=True, check=False, timeout=120)
+    self.assertEqual(refused.returncode, 2)
+    self.assertIn('--behaviour=d4pg cannot play pixel task',
+                  refused.stderr.strip().splitlines()[-1])
+
   def test_d4pg_on_pixels_is_refused_in_one_sentence(self):
     from offline import generation_config  # pylint: disable=g-import-not-at-top
     with self.assertRaisesRegex(ValueError, '--behaviour=d4pg cannot play'):
