@@ -156,34 +156,43 @@ def stream_shards(path: str,
                    for k in ('action', 'reward', 'discount')})
 
   def decode(serialized):
-    x = tf.io.parse_single_example(serialized, features)
-    length = tf.shape(x['reward'])[0]
-    obs = {}
+    # A batch of windows parsed at once; its 2-step windows are transitions.
+    x = tf.io.parse_example(serialized, features)
+    length = x['reward'].row_lengths()
+    first = tf.gather(x['reward'].row_starts(), tf.where(length == 2)[:, 0])
+    second = first + 1
+
+    def steps(key, size):
+      """Every step's values of a float key, [steps, size]."""
+      return tf.reshape(x[key].flat_values, [-1, size])
+
+    obs, next_obs = {}, {}
     for key in spec.image_keys:
       shape = tuple(spec.observation_shapes[key])
       size = int(np.prod(shape))
-      strings = x[prefix + key]
+      strings = x[prefix + key].flat_values
       tf.debugging.assert_equal(
           tf.strings.length(strings), size,
           message=f'a frame of {key!r} is not {"x".join(map(str, shape))} '
           f'uint8 ({size} bytes); check --task or the data')
-      obs[key] = tf.reshape(tf.io.decode_raw(strings, tf.uint8),
-                            (-1,) + shape)
+      for out, rows in ((obs, first), (next_obs, second)):
+        out[key] = tf.reshape(
+            tf.io.decode_raw(tf.gather(strings, rows), tf.uint8),
+            (-1,) + shape)
     if spec.state_keys:
-      state = tf.concat([tf.reshape(x[prefix + k], [length, -1])
-                         for k in spec.state_keys], axis=1)
-      state = tf.ensure_shape(state, [None, spec.state_size])
+      state = tf.concat([steps(prefix + k, int(np.prod(
+          spec.observation_shapes[k]))) for k in spec.state_keys], axis=1)
       if spec.has_images:
-        obs[specs.STATE_KEY] = state
+        obs[specs.STATE_KEY] = tf.gather(state, first)
+        next_obs[specs.STATE_KEY] = tf.gather(state, second)
       else:
-        obs = state
-    first = tree.map_structure(lambda v: v[0], obs)
-    second = tree.map_structure(lambda v: v[tf.minimum(1, length - 1)], obs)
-    action = tf.ensure_shape(
-        tf.reshape(x['action'], [length, -1])[0], [spec.action_size])
-    return length, types.Transition(
-        observation=first, action=action, reward=x['reward'][0],
-        discount=x['discount'][0], next_observation=second, extras=())
+        obs, next_obs = tf.gather(state, first), tf.gather(state, second)
+    return types.Transition(
+        observation=obs,
+        action=tf.gather(steps('action', spec.action_size), first),
+        reward=tf.gather(x['reward'].flat_values, first),
+        discount=tf.gather(x['discount'].flat_values, first),
+        next_observation=next_obs, extras=())
 
   files = tf.data.Dataset.from_tensor_slices(shards)
   files = files.shuffle(len(shards), seed=seed, reshuffle_each_iteration=True)
@@ -193,8 +202,8 @@ def stream_shards(path: str,
       lambda f: tf.data.TFRecordDataset(f, 'GZIP', buffer_size=1 << 20),
       cycle_length=min(cycle_length, len(shards)), block_length=16,
       num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
-  ds = ds.map(decode, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
-  ds = ds.filter(lambda length, _: length == 2).map(lambda _, t: t)
+  ds = ds.batch(256).map(decode, num_parallel_calls=tf.data.AUTOTUNE,
+                         deterministic=True).unbatch()
   if shuffle_buffer > 1:
     ds = ds.shuffle(shuffle_buffer, seed=seed,
                     reshuffle_each_iteration=True)
