@@ -190,6 +190,12 @@ def from_compact(data: Dict[str, Any]) -> types.Transition:
   observation, next_observation = {}, {}
   for key, frames in data['frames'].items():
     frames = np.asarray(frames)
+    if frames.ctypes.data % 64:
+      # Page-aligned, as load_dataset's: TensorFlow then shares the frames
+      # instead of holding a second copy (this one replaces Reverb's).
+      aligned = dataset_lib.aligned_empty(frames.shape)
+      aligned[...] = frames
+      frames = aligned
     observation[key] = frames_lib.IndexedFrames(frames, data['index'][key])
     next_observation[key] = frames_lib.IndexedFrames(
         frames, data['next_index'][key])

@@ -171,10 +171,12 @@ def stream_shards(path: str,
       shape = tuple(spec.observation_shapes[key])
       size = int(np.prod(shape))
       strings = x[prefix + key].flat_values
-      tf.debugging.assert_equal(
+      check = tf.debugging.assert_equal(
           tf.strings.length(strings), size,
           message=f'a frame of {key!r} is not {"x".join(map(str, shape))} '
           f'uint8 ({size} bytes); check --task or the data')
+      with tf.control_dependencies([check]):
+        strings = tf.identity(strings)
       for out, rows in ((obs, first), (next_obs, second)):
         out[key] = tf.reshape(
             tf.io.decode_raw(tf.gather(strings, rows), tf.uint8),

@@ -283,6 +283,16 @@ class PixelBatchesTest(_TempDirTest):
           b.observation[specs.STATE_KEY][j],
           self.data.transitions.observation[specs.STATE_KEY][i])
 
+  def test_stream_names_the_key_of_a_wrong_size_frame(self):
+    rng = np.random.default_rng(11)
+    d = self.tmpdir()
+    _write_by_hand(os.path.join(d, 'train-00000-of-00001'),
+                   [_episode(rng, HUMANOID, 4)], frame_key=CAMERA,
+                   frame_bytes=bytes(100))
+    with self.assertRaisesRegex(tf.errors.InvalidArgumentError,
+                                'egocentric_camera.* is not 64x64x3'):
+      list(tf_dataset.stream_shards(d, HUMANOID, 2, repeat=False))
+
   def test_state_tasks_stream_flat_observations(self):
     rng = np.random.default_rng(8)
     episodes = [_episode(rng, 'cartpole_swingup', 6)]
