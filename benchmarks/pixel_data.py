@@ -22,9 +22,10 @@ process:
 
 Results: benchmarks/results/pixel_memory.json and pixel_streaming.json.
 Usage: python benchmarks/pixel_data.py [--quick] [--frames N] [--dataset DIR]
-  --quick: 30k frames (the ratio does not depend on the count: it is
-  measured above the process's baseline), short rounds; under 2 minutes.
-  Default: 100k frames.
+  --quick: 30k frames, short rounds; under 2 minutes (81 s here). Its
+  memory ratio is higher (1.25) because the parser's transient buffers
+  (about 90 MB) do not shrink with the dataset. Default: 100k frames, the
+  target's size (about 6 minutes).
 """
 
 import argparse
