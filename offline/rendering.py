@@ -15,7 +15,10 @@ the live one where a pole edge falls on a pixel boundary
 (tests/test_offline_pixels.py measures how much).
 """
 
+import hashlib
+import json
 import os
+import shutil
 from typing import Any, Dict, List, Optional
 
 import numpy as np
@@ -89,10 +92,13 @@ def render_state_dataset(state_path: str, output: str,
                          progress: bool = False) -> Dict[str, Any]:
   """Writes `task`'s pixel dataset of the state dataset's episodes.
 
-  Atomic as every generation: shards and metadata.json go to
-  `<output>.writing`, renamed into place once complete; an interrupted
-  render restarts from scratch (it is deterministic: the same state dataset
-  gives the same frames on one machine and software stack).
+  Atomic and resumable as every generation: each episode's frames are
+  cached in `<output>.render/` (one file per episode, written whole, keyed
+  by the state dataset's fingerprint, `_fingerprint`), so an interrupted
+  render resumes at the first episode not yet rendered; shards and
+  metadata.json go to `<output>.writing`, renamed into place once complete.
+  Rendering is deterministic: the same state dataset gives the same frames
+  on one machine and software stack.
 
   Args:
     state_path: a dataset of the task's state twin (`STATE_TWIN`).
@@ -123,10 +129,18 @@ def render_state_dataset(state_path: str, output: str,
     import tqdm  # pylint: disable=g-import-not-at-top
     bar = tqdm.tqdm(total=len(episodes), unit='episode', file=sys.stderr,
                     desc=os.path.basename(output.rstrip(os.sep)))
+  cache = _render_cache(output, state_path, episodes)
   rendered = []
-  for episode in episodes:
-    frames = renderer.render(episode.observations['position'],
-                             episode.observations['velocity'])
+  for index, episode in enumerate(episodes):
+    cached = os.path.join(cache, f'episode-{index:06d}.npy')
+    if os.path.exists(cached):
+      frames = np.load(cached)
+    else:
+      frames = renderer.render(episode.observations['position'],
+                               episode.observations['velocity'])
+      with open(cached + '.tmp', 'wb') as f:
+        np.save(f, frames)
+      os.replace(cached + '.tmp', cached)
     rendered.append(rlu_format.Episode(
         observations={key: frames}, actions=episode.actions,
         rewards=episode.rewards, discounts=episode.discounts))
@@ -154,7 +168,36 @@ def render_state_dataset(state_path: str, output: str,
   }
   dataset_metadata.write(output + '.writing', metadata)
   rlu_format.publish(output + '.writing', output, overwrite=overwrite)
+  shutil.rmtree(cache, ignore_errors=True)
   return metadata
+
+
+def _fingerprint(state_path: str, episodes) -> Dict[str, Any]:
+  """What identifies the state data being rendered."""
+  digest = hashlib.sha256()
+  for episode in episodes:
+    for key in sorted(episode.observations):
+      digest.update(np.ascontiguousarray(episode.observations[key]).tobytes())
+    digest.update(episode.actions.tobytes())
+  return {'path': os.path.abspath(state_path), 'episodes': len(episodes),
+          'sha256': digest.hexdigest()}
+
+
+def _render_cache(output: str, state_path: str, episodes) -> str:
+  """`<output>.render/`, emptied unless it holds this state data's frames."""
+  cache = os.path.abspath(output).rstrip(os.sep) + '.render'
+  source = os.path.join(cache, 'source.json')
+  fingerprint = _fingerprint(state_path, episodes)
+  if os.path.exists(source):
+    with open(source) as f:
+      if json.load(f) == fingerprint:
+        return cache
+    shutil.rmtree(cache)
+  os.makedirs(cache, exist_ok=True)
+  with open(source + '.tmp', 'w') as f:
+    json.dump(fingerprint, f)
+  os.replace(source + '.tmp', source)
+  return cache
 
 
 def live_frames(seed: int, actions: np.ndarray,

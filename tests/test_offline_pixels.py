@@ -493,7 +493,33 @@ class PixelGenerationTest(_TempDirTest):
         task='cartpole_swingup', episodes=2, runs=1, behaviour='random',
         time_limit=0.4, num_shards=1), state_path, progress=False)
     out = os.path.join(self.tmpdir(), 'pixels')
-    metadata = rendering.render_state_dataset(state_path, out, num_shards=2)
+    # An interrupted render resumes: a cached episode is not rendered again.
+    real_render = rendering.CartpoleRenderer.render
+    calls = []
+
+    def render_then_stop(renderer, position, velocity):
+      calls.append(len(position))
+      if len(calls) == 2:
+        raise KeyboardInterrupt
+      return real_render(renderer, position, velocity)
+
+    rendering.CartpoleRenderer.render = render_then_stop
+    try:
+      with self.assertRaises(KeyboardInterrupt):
+        rendering.render_state_dataset(state_path, out, num_shards=2)
+    finally:
+      rendering.CartpoleRenderer.render = real_render
+    self.assertFalse(os.path.exists(out))
+    self.assertTrue(os.path.exists(out + '.render/episode-000000.npy'))
+    resumed = []
+    rendering.CartpoleRenderer.render = (
+        lambda r, p, v: resumed.append(len(p)) or real_render(r, p, v))
+    try:
+      metadata = rendering.render_state_dataset(state_path, out, num_shards=2)
+    finally:
+      rendering.CartpoleRenderer.render = real_render
+    self.assertLen(resumed, 1)  # Only the second episode was rendered again.
+    self.assertFalse(os.path.exists(out + '.render'))
     self.assertEqual(metadata['rendered_from']['path'],
                      os.path.abspath(state_path))
     state = dataset_lib.load_dataset(state_path, 'cartpole_swingup')
