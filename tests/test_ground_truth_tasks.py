@@ -99,3 +99,30 @@ def test_pixel_ground_truth_leaves_nothing_on_stderr_at_exit():
   assert done.returncode == 0, done.stderr
   assert done.stdout.strip() == '4'
   assert done.stderr == ''
+
+
+@pytest.mark.parametrize('task', sorted(specs.PIXEL_TASKS))
+def test_ground_truth_feeds_each_pixel_task_s_network_observation(task):
+  """Every pixel task's actors hand the policy its network observation: uint8
+  frames of the spec's shapes (and the flat state), and the same seeds give
+  the same returns."""
+  spec = specs.task_spec(task)
+  want = {k: (s.shape, s.dtype) for k, s in spec.observation_spec().items()}
+  seen = []
+
+  def policy(observations):
+    seen.append({k: (v.shape[1:], v.dtype) for k, v in observations.items()})
+    first = next(iter(observations.values()))
+    # Actions that depend on the frames, so the returns depend on them too.
+    level = np.mean([np.asarray(observations[k], np.float32).mean(
+        axis=(1, 2, 3)) / 255. for k in spec.image_keys], axis=0)
+    return np.tile(np.sin(7. * level)[:, None],
+                   (1, spec.action_size)).astype(np.float32)[:len(first)]
+
+  kwargs = dict(num_episodes=2, num_envs=2, discount=0.9, time_limit=0.2)
+  first = ground_truth.ground_truth_return(policy, task, **kwargs)
+  again = ground_truth.ground_truth_return(policy, task, **kwargs)
+  assert all(s == want for s in seen)
+  np.testing.assert_array_equal(first.discounted_returns,
+                                again.discounted_returns)
+  assert np.all(first.episode_lengths > 0)
