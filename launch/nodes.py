@@ -36,6 +36,11 @@ class WorkerSettings:
     fqe: keyword arguments of agents.fqe.FQEConfig beyond the discount.
     gt_episodes: ground-truth episodes per policy.
     time_limit: ground-truth episode length in seconds (None: the task's).
+    data_mode: how learners read the Reverb dataset
+      (`offline.reverb_dataset.make_iterator`): 'local' (fetch it once, then
+      sample in process; reproducible) when it fits one Reverb item, else
+      'stream' (every batch from the server; a pixel dataset above about 85k
+      frames, whose conv learners are slower than the stream).
   """
   task: str
   workdir: str
@@ -45,6 +50,7 @@ class WorkerSettings:
   fqe: Mapping[str, Any]
   gt_episodes: int
   time_limit: Optional[float]
+  data_mode: str = 'local'
 
   @classmethod
   def from_run_config(cls, config: Mapping[str, Any]) -> 'WorkerSettings':
@@ -197,7 +203,8 @@ class LearnerWorker(_Worker):
     # small learner; see offline/reverb_dataset.py).
     iterator = reverb_dataset.make_iterator(
         self._dataset_server.server_address, batch_size=batch_size,
-        seed=settings.seed, num_transitions=settings.num_transitions)
+        mode=settings.data_mode, seed=settings.seed,
+        num_transitions=settings.num_transitions)
 
     def on_snapshot(policy_id, path, learner_steps):
       self._coordinator.report_snapshot(self._name, task['task_id'], policy_id,

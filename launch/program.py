@@ -94,7 +94,9 @@ def make_program(config: SweepConfig, dataset,
   """
   program = lp.Program('ohs_sweep')
   run_config = config.run_config(dataset.summary())
-  settings = nodes.WorkerSettings.from_run_config(run_config)
+  settings = dataclasses.replace(
+      nodes.WorkerSettings.from_run_config(run_config),
+      data_mode='local' if reverb_dataset.fits_one_item(dataset) else 'stream')
   files = nodes.DatasetFiles(path=dataset.path, task=dataset.task)
   heartbeat_seconds = min(10.0, config.lease_seconds / 4)
 
