@@ -42,11 +42,19 @@ import tree
 from offline import specs
 
 
+def as_float32(x) -> tf.Tensor:
+  """A leaf as float32, except uint8 images, which stay uint8 (the networks
+  scale them inside their graph, `agents.encoders`)."""
+  x = tf.convert_to_tensor(x)
+  return x if x.dtype == tf.uint8 else tf.cast(x, tf.float32)
+
+
 def as_transition(sample) -> types.Transition:
-  """A Transition of float32 tensors from a Transition or a Reverb sample."""
+  """A Transition of float32 tensors (uint8 images kept) from a Transition
+  or a Reverb sample; observations may be nests."""
   data = getattr(sample, 'data', sample)
   return types.Transition(
-      *[tf.cast(getattr(data, f), tf.float32)
+      *[tree.map_structure(as_float32, getattr(data, f))
         for f in specs.TRANSITION_FIELDS], extras=())
 
 

@@ -65,9 +65,16 @@ def target_output(target_critic: networks.Critic, next_observation: tf.Tensor,
     return target_critic(next_observation, next_actions)
   num_samples = tf.shape(next_actions)[0]
   batch_size = tf.shape(next_actions)[1]
-  flat_obs = encoders.repeat(next_observation, num_samples)
   flat_act = tf.reshape(next_actions, [num_samples * batch_size, -1])
-  output = target_critic(flat_obs, flat_act)
+  if hasattr(target_critic, 'from_features'):
+    # Encode the B states once (the images' convolutions are most of a
+    # pixel critic), then evaluate the N actions on the repeated features.
+    features = encoders.repeat(target_critic.encoder(next_observation),
+                               num_samples)
+    output = target_critic.from_features(features, flat_act)
+  else:
+    output = target_critic(encoders.repeat(next_observation, num_samples),
+                           flat_act)
   if isinstance(output, acme_distributions.DiscreteValuedDistribution):
     logits = tf.reshape(output.logits, [num_samples, batch_size, -1])
     # Mixture: p = mean_n softmax(logits_n); logits of the mixture = log p.

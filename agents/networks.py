@@ -22,8 +22,11 @@ critic has `__call__(observation, action)` returning its raw output (a
 encoder (`agents.encoders`, chosen from the task's spec by
 `make_task_networks`; `FlatEncoder` by default) to the observation first, so
 how an observation becomes a network input is decided there, not here.
-Today's observations are flat float32 `[B, obs]`
-(`offline.specs.flatten_observation`); actions float32 in [-1, 1].
+Observations are a state task's flat float32 `[B, obs]`
+(`offline.specs.flatten_observation`) or a pixel task's dict of uint8 images
+[B, H, W, C] and the float32 'state' (`offline.specs.network_observation`);
+variables are built from an example of that nest (`create_variables`).
+Actions float32 in [-1, 1].
 """
 
 import dataclasses
@@ -186,8 +189,16 @@ class Critic(snt.Module):
       self._head = snt.Linear(1)
 
   def __call__(self, observation: tf.Tensor, action: tf.Tensor):
+    return self.from_features(self.encoder(observation), action)
+
+  def from_features(self, features: tf.Tensor, action: tf.Tensor):
+    """The output on already encoded observations [B, D] (`self.encoder`).
+
+    Lets a caller encode a batch once and evaluate many actions on it
+    (CRR's advantage, a stochastic target's N samples).
+    """
     output = self._head(self._torso(
-        critic_inputs(self.encoder, observation, action)))
+        tf.concat([features, tf.cast(action, tf.float32)], -1)))
     if self.distributional:
       return output
     return tf.squeeze(output, -1)
@@ -212,18 +223,34 @@ def output_mean(output) -> tf.Tensor:
 
 
 def create_variables(policy: snt.Module, critic: snt.Module,
-                     observation_size: int, action_size: int) -> None:
-  """Builds the variables of a policy and a critic (by one dummy call)."""
-  observation = tf.zeros([1, observation_size], tf.float32)
+                     observation, action_size: int) -> None:
+  """Builds the variables of a policy and a critic (by one dummy call).
+
+  Args:
+    policy: a policy (or None).
+    critic: a critic (or None).
+    observation: what the networks take: an int O (flat float32 [1, O]
+      observations, a state task), or a spec nest (`TaskSpec`,
+      `TaskSpec.observation_spec()`, tf.TensorSpecs) whose zeros with a batch
+      axis of 1 are the example observation (`encoders.example_observation`).
+    action_size: A.
+
+  Each network records the observation it takes as `observation_spec`
+  (tf.TensorSpecs [None, ...]), the input signature of its snapshot.
+  """
+  example = encoders.example_observation(observation)
   action = tf.zeros([1, action_size], tf.float32)
+  input_spec = encoders.observation_tensor_spec(example)
   if policy is not None:
-    policy.pi_e(observation)
+    policy.pi_e(example)
+    policy.observation_spec = input_spec
   if critic is not None:
-    critic(observation, action)
+    critic(example, action)
+    critic.observation_spec = input_spec
 
 
 def make_networks(
-    algorithm_policy: str, observation_size: int, action_size: int,
+    algorithm_policy: str, observation_size, action_size: int,
     hidden_size: int, num_blocks: int, support: ValueSupport,
     distributional: bool = True,
     make_encoder: Callable[[], encoders.ObservationEncoder] = (
@@ -232,7 +259,8 @@ def make_networks(
 
   Args:
     algorithm_policy: 'gaussian' (BC, CRR) or 'deterministic' (D4PG).
-    observation_size: O of the flat observations (to build the variables).
+    observation_size: O of flat observations, or the observation spec nest
+      (see `create_variables`) to build the variables from.
     action_size: A.
     hidden_size: width of every layer.
     num_blocks: residual blocks of each torso.
@@ -264,8 +292,10 @@ def make_task_networks(algorithm_policy: str, task_spec, hidden_size: int,
                        ) -> Tuple[snt.Module, Critic]:
   """`make_networks` for a task (`offline.specs.TaskSpec`): its sizes, and
   observation encoders from its spec (`encoders.make_encoder`)."""
+  observation = (task_spec.observation_spec() if task_spec.has_images
+                 else task_spec.observation_size)
   return make_networks(
-      algorithm_policy, task_spec.observation_size, task_spec.action_size,
+      algorithm_policy, observation, task_spec.action_size,
       hidden_size, num_blocks, support, distributional,
       make_encoder=lambda: encoders.make_encoder(task_spec))
 

@@ -145,9 +145,19 @@ def names() -> List[str]:
 # --- Built-in algorithms. ----------------------------------------------------
 
 
-def resolve_jit(jit_compile, num_steps: int = None) -> bool:
-  """The jit_compile hparam as a bool ('auto': XLA unless the run is short)."""
+def resolve_jit(jit_compile, num_steps: int = None,
+                has_images: bool = False) -> bool:
+  """The jit_compile hparam as a bool.
+
+  'auto': XLA unless the run is short, and never for a pixel task: XLA's CPU
+  convolutions (and their gradients) run about 1.7x slower than TensorFlow's
+  own kernels here (a 3-conv torso at batch 256, one thread: 0.39 s against
+  0.23 s per forward and backward pass), and the convolutions are most of a
+  pixel learner's step. An explicit True still compiles.
+  """
   if jit_compile == 'auto':
+    if has_images:
+      return False
     return num_steps is None or num_steps >= AUTO_JIT_MIN_STEPS
   if isinstance(jit_compile, str):
     raise ValueError(f"jit_compile must be true, false or 'auto', got "
@@ -164,11 +174,13 @@ def _networks(policy_kind, task_spec, hparams, discount):
       distributional=bool(hparams['distributional_critic']))
 
 
-def _common_config(hparams, discount) -> Dict[str, Any]:
+def _common_config(hparams, discount, task_spec=None) -> Dict[str, Any]:
   return dict(learning_rate=float(hparams['learning_rate']),
               discount=float(discount),
               steps_per_call=int(hparams['steps_per_call']),
-              jit_compile=resolve_jit(hparams['jit_compile']),
+              jit_compile=resolve_jit(
+                  hparams['jit_compile'],
+                  has_images=bool(getattr(task_spec, 'has_images', False))),
               target_update_period=int(hparams['target_update_period']))
 
 
@@ -178,7 +190,8 @@ def build_bc(task_spec, hparams, iterator, discount, counter, logger,
   from agents import bc  # pylint: disable=g-import-not-at-top
   policy, critic_network = _networks('gaussian', task_spec, hparams, discount)
   return bc.BCLearner(policy, critic_network, iterator,
-                      bc.BCConfig(**_common_config(hparams, discount)),
+                      bc.BCConfig(**_common_config(hparams, discount,
+                                                   task_spec)),
                       counter=counter, logger=logger,
                       checkpoint_dir=checkpoint_dir)
 
@@ -190,7 +203,7 @@ def build_crr(task_spec, hparams, iterator, discount, counter, logger,
   policy, critic_network = _networks('gaussian', task_spec, hparams, discount)
   config = crr.CRRConfig(beta=float(hparams['beta']),
                          crr_mode=str(hparams['crr_mode']),
-                         **_common_config(hparams, discount))
+                         **_common_config(hparams, discount, task_spec))
   return crr.CRRLearner(policy, critic_network, iterator, config,
                         counter=counter, logger=logger,
                         checkpoint_dir=checkpoint_dir)
@@ -203,7 +216,8 @@ def build_d4pg(task_spec, hparams, iterator, discount, counter, logger,
   policy, critic_network = _networks('deterministic', task_spec, hparams,
                                      discount)
   return d4pg.D4PGLearner(policy, critic_network, iterator,
-                          d4pg.D4PGConfig(**_common_config(hparams, discount)),
+                          d4pg.D4PGConfig(**_common_config(hparams, discount,
+                                                           task_spec)),
                           counter=counter, logger=logger,
                           checkpoint_dir=checkpoint_dir)
 

@@ -2,12 +2,18 @@
 
 Layout of a snapshot directory (docs/contracts.md), `WORKDIR/policies/<id>/`:
 
-  policy/         SavedModel of pi_e: observation [B, obs] float32 -> [B, A]
+  policy/         SavedModel of pi_e: observation -> [B, A] float32, where
+                  the observation is [B, obs] float32 (a state task) or a
+                  pixel task's dict {image key: uint8 [B, H, W, C],
+                  'state': float32 [B, O_s]} (`observation_spec`)
   critic/         SavedModel: (observation, action) -> mean Q [B] float32;
                   `logits(observation, action)` -> [B, atoms] if distributional
-  snapshot.json   task, algorithm, hparams, learner_steps, observation_size,
-                  action_size, discount, cell_id (+ critic_distributional,
-                  critic_support)
+  snapshot.json   task, algorithm, hparams, learner_steps, observation_spec
+                  (`spec_to_json`: {'shape', 'dtype'} per leaf),
+                  observation_size (state tasks only), action_size,
+                  discount, cell_id (+ critic_distributional,
+                  critic_support); snapshots from before issue 18 have
+                  observation_size only (`observation_spec_from_meta`)
 
 `save_snapshot` writes everything into a temporary sibling directory and
 renames it into place, so a directory that exists is complete.
@@ -36,27 +42,87 @@ class SnapshotError(ValueError):
   """A snapshot directory that is missing or incomplete."""
 
 
+def spec_to_json(observation_spec) -> Any:
+  """An observation spec nest as JSON: {'shape': [...], 'dtype': name} per
+  leaf (per-step shapes), a dict of them for a pixel task's dict.
+
+  Accepts dm_env Arrays (`TaskSpec.observation_spec()`), tf.TensorSpecs with
+  a leading None batch axis, or an int O (a flat float32 [O] observation).
+  """
+  if isinstance(observation_spec, (int, np.integer)):
+    return {'shape': [int(observation_spec)], 'dtype': 'float32'}
+
+  def leaf(spec):
+    if isinstance(spec, tf.TensorSpec):
+      shape = spec.shape.as_list()[1:]
+      dtype = spec.dtype.name
+    else:
+      shape, dtype = list(spec.shape), np.dtype(spec.dtype).name
+    return {'shape': [int(d) for d in shape], 'dtype': dtype}
+  if isinstance(observation_spec, dict):
+    return {k: leaf(v) for k, v in sorted(observation_spec.items())}
+  return leaf(observation_spec)
+
+
+def _is_leaf_json(value) -> bool:
+  return isinstance(value, dict) and set(value) == {'shape', 'dtype'}
+
+
+def spec_from_json(value) -> Any:
+  """tf.TensorSpec [None, ...] nest of `spec_to_json`'s output."""
+  def leaf(v, name):
+    return tf.TensorSpec([None] + list(v['shape']), tf.as_dtype(v['dtype']),
+                         name=name)
+  if _is_leaf_json(value):
+    return leaf(value, 'observation')
+  return {k: leaf(v, k.replace('/', '_')) for k, v in sorted(value.items())}
+
+
+def observation_spec_from_meta(meta: Dict[str, Any]) -> Any:
+  """The policy's input spec from snapshot.json: `observation_spec` (issue
+  18 on), else the flat [None, observation_size] float32 of older snapshots
+  (state tasks)."""
+  if 'observation_spec' in meta:
+    return spec_from_json(meta['observation_spec'])
+  if 'observation_size' in meta:
+    return tf.TensorSpec([None, int(meta['observation_size'])], tf.float32,
+                         name='observation')
+  raise SnapshotError('Snapshot meta has neither observation_spec nor '
+                      'observation_size; pass one of them in meta.')
+
+
+def _input_spec(observation_spec) -> Any:
+  """[None, ...] TensorSpecs from an int O, a JSON spec or a spec nest."""
+  if isinstance(observation_spec, (int, np.integer)):
+    return tf.TensorSpec([None, int(observation_spec)], tf.float32,
+                         name='observation')
+  if isinstance(observation_spec, dict) and all(
+      _is_leaf_json(v) for v in observation_spec.values()) or _is_leaf_json(
+          observation_spec):
+    return spec_from_json(observation_spec)
+  from agents import encoders  # pylint: disable=g-import-not-at-top
+  return encoders.observation_tensor_spec(observation_spec)
+
+
 class _PolicyExport(tf.Module):
   """pi_e with a fixed signature, for tf.saved_model.save."""
 
-  def __init__(self, policy: snt.Module, observation_size: int):
+  def __init__(self, policy: snt.Module, observation_spec):
     super().__init__(name='policy_export')
     self._policy = policy
     self.__call__ = tf.function(
         lambda observation: self._policy.pi_e(observation),
-        input_signature=[tf.TensorSpec([None, observation_size], tf.float32,
-                                       name='observation')])
+        input_signature=[_input_spec(observation_spec)])
 
 
 class _CriticExport(tf.Module):
   """Mean Q (and logits, when distributional) with fixed signatures."""
 
-  def __init__(self, critic_network: snt.Module, observation_size: int,
+  def __init__(self, critic_network: snt.Module, observation_spec,
                action_size: int):
     super().__init__(name='critic_export')
     self._critic = critic_network
-    signature = [tf.TensorSpec([None, observation_size], tf.float32,
-                               name='observation'),
+    signature = [_input_spec(observation_spec),
                  tf.TensorSpec([None, action_size], tf.float32, name='action')]
     self.__call__ = tf.function(
         lambda o, a: networks.output_mean(self._critic(o, a)),
@@ -71,11 +137,19 @@ def is_complete(path: str) -> bool:
   return os.path.isfile(os.path.join(path, SNAPSHOT_JSON))
 
 
-def save_critic(path: str, critic_network: snt.Module, observation_size: int,
+def save_critic(path: str, critic_network: snt.Module, observation_spec,
                 action_size: int) -> None:
-  """Writes a critic SavedModel with the snapshot's critic signature."""
+  """Writes a critic SavedModel with the snapshot's critic signature.
+
+  Args:
+    path: the SavedModel directory.
+    critic_network: the critic.
+    observation_spec: an int O (flat float32 observations), the JSON of
+      `spec_to_json`, or a spec nest (dm_env Arrays, tf.TensorSpecs).
+    action_size: A.
+  """
   tf.saved_model.save(
-      _CriticExport(critic_network, observation_size, action_size), path)
+      _CriticExport(critic_network, observation_spec, action_size), path)
 
 
 def save_snapshot(path: str, policy_network: snt.Module,
@@ -86,18 +160,23 @@ def save_snapshot(path: str, policy_network: snt.Module,
     path: the snapshot directory, e.g. WORKDIR/policies/<policy_id>.
     policy_network: a policy with `pi_e` (see agents.networks).
     critic_network: a critic (see agents.networks.Critic).
-    meta: the snapshot.json fields; must hold observation_size and
-      action_size.
+    meta: the snapshot.json fields; must hold action_size and
+      observation_spec (`spec_to_json`) or, for flat observations,
+      observation_size (then observation_spec is added).
 
   Returns:
     `path`.
   """
-  for key in ('observation_size', 'action_size'):
-    if key not in meta:
-      raise ValueError(f'Snapshot meta lacks {key!r}; pass it in meta.')
-  observation_size = int(meta['observation_size'])
+  if 'action_size' not in meta:
+    raise ValueError("Snapshot meta lacks 'action_size'; pass it in meta.")
+  if 'observation_spec' not in meta and 'observation_size' not in meta:
+    raise ValueError("Snapshot meta lacks 'observation_spec' (or, for flat "
+                     "observations, 'observation_size'); pass it in meta.")
   action_size = int(meta['action_size'])
   meta = dict(meta)
+  if 'observation_spec' not in meta:
+    meta['observation_spec'] = spec_to_json(int(meta['observation_size']))
+  observation_spec = meta['observation_spec']
   if isinstance(critic_network, networks.Critic):
     meta.setdefault('critic_distributional', critic_network.distributional)
     meta.setdefault('critic_support',
@@ -108,10 +187,10 @@ def save_snapshot(path: str, policy_network: snt.Module,
   tmp = os.path.join(parent,
                      f'.tmp-{os.path.basename(path)}-{uuid.uuid4().hex[:8]}')
   try:
-    tf.saved_model.save(_PolicyExport(policy_network, observation_size),
+    tf.saved_model.save(_PolicyExport(policy_network, observation_spec),
                         os.path.join(tmp, POLICY_DIR))
     save_critic(os.path.join(tmp, CRITIC_DIR), critic_network,
-                observation_size, action_size)
+                observation_spec, action_size)
     with open(os.path.join(tmp, SNAPSHOT_JSON), 'w') as f:
       json.dump(meta, f, indent=2, sort_keys=True)
     if os.path.exists(path):  # An older, incomplete or replaced snapshot.
@@ -162,12 +241,23 @@ class RestoredFunction:
           'one; save it with agents.snapshots.save_snapshot.')
     self._module = module
     self._function = concrete[0]
-    self._specs = [spec for spec in
-                   tf.nest.flatten(self._function.structured_input_signature)]
+    self._signature = self._function.structured_input_signature[0]
+
+  @property
+  def input_signature(self):
+    """The positional arguments' TensorSpecs (nests for a pixel task)."""
+    return self._signature
 
   def __call__(self, *args) -> tf.Tensor:
-    return self._function(*[tf.convert_to_tensor(x, spec.dtype)
-                            for x, spec in zip(args, self._specs)])
+    # Each argument may be a nest (a pixel task's observation dict); every
+    # leaf becomes a tensor of its spec's dtype (uint8 images stay uint8).
+    converted = [
+        tf.nest.map_structure(
+            lambda x, spec: tf.convert_to_tensor(np.asarray(x) if not
+                                                 tf.is_tensor(x) else x,
+                                                 spec.dtype), arg, spec_nest)
+        for arg, spec_nest in zip(args, self._signature)]
+    return self._function(*converted)
 
 
 def load_critic(path: str):

@@ -17,11 +17,19 @@ one pass over the dataset in chunks, with one policy call and one critic call
 per chunk, and returns all four; it evaluates Q(s', pi_e(s')) and Q(s0,
 pi_e(s0)) only where they are not already among the Q(s, pi_e(s)) of the
 dataset's states (episode ends), so a critic sees about 2N rows, not 4N.
+
+Observations may be nests (a pixel task's dict of uint8 images and the
+float32 'state', `offline.specs.network_observation`) whose image leaves are
+`offline.frames.IndexedFrames`: every pass goes in chunks of rows
+(`take`), so at most a chunk's frames are ever gathered, and images stay
+uint8 (the networks scale them). q_fn and policy_fn then take such nests of
+numpy arrays.
 """
 
-from typing import Callable, Dict, Sequence
+from typing import Any, Callable, Dict, Sequence
 
 import numpy as np
+import tree
 
 QFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -35,10 +43,73 @@ CHUNK_SIZE = 1024
 LOWER_IS_BETTER = frozenset({'td_err'})
 
 
+# --- Observations as nests of rows. -------------------------------------------
+
+
+def _leaf_array(x):
+  """A leaf as numpy: float leaves float32, uint8 images unchanged."""
+  x = np.asarray(x)
+  return x if x.dtype == np.uint8 else x.astype(np.float32, copy=False)
+
+
+def num_rows(observations) -> int:
+  """N of a batch of observations (an array or a nest of [N, ...])."""
+  return int(len(tree.flatten(observations)[0]))
+
+
+def take(observations, index) -> Any:
+  """Rows `index` (a slice, indices or a mask) of every leaf, as numpy.
+
+  `IndexedFrames` leaves gather only those rows' frames; float leaves come
+  back float32, uint8 images uint8.
+  """
+  if isinstance(observations, _Rows):
+    return observations[index]
+  return tree.map_structure(lambda x: _leaf_array(x[index]), observations)
+
+
+def concatenate(first, second) -> Any:
+  """Two batches of observations one after the other (leaf by leaf)."""
+  return tree.map_structure(lambda a, b: np.concatenate([a, b], 0), first,
+                            second)
+
+
+def _shared_frames(a, b) -> bool:
+  return (hasattr(a, 'frames') and hasattr(b, 'frames') and
+          a.frames is b.frames)
+
+
+def rows_equal(first, second, first_rows: np.ndarray, second_rows: np.ndarray,
+               chunk_size: int = CHUNK_SIZE) -> np.ndarray:
+  """[M] bool: row first_rows[i] of `first` equals row second_rows[i] of
+  `second` in every leaf (exact equality, the frames compared in chunks).
+
+  `IndexedFrames` leaves on the same frames compare their indices first:
+  the same frame row is equal without looking at it.
+  """
+  first_rows = np.asarray(first_rows, np.int64)
+  second_rows = np.asarray(second_rows, np.int64)
+  out = np.ones(first_rows.shape[0], bool)
+  for a, b in zip(tree.flatten(first), tree.flatten(second)):
+    if _shared_frames(a, b):
+      same = a.index[first_rows] == b.index[second_rows]
+      todo = np.flatnonzero(out & ~same)  # Other frame rows: equal values?
+      out &= same
+    else:
+      todo = np.flatnonzero(out)
+      out[todo] = False
+    for start in range(0, todo.shape[0], chunk_size):
+      rows = todo[start:start + chunk_size]
+      x = _leaf_array(a[first_rows[rows]])
+      y = _leaf_array(b[second_rows[rows]])
+      out[rows] = np.all((x == y).reshape(rows.shape[0], -1), axis=1)
+  return out
+
+
 def _evaluate_q(q_fn: QFn, observations, actions) -> np.ndarray:
   """Calls the critic and checks that it returns one value per row."""
   values = np.asarray(q_fn(observations, actions), dtype=np.float64)
-  batch_size = observations.shape[0]
+  batch_size = num_rows(observations)
   if values.size != batch_size:
     raise ValueError(
         f'The critic returned shape {values.shape} for a batch of '
@@ -48,31 +119,32 @@ def _evaluate_q(q_fn: QFn, observations, actions) -> np.ndarray:
 
 def _evaluate_policy(policy_fn: PolicyFn, observations) -> np.ndarray:
   actions = np.asarray(policy_fn(observations), dtype=np.float32)
-  if actions.ndim != 2 or actions.shape[0] != observations.shape[0]:
+  batch_size = num_rows(observations)
+  if actions.ndim != 2 or actions.shape[0] != batch_size:
     raise ValueError(
         f'The policy returned shape {actions.shape} for a batch of '
-        f'{observations.shape[0]}; policy_fn must return actions [B, A].')
+        f'{batch_size}; policy_fn must return actions [B, A].')
   return actions
 
 
-def policy_values(q_fn: QFn, policy_fn: PolicyFn, observations: np.ndarray,
+def policy_values(q_fn: QFn, policy_fn: PolicyFn, observations,
                   chunk_size: int = CHUNK_SIZE) -> np.ndarray:
   """Q(s, pi_e(s)) for every row of `observations`, evaluated in chunks."""
   out = []
-  for start in range(0, observations.shape[0], chunk_size):
-    obs = observations[start:start + chunk_size]
+  for start in range(0, num_rows(observations), chunk_size):
+    obs = take(observations, slice(start, start + chunk_size))
     out.append(_evaluate_q(q_fn, obs, _evaluate_policy(policy_fn, obs)))
   return np.concatenate(out) if out else np.zeros([0])
 
 
-def v_s0(q_fn: QFn, policy_fn: PolicyFn, initial_observations: np.ndarray,
+def v_s0(q_fn: QFn, policy_fn: PolicyFn, initial_observations,
          chunk_size: int = CHUNK_SIZE) -> float:
   """Mean over initial states of Q(s0, pi_e(s0)): the estimated V(s0)."""
   return float(np.mean(policy_values(q_fn, policy_fn, initial_observations,
                                      chunk_size)))
 
 
-def avg_q(q_fn: QFn, policy_fn: PolicyFn, observations: np.ndarray,
+def avg_q(q_fn: QFn, policy_fn: PolicyFn, observations,
           chunk_size: int = CHUNK_SIZE) -> float:
   """Mean over dataset states of Q(s, pi_e(s))."""
   return float(np.mean(policy_values(q_fn, policy_fn, observations,
@@ -125,10 +197,19 @@ def td_err(q_sa: np.ndarray, q_next: np.ndarray, reward: np.ndarray,
 
 def continuing(transitions) -> np.ndarray:
   """[N] bool: row t's next state is row t + 1's state (exact equality)."""
-  observation = np.asarray(transitions.observation, np.float32)
-  next_observation = np.asarray(transitions.next_observation, np.float32)
-  out = np.zeros(observation.shape[0], dtype=bool)
-  out[:-1] = np.all(next_observation[:-1] == observation[1:], axis=1)
+  observation, next_observation = (transitions.observation,
+                                   transitions.next_observation)
+  size = num_rows(observation)
+  out = np.zeros(size, dtype=bool)
+  if isinstance(observation, np.ndarray) and isinstance(next_observation,
+                                                        np.ndarray):
+    observation = np.asarray(observation, np.float32)
+    next_observation = np.asarray(next_observation, np.float32)
+    out[:-1] = np.all(next_observation[:-1] == observation[1:], axis=1)
+    return out
+  if size > 1:
+    rows = np.arange(size - 1)
+    out[:-1] = rows_equal(next_observation, observation, rows, rows + 1)
   return out
 
 
@@ -147,18 +228,31 @@ def next_values(q_s_pi: np.ndarray, continues: np.ndarray,
   return q_next
 
 
-def initial_rows(episodes, observation: np.ndarray) -> np.ndarray:
+def initial_rows(episodes, observation) -> np.ndarray:
   """[E] per episode the row holding its initial state, -1 where none does."""
-  initial = np.asarray(episodes.initial_observations, np.float32)
-  num_episodes = initial.shape[0]
+  initial = episodes.initial_observations
+  num_episodes = num_rows(initial)
   ids, first_rows = np.unique(np.asarray(episodes.transition_episode),
                               return_index=True)
   keep = (ids >= 0) & (ids < num_episodes)
   row = np.full(num_episodes, -1)
   row[ids[keep]] = first_rows[keep]
-  same = (row >= 0) & np.all(initial == observation[np.maximum(row, 0)],
-                             axis=1)
+  if isinstance(initial, np.ndarray) and isinstance(observation, np.ndarray):
+    initial = np.asarray(initial, np.float32)
+    observation = np.asarray(observation, np.float32)
+    same = (row >= 0) & np.all(initial == observation[np.maximum(row, 0)],
+                               axis=1)
+  else:
+    same = (row >= 0) & rows_equal(initial, observation,
+                                   np.arange(num_episodes), np.maximum(row, 0))
   return np.where(same, row, -1)
+
+
+def _as_rows(observations):
+  """A state task's flat observations as float32 (once); nests unchanged."""
+  if isinstance(observations, np.ndarray):
+    return np.asarray(observations, np.float32)
+  return observations
 
 
 def _transition_values(q_fn, policy_fn, transitions, chunk_size):
@@ -170,35 +264,53 @@ def _transition_values(q_fn, policy_fn, transitions, chunk_size):
   Rows are matched by exact equality, never assumed, and pi_e is
   deterministic, so the numbers are those of a direct evaluation.
   """
-  observation = np.asarray(transitions.observation, np.float32)
-  next_observation = np.asarray(transitions.next_observation, np.float32)
+  observation = _as_rows(transitions.observation)
+  next_observation = _as_rows(transitions.next_observation)
   action = np.asarray(transitions.action, np.float32)
   q_sa, q_s_pi = [], []
-  for start in range(0, observation.shape[0], chunk_size):
-    obs = observation[start:start + chunk_size]
-    n = obs.shape[0]
+  for start in range(0, num_rows(observation), chunk_size):
+    obs = take(observation, slice(start, start + chunk_size))
+    n = num_rows(obs)
     pi = _evaluate_policy(policy_fn, obs)
     values = _evaluate_q(
-        q_fn, np.concatenate([obs, obs], axis=0),
+        q_fn, concatenate(obs, obs),
         np.concatenate([action[start:start + n].astype(pi.dtype), pi], axis=0))
     q_sa.append(values[:n])
     q_s_pi.append(values[n:])
   q_sa, q_s_pi = np.concatenate(q_sa), np.concatenate(q_s_pi)
   continues = continuing(transitions)
+  ends = np.flatnonzero(~continues)
   q_next = next_values(q_s_pi, continues, policy_values(
-      q_fn, policy_fn, next_observation[~continues], chunk_size))
+      q_fn, policy_fn, _Rows(next_observation, ends), chunk_size))
   return q_sa, q_s_pi, q_next
+
+
+class _Rows:
+  """Some rows of a batch of observations, taken lazily chunk by chunk (a
+  leaf for `tree`, sliced by `take` through `__getitem__`)."""
+
+  def __init__(self, observations, rows: np.ndarray):
+    self._observations = observations
+    self._rows = rows
+
+  def __len__(self):
+    return int(self._rows.shape[0])
+
+  def __getitem__(self, index):
+    return take(self._observations, self._rows[index])
 
 
 def _initial_values(q_fn, policy_fn, episodes, observation, q_s_pi,
                     chunk_size):
   """Q(s0, pi_e(s0)), reusing the rows where s0 is an episode's first state."""
-  initial = np.asarray(episodes.initial_observations, np.float32)
+  initial = _as_rows(episodes.initial_observations)
   row = initial_rows(episodes, observation)
   same = row >= 0
-  values = np.empty(initial.shape[0])
+  values = np.empty(num_rows(initial))
   values[same] = q_s_pi[row[same]]
-  values[~same] = policy_values(q_fn, policy_fn, initial[~same], chunk_size)
+  values[~same] = policy_values(q_fn, policy_fn,
+                                _Rows(initial, np.flatnonzero(~same)),
+                                chunk_size)
   return values
 
 
@@ -244,8 +356,10 @@ def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
   """All four statistics of one critic and pi_e on an `OfflineDataset`.
 
   Args:
-    q_fn: critic, (observation [B, O], action [B, A]) -> mean Q [B].
-    policy_fn: evaluation policy pi_e, observation [B, O] -> action [B, A].
+    q_fn: critic, (observation [B, O], action [B, A]) -> mean Q [B]; for a
+      pixel task the observation is the nest of numpy arrays (uint8 images).
+    policy_fn: evaluation policy pi_e, observation [B, O] (or the nest) ->
+      action [B, A].
     dataset: an `offline.dataset.OfflineDataset` (or anything with its
       `transitions` and `episodes` attributes).
     discount: gamma, the same the critic was trained with.
@@ -266,7 +380,7 @@ def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
   q_sa, q_s_pi, q_next = _transition_values(q_fn, policy_fn, transitions,
                                             chunk_size)
   initial_values = _initial_values(
-      q_fn, policy_fn, episodes, np.asarray(transitions.observation,
-                                            np.float32), q_s_pi, chunk_size)
+      q_fn, policy_fn, episodes, _as_rows(transitions.observation), q_s_pi,
+      chunk_size)
   return statistics_from_values(q_sa, q_s_pi, q_next, initial_values, dataset,
                                 discount, soft_opc_percentiles)

@@ -102,7 +102,7 @@ def train_cell(task: str,
   resolved = algorithm_spec.resolve(hparams)
   steps = _check_steps(snapshot_steps)
   resolved['jit_compile'] = registry.resolve_jit(resolved['jit_compile'],
-                                                 steps[-1])
+                                                 steps[-1], spec.has_images)
 
   os.makedirs(cell_dir, exist_ok=True)
   tf.random.set_seed(seed)
@@ -138,12 +138,15 @@ def train_cell(task: str,
           'algorithm': algorithm,
           'hparams': dict(resolved),
           'learner_steps': target,
-          'observation_size': spec.observation_size,
+          'observation_spec': snapshots.spec_to_json(
+              spec.observation_spec()),
           'action_size': spec.action_size,
           'discount': float(discount),
           'cell_id': cell_id,
           'seed': int(seed),
       }
+      if not spec.has_images:  # The flat size, as before issue 18.
+        meta['observation_size'] = spec.observation_size
       snapshots.save_snapshot(path, learner.policy_network,
                               learner.critic_network, meta)
       learner.save_checkpoint()

@@ -8,6 +8,7 @@ import tensorflow as tf
 
 from agents import encoders
 from agents import learning
+from agents import networks
 
 CRR_MODES = ('exp', 'binary')
 
@@ -57,12 +58,16 @@ class CRRLearner(learning.OfflineLearner):
     num_samples = self._config.num_advantage_samples
     sampled = self._policy_network.sample(observation, num_samples)
     batch_size = encoders.batch_size(observation)
-    tiled = encoders.repeat(observation, num_samples)
+    critic = self._critic_network
+    # The states are encoded once, for Q(s, a) and the N sampled actions.
+    features = critic.encoder(observation)
+    tiled = encoders.repeat(features, num_samples)
     flat_actions = tf.reshape(sampled, [num_samples * batch_size, -1])
     value = tf.reduce_mean(
-        tf.reshape(self._critic_network.mean(tiled, flat_actions),
+        tf.reshape(networks.output_mean(critic.from_features(tiled,
+                                                             flat_actions)),
                    [num_samples, batch_size]), 0)
-    return self._critic_network.mean(observation, action) - value
+    return networks.output_mean(critic.from_features(features, action)) - value
 
   def _policy_update(self, transitions: types.Transition
                      ) -> Dict[str, tf.Tensor]:
