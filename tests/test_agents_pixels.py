@@ -10,13 +10,17 @@ from acme import types
 import numpy as np
 import pytest
 import tensorflow as tf
+import tree
 
 from agents import encoders
 from agents import networks
 from agents import snapshots
+from agents import statistics
 from agents.bc import learning as bc_learning
 from agents.crr import learning as crr_learning
 from agents.d4pg import learning as d4pg_learning
+from agents.fqe import synthetic
+from offline import frames as frames_lib
 from offline import specs
 
 SIZE = 12
@@ -156,3 +160,89 @@ def test_pixel_snapshot_round_trip_gives_identical_actions(tmp_path):
   # Old state snapshots (observation_size only) still give their spec.
   old = snapshots.observation_spec_from_meta({'observation_size': 5})
   assert old.shape.as_list() == [None, 5] and old.dtype == tf.float32
+
+
+class _NeverWhole(frames_lib.IndexedFrames):
+  """IndexedFrames that refuse to be materialised whole."""
+
+  def __array__(self, dtype=None):
+    raise AssertionError('all frames materialised')
+
+
+def _never_whole(dataset):
+  swap = lambda x: (_NeverWhole(x.frames, x.index)
+                    if frames_lib.is_indexed(x) else x)
+  t, e = dataset.transitions, dataset.episodes
+  return dataclasses.replace(
+      dataset,
+      transitions=t._replace(
+          observation=tree.map_structure(swap, t.observation),
+          next_observation=tree.map_structure(swap, t.next_observation)),
+      episodes=dataclasses.replace(e, initial_observations=tree.map_structure(
+          swap, e.initial_observations)))
+
+
+def _pixel_dataset():
+  rng = np.random.default_rng(3)
+  e, length = 6, 9
+  frames = synthetic.brightness_frames(rng.uniform(0, 1, [e, length + 1]),
+                                       SIZE)
+  states = rng.normal(size=[e, length + 1, 2]).astype(np.float32)
+  return synthetic.pixel_from_episodes(
+      frames, rng.uniform(-1, 1, [e, length, 1]),
+      rng.uniform(0, 1, [e, length]), terminal=False, states=states)
+
+
+def test_statistics_on_indexed_frames_equal_those_materialised():
+  dataset = _pixel_dataset()
+  full = synthetic.materialised(dataset)
+  assert isinstance(full.transitions.observation['pixels'], np.ndarray)
+
+  def q_fn(obs, act):
+    assert obs['pixels'].dtype == np.uint8
+    return (obs['pixels'].mean((1, 2, 3)) / 255 * act[:, 0] +
+            obs['state'][:, 0])
+
+  def policy_fn(obs):
+    return np.tanh(obs['state'][:, 1:2] + obs['pixels'][:, 0, 0, :1] / 255)
+
+  want = statistics.compute_statistics(q_fn, policy_fn, full, 0.9)
+  got = statistics.compute_statistics(q_fn, policy_fn, _never_whole(dataset),
+                                      0.9, chunk_size=7)
+  assert got == want
+  # And the same with real networks (the restored SavedModel path's numbers).
+  policy, critic = networks.make_task_networks('deterministic', SPEC, 16, 1,
+                                               SUPPORT)
+  nets = (lambda o, a: critic.mean(o, a).numpy(),
+          lambda o: policy.pi_e(o).numpy())
+  want = statistics.compute_statistics(*nets, full, 0.9)
+  got = statistics.compute_statistics(*nets, _never_whole(dataset), 0.9,
+                                      chunk_size=7)
+  for key in ('v_s0', 'avg_q', 'td_err'):
+    assert got[key] == pytest.approx(want[key], rel=1e-5)
+
+
+def test_train_cell_snapshots_a_pixel_task(tmp_path):
+  from agents import training  # pylint: disable=g-import-not-at-top
+  spec = specs.task_spec('cartpole_swingup_pixels')
+  rng = np.random.default_rng(0)
+  n = 16
+  obs = {'pixels': rng.integers(0, 256, [n, 64, 64, 3]).astype(np.uint8)}
+  data = types.Transition(
+      observation=obs, action=rng.uniform(-1, 1, [n, 1]).astype(np.float32),
+      reward=np.ones(n, np.float32), discount=np.ones(n, np.float32),
+      next_observation=obs, extras=())
+  records = training.train_cell(
+      spec.name, 'd4pg', {'batch_size': 4, 'hidden_size': 8,
+                          'steps_per_call': 2},
+      [2], _iterator(data, batch_size=4), 'c0', str(tmp_path / 'cell'),
+      str(tmp_path / 'policies'))
+  (_, path, steps), = records
+  assert steps == 2
+  loaded = snapshots.load_snapshot(path)
+  assert loaded.meta['observation_spec'] == {
+      'pixels': {'shape': [64, 64, 3], 'dtype': 'uint8'}}
+  assert 'observation_size' not in loaded.meta
+  assert loaded.meta['hparams']['jit_compile'] is False  # 'auto': pixels.
+  actions = loaded.policy_fn({'pixels': obs['pixels'][:3]})
+  assert actions.shape == (3, 1) and np.all(np.abs(actions) <= 1)
