@@ -39,7 +39,7 @@ def critic_support(dataset, discount: float) -> networks.ValueSupport:
 
 def make_initial_critic(config: config_lib.FQEConfig,
                         support: networks.ValueSupport,
-                        observation_size: int,
+                        observation_size,
                         action_size: int,
                         task_spec: Optional[specs.TaskSpec] = None
                         ) -> networks.Critic:
@@ -48,17 +48,22 @@ def make_initial_critic(config: config_lib.FQEConfig,
   Args:
     config: the FQE settings (size, head, seed).
     support: the value support (`critic_support`).
-    observation_size: O of the dataset's flat observations.
+    observation_size: O of the dataset's flat observations, or the spec
+      nest (tf.TensorSpecs) of its nested ones (a pixel task's).
     action_size: A.
     task_spec: the dataset's task, which picks the observation encoder
-      (`encoders.make_encoder`); None for flat observations.
+      (`encoders.make_encoder`) of flat observations; nested ones with
+      uint8 images get `encoders.ImageEncoder` from their own spec.
 
   Returns:
     The critic, variables created.
   """
   tf.random.set_seed(config.seed)
+  if encoders.image_shapes(observation_size):
+    encoder = encoders.make_encoder(observation_size)
+  else:
+    encoder = encoders.make_encoder(task_spec)
   critic = networks.Critic(config.hidden_size, config.num_blocks, support,
-                           config.distributional,
-                           encoder=encoders.make_encoder(task_spec))
+                           config.distributional, encoder=encoder)
   networks.create_variables(None, critic, observation_size, action_size)
   return critic

@@ -34,6 +34,8 @@ import tensorflow as tf
 
 from agents import compiled_learner
 from agents import critic as critic_lib
+from agents import encoders
+from agents import statistics as statistics_lib
 from agents.fqe import bootstrap
 from agents.fqe import config as config_lib
 from agents.fqe import initial_critic
@@ -42,8 +44,10 @@ from agents.fqe import policies as policies_lib
 from agents.fqe import sampler as sampler_lib
 from agents.fqe import stacked
 
-# Transitions on which the convergence rule measures the Bellman residual.
+# Transitions on which the convergence rule measures the Bellman residual
+# (fewer for pixel data: every check encodes them with every member's torso).
 RESIDUAL_SAMPLE_SIZE = 4096
+PIXEL_RESIDUAL_SAMPLE_SIZE = 1024
 
 
 class FQELearner(compiled_learner.CompiledLearner):
@@ -77,16 +81,31 @@ class FQELearner(compiled_learner.CompiledLearner):
       counter: Acme counter ('fqe_steps'); a fresh one if None.
       logger: Acme logger for the fetches; a no-op if None.
     """
-    super().__init__(iterator, config.steps_per_call, config.jit_compile,
+    transitions = dataset.transitions
+    self.flat = isinstance(transitions.observation, np.ndarray)
+    # Pixel data runs TF's own kernels: XLA's CPU convolutions are slower
+    # (agents.registry.resolve_jit); the graph is the same either way.
+    jit_compile = bool(config.jit_compile) and self.flat
+    self.jit_compile = jit_compile
+    super().__init__(iterator, config.steps_per_call, jit_compile,
                      counter=counter, logger=logger)
     self._config = config
     self._policies = list(policies)
-    transitions = dataset.transitions
-    self.observation_size = int(transitions.observation.shape[1])
+    if self.flat:
+      self.observation_size = int(transitions.observation.shape[1])
+      self.observation_spec = tf.TensorSpec([None, self.observation_size],
+                                            tf.float32)
+      fits = self.observation_size
+    else:
+      self.observation_size = 0
+      self.observation_spec = tf.nest.map_structure(
+          lambda x: x if x.dtype == tf.uint8 else tf.TensorSpec(
+              x.shape, tf.float32),
+          encoders.observation_tensor_spec(transitions.observation))
+      fits = self.observation_spec
     self.action_size = int(transitions.action.shape[1])
     for policy in self._policies:
-      policies_lib.check_policy_fits(policy, self.observation_size,
-                                     self.action_size)
+      policies_lib.check_policy_fits(policy, fits, self.action_size)
     num_policies = len(self._policies)
     self.num_replicates = config.num_replicates
     if iterator is not None and self.num_replicates > 1:
@@ -96,12 +115,12 @@ class FQELearner(compiled_learner.CompiledLearner):
           'num_replicates=1.')
     num_members = num_policies * self.num_replicates
     self.counts = bootstrap.episode_counts(
-        int(dataset.episodes.initial_observations.shape[0]),
+        statistics_lib.num_rows(dataset.episodes.initial_observations),
         self.num_replicates, config.seed)
     support = initial_critic.critic_support(dataset, config.discount)
     self.value_floor = 0.01 * float(support.vmax - support.vmin)
     template = initial_critic.make_initial_critic(
-        config, support, self.observation_size, self.action_size,
+        config, support, fits, self.action_size,
         initial_critic.dataset_task_spec(dataset))
     self.critic = stacked.make_stacked_critic(
         template, num_members, config.hidden_size, config.num_blocks)
@@ -116,7 +135,10 @@ class FQELearner(compiled_learner.CompiledLearner):
     self._active = tf.Variable(tf.ones([num_members], tf.bool),
                                trainable=False)
     if iterator is None:
-      next_obs = np.asarray(transitions.next_observation, np.float32)
+      next_obs = transitions.next_observation
+      if self.flat:
+        next_obs = np.asarray(next_obs, np.float32)
+      # In chunks: a pixel dataset's frames are gathered a chunk at a time.
       next_actions = np.stack([policies_lib.policy_actions(p, next_obs)
                                for p in self._policies])
       self._sampler = sampler_lib.InGraphSampler(
@@ -124,7 +146,7 @@ class FQELearner(compiled_learner.CompiledLearner):
           self.counts, dataset.episodes.transition_episode)
       self.member_statistics = member_statistics.MemberStatistics(
           self.critic, self._policies, dataset, next_actions, config.discount,
-          self.num_replicates)
+          self.num_replicates, jit_compile=jit_compile or self.flat)
     else:
       next_actions = None  # pi_p(s') is computed on each batch instead.
       self.member_statistics = None  # Statistics per member (q_fn) instead.
@@ -132,9 +154,7 @@ class FQELearner(compiled_learner.CompiledLearner):
     self._make_check(dataset, config, next_actions)
     self._q_mean = tf.function(
         self.critic.member_mean,
-        input_signature=[tf.TensorSpec([], tf.int32),
-                         tf.TensorSpec([None, self.observation_size],
-                                       tf.float32),
+        input_signature=[tf.TensorSpec([], tf.int32), self.observation_spec,
                          tf.TensorSpec([None, self.action_size], tf.float32)])
 
   @property
@@ -227,12 +247,18 @@ class FQELearner(compiled_learner.CompiledLearner):
         computed (in-memory runs); else pi_p is evaluated on the sample.
     """
     transitions = dataset.transitions
-    initial = np.asarray(dataset.episodes.initial_observations, np.float32)
+    initial = dataset.episodes.initial_observations
+    if self.flat:
+      initial = np.asarray(initial, np.float32)
+    else:
+      initial = statistics_lib.take(initial, slice(None))
     size = int(transitions.reward.shape[0])
+    sample_size = RESIDUAL_SAMPLE_SIZE if self.flat else (
+        PIXEL_RESIDUAL_SAMPLE_SIZE)
     rows = np.random.default_rng(config.seed).choice(
-        size, min(size, RESIDUAL_SAMPLE_SIZE), replace=False)
+        size, min(size, sample_size), replace=False)
     rows.sort()
-    sample = {f: np.asarray(getattr(transitions, f)[rows], np.float32)
+    sample = {f: statistics_lib.take(getattr(transitions, f), rows)
               for f in ('observation', 'action', 'reward', 'discount',
                         'next_observation')}
     repeat = lambda x: np.repeat(x, self.num_replicates, axis=0)
@@ -247,20 +273,22 @@ class FQELearner(compiled_learner.CompiledLearner):
     sample_next_actions = repeat(sample_next_actions)
     discount = config.discount
 
+    constant = lambda x: tf.nest.map_structure(tf.constant, x)
+
     def check():
-      v_s0 = self.critic.members_mean(tf.constant(initial),
+      v_s0 = self.critic.members_mean(constant(initial),
                                       tf.constant(initial_actions))
       q_sa = self.critic.members_mean(
-          tf.constant(sample['observation']),
+          constant(sample['observation']),
           tf.tile(tf.constant(sample['action'])[None],
                   [self.num_members, 1, 1]))
-      q_next = self.critic.members_mean(tf.constant(sample['next_observation']),
+      q_next = self.critic.members_mean(constant(sample['next_observation']),
                                         tf.constant(sample_next_actions))
       target = (sample['reward'] + discount * sample['discount'] * q_next)
       residual = tf.reduce_mean(tf.square(target - q_sa), 1)
       return v_s0, residual
 
-    self._check = tf.function(check, jit_compile=config.jit_compile,
+    self._check = tf.function(check, jit_compile=self.jit_compile,
                               autograph=False)
 
   def replicate_v_s0(self, q_s0: np.ndarray) -> np.ndarray:
@@ -292,8 +320,12 @@ class FQELearner(compiled_learner.CompiledLearner):
     """Numpy Q(s, a) [B] of one policy's critic, for the statistics."""
     index = tf.constant(member, tf.int32)
 
+    spec = self.observation_spec
+
     def q(observation, action):
-      return self._q_mean(index, tf.constant(observation, tf.float32),
+      observation = tf.nest.map_structure(
+          lambda x, s: tf.constant(np.asarray(x), s.dtype), observation, spec)
+      return self._q_mean(index, observation,
                           tf.constant(action, tf.float32)).numpy()
     return q
 

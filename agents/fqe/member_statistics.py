@@ -13,6 +13,9 @@ s_{t+1} is s'_t), and the statistics follow from those values with
 
 Members are P policies times R bootstrap replicates (member p * R + r); the
 actions are held once per policy and repeated for its replicates per chunk.
+
+Pixel observations (nests with `IndexedFrames` leaves) are walked in chunks
+(`statistics.take`): only a chunk's frames are gathered at a time.
 """
 
 from typing import Dict, List, Sequence
@@ -20,6 +23,7 @@ from typing import Dict, List, Sequence
 import numpy as np
 import tensorflow as tf
 
+from agents import encoders
 from agents import statistics as statistics_lib
 from agents.fqe import policies as policies_lib
 from agents.fqe import stacked
@@ -32,7 +36,8 @@ class MemberStatistics:
 
   def __init__(self, critic: stacked.StackedCritic, policies: Sequence[object],
                dataset, next_actions: np.ndarray, discount: float,
-               num_replicates: int = 1, chunk_size: int = CHUNK_SIZE):
+               num_replicates: int = 1, chunk_size: int = CHUNK_SIZE,
+               jit_compile: bool = True):
     """Prepares every policy's pi_p at the states the statistics need.
 
     Args:
@@ -44,6 +49,7 @@ class MemberStatistics:
       discount: gamma.
       num_replicates: R, critics per policy.
       chunk_size: half the rows per member of one graph call.
+      jit_compile: compile the members' values with XLA (state data).
     """
     self._num_replicates = num_replicates
     self._critic = critic
@@ -51,9 +57,12 @@ class MemberStatistics:
     self._discount = discount
     self._chunk = chunk_size
     transitions = dataset.transitions
-    self._observation = np.asarray(transitions.observation, np.float32)
+    flat = isinstance(transitions.observation, np.ndarray)
+    as_rows = ((lambda x: np.asarray(x, np.float32)) if flat else
+               (lambda x: x))
+    self._observation = as_rows(transitions.observation)
     self._action = np.asarray(transitions.action, np.float32)
-    next_observation = np.asarray(transitions.next_observation, np.float32)
+    next_observation = as_rows(transitions.next_observation)
     self._continues = statistics_lib.continuing(transitions)
     # pi_k(s_t) is pi_k(s'_{t-1}) where row t-1 continues into row t; only the
     # other rows (episode starts) need pi_k evaluated.
@@ -62,26 +71,37 @@ class MemberStatistics:
     actions = np.empty_like(next_actions)
     actions[:, 1:][:, reached[1:]] = (
         next_actions[:, :-1][:, self._continues[:-1]])
-    starts = self._observation[~reached]
+    starts = statistics_lib.take(self._observation, ~reached)
     for k, policy in enumerate(policies):
       actions[k, ~reached] = policies_lib.policy_actions(policy, starts)
     self._actions = actions
     # Next states that are not the following row's state: evaluated apart.
-    self._end_observation = next_observation[~self._continues]
+    self._end_observation = statistics_lib.take(next_observation,
+                                                ~self._continues)
     self._end_actions = next_actions[:, ~self._continues]
     # Initial states that are not a row's state: evaluated apart too.
-    initial = np.asarray(dataset.episodes.initial_observations, np.float32)
+    initial = as_rows(dataset.episodes.initial_observations)
     self._initial_rows = statistics_lib.initial_rows(dataset.episodes,
                                                      self._observation)
-    missing = initial[self._initial_rows < 0]
+    missing = statistics_lib.take(initial, self._initial_rows < 0)
     self._missing_initial = missing
     self._missing_initial_actions = np.stack(
-        [policies_lib.policy_actions(p, missing) if missing.shape[0] else
+        [policies_lib.policy_actions(p, missing)
+         if statistics_lib.num_rows(missing) else
          np.zeros([0, actions.shape[-1]], np.float32) for p in policies])
     num_members = critic.num_members
+    if flat:
+      observation_spec = tf.TensorSpec(
+          [None, self._observation.shape[1]], tf.float32)
+    else:
+      observation_spec = tf.nest.map_structure(
+          lambda x: x if x.dtype == tf.uint8 else tf.TensorSpec(
+              x.shape, tf.float32),
+          encoders.observation_tensor_spec(self._observation))
+    self._observation_spec = observation_spec
     self._values = tf.function(
-        self._member_values, jit_compile=True, input_signature=[
-            tf.TensorSpec([None, self._observation.shape[1]], tf.float32),
+        self._member_values, jit_compile=jit_compile, input_signature=[
+            observation_spec,
             tf.TensorSpec([num_members, None, actions.shape[-1]], tf.float32)])
 
   def _member_values(self, observation: tf.Tensor,
@@ -98,11 +118,15 @@ class MemberStatistics:
       actions: [P, B, A] one action per policy and state.
     """
     out = [np.zeros([self._critic.num_members, 0])]
-    for start in range(0, observation.shape[0], 2 * self._chunk):
+    for start in range(0, statistics_lib.num_rows(observation),
+                       2 * self._chunk):
       end = start + 2 * self._chunk
       chunk = np.repeat(actions[:, start:end], self._num_replicates, axis=0)
-      out.append(self._values(tf.constant(observation[start:end]),
-                              tf.constant(chunk)).numpy())
+      rows = tf.nest.map_structure(
+          lambda x, spec: tf.constant(x, spec.dtype),
+          statistics_lib.take(observation, slice(start, end)),
+          self._observation_spec)
+      out.append(self._values(rows, tf.constant(chunk)).numpy())
     return np.concatenate(out, axis=1).astype(np.float64)
 
   def values(self) -> Dict[str, np.ndarray]:

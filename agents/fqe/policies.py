@@ -7,6 +7,10 @@ graphs) and as a numpy callable memoised per array (the statistics evaluate
 the same dataset chunks at every curve point). `check_policy_fits` refuses a
 policy of another task in one sentence; `policy_actions` evaluates pi_e(s)
 for a whole dataset in chunks.
+
+Observations are a state task's flat [B, O] float32 or a pixel task's nest
+(uint8 images, float32 'state'), whose `IndexedFrames` leaves are walked in
+chunks (`agents.statistics.take`).
 """
 
 import dataclasses
@@ -15,7 +19,11 @@ from typing import Any, Callable, Dict
 
 import numpy as np
 import tensorflow as tf
+import tree
 
+from agents import encoders
+from agents import snapshots
+from agents import statistics
 from agents.fqe import errors
 
 # Rows per policy call when precomputing pi_e(s').
@@ -48,12 +56,22 @@ class _MemoisedPolicy:
     self._tf_fn = tf_fn
     self._cache = {}
 
-  def __call__(self, observation: np.ndarray) -> np.ndarray:
-    observation = np.ascontiguousarray(observation, np.float32)
-    key = (observation.shape, hashlib.sha1(observation.data).digest())
+  def __call__(self, observation) -> np.ndarray:
+    if isinstance(observation, np.ndarray) or not tree.is_nested(observation):
+      observation = np.ascontiguousarray(observation, np.float32)
+      key = (observation.shape, hashlib.sha1(observation.data).digest())
+      inputs = tf.constant(observation)
+    else:  # A pixel task's nest: uint8 images stay uint8.
+      leaves = [np.ascontiguousarray(statistics.take(x, slice(None)))
+                for x in tree.flatten(observation)]
+      digest = hashlib.sha1()
+      for leaf in leaves:
+        digest.update(leaf.data)
+      key = (tuple((l.shape, l.dtype.str) for l in leaves), digest.digest())
+      inputs = tree.unflatten_as(observation,
+                                 [tf.constant(l) for l in leaves])
     if key not in self._cache:
-      self._cache[key] = np.asarray(self._tf_fn(tf.constant(observation)),
-                                    np.float32)
+      self._cache[key] = np.asarray(self._tf_fn(inputs), np.float32)
     return self._cache[key]
 
 
@@ -87,24 +105,56 @@ def as_evaluated_policy(policy, index: int = 0) -> EvaluatedPolicy:
                          name=str(name), meta=meta)
 
 
-def check_policy_fits(policy: EvaluatedPolicy, observation_size: int,
+def check_policy_fits(policy: EvaluatedPolicy, observation_spec,
                       action_size: int) -> None:
-  """Raises PolicySpecError unless pi_e maps [B, O] to [B, A] of this data."""
+  """Raises PolicySpecError unless pi_e maps this data's observations to
+  [B, A].
+
+  Args:
+    policy: the evaluated policy.
+    observation_spec: the data's observations: an int O (flat float32), or
+      the tf.TensorSpec nest of a pixel task's (`encoders.
+      observation_tensor_spec`).
+    action_size: A.
+  """
   meta = policy.meta
-  for key, want in (('observation_size', observation_size),
-                    ('action_size', action_size)):
+  flat = isinstance(observation_spec, (int, np.integer))
+  if not flat and isinstance(observation_spec, tf.TensorSpec):
+    flat, observation_spec = True, int(observation_spec.shape[-1])
+  if flat:
+    checks = [('observation_size', int(observation_spec))]
+  else:
+    checks = []
+    if 'observation_spec' in meta:
+      want = snapshots.spec_to_json(observation_spec)
+      if meta['observation_spec'] != want:
+        raise errors.PolicySpecError(
+            f'{policy.name} takes observations {meta["observation_spec"]} '
+            f'but the dataset has {want}; evaluate it on a dataset of its '
+            'own task.')
+    elif 'observation_size' in meta:
+      raise errors.PolicySpecError(
+          f'{policy.name} takes flat observations of size '
+          f'{meta["observation_size"]} but the dataset has image '
+          'observations; evaluate it on a dataset of its own task.')
+  for key, want in checks + [('action_size', action_size)]:
     if key in meta and int(meta[key]) != want:
       raise errors.PolicySpecError(
           f'{policy.name} has {key.replace("_", " ")} {meta[key]} but the '
           f'dataset has {want}; evaluate it on a dataset of its own task.')
-  probe = np.zeros([1, observation_size], np.float32)
+  if flat:
+    probe = tf.constant(np.zeros([1, int(observation_spec)], np.float32))
+  else:
+    probe = encoders.example_observation(observation_spec)
   try:
-    action = np.asarray(policy.tf_fn(tf.constant(probe)))
+    action = np.asarray(policy.tf_fn(probe))
   except (tf.errors.InvalidArgumentError, ValueError, TypeError) as e:
+    what = (f'of size {int(observation_spec)}' if flat else
+            str(snapshots.spec_to_json(observation_spec)))
     raise errors.PolicySpecError(
-        f'{policy.name} cannot take the dataset\'s observations of size '
-        f'{observation_size} ({type(e).__name__}); evaluate it on a dataset '
-        'of its own task.') from e
+        f'{policy.name} cannot take the dataset\'s observations {what} '
+        f'({type(e).__name__}); evaluate it on a dataset of its own task.'
+    ) from e
   if action.shape != (1, action_size):
     raise errors.PolicySpecError(
         f'{policy.name} returns actions of shape {list(action.shape[1:])} but '
@@ -112,10 +162,22 @@ def check_policy_fits(policy: EvaluatedPolicy, observation_size: int,
         'dataset of its own task.')
 
 
-def policy_actions(policy: EvaluatedPolicy,
-                   observations: np.ndarray) -> np.ndarray:
-  """pi_e(s) [N, A] for every row, computed in chunks."""
-  chunks = [np.asarray(
-      policy.tf_fn(tf.constant(observations[i:i + _POLICY_CHUNK])), np.float32)
-            for i in range(0, observations.shape[0], _POLICY_CHUNK)]
+def policy_actions(policy: EvaluatedPolicy, observations,
+                   chunk_size: int = _POLICY_CHUNK) -> np.ndarray:
+  """pi_e(s) [N, A] for every row, computed in chunks.
+
+  `observations` is a flat [N, O] array or a nest (IndexedFrames leaves
+  gathered one chunk at a time, images kept uint8).
+  """
+  if isinstance(observations, np.ndarray):
+    chunks = [np.asarray(policy.tf_fn(tf.constant(
+        observations[i:i + chunk_size])), np.float32)
+              for i in range(0, observations.shape[0], chunk_size)]
+    return np.concatenate(chunks)
+  chunks = []
+  for i in range(0, statistics.num_rows(observations), chunk_size):
+    chunk = statistics.take(observations, slice(i, i + chunk_size))
+    chunks.append(np.asarray(policy.tf_fn(tree.map_structure(tf.constant,
+                                                             chunk)),
+                             np.float32))
   return np.concatenate(chunks)

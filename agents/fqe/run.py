@@ -45,8 +45,11 @@ class FQEResult:
     config: the FQEConfig used.
     error: the FQEDivergedError if the loss became NaN, else None.
     policy_name: the snapshot path or a given name, for messages.
-    observation_size: the critic's observation size.
+    observation_size: the critic's flat observation size (0 for nested
+      observations, a pixel task's).
     action_size: the critic's action size.
+    observation_spec: the critic's observation TensorSpecs ([None, O]
+      float32, or the pixel task's dict with uint8 images).
     converged: whether the convergence rule stopped the fit before the cap
       (None when the config does not converge).
   """
@@ -61,6 +64,7 @@ class FQEResult:
   observation_size: int = 0
   action_size: int = 0
   converged: Optional[bool] = None
+  observation_spec: Any = None
 
 
 def _full_statistics(learner: learning.FQELearner, evaluated, dataset,
@@ -192,26 +196,37 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
     critic = learner.critic.member(learner.members_of(k)[0])
     results.append(FQEResult(
         critic=critic,
-        q_fn=critic_q_fn(critic, learner.observation_size,
+        q_fn=critic_q_fn(critic, learner.observation_spec,
                          learner.action_size),
         statistics=statistics, curve=curves[k],
         fqe_steps=int(steps_taken[k]), config=config, error=error,
         policy_name=policy.name, observation_size=learner.observation_size,
-        action_size=learner.action_size, converged=converged))
+        action_size=learner.action_size, converged=converged,
+        observation_spec=learner.observation_spec))
   return results
 
 
-def critic_q_fn(critic: networks.Critic, observation_size: int,
+def critic_q_fn(critic: networks.Critic, observation_spec,
                 action_size: int) -> Callable[[np.ndarray, np.ndarray],
                                               np.ndarray]:
-  """Numpy mean Q(s, a) [B] of a plain critic."""
+  """Numpy mean Q(s, a) [B] of a plain critic.
+
+  Args:
+    critic: the critic.
+    observation_spec: an int O (flat float32 observations) or the
+      TensorSpec nest of nested ones (uint8 images stay uint8).
+    action_size: A.
+  """
+  if isinstance(observation_spec, (int, np.integer)):
+    observation_spec = tf.TensorSpec([None, observation_spec], tf.float32)
   mean = tf.function(critic.mean, input_signature=[
-      tf.TensorSpec([None, observation_size], tf.float32),
-      tf.TensorSpec([None, action_size], tf.float32)])
+      observation_spec, tf.TensorSpec([None, action_size], tf.float32)])
 
   def q(observation, action):
-    return mean(tf.constant(observation, tf.float32),
-                tf.constant(action, tf.float32)).numpy()
+    observation = tf.nest.map_structure(
+        lambda x, spec: tf.constant(np.asarray(x), spec.dtype), observation,
+        observation_spec)
+    return mean(observation, tf.constant(action, tf.float32)).numpy()
   return q
 
 

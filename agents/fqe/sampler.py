@@ -9,12 +9,20 @@ every member sees the same batches, vectorised or not.
 Members are P policies times R bootstrap replicates (member p * R + r); the
 sampler holds pi_p(s') once per policy and each replicate's episode counts
 (`bootstrap.episode_counts`), and gives every member its rows' weights.
+
+Observations may be nests (pixel tasks); an `offline.frames.IndexedFrames`
+leaf is held as its frames (one variable per frames array, so observation
+and next observation share it) and its row index, and a batch gathers the
+index, then the frames: the dataset's frames are in memory once, as uint8.
 """
 
 from acme import types
 import numpy as np
 import tensorflow as tf
+import tree
 
+from agents import compiled_learner
+from offline import frames as frames_lib
 from offline import specs
 
 
@@ -22,10 +30,19 @@ def tile_members(batch: types.Transition,
                  num_members: int) -> types.Transition:
   """The same batch for each of K members, as K * B rows."""
   def tile(x):
+    x = compiled_learner.as_float32(x)  # uint8 images stay uint8.
     return tf.tile(x, [num_members] + [1] * (x.shape.rank - 1))
-  return types.Transition(*[tile(tf.cast(getattr(batch, f), tf.float32))
+  return types.Transition(*[tree.map_structure(tile, getattr(batch, f))
                             for f in specs.TRANSITION_FIELDS],
                           extras=())
+
+
+class _StoredFrames:
+  """An IndexedFrames leaf in variables: frames [S, ...] and index [N]."""
+
+  def __init__(self, frames: tf.Variable, index: tf.Variable):
+    self.frames = frames
+    self.index = index
 
 
 class InGraphSampler:
@@ -46,13 +63,22 @@ class InGraphSampler:
     """
     def variable(x, dtype=np.float32):
       return tf.Variable(np.asarray(x, dtype), trainable=False)
-    self._fields = [variable(getattr(transitions, f))
+    frames = {}  # id(frames array) -> its variable, shared between fields.
+
+    def store(x):
+      if frames_lib.is_indexed(x):
+        if id(x.frames) not in frames:
+          frames[id(x.frames)] = tf.Variable(x.frames, trainable=False)
+        return _StoredFrames(frames[id(x.frames)], variable(x.index, np.int64))
+      x = np.asarray(x)
+      return variable(x, np.uint8 if x.dtype == np.uint8 else np.float32)
+    self._fields = [tree.map_structure(store, getattr(transitions, f))
                     for f in specs.TRANSITION_FIELDS]
     self._next_actions = variable(next_actions)
     self._num_replicates = int(counts.shape[0])
     # Each transition's weight in each replicate, [R, N].
     self._weights = variable(counts[:, np.asarray(transition_episode)])
-    self._size = int(self._fields[2].shape[0])
+    self._size = int(np.asarray(transitions.reward).shape[0])
     self._batch_size = batch_size
     self._seed = seed
 
@@ -67,7 +93,12 @@ class InGraphSampler:
                      tf.cast(step, tf.int64)])
     index = tf.random.stateless_uniform([self._batch_size], seed, 0,
                                         self._size, dtype=tf.int64)
-    obs, act, rew, disc, next_obs = [tf.gather(f, index) for f in self._fields]
+    def gather(stored):
+      if isinstance(stored, _StoredFrames):  # IndexedFrames: index, frames.
+        return tf.gather(stored.frames, tf.gather(stored.index, index))
+      return tf.gather(stored, index)
+    obs, act, rew, disc, next_obs = [tree.map_structure(gather, f)
+                                     for f in self._fields]
     batch = types.Transition(obs, act, rew, disc, next_obs, ())
     replicates = self._num_replicates
     next_actions = tf.repeat(tf.gather(self._next_actions, index, axis=1),

@@ -37,7 +37,10 @@ def save_fqe_critic(result: run.FQEResult, snapshot_dir: str) -> str:
   path = os.path.join(snapshot_dir, snapshots.FQE_CRITIC_DIR)
   tmp = os.path.join(snapshot_dir, f'.tmp-fqe-critic-{uuid.uuid4().hex[:8]}')
   try:
-    snapshots.save_critic(tmp, result.critic, result.observation_size,
+    observation = (result.observation_spec
+                   if result.observation_spec is not None and
+                   not result.observation_size else result.observation_size)
+    snapshots.save_critic(tmp, result.critic, observation,
                           result.action_size)
     if os.path.exists(path):
       shutil.rmtree(path)

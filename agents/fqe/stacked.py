@@ -19,6 +19,12 @@ the per-op overhead that dominates small networks is paid once, not K times.
   `critic.CriticUpdate` (tests/test_fqe_stacked.py checks this).
 - The loss is `critic.td_loss`, whose O(B * atoms) projection
   (`critic.project_categorical`) keeps the cost linear in the K * B rows.
+- Pixel critics (`encoders.ImageEncoder`) keep one image encoder per member:
+  `StackedImageEncoder` holds the K members' `ConvTorso` weights stacked
+  ([K, 3, 3, in, out] ...) and applies member k's with the same function
+  (`encoders.conv_torso`) to member k's rows, inside the same graph and
+  gradient as the stacked torso and head. A stateless encoder
+  (`FlatEncoder`) is shared as before.
 """
 
 import copy
@@ -70,6 +76,79 @@ def _batched_linear(x: tf.Tensor, w: tf.Tensor, b: tf.Tensor) -> tf.Tensor:
   return tf.einsum('kbi,kio->kbo', x, w) + b[:, None]
 
 
+class StackedImageEncoder(snt.Module):
+  """K members' `encoders.ImageEncoder`s, weights stacked on a leading K axis.
+
+  Member k applies `encoders.conv_torso` with slice k of every stacked
+  weight, so its features are exactly those of the plain encoder it was
+  stacked from.
+  """
+
+  def __init__(self, image_encoders: Sequence[encoders.ImageEncoder],
+               name: str = 'stacked_image_encoder'):
+    super().__init__(name=name)
+    first = image_encoders[0]
+    self.image_keys = first.image_keys
+    self.has_state = first.has_state
+    self.num_members = len(image_encoders)
+    self.image_shapes = {k: t.image_shape
+                         for k, t in zip(first.image_keys, first.torsos)}
+    self.channels = tuple(int(w.shape[-1]) for w in
+                          first.torsos[0].weights_list()[
+                              0:2 * first.torsos[0].num_convs:2])
+    self.feature_size = first.torsos[0].feature_size
+    self._num_convs = [t.num_convs for t in first.torsos]
+    with self.name_scope:
+      self._weights = [
+          [tf.Variable(tf.stack([e.torsos[i].weights_list()[j]
+                                 for e in image_encoders]),
+                       name=f'{key.replace("/", "_")}_{j}')
+           for j in range(len(first.torsos[i].weights_list()))]
+          for i, key in enumerate(self.image_keys)]
+
+  def member_weights(self, member) -> List[List[tf.Tensor]]:
+    """Member `member`'s torso weights (an int or a scalar int tensor)."""
+    return [[tf.gather(w, member) for w in torso] for torso in self._weights]
+
+  def encode(self, observation, weights) -> tf.Tensor:
+    """[B, D] features of observations [B, ...] with one member's weights."""
+    parts = [encoders.conv_torso(w, encoders.check_image(observation[k], k),
+                                 n)
+             for k, w, n in zip(self.image_keys, weights, self._num_convs)]
+    if self.has_state:
+      state = tf.cast(observation[encoders.STATE_KEY], tf.float32)
+      parts.append(tf.reshape(state, [tf.shape(state)[0], -1]))
+    return parts[0] if len(parts) == 1 else tf.concat(parts, -1)
+
+  def members(self, observation) -> tf.Tensor:
+    """[K, B, D]: member k's features of rows k*B .. k*B+B-1 of [K * B]."""
+    def split(x):
+      x = tf.convert_to_tensor(x)
+      return tf.reshape(x, tf.concat([[self.num_members, -1],
+                                      tf.shape(x)[1:]], 0))
+    split_obs = {k: split(v) for k, v in observation.items()}
+    return tf.stack([
+        self.encode({k: v[m] for k, v in split_obs.items()},
+                    [[w[m] for w in torso] for torso in self._weights])
+        for m in range(self.num_members)])
+
+  def shared(self, observation) -> tf.Tensor:
+    """[K, B, D]: every member's features of the same observations [B]."""
+    return tf.stack([
+        self.encode(observation, [[w[m] for w in torso]
+                                  for torso in self._weights])
+        for m in range(self.num_members)])
+
+  def member_encoder(self, member: int) -> encoders.ImageEncoder:
+    """A plain `ImageEncoder` holding a copy of member `member`'s weights."""
+    encoder = encoders.ImageEncoder(self.image_shapes, self.has_state,
+                                    self.channels, self.feature_size)
+    for torso, stacked_weights in zip(encoder.torsos, self._weights):
+      for dest, src in zip(torso.weights_list(), stacked_weights):
+        dest.assign(src[member])
+    return encoder
+
+
 class StackedCritic(snt.Module):
   """K critics of one architecture, weights stacked on a leading K axis.
 
@@ -100,10 +179,14 @@ class StackedCritic(snt.Module):
       name: module name.
     """
     super().__init__(name=name)
-    if encoder.variables:
+    self.image_encoder = None
+    if isinstance(encoder, StackedImageEncoder):
+      self.image_encoder = encoder  # One image encoder per member.
+      encoder = encoders.FlatEncoder()  # Unused for images.
+    elif encoder.variables:
       raise ValueError(
-          f'StackedCritic stacks the torso and head only; the observation '
-          f'encoder {encoder.name!r} has variables.')
+          f'StackedCritic stacks the torso and head (and image encoders); '
+          f'the observation encoder {encoder.name!r} has variables.')
     self.encoder = encoder
     self.hidden_size = hidden_size
     self.num_blocks = num_blocks
@@ -122,9 +205,14 @@ class StackedCritic(snt.Module):
     """Stacks built critics (identical architectures) into one module."""
     per_member = [_critic_variables(c) for c in critics]
     values = [tf.stack(vs) for vs in zip(*per_member)]
-    return cls(hidden_size, num_blocks, critics[0].support,
-               critics[0].distributional, values,
-               copy.deepcopy(critics[0].encoder))
+    if isinstance(critics[0].encoder, encoders.ImageEncoder):
+      encoder = StackedImageEncoder([c.encoder for c in critics])
+    else:
+      encoder = copy.deepcopy(critics[0].encoder)
+    stack = cls(hidden_size, num_blocks, critics[0].support,
+                critics[0].distributional, values, encoder)
+    stack.observation_spec = getattr(critics[0], 'observation_spec', None)
+    return stack
 
   def _layers(self, weights):
     """Groups flat weights into (first, blocks, head) like `_critic_layers`."""
@@ -153,8 +241,14 @@ class StackedCritic(snt.Module):
       A `DiscreteValuedDistribution` with logits [K * B, atoms] when
       distributional, else values [K * B], like `networks.Critic`.
     """
-    inputs = networks.critic_inputs(self.encoder, observation, action)
-    inputs = tf.reshape(inputs, [self.num_members, -1, inputs.shape[-1]])
+    if self.image_encoder is not None:
+      features = self.image_encoder.members(observation)  # [K, B, D]
+      action = tf.cast(action, tf.float32)
+      inputs = tf.concat([features, tf.reshape(
+          action, [self.num_members, -1, action.shape[-1]])], -1)
+    else:
+      inputs = networks.critic_inputs(self.encoder, observation, action)
+      inputs = tf.reshape(inputs, [self.num_members, -1, inputs.shape[-1]])
     output = self.stacked_logits(inputs)
     if self.distributional:
       logits = tf.reshape(output, [-1, self.support.num_atoms])
@@ -172,8 +266,11 @@ class StackedCritic(snt.Module):
   def members_mean(self, observation: tf.Tensor,
                    actions: tf.Tensor) -> tf.Tensor:
     """Mean Q_k(s, a_k) [K, B] for states [B, ...] and actions [K, B, A]."""
-    encoded = self.encoder(observation)
-    tiled = tf.tile(encoded[None], [self.num_members, 1, 1])
+    if self.image_encoder is not None:
+      tiled = self.image_encoder.shared(observation)
+    else:
+      encoded = self.encoder(observation)
+      tiled = tf.tile(encoded[None], [self.num_members, 1, 1])
     return self.stacked_mean(
         tf.concat([tiled, tf.cast(actions, tf.float32)], -1))
 
@@ -181,18 +278,34 @@ class StackedCritic(snt.Module):
                   action: tf.Tensor) -> tf.Tensor:
     """Mean Q(s, a) [B] of one member (a scalar int tensor) on [B] rows."""
     weights = [tf.gather(w, member)[None] for w in self._weights]
-    inputs = networks.critic_inputs(self.encoder, observation, action)
+    if self.image_encoder is not None:
+      inputs = tf.concat([
+          self.image_encoder.encode(
+              observation, self.image_encoder.member_weights(member)),
+          tf.cast(action, tf.float32)], -1)
+    else:
+      inputs = networks.critic_inputs(self.encoder, observation, action)
     return self.stacked_mean(inputs[None], weights)[0]
 
   def member(self, k: int) -> networks.Critic:
     """A plain `networks.Critic` holding a copy of member k's weights."""
-    critic = networks.Critic(self.hidden_size, self.num_blocks, self.support,
-                             self.distributional,
-                             encoder=copy.deepcopy(self.encoder))
-    # Builds the variables from one input row of the stacked input width
-    # (the encoder keeps flat observations as they are).
-    input_size = int(self._weights[0].shape[1])
-    critic(tf.zeros([1, input_size - 1]), tf.zeros([1, 1]))
+    if self.image_encoder is not None:
+      critic = networks.Critic(self.hidden_size, self.num_blocks,
+                               self.support, self.distributional,
+                               encoder=self.image_encoder.member_encoder(k))
+      action_size = int(self._weights[0].shape[1]) - (
+          critic.encoder(encoders.example_observation(
+              self.observation_spec)).shape[-1])
+      networks.create_variables(None, critic, self.observation_spec,
+                                action_size)
+    else:
+      critic = networks.Critic(self.hidden_size, self.num_blocks,
+                               self.support, self.distributional,
+                               encoder=copy.deepcopy(self.encoder))
+      # Builds the variables from one input row of the stacked input width
+      # (the encoder keeps flat observations as they are).
+      input_size = int(self._weights[0].shape[1])
+      critic(tf.zeros([1, input_size - 1]), tf.zeros([1, 1]))
     for dest, src in zip(_critic_variables(critic), self._weights):
       dest.assign(src[k])
     return critic
