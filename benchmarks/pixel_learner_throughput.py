@@ -1,0 +1,274 @@
+"""Pixel learner throughput: our D4PG against Acme 0.4.0's D4PGLearner.
+
+Learner steps (updates) per second at batch 256 on cartpole_swingup_pixels
+observations ({'pixels': uint8 [64, 64, 3]}, 1 action), following
+benchmarks/learner_throughput.py: Acme's own
+`acme.agents.tf.d4pg.learning.D4PGLearner` runs on the SAME networks (our
+pixel DeterministicPolicy and distributional Critic from
+`networks.make_task_networks`, each with its own `encoders.ImageEncoder`:
+ConvTorso of three strided 3x3 convolutions of 32 channels, a linear layer to
+64 features, then the CRR torso) and the same tf.data pipeline of uint8
+frames, in the same process. Learners are timed in interleaved rounds (every
+learner once per round, median over rounds), compilation excluded, TF on
+`--threads` threads (default 1, a learner node's share).
+
+ratio = our D4PG / Acme D4PG steps/s at hidden 256, 1 block. Ours runs with
+the pixel default jit_compile 'auto' = off (XLA's CPU convolutions are
+slower than TF's own kernels: `conv_cost` measures one torso's forward and
+backward both ways in the same run) and `--steps_per_call` updates per call.
+
+Also measured (`fqe`): FQE critic updates/s for P stacked pixel critics
+(`agents.fqe.learning.FQELearner`, one image encoder per member, in-graph
+sampling of IndexedFrames) against P = 1, the per-member encoders being the
+expensive part.
+
+Usage: python benchmarks/pixel_learner_throughput.py [--quick]
+Writes benchmarks/results/pixel_learner_throughput.json.
+"""
+
+import argparse
+import collections
+import os
+import sys
+import time
+
+import result_file  # benchmarks/result_file.py, beside this script
+
+import numpy as np
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, _ROOT)
+
+# pylint: disable=g-import-not-at-top,wrong-import-position
+from agents import critic as critic_lib
+from agents import encoders
+from agents import networks
+from agents.d4pg import learning as d4pg_learning
+from offline import specs
+# pylint: enable=g-import-not-at-top,wrong-import-position
+
+RESULT = os.path.join(_ROOT, 'benchmarks', 'results',
+                      'pixel_learner_throughput.json')
+TASK = 'cartpole_swingup_pixels'
+BATCH_SIZE = 256
+NUM_FRAMES = 2_000
+
+_Sample = collections.namedtuple('_Sample', ['data'])
+
+
+def make_dataset(seed=0):
+  """Random uint8 frames and transitions, sampled uniformly by tf.data."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  from acme import types  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(seed)
+  n = NUM_FRAMES
+  frames = tf.constant(rng.integers(0, 256, [n, 64, 64, 3], dtype=np.uint8))
+  action = tf.constant(rng.uniform(-1, 1, [n, 1]).astype(np.float32))
+  reward = tf.constant(rng.uniform(0, 1, n).astype(np.float32))
+
+  def batch(index):
+    return types.Transition(
+        observation={'pixels': tf.gather(frames, index)},
+        action=tf.gather(action, index), reward=tf.gather(reward, index),
+        discount=tf.ones([BATCH_SIZE]),
+        next_observation={'pixels': tf.gather(frames, (index + 1) % n)},
+        extras=())
+  return (tf.data.Dataset.random(seed=seed)
+          .map(lambda x: tf.math.floormod(x, n))
+          .batch(BATCH_SIZE, drop_remainder=True)
+          .map(batch).prefetch(2))
+
+
+def build(kind, hidden, blocks, dataset, steps_per_call):
+  """A learner and the number of updates one `step()` performs."""
+  spec = specs.task_spec(TASK)
+  support = networks.value_support(spec.reward_range, 0.99)
+  policy, q = networks.make_task_networks('deterministic', spec, hidden,
+                                          blocks, support)
+  if kind == 'acme_d4pg':
+    # pylint: disable=g-import-not-at-top
+    from acme.agents.tf.d4pg import learning as acme_d4pg
+    from acme.utils import loggers
+    # pylint: enable=g-import-not-at-top
+    learner = acme_d4pg.D4PGLearner(
+        policy_network=policy, critic_network=q,
+        target_policy_network=critic_lib.make_target(policy),
+        target_critic_network=critic_lib.make_target(q),
+        discount=0.99, target_update_period=100,
+        dataset_iterator=iter(dataset.map(_Sample)),
+        logger=loggers.NoOpLogger(), checkpoint=False)
+    return learner, 1
+  from agents import registry  # pylint: disable=g-import-not-at-top
+  config = d4pg_learning.D4PGConfig(
+      learning_rate=1e-4, steps_per_call=steps_per_call,
+      jit_compile=registry.resolve_jit('auto', has_images=True))
+  return d4pg_learning.D4PGLearner(policy, q, iter(dataset), config), (
+      steps_per_call)
+
+
+def conv_cost(repeats=3):
+  """Seconds per forward+backward of one ConvTorso at batch 256, TF vs XLA."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  torso = encoders.ConvTorso((64, 64, 3))
+  images = tf.constant(np.random.default_rng(0).integers(
+      0, 256, [BATCH_SIZE, 64, 64, 3], dtype=np.uint8))
+
+  def grad(x):
+    with tf.GradientTape() as tape:
+      loss = tf.reduce_sum(tf.square(torso(x)))
+    return tape.gradient(loss, torso.trainable_variables)
+  out = {}
+  for jit in (False, True):
+    fn = tf.function(grad, jit_compile=jit)
+    fn(images)
+    times = []
+    for _ in range(repeats):
+      t = time.time()
+      fn(images)[0].numpy()
+      times.append(time.time() - t)
+    out['xla' if jit else 'tf'] = round(float(np.median(times)), 3)
+  return out
+
+
+def fqe_rates(num_policies_list, rounds, updates, steps_per_call):
+  """Critic updates/s of FQE with P stacked pixel critics, for each P."""
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  from agents import fqe  # pylint: disable=g-import-not-at-top
+  from agents.fqe import learning  # pylint: disable=g-import-not-at-top
+  from agents.fqe import policies as policies_lib  # pylint: disable=g-import-not-at-top
+  from agents.fqe import synthetic  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(0)
+  episodes, length = 10, 100
+  frames = rng.integers(0, 256, [episodes, length + 1, 64, 64, 3],
+                        dtype=np.uint8)
+  dataset = synthetic.pixel_from_episodes(
+      frames, rng.uniform(-1, 1, [episodes, length, 1]),
+      rng.uniform(0, 1, [episodes, length]).astype(np.float32),
+      terminal=False, task=TASK)
+  spec = specs.task_spec(TASK)
+  support = networks.value_support(spec.reward_range, 0.99)
+  config = fqe.FQEConfig(batch_size=BATCH_SIZE,
+                         steps_per_call=steps_per_call)
+  learners = {}
+  for p in num_policies_list:
+    policies = []
+    for seed in range(p):
+      tf.random.set_seed(seed)
+      policy, _ = networks.make_task_networks('deterministic', spec, 64, 1,
+                                              support)
+      policies.append(policies_lib.as_evaluated_policy(policy, seed))
+    learner = learning.FQELearner(policies, dataset, config)
+    t = time.time()
+    learner.step()
+    print(f'FQE P={p}: compiled in {time.time() - t:.1f} s', flush=True)
+    learners[p] = learner
+  rates = collections.defaultdict(list)
+  for _ in range(rounds):
+    for p, learner in learners.items():
+      calls = max(1, updates // steps_per_call)
+      t = time.time()
+      for _ in range(calls):
+        learner.step()
+      rates[p].append(calls * steps_per_call / (time.time() - t))
+  out = {}
+  for p, values in rates.items():
+    per_second = float(np.median(values))
+    out[f'P={p}'] = {'updates_per_s': round(per_second, 3),
+                     'critic_updates_per_s': round(p * per_second, 3)}
+  base = out[f'P={num_policies_list[0]}']['critic_updates_per_s']
+  for row in out.values():
+    row['critic_rate_vs_P1'] = round(row['critic_updates_per_s'] / base, 2)
+  return out
+
+
+def main(argv=None):
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--quick', action='store_true',
+                      help='256x1 only, fewer rounds, FQE at P = 1 and 4.')
+  parser.add_argument('--rounds', type=int, default=None)
+  parser.add_argument('--updates', type=int, default=None,
+                      help='updates per learner per round')
+  parser.add_argument('--steps_per_call', type=int, default=4)
+  parser.add_argument('--threads', type=int, default=1,
+                      help='TF intra- and inter-op threads (0: TF default)')
+  args = parser.parse_args(argv)
+  import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  if args.threads:
+    tf.config.threading.set_intra_op_parallelism_threads(args.threads)
+    tf.config.threading.set_inter_op_parallelism_threads(args.threads)
+
+  if args.quick:
+    configs = [(256, 1)]
+    rounds, updates = args.rounds or 3, args.updates or 4
+    fqe_policies = (1, 4)
+  else:
+    configs = [(64, 1), (256, 1)]
+    rounds, updates = args.rounds or 5, args.updates or 8
+    fqe_policies = (1, 4, 8)
+  command = 'python benchmarks/pixel_learner_throughput.py' + (
+      ' --quick' if args.quick else '')
+
+  start = time.time()
+  dataset = make_dataset()
+  learners = {}
+  for hidden, blocks in configs:
+    for kind in ('acme_d4pg', 'd4pg'):
+      learner, per_step = build(kind, hidden, blocks, dataset,
+                                args.steps_per_call)
+      t = time.time()
+      learner.step()  # Trace (and compile) outside the timing.
+      print(f'{kind} {hidden}x{blocks}: first step in {time.time() - t:.1f} s',
+            flush=True)
+      learners[(kind, hidden, blocks)] = (learner, per_step)
+
+  rates = collections.defaultdict(list)
+  for _ in range(rounds):
+    for key, (learner, per_step) in learners.items():
+      calls = max(1, updates // per_step)
+      t = time.time()
+      for _ in range(calls):
+        learner.step()
+      rates[key].append(calls * per_step / (time.time() - t))
+
+  table = {}
+  for (kind, hidden, blocks), values in rates.items():
+    table.setdefault(f'{hidden}x{blocks}', {})[kind] = round(
+        float(np.median(values)), 3)
+  for name, row in table.items():
+    row['d4pg_ratio'] = round(row['d4pg'] / row['acme_d4pg'], 2)
+    print(name, row, flush=True)
+  learners.clear()
+
+  fqe = fqe_rates(fqe_policies, rounds,
+                  args.steps_per_call * (1 if args.quick else 2),
+                  args.steps_per_call)
+  print('FQE', fqe, flush=True)
+  headline = table['256x1']
+  result = {
+      'name': 'pixel_learner_throughput',
+      'metric': ('learner steps/s, D4PG on 64x64x3 uint8 pixels, hidden 256, '
+                 '1 block, batch 256'),
+      'ours': headline['d4pg'],
+      'baseline': headline['acme_d4pg'],
+      'ratio': headline['d4pg_ratio'],
+      'unit': 'steps/s',
+      'command': command,
+      'per_config': table,
+      'config_key': 'hidden x num_blocks (CRR residual blocks)',
+      'torso': 'ConvTorso: 3x (3x3 conv, 32 ch, stride 2, ReLU), linear 64, '
+               'LayerNorm, tanh; one per network',
+      'batch_size': BATCH_SIZE,
+      'steps_per_call': args.steps_per_call,
+      'jit_compile': False,
+      'tf_threads': args.threads or 'default',
+      'rounds': rounds,
+      'updates_per_round': updates,
+      'conv_torso_fwd_bwd_seconds': conv_cost(),
+      'fqe_stacked_pixel_critics': fqe,
+      'seconds': round(time.time() - start, 1),
+  }
+  result_file.write(RESULT, result)
+
+
+if __name__ == '__main__':
+  main()
