@@ -123,3 +123,53 @@ def test_pixel_fqe_critic_saves_with_the_nested_signature(time_limit,
   act = np.zeros([5, 1], np.float32)
   np.testing.assert_allclose(critic_tf(obs, act).numpy(),
                              results[0].q_fn(obs, act), rtol=1e-5)
+
+
+def test_pixel_snapshots_fit_with_replicates_convergence_and_an_iterator(
+    tmp_path):
+  """The sweep's paths on pixels: restored snapshots as policies, bootstrap
+  replicates with the convergence rule, and batches from an iterator."""
+  dataset = synthetic.pixel_constant_reward_dataset(
+      reward=1.0, num_episodes=6, length=20, terminal=False)
+  spec = {'pixels': tf.TensorSpec([None, 16, 16, 3], tf.uint8)}
+  support = networks.value_support((0.0, 1.0), GAMMA)
+  tf.random.set_seed(0)
+  policy, critic = networks.make_networks('deterministic', spec, 1, 16, 1,
+                                          support)
+  meta = {'task': 'tiny', 'action_size': 1,
+          'observation_spec': snapshots.spec_to_json(spec)}
+  path = snapshots.save_snapshot(str(tmp_path / 'p'), policy, critic, meta)
+  snapshot = snapshots.load_snapshot(path)
+  config = CONFIG.replace(num_steps=200, eval_every=50, num_replicates=2,
+                          convergence_tolerance=0.5, min_steps=100,
+                          steps_per_call=50)
+  (result,) = fqe.vectorized_fitted_q_evaluation([snapshot], dataset, config)
+  assert result.error is None
+  assert len(result.statistics['v_s0_replicates']) == 2
+  assert 'bellman_residual' in result.curve[0]['statistics']
+
+  rng = np.random.default_rng(0)
+  transitions = dataset.transitions
+
+  def batches():
+    while True:
+      rows = rng.integers(0, 120, 32)
+      yield transitions._replace(
+          observation=statistics.take(transitions.observation, rows),
+          next_observation=statistics.take(transitions.next_observation,
+                                           rows),
+          action=transitions.action[rows], reward=transitions.reward[rows],
+          discount=transitions.discount[rows])
+  result = fqe.fitted_q_evaluation(snapshot, dataset,
+                                   CONFIG.replace(num_steps=100,
+                                                  eval_every=100,
+                                                  steps_per_call=50),
+                                   iterator=batches())
+  assert np.isfinite(result.statistics['v_s0'])
+  # A state-task snapshot is refused on pixel data, in one sentence.
+  flat = snapshots.load_snapshot(snapshots.save_snapshot(
+      str(tmp_path / 'flat'), *networks.make_networks(
+          'deterministic', 3, 1, 8, 1, support),
+      {'action_size': 1, 'observation_size': 3}))
+  with pytest.raises(fqe.PolicySpecError, match='takes observations'):
+    fqe.fitted_q_evaluation(flat, dataset, CONFIG)
