@@ -46,7 +46,9 @@ class FQEConfig:
       same batches, vectorised or not.
     clip_norm: per-critic global-norm gradient clipping (None: none).
     steps_per_call: most updates run inside one compiled call.
-    jit_compile: compile the updates with XLA.
+    jit_compile: compile the updates with XLA (flat observations only:
+      pixel datasets always run TensorFlow's own kernels, XLA's CPU
+      convolutions being slower, `agents.registry.resolve_jit`).
     num_replicates: bootstrap replicates per policy (`bootstrap.py`): each
       is one critic fitted to its own resample of the dataset's episodes, all
       replicates of all policies in one stacked run; 1 fits the dataset
