@@ -21,13 +21,16 @@ The torso (`ConvTorso`): three 3x3 convolutions of 32 channels, each with
 stride 2 and a ReLU (64x64 -> 32x32 -> 16x16 -> 8x8), then a linear layer to
 `FEATURE_SIZE` (64) features, layer-normalised and squashed by tanh (the
 DrQ/RL Unplugged way to keep pixel features on the scale of proprioceptive
-inputs). Why this one: it is the smallest stack that sees the whole 64x64
-frame (receptive field 15 pixels at 8x8 cells) while costing about 4M
-multiply-adds per frame, so a batch of 256 trains on this 2-core CPU in a few
-hundred milliseconds; Acme's `ResNetTorso` (IMPALA) costs about 10x that and
-its `AtariTorso` (8x8/4, 4x4/2, 3x3/1) needs float inputs and is no cheaper.
-Strided convolutions instead of pooling keep every op a plain conv, which
-`agents.fqe.stacked` stacks per member. Its weights are plain variables in a
+inputs). Why this one: about 4M multiply-adds per 64x64 frame, so a forward
+and backward pass of a batch of 256 takes about 0.25 s on one core of this
+machine (benchmarks/pixel_learner_throughput.py, `conv_torso_fwd_bwd_seconds`);
+Acme's `ResNetTorso` (IMPALA, stride-1 convolutions and residual blocks at
+full resolution) costs about 30M per frame, 7x more. Acme's `AtariTorso`
+(8x8/4, 4x4/2, 3x3/1, VALID) costs about the same (3.2M) but is made for
+float 84x84 frames: on 64x64 its first layer keeps only 15x15 cells; the
+3x3/2 stack keeps 32x32 after its first layer. Plain strided convolutions
+(no pooling) keep every op one that `agents.fqe.stacked` can stack per
+member. Its weights are plain variables in a
 fixed order (`ConvTorso.weights_list`) applied by the pure function
 `conv_torso`, so FQE's stacked critics apply K members' torsos with the same
 function and the same numbers.

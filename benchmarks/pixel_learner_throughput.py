@@ -98,12 +98,23 @@ def build(kind, hidden, blocks, dataset, steps_per_call):
         dataset_iterator=iter(dataset.map(_Sample)),
         logger=loggers.NoOpLogger(), checkpoint=False)
     return learner, 1
-  from agents import registry  # pylint: disable=g-import-not-at-top
-  config = d4pg_learning.D4PGConfig(
+  # pylint: disable=g-import-not-at-top
+  from agents import registry
+  from agents.bc import learning as bc_learning
+  from agents.crr import learning as crr_learning
+  # pylint: enable=g-import-not-at-top
+  learner_cls, config_cls = {
+      'bc': (bc_learning.BCLearner, bc_learning.BCConfig),
+      'crr': (crr_learning.CRRLearner, crr_learning.CRRConfig),
+      'd4pg': (d4pg_learning.D4PGLearner, d4pg_learning.D4PGConfig),
+  }[kind]
+  if kind != 'd4pg':
+    policy, q = networks.make_task_networks('gaussian', spec, hidden, blocks,
+                                            support)
+  config = config_cls(
       learning_rate=1e-4, steps_per_call=steps_per_call,
       jit_compile=registry.resolve_jit('auto', has_images=True))
-  return d4pg_learning.D4PGLearner(policy, q, iter(dataset), config), (
-      steps_per_call)
+  return learner_cls(policy, q, iter(dataset), config), steps_per_call
 
 
 def conv_cost(repeats=3):
@@ -184,7 +195,8 @@ def fqe_rates(num_policies_list, rounds, updates, steps_per_call):
 def main(argv=None):
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--quick', action='store_true',
-                      help='256x1 only, fewer rounds, FQE at P = 1 and 4.')
+                      help='D4PG and Acme at 256x1 only, fewer rounds, FQE at '
+                      'P = 1 and 2.')
   parser.add_argument('--rounds', type=int, default=None)
   parser.add_argument('--updates', type=int, default=None,
                       help='updates per learner per round')
@@ -198,13 +210,15 @@ def main(argv=None):
     tf.config.threading.set_inter_op_parallelism_threads(args.threads)
 
   if args.quick:
+    kinds = ('acme_d4pg', 'd4pg')
     configs = [(256, 1)]
     rounds, updates = args.rounds or 3, args.updates or 4
-    fqe_policies = (1, 4)
+    fqe_policies, fqe_rounds = (1, 2), 2
   else:
+    kinds = ('acme_d4pg', 'd4pg', 'bc', 'crr')
     configs = [(64, 1), (256, 1)]
     rounds, updates = args.rounds or 5, args.updates or 8
-    fqe_policies = (1, 4, 8)
+    fqe_policies, fqe_rounds = (1, 4, 8), rounds
   command = 'python benchmarks/pixel_learner_throughput.py' + (
       ' --quick' if args.quick else '')
 
@@ -212,7 +226,7 @@ def main(argv=None):
   dataset = make_dataset()
   learners = {}
   for hidden, blocks in configs:
-    for kind in ('acme_d4pg', 'd4pg'):
+    for kind in kinds:
       learner, per_step = build(kind, hidden, blocks, dataset,
                                 args.steps_per_call)
       t = time.time()
@@ -239,7 +253,7 @@ def main(argv=None):
     print(name, row, flush=True)
   learners.clear()
 
-  fqe = fqe_rates(fqe_policies, rounds,
+  fqe = fqe_rates(fqe_policies, fqe_rounds,
                   args.steps_per_call * (1 if args.quick else 2),
                   args.steps_per_call)
   print('FQE', fqe, flush=True)
@@ -263,7 +277,7 @@ def main(argv=None):
       'tf_threads': args.threads or 'default',
       'rounds': rounds,
       'updates_per_round': updates,
-      'conv_torso_fwd_bwd_seconds': conv_cost(),
+      'conv_torso_fwd_bwd_seconds': conv_cost(2 if args.quick else 5),
       'fqe_stacked_pixel_critics': fqe,
       'seconds': round(time.time() - start, 1),
   }
