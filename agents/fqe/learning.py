@@ -47,7 +47,7 @@ from agents.fqe import stacked
 # Transitions on which the convergence rule measures the Bellman residual
 # (fewer for pixel data: every check encodes them with every member's torso).
 RESIDUAL_SAMPLE_SIZE = 4096
-PIXEL_RESIDUAL_SAMPLE_SIZE = 1024
+PIXEL_RESIDUAL_SAMPLE_SIZE = 512
 
 
 class FQELearner(compiled_learner.CompiledLearner):

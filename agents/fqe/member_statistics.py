@@ -29,6 +29,9 @@ from agents.fqe import policies as policies_lib
 from agents.fqe import stacked
 
 CHUNK_SIZE = statistics_lib.CHUNK_SIZE
+# Half the rows per member of one call on pixel data: K members' first
+# convolutions on 2 * 256 frames are K * 67 MB of activations (64x64 frames).
+PIXEL_CHUNK_SIZE = 256
 
 
 class MemberStatistics:
@@ -55,9 +58,9 @@ class MemberStatistics:
     self._critic = critic
     self._dataset = dataset
     self._discount = discount
-    self._chunk = chunk_size
     transitions = dataset.transitions
     flat = isinstance(transitions.observation, np.ndarray)
+    self._chunk = chunk_size if flat else min(chunk_size, PIXEL_CHUNK_SIZE)
     as_rows = ((lambda x: np.asarray(x, np.float32)) if flat else
                (lambda x: x))
     self._observation = as_rows(transitions.observation)

@@ -26,8 +26,11 @@ from agents import snapshots
 from agents import statistics
 from agents.fqe import errors
 
-# Rows per policy call when precomputing pi_e(s').
+# Rows per policy call when precomputing pi_e(s') (frames per call for
+# nested, pixel, observations: 1024 64x64 frames are 0.5 GB of first-layer
+# activations).
 _POLICY_CHUNK = 4096
+_PIXEL_POLICY_CHUNK = 1024
 
 
 @dataclasses.dataclass
@@ -175,6 +178,7 @@ def policy_actions(policy: EvaluatedPolicy, observations,
               for i in range(0, observations.shape[0], chunk_size)]
     return np.concatenate(chunks)
   chunks = []
+  chunk_size = min(chunk_size, _PIXEL_POLICY_CHUNK)
   for i in range(0, statistics.num_rows(observations), chunk_size):
     chunk = statistics.take(observations, slice(i, i + chunk_size))
     chunks.append(np.asarray(policy.tf_fn(tree.map_structure(tf.constant,
