@@ -246,3 +246,14 @@ def test_train_cell_snapshots_a_pixel_task(tmp_path):
   assert loaded.meta['hparams']['jit_compile'] is False  # 'auto': pixels.
   actions = loaded.policy_fn({'pixels': obs['pixels'][:3]})
   assert actions.shape == (3, 1) and np.all(np.abs(actions) <= 1)
+  # The cell resumes from its checkpoint (image encoders included).
+  records = training.train_cell(
+      spec.name, 'd4pg', {'batch_size': 4, 'hidden_size': 8,
+                          'steps_per_call': 2},
+      [2, 4], _iterator(data, batch_size=4), 'c0', str(tmp_path / 'cell'),
+      str(tmp_path / 'policies'))
+  assert [r[2] for r in records] == [2, 4]
+  resumed = snapshots.load_snapshot(records[1][1])
+  assert resumed.meta['learner_steps'] == 4
+  assert not np.array_equal(resumed.policy_fn({'pixels': obs['pixels'][:3]}),
+                            actions)

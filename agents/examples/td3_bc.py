@@ -57,7 +57,9 @@ def build_td3_bc(task_spec, hparams, iterator, discount, counter, logger,
                        learning_rate=float(hparams['learning_rate']),
                        discount=float(discount),
                        steps_per_call=int(hparams['steps_per_call']),
-                       jit_compile=registry.resolve_jit(hparams['jit_compile']))
+                       jit_compile=registry.resolve_jit(
+                           hparams['jit_compile'],
+                           has_images=task_spec.has_images))
   return TD3BCLearner(policy, critic_network, iterator, config,
                       counter=counter, logger=logger,
                       checkpoint_dir=checkpoint_dir)
