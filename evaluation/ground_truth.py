@@ -240,8 +240,7 @@ def ground_truth_of_snapshot(
   snapshot = snapshots.load_snapshot(path)
   meta = snapshot.meta
   task = task or meta['task']
-  check_policy_spec(task, meta.get('observation_size'),
-                    meta.get('action_size'), what=f'Snapshot {path}')
+  check_snapshot_spec(task, meta, what=f'Snapshot {path}')
   if discount is None:
     discount = float(meta.get('discount', DEFAULT_DISCOUNT))
   return ground_truth_return(
@@ -249,19 +248,54 @@ def ground_truth_of_snapshot(
       seed=seed, num_envs=num_envs, time_limit=time_limit, progress=progress)
 
 
-def check_policy_spec(task: str, observation_size: Optional[int],
-                      action_size: Optional[int],
-                      what: str = 'The policy') -> None:
-  """Raises PolicySpecError unless the sizes are the task's (None: unknown)."""
+def check_snapshot_spec(task: str, meta: Mapping[str, Any],
+                        what: str = 'The policy') -> None:
+  """Raises PolicySpecError unless a snapshot's inputs and outputs fit `task`.
+
+  Compares the snapshot's observation spec (snapshot.json's
+  `observation_spec`, `agents.snapshots.spec_to_json`'s {'shape', 'dtype'}
+  per leaf, or the flat `observation_size` of snapshots from before pixel
+  tasks) and its action size with the task's.
+  """
   spec = specs.task_spec(task)
-  want = (spec.observation_size, spec.action_size)
-  got = (observation_size, action_size)
-  if any(g is not None and int(g) != w for g, w in zip(got, want)):
+  want = spec_json(spec.observation_spec())
+  if 'observation_spec' in meta:
+    got = meta['observation_spec']
+  elif meta.get('observation_size') is not None:
+    got = {'shape': [int(meta['observation_size'])], 'dtype': 'float32'}
+  else:
+    got = want  # Unknown: the first policy call will tell.
+  action_size = meta.get('action_size')
+  if got != want or (action_size is not None and
+                     int(action_size) != spec.action_size):
     raise PolicySpecError(
-        f'{what} takes observations of size {observation_size} and returns '
-        f'actions of size {action_size}, but task {task} has observations of '
-        f'size {want[0]} and actions of size {want[1]}; evaluate it on the '
-        f'task it was trained on.')
+        f'{what} takes observations {_describe(got)} and returns actions of '
+        f'size {action_size}, but task {task} has observations '
+        f'{_describe(want)} and actions of size {spec.action_size}; evaluate '
+        f'it on the task it was trained on.')
+
+
+def spec_json(observation_spec) -> Any:
+  """A task's observation spec as snapshot.json stores it: {'shape': [...],
+  'dtype': name} per leaf, a dict of them for a pixel task."""
+  def leaf(s):
+    return {'shape': [int(d) for d in s.shape],
+            'dtype': np.dtype(s.dtype).name}
+  if isinstance(observation_spec, Mapping):
+    return {k: leaf(v) for k, v in sorted(observation_spec.items())}
+  return leaf(observation_spec)
+
+
+def _describe(spec) -> str:
+  """'of size 17' (flat float32) or '{pixels: uint8 [64, 64, 3]}'."""
+  def leaf(v):
+    return f"{v['dtype']} {v['shape']}"
+  if isinstance(spec, Mapping) and set(spec) == {'shape', 'dtype'}:
+    if spec['dtype'] == 'float32' and len(spec['shape']) == 1:
+      return f"of size {spec['shape'][0]}"
+    return leaf(spec)
+  return '{' + ', '.join(f'{k}: {leaf(v)}'
+                         for k, v in sorted(spec.items())) + '}'
 
 
 def _check_arguments(num_episodes, discount, seed, num_envs) -> List[int]:

@@ -92,9 +92,8 @@ class OnlineActor:
     # pylint: enable=g-import-not-at-top
     if path not in self._policies:
       snapshot = snapshots.load_snapshot(path)
-      ground_truth.check_policy_spec(
-          self._task, snapshot.meta.get('observation_size'),
-          snapshot.meta.get('action_size'), what=f'Snapshot {path}')
+      ground_truth.check_snapshot_spec(self._task, snapshot.meta,
+                                       what=f'Snapshot {path}')
       self._policies[path] = snapshot.policy_fn
     result = ground_truth.ground_truth_return(
         self._policies[path], self._task, num_episodes=1,

@@ -316,3 +316,24 @@ def test_tf_policy_same_seed_same_returns():
   np.testing.assert_array_equal(a.discounted_returns, b.discounted_returns)
   assert a.policy_time_s > 0.0 and a.wall_time_s > a.policy_time_s
   assert np.all(a.discounted_returns > 0.0)
+
+
+def test_pixel_snapshot_spec_is_checked_leaf_by_leaf():
+  pixels = {'pixels': {'shape': [64, 64, 3], 'dtype': 'uint8'}}
+  ground_truth.check_snapshot_spec(
+      'cartpole_swingup_pixels', {'observation_spec': pixels,
+                                  'action_size': 1})
+  # A state snapshot of the same physics does not take frames.
+  with pytest.raises(ground_truth.PolicySpecError) as info:
+    ground_truth.check_snapshot_spec(
+        'cartpole_swingup_pixels', _meta(), what='Snapshot p/2')
+  assert str(info.value).startswith(
+      'Snapshot p/2 takes observations of size 5 and returns actions of size '
+      '1, but task cartpole_swingup_pixels has observations {pixels: uint8 '
+      '[64, 64, 3]}')
+  # Frames of another size are another task.
+  small = {'pixels': {'shape': [32, 32, 3], 'dtype': 'uint8'}}
+  with pytest.raises(ground_truth.PolicySpecError, match='32, 32, 3'):
+    ground_truth.check_snapshot_spec(
+        'cartpole_swingup_pixels', {'observation_spec': small,
+                                    'action_size': 1})
