@@ -38,11 +38,8 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
 # pylint: disable=g-import-not-at-top
-from agents import critic
 from agents import networks
-from agents.bc import learning as bc_learning
-from agents.crr import learning as crr_learning
-from agents.d4pg import learning as d4pg_learning
+import learners  # benchmarks/learners.py, beside this script
 # pylint: enable=g-import-not-at-top
 
 RESULT = os.path.join(_ROOT, 'benchmarks', 'results',
@@ -51,9 +48,6 @@ BATCH_SIZE = 256
 OBSERVATION_SIZE = 5
 ACTION_SIZE = 1
 DATASET_SIZE = 10_000
-
-_Sample = collections.namedtuple('_Sample', ['data'])
-
 
 def make_dataset():
   """Random transitions sampled by offline.tf_dataset, batched to 256."""
@@ -77,26 +71,9 @@ def build(kind, hidden, blocks, dataset, steps_per_call, jit_compile):
   policy, q = networks.make_networks(policy_kind, OBSERVATION_SIZE,
                                      ACTION_SIZE, hidden, blocks, support)
   if kind == 'acme_d4pg':
-    # pylint: disable=g-import-not-at-top
-    from acme.agents.tf.d4pg import learning as acme_d4pg
-    from acme.utils import loggers
-    # pylint: enable=g-import-not-at-top
-    learner = acme_d4pg.D4PGLearner(
-        policy_network=policy, critic_network=q,
-        target_policy_network=critic.make_target(policy),
-        target_critic_network=critic.make_target(q),
-        discount=0.99, target_update_period=100,
-        dataset_iterator=iter(dataset.map(_Sample)),
-        logger=loggers.NoOpLogger(), checkpoint=False)
-    return learner, 1
-  learner_cls, config_cls = {
-      'bc': (bc_learning.BCLearner, bc_learning.BCConfig),
-      'crr': (crr_learning.CRRLearner, crr_learning.CRRConfig),
-      'd4pg': (d4pg_learning.D4PGLearner, d4pg_learning.D4PGConfig),
-  }[kind]
-  config = config_cls(learning_rate=1e-4, steps_per_call=steps_per_call,
-                      jit_compile=jit_compile)
-  return learner_cls(policy, q, iter(dataset), config), steps_per_call
+    return learners.acme_d4pg(policy, q, dataset), 1
+  return (learners.ours(kind, policy, q, dataset, steps_per_call,
+                        jit_compile), steps_per_call)
 
 
 def matmul_gflops(size=256, steps=500):

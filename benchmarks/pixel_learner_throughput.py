@@ -40,10 +40,9 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
 # pylint: disable=g-import-not-at-top,wrong-import-position
-from agents import critic as critic_lib
 from agents import encoders
 from agents import networks
-from agents.d4pg import learning as d4pg_learning
+import learners  # benchmarks/learners.py, beside this script
 from offline import specs
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
@@ -52,9 +51,6 @@ RESULT = os.path.join(_ROOT, 'benchmarks', 'results',
 TASK = 'cartpole_swingup_pixels'
 BATCH_SIZE = 256
 NUM_FRAMES = 2_000
-
-_Sample = collections.namedtuple('_Sample', ['data'])
-
 
 def make_dataset(seed=0):
   """Random uint8 frames and transitions, sampled uniformly by tf.data."""
@@ -86,35 +82,14 @@ def build(kind, hidden, blocks, dataset, steps_per_call):
   policy, q = networks.make_task_networks('deterministic', spec, hidden,
                                           blocks, support)
   if kind == 'acme_d4pg':
-    # pylint: disable=g-import-not-at-top
-    from acme.agents.tf.d4pg import learning as acme_d4pg
-    from acme.utils import loggers
-    # pylint: enable=g-import-not-at-top
-    learner = acme_d4pg.D4PGLearner(
-        policy_network=policy, critic_network=q,
-        target_policy_network=critic_lib.make_target(policy),
-        target_critic_network=critic_lib.make_target(q),
-        discount=0.99, target_update_period=100,
-        dataset_iterator=iter(dataset.map(_Sample)),
-        logger=loggers.NoOpLogger(), checkpoint=False)
-    return learner, 1
-  # pylint: disable=g-import-not-at-top
-  from agents import registry
-  from agents.bc import learning as bc_learning
-  from agents.crr import learning as crr_learning
-  # pylint: enable=g-import-not-at-top
-  learner_cls, config_cls = {
-      'bc': (bc_learning.BCLearner, bc_learning.BCConfig),
-      'crr': (crr_learning.CRRLearner, crr_learning.CRRConfig),
-      'd4pg': (d4pg_learning.D4PGLearner, d4pg_learning.D4PGConfig),
-  }[kind]
+    return learners.acme_d4pg(policy, q, dataset), 1
+  from agents import registry  # pylint: disable=g-import-not-at-top
   if kind != 'd4pg':
     policy, q = networks.make_task_networks('gaussian', spec, hidden, blocks,
                                             support)
-  config = config_cls(
-      learning_rate=1e-4, steps_per_call=steps_per_call,
-      jit_compile=registry.resolve_jit('auto', has_images=True))
-  return learner_cls(policy, q, iter(dataset), config), steps_per_call
+  jit = registry.resolve_jit('auto', has_images=True)
+  return (learners.ours(kind, policy, q, dataset, steps_per_call, jit),
+          steps_per_call)
 
 
 def conv_cost(repeats=3):
