@@ -62,14 +62,7 @@ def from_episodes(observations: np.ndarray, actions: np.ndarray,
       discount=flat(discount),
       next_observation=flat(observations[:, 1:]),
       extras=())
-  episodes = dataset_lib.EpisodeView(
-      initial_observations=observations[:, 0].copy(),
-      returns=rewards.sum(1).astype(np.float32),
-      lengths=np.full([num_episodes], length, np.int64),
-      transition_episode=np.repeat(np.arange(num_episodes), length))
-  return dataset_lib.OfflineDataset(task=task, path='<memory>',
-                                    transitions=transitions,
-                                    episodes=episodes)
+  return _in_memory(task, transitions, observations[:, 0].copy(), rewards)
 
 
 def constant_reward_dataset(reward: float, num_episodes: int, length: int,
@@ -141,6 +134,12 @@ def pixel_from_episodes(frames: np.ndarray, actions: np.ndarray,
   transitions = types.Transition(
       observation=observation, action=flat(actions), reward=flat(rewards),
       discount=flat(discount), next_observation=next_observation, extras=())
+  return _in_memory(task, transitions, initial, rewards)
+
+
+def _in_memory(task, transitions, initial, rewards):
+  """An OfflineDataset of equal-length episodes: rewards [E, T]."""
+  num_episodes, length = rewards.shape
   episodes = dataset_lib.EpisodeView(
       initial_observations=initial,
       returns=rewards.sum(1).astype(np.float32),
