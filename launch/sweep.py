@@ -267,6 +267,33 @@ class SweepOutcome:
     return 0 if self.report and not self.failed else 1
 
 
+# Pixel learners here: about one update per second per core at batch 256
+# (BENCHMARKS.md, pixel learner throughput), the convolutions being the step.
+PIXEL_UPDATES_PER_CORE_SECOND_AT_256 = 1.0
+_PIXEL_WARNING_CPU_HOURS = 1.0
+
+
+def pixel_cost_warning(task: str, grid) -> Optional[str]:
+  """A sentence when a pixel task's training alone will take hours, or None.
+
+  Counts each cell's learner updates (its last snapshot), scaled by its batch
+  size against batch 256, at the measured pixel learner speed.
+  """
+  from offline import specs  # pylint: disable=g-import-not-at-top
+  if not specs.task_spec(task).has_images:
+    return None
+  seconds = sum(
+      max(c.snapshot_steps) * dict(c.hparams).get('batch_size', 256) / 256.
+      for c in grid.cells) / PIXEL_UPDATES_PER_CORE_SECOND_AT_256
+  hours = seconds / 3600.
+  if hours < _PIXEL_WARNING_CPU_HOURS:
+    return None
+  return (f'ohs-sweep: {task} learns from camera frames at about one learner '
+          f'update per second per core at batch 256 (BENCHMARKS.md), so '
+          f'grid {grid.name}\'s training alone is about {hours:,.0f} CPU '
+          f'hours before FQE; --grid=tiny checks the pipeline in minutes.')
+
+
 def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   """Validates, launches and waits for a sweep."""
   # pylint: disable=g-import-not-at-top
@@ -301,6 +328,9 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   print(f'ohs-sweep: {config.task}, grid {config.grid.name} '
         f'({len(config.grid.cells)} cells, {config.grid.num_policies} '
         f'policies), workdir {workdir}; node logs in {log_dir}')
+  warning = pixel_cost_warning(config.task, config.grid)
+  if warning:
+    print(warning, file=sys.stderr)
   report = os.path.join(workdir, 'report', 'index.html')
   finished = threading.Event()
   bars = threading.Thread(target=_progress_loop,

@@ -334,3 +334,20 @@ def test_stage_memory_is_the_largest_peak_of_the_stage_s_workers(tmp_path):
   peaks = {s['kind']: s['peak_rss_mib'] for s in stages}
   assert peaks == {'train': 1200.5, 'fqe': 2500.0, 'gt': None,
                    'fqe_bootstrap': 2500.0}
+
+
+def test_a_pixel_sweep_of_hours_says_so_before_it_starts():
+  from launch import grids  # pylint: disable=g-import-not-at-top
+  from launch import sweep  # pylint: disable=g-import-not-at-top
+  cpu = grids.cpu_grid()
+  # 32 cells of 3,000 updates at batch 256, one update per second per core.
+  hours = sum(max(c.snapshot_steps) for c in cpu.cells) / 3600
+  assert round(hours) == 27
+  warning = sweep.pixel_cost_warning('cartpole_swingup_pixels', cpu)
+  assert f'about {round(hours)} CPU hours' in warning
+  assert warning.endswith('--grid=tiny checks the pipeline in minutes.')
+  # State tasks and the tiny grid (8 policies of 40 updates at batch 32) run
+  # without it.
+  assert sweep.pixel_cost_warning('cartpole_swingup', cpu) is None
+  assert sweep.pixel_cost_warning('cartpole_swingup_pixels',
+                                  grids.tiny_grid()) is None
