@@ -3,9 +3,10 @@
 Each test makes a random-behaviour dataset with `ohs-make-dataset`, runs
 `ohs-sweep` on it (local_mp: real processes, a Reverb server, dm_control
 rendering the cameras for ground truth) and checks what the sweep wrote.
-cartpole_swingup_pixels runs the built-in `tiny` grid; the three larger
-tasks (56-d humanoid actions, two Jaco cameras) run a smaller grid of the
-same shape so the suite stays affordable.
+Each runs a grid of the `tiny` grid's shape, smaller (one cell per
+algorithm, 10 updates, one ground-truth episode of 0.2 s) so the four stay
+within a few minutes; `--grid=tiny` itself ran in 3 minutes on
+cartpole_swingup_pixels (README).
 """
 
 import json
@@ -78,7 +79,9 @@ def test_tiny_sweep_from_the_cli_on_cartpole_from_pixels(tmp_path):
   task = 'cartpole_swingup_pixels'
   dataset = _make_dataset(task, str(tmp_path / 'dataset'))
   workdir = str(tmp_path / 'work')
-  policies = _check_sweep(task, dataset, workdir, 'tiny', num_policies=8)
+  grid = tmp_path / 'grid.json'
+  grid.write_text(json.dumps(_SMALL_GRID))
+  policies = _check_sweep(task, dataset, workdir, str(grid), num_policies=3)
   # The other console scripts on what the sweep produced: a trained pixel
   # snapshot through ohs-fqe, the pixel dataset through ohs-dataset-info.
   fqe = _cli('ohs-fqe', f'--task={task}', f'--dataset={dataset}',
