@@ -68,16 +68,18 @@ class MemberStatistics:
     next_observation = as_rows(transitions.next_observation)
     self._continues = statistics_lib.continuing(transitions)
     # pi_k(s_t) is pi_k(s'_{t-1}) where row t-1 continues into row t; only the
-    # other rows (episode starts) need pi_k evaluated.
+    # other rows (episode starts) need pi_k evaluated. Those are read from
+    # next_actions chunk by chunk (`_policy_actions`), not copied into a
+    # second [P, N, A] array (768 MB for 16 policies of a 2M-transition
+    # dataset; benchmarks/dataset_scale.py).
     reached = np.zeros_like(self._continues)
     reached[1:] = self._continues[:-1]
-    actions = np.empty_like(next_actions)
-    actions[:, 1:][:, reached[1:]] = (
-        next_actions[:, :-1][:, self._continues[:-1]])
+    self._reached = reached
+    self._next_actions = next_actions
+    self._start_rows = np.flatnonzero(~reached)
     starts = statistics_lib.take(self._observation, ~reached)
-    for k, policy in enumerate(policies):
-      actions[k, ~reached] = policies_lib.policy_actions(policy, starts)
-    self._actions = actions
+    self._start_actions = np.stack(
+        [policies_lib.policy_actions(policy, starts) for policy in policies])
     # Next states that are not the following row's state: evaluated apart.
     self._end_observation = statistics_lib.take(next_observation,
                                                 ~self._continues)
@@ -91,8 +93,9 @@ class MemberStatistics:
     self._missing_initial_actions = np.stack(
         [policies_lib.policy_actions(p, missing)
          if statistics_lib.num_rows(missing) else
-         np.zeros([0, actions.shape[-1]], np.float32) for p in policies])
+         np.zeros([0, next_actions.shape[-1]], np.float32) for p in policies])
     num_members = critic.num_members
+    action_size = next_actions.shape[-1]
     if flat:
       observation_spec = tf.TensorSpec(
           [None, self._observation.shape[1]], tf.float32)
@@ -105,26 +108,40 @@ class MemberStatistics:
     self._values = tf.function(
         self._member_values, jit_compile=jit_compile, input_signature=[
             observation_spec,
-            tf.TensorSpec([num_members, None, actions.shape[-1]], tf.float32)])
+            tf.TensorSpec([num_members, None, action_size], tf.float32)])
 
   def _member_values(self, observation: tf.Tensor,
                      actions: tf.Tensor) -> tf.Tensor:
     """Mean Q_k(s, a_k) [K, B] for states [B, O] and actions [K, B, A]."""
     return self._critic.members_mean(observation, actions)
 
-  def _evaluate(self, observation: np.ndarray,
-                actions: np.ndarray) -> np.ndarray:
+  def _policy_actions(self, start: int, end: int) -> np.ndarray:
+    """pi_p(s_t) [P, T, A] for rows start..end-1 of the dataset."""
+    end = min(end, self._reached.shape[0])
+    rows = np.arange(start, end)
+    reached = self._reached[start:end]
+    out = np.empty((self._next_actions.shape[0], end - start,
+                    self._next_actions.shape[-1]), self._next_actions.dtype)
+    out[:, reached] = self._next_actions[:, rows[reached] - 1]
+    out[:, ~reached] = self._start_actions[
+        :, np.searchsorted(self._start_rows, rows[~reached])]
+    return out
+
+  def _evaluate(self, observation, actions) -> np.ndarray:
     """[K, B] values of every member, in chunks of rows.
 
     Args:
-      observation: [B, O] states.
-      actions: [P, B, A] one action per policy and state.
+      observation: [B, O] states (or a nest of [B, ...]).
+      actions: [P, B, A] one action per policy and state, or a callable
+        (start, end) -> [P, end - start, A] giving them chunk by chunk.
     """
     out = [np.zeros([self._critic.num_members, 0])]
     for start in range(0, statistics_lib.num_rows(observation),
                        2 * self._chunk):
       end = start + 2 * self._chunk
-      chunk = np.repeat(actions[:, start:end], self._num_replicates, axis=0)
+      part = (actions(start, end) if callable(actions) else
+              actions[:, start:end])
+      chunk = np.repeat(part, self._num_replicates, axis=0)
       rows = tf.nest.map_structure(
           lambda x, spec: tf.constant(x, spec.dtype),
           statistics_lib.take(observation, slice(start, end)),
@@ -136,10 +153,10 @@ class MemberStatistics:
     """q_sa, q_s_pi, q_next [K, N] and q_s0 [K, E] of every member now."""
     num_members = self._critic.num_members
     dataset_actions = np.broadcast_to(self._action,
-                                      (len(self._actions),) +
+                                      (self._next_actions.shape[0],) +
                                       self._action.shape)
     q_sa = self._evaluate(self._observation, dataset_actions)
-    q_s_pi = self._evaluate(self._observation, self._actions)
+    q_s_pi = self._evaluate(self._observation, self._policy_actions)
     ends = self._evaluate(self._end_observation, self._end_actions)
     q_next = np.stack([statistics_lib.next_values(q_s_pi[k], self._continues,
                                                   ends[k])
