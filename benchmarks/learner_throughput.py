@@ -25,7 +25,6 @@ Writes benchmarks/results/learner_throughput.json.
 """
 
 import argparse
-import collections
 import os
 import sys
 import time
@@ -39,7 +38,7 @@ sys.path.insert(0, _ROOT)
 
 # pylint: disable=g-import-not-at-top
 from agents import networks
-import learners  # benchmarks/learners.py, beside this script
+import learners as learners_lib  # benchmarks/learners.py, beside this
 # pylint: enable=g-import-not-at-top
 
 RESULT = os.path.join(_ROOT, 'benchmarks', 'results',
@@ -71,8 +70,8 @@ def build(kind, hidden, blocks, dataset, steps_per_call, jit_compile):
   policy, q = networks.make_networks(policy_kind, OBSERVATION_SIZE,
                                      ACTION_SIZE, hidden, blocks, support)
   if kind == 'acme_d4pg':
-    return learners.acme_d4pg(policy, q, dataset), 1
-  return (learners.ours(kind, policy, q, dataset, steps_per_call,
+    return learners_lib.acme_d4pg(policy, q, dataset), 1
+  return (learners_lib.ours(kind, policy, q, dataset, steps_per_call,
                         jit_compile), steps_per_call)
 
 
@@ -134,22 +133,8 @@ def main(argv=None):
             flush=True)
       learners[(kind, hidden, blocks)] = (learner, per_step)
 
-  rates = collections.defaultdict(list)
-  for _ in range(rounds):
-    for key, (learner, per_step) in learners.items():
-      calls = max(1, updates // per_step)
-      t = time.time()
-      for _ in range(calls):
-        learner.step()
-      rates[key].append(calls * per_step / (time.time() - t))
-
-  table = {}
-  for (kind, hidden, blocks), values in rates.items():
-    table.setdefault(f'{hidden}x{blocks}', {})[kind] = round(
-        float(np.median(values)), 1)
-  for name, row in table.items():
-    row['d4pg_ratio'] = round(row['d4pg'] / row['acme_d4pg'], 2)
-    print(name, row, flush=True)
+  rates = learners_lib.interleaved_rates(learners, rounds, updates)
+  table = learners_lib.median_table(rates, 1)
 
   headline = table['256x1']
   result = {

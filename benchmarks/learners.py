@@ -8,6 +8,9 @@ sys.path.
 """
 
 import collections
+import time
+
+import numpy as np
 
 # pylint: disable=g-import-not-at-top
 from agents import critic
@@ -47,3 +50,37 @@ def ours(kind, policy, q, dataset, steps_per_call, jit_compile):
   config = config_cls(learning_rate=1e-4, steps_per_call=steps_per_call,
                       jit_compile=jit_compile)
   return learner_cls(policy, q, iter(dataset), config)
+
+
+def interleaved_rates(learners, rounds, updates):
+  """Updates/s of each learner, `rounds` times, the learners taking turns.
+
+  Args:
+    learners: key -> (learner, updates per `step()`), already warmed up.
+    rounds: how many times each learner is timed.
+    updates: about how many updates each timing runs.
+
+  Returns:
+    key -> [updates/s of each round].
+  """
+  rates = collections.defaultdict(list)
+  for _ in range(rounds):
+    for key, (learner, per_step) in learners.items():
+      calls = max(1, updates // per_step)
+      start = time.time()
+      for _ in range(calls):
+        learner.step()
+      rates[key].append(calls * per_step / (time.time() - start))
+  return rates
+
+
+def median_table(rates, digits):
+  """'HxB' -> {kind: median updates/s, 'd4pg_ratio': ours / Acme's}."""
+  table = {}
+  for (kind, hidden, blocks), values in rates.items():
+    table.setdefault(f'{hidden}x{blocks}', {})[kind] = round(
+        float(np.median(values)), digits)
+  for name, row in table.items():
+    row['d4pg_ratio'] = round(row['d4pg'] / row['acme_d4pg'], 2)
+    print(name, row, flush=True)
+  return table

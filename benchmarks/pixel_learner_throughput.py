@@ -42,7 +42,7 @@ sys.path.insert(0, _ROOT)
 # pylint: disable=g-import-not-at-top,wrong-import-position
 from agents import encoders
 from agents import networks
-import learners  # benchmarks/learners.py, beside this script
+import learners as learners_lib  # benchmarks/learners.py, beside this
 from offline import specs
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
@@ -82,13 +82,13 @@ def build(kind, hidden, blocks, dataset, steps_per_call):
   policy, q = networks.make_task_networks('deterministic', spec, hidden,
                                           blocks, support)
   if kind == 'acme_d4pg':
-    return learners.acme_d4pg(policy, q, dataset), 1
+    return learners_lib.acme_d4pg(policy, q, dataset), 1
   from agents import registry  # pylint: disable=g-import-not-at-top
   if kind != 'd4pg':
     policy, q = networks.make_task_networks('gaussian', spec, hidden, blocks,
                                             support)
   jit = registry.resolve_jit('auto', has_images=True)
-  return (learners.ours(kind, policy, q, dataset, steps_per_call, jit),
+  return (learners_lib.ours(kind, policy, q, dataset, steps_per_call, jit),
           steps_per_call)
 
 
@@ -210,22 +210,8 @@ def main(argv=None):
             flush=True)
       learners[(kind, hidden, blocks)] = (learner, per_step)
 
-  rates = collections.defaultdict(list)
-  for _ in range(rounds):
-    for key, (learner, per_step) in learners.items():
-      calls = max(1, updates // per_step)
-      t = time.time()
-      for _ in range(calls):
-        learner.step()
-      rates[key].append(calls * per_step / (time.time() - t))
-
-  table = {}
-  for (kind, hidden, blocks), values in rates.items():
-    table.setdefault(f'{hidden}x{blocks}', {})[kind] = round(
-        float(np.median(values)), 3)
-  for name, row in table.items():
-    row['d4pg_ratio'] = round(row['d4pg'] / row['acme_d4pg'], 2)
-    print(name, row, flush=True)
+  rates = learners_lib.interleaved_rates(learners, rounds, updates)
+  table = learners_lib.median_table(rates, 3)
   learners.clear()
 
   fqe = fqe_rates(fqe_policies, fqe_rounds,
