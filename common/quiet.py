@@ -4,6 +4,8 @@ Importing any of the project's packages calls `configure()` before TensorFlow lo
 Set OHS_VERBOSE=1 (or pass --verbose to a CLI, which calls `configure(verbose=True)`)
 to see everything. The settings travel to child processes in the environment, so a
 spawned process that imports the project is as quiet (or as verbose) as its parent.
+The same way, every process gets the project's TensorFlow kernel and rendering
+defaults (oneDNN on, `MUJOCO_GL`), each unless the environment already sets it.
 """
 
 import logging
@@ -13,6 +15,9 @@ import warnings
 _VERBOSE_ENV = 'OHS_VERBOSE'
 # Warnings never shown unless verbose, whatever filters a library installs later.
 _QUIET_CATEGORIES = (DeprecationWarning, PendingDeprecationWarning)
+
+# TF_ENABLE_ONEDNN_OPTS unless the environment sets it (see `configure`).
+ONEDNN_DEFAULT = '1'
 
 _state = {'showwarning': None, 'set_pythonwarnings': False}
 
@@ -78,6 +83,12 @@ def configure(verbose: bool = False) -> None:
   os.environ['TF2_BEHAVIOR'] = '1'
   if verbose:
     os.environ[_VERBOSE_ENV] = '1'
+  # oneDNN's CPU kernels (TF 2.9's default; TF 2.8 ships them off): pixel
+  # learners' convolutions run 1.8x faster with them on this machine's CPU
+  # (benchmarks/pixel_learner_throughput.py); read once, when TensorFlow is
+  # imported, by each process, so it also reaches every worker. Set
+  # TF_ENABLE_ONEDNN_OPTS=0 to run TF 2.8's own kernels.
+  os.environ.setdefault('TF_ENABLE_ONEDNN_OPTS', ONEDNN_DEFAULT)
   if verbose_requested():
     os.environ['TF_CPP_MIN_LOG_LEVEL'] = '0'
     logging.getLogger('tensorflow').setLevel(logging.INFO)
@@ -87,7 +98,6 @@ def configure(verbose: bool = False) -> None:
   # the Launchpad workers. Set, not defaulted: importing TensorFlow first sets
   # it to '1' itself, which would otherwise be inherited by every worker.
   os.environ['TF_CPP_MIN_LOG_LEVEL'] = '3'
-  os.environ.setdefault('TF_ENABLE_ONEDNN_OPTS', '0')
   # No GPU here: stop TensorFlow probing for CUDA libraries.
   os.environ.setdefault('CUDA_VISIBLE_DEVICES', '')
   os.environ.setdefault('GRPC_VERBOSITY', 'ERROR')

@@ -67,7 +67,7 @@ class Grid:
   """A whole grid: its cells and the settings of evaluation that go with it.
 
   Attributes:
-    name: 'paper', 'cpu', 'tiny' or the user file's name.
+    name: 'paper', 'cpu', 'tiny', 'pixels' or the user file's name.
     cells: the learner runs.
     fqe: FQE settings (keyword arguments of agents.fqe.FQEConfig).
     gt_episodes: ground-truth episodes per policy.
@@ -201,7 +201,37 @@ def tiny_grid() -> Grid:
       bootstrap_replicates=2)
 
 
-BUILTIN = {'paper': paper_grid, 'cpu': cpu_grid, 'tiny': tiny_grid}
+def pixels_grid() -> Grid:
+  """cartpole_swingup_pixels at CPU size (issue 18): 16 policies, ~40 min.
+
+  8 cells (2 BC, 4 CRR, 2 D4PG: learning rates 1e-3/1e-4, CRR betas
+  0.1/10), hidden 64 with one block, snapshotted at the `cpu` grid's 1k and
+  3k learner steps, at batch 64: a pixel learner step costs about 8
+  ConvTorso passes (agents/encoders.py), about 14 updates/s per core at batch
+  64 against 1.8 at 256 (benchmarks/pixel_learner_throughput.py).
+  FQE runs a fixed 2,000 updates at batch 64 (200 backups with the target
+  copied every 10), no bootstrap stage. Ground truth: 10 episodes per policy
+  of 5 s (500 steps) instead of 10 s: each step renders the camera (10-15 ms),
+  and with gamma 0.99 the steps after 500 weigh 0.99^500 = 0.7% of the
+  discounted return. The same grid on the state task (cartpole_swingup)
+  compares pixels with state on the same episodes (RESULTS.md).
+  """
+  return Grid(
+      name='pixels',
+      cells=make_cells(
+          algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
+          shared={'hidden_size': (64,), 'num_blocks': (1,),
+                  'learning_rate': (1e-3, 1e-4),
+                  'target_update_period': (10,), 'batch_size': (64,)},
+          snapshot_steps=(1_000, 3_000)),
+      fqe=(('batch_size', 64), ('num_steps', 2_000)),
+      gt_episodes=10,
+      time_limit=5.0,
+      bootstrap_candidates=0)
+
+
+BUILTIN = {'paper': paper_grid, 'cpu': cpu_grid, 'tiny': tiny_grid,
+           'pixels': pixels_grid}
 
 
 def load_grid(name_or_path: str) -> Grid:

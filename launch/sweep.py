@@ -31,7 +31,8 @@ _DATASET = flags.DEFINE_string(
     'made on first use (about 30 min for cartpole_swingup) and cached in '
     '~/.cache/ohs/datasets/<task> ($OHS_CACHE moves it) for later sweeps.')
 _GRID = flags.DEFINE_string(
-    'grid', 'cpu', 'Grid: paper, cpu, tiny, or a JSON file (see launch/grids.py).')
+    'grid', 'cpu', 'Grid: paper, cpu, tiny, pixels (cartpole_swingup_pixels at CPU '
+    'size), or a JSON file (see launch/grids.py).')
 _WORKDIR = flags.DEFINE_string(
     'workdir', None, 'Where results, policies, logs and the report go. '
     'Default: ./ohs_workdir/<task>-<grid>.')
