@@ -65,3 +65,38 @@ def test_claim_verdicts_follow_the_numbers():
   # CRR above D4PG but the best cell is OPE V(s0) of BC, not CRR; only BC
   # above 0.9; regrets 0.1 < half the median regret 0.5.
   assert verdicts == ['yes', 'yes', 'yes', 'no', 'for BC only', 'yes']
+
+
+def test_summary_table_puts_each_task_and_algorithm_on_a_row(tmp_path):
+  summary = _load('summary_table')
+  def report(task, bc_ope_v, bc_orl_opc_p75):
+    return {'task': task, 'algorithms': ['bc'],
+            'soft_opc_best_threshold': {'orl': 'soft_opc_p75',
+                                        'ope': 'soft_opc_p50'},
+            'metrics': [
+                _metric('ope', 'v_s0', 'bc', bc_ope_v, regret5=0.25),
+                _metric('ope', 'v_s0', 'all', 0.5),
+                _metric('orl', 'soft_opc_p50', 'bc', -0.9),
+                _metric('orl', 'soft_opc_p75', 'bc', bc_orl_opc_p75,
+                        regret5=0.75)]}
+  reports = [report('cheetah_run', 0.8, 0.3), report('walker_walk', 0.6, 0.1)]
+  lines = summary.markdown(reports, 'spearman')
+  # Header, rule, then task x (bc, all).
+  assert len(lines) == 2 + 4
+  cells = [c.strip() for c in lines[2].strip('|').split('|')]
+  columns = [c.strip() for c in lines[0].strip('|').split('|')]
+  assert cells[0] == 'cheetah_run / bc'
+  # Soft OPC is the critic's best threshold (ORL: p75, not p50's -0.9).
+  assert cells[columns.index('ORL Soft OPC')] == '0.30'
+  assert cells[columns.index('OPE V(s0)')] == '0.80'
+  assert cells[columns.index('OPE avg Q')] == '-'
+  walker_all = [c.strip() for c in lines[5].strip('|').split('|')]
+  assert walker_all[0] == 'walker_walk / all'
+  assert walker_all[columns.index('OPE V(s0)')] == '0.50'
+  regret = summary.markdown(reports, 'regret5')
+  cells = [c.strip() for c in regret[2].strip('|').split('|')]
+  assert cells[columns.index('OPE V(s0)')] == '0.25'
+  assert cells[columns.index('ORL Soft OPC')] == '0.75'
+  out = tmp_path / 'summary.png'
+  summary.figure(reports, str(out))
+  assert out.stat().st_size > 10_000
