@@ -156,9 +156,11 @@ def _why(strategy, policies, estimates, order) -> str:
     return ('FQE has not finished for any policy yet, so this is the highest '
             'ORL V(s0), from the learners\' own critics; every strategy '
             'needs FQE\'s estimates.')
-  reason = ('the default strategy: on three cartpole datasets in RESULTS.md '
-            'its pick was closer to the best policy than the paper\'s argmax '
-            'on average (normalised regret 0.48 against 0.78)'
+  reason = ('the default strategy: in RESULTS.md its pick was closer to the '
+            'best policy than the paper\'s argmax on three cartpole_swingup '
+            'datasets (normalised regret 0.48 against 0.78 on average) and '
+            'as close on cheetah_run (0.65 both); measured on those tasks '
+            'only'
             if strategy == selection.DEFAULT_STRATEGY else
             'the strategy this report was asked to use')
   why = f'Ranked by {selection.STRATEGIES[strategy][1]}, {reason}'

@@ -268,9 +268,10 @@ class SweepOutcome:
     return 0 if self.report and not self.failed else 1
 
 
-# Pixel learners here: about one update per second per core at batch 256
-# (BENCHMARKS.md, pixel learner throughput), the convolutions being the step.
-PIXEL_UPDATES_PER_CORE_SECOND_AT_256 = 1.0
+# Pixel learners here: about 1.8 updates per second per core at batch 256
+# with oneDNN's kernels, ohs's default (BENCHMARKS.md, pixel learner
+# throughput; 0.7 with TF 2.8's own), the convolutions being the step.
+PIXEL_UPDATES_PER_CORE_SECOND_AT_256 = 1.8
 _PIXEL_WARNING_CPU_HOURS = 1.0
 
 
@@ -289,8 +290,9 @@ def pixel_cost_warning(task: str, grid) -> Optional[str]:
   hours = seconds / 3600.
   if hours < _PIXEL_WARNING_CPU_HOURS:
     return None
-  return (f'ohs-sweep: {task} learns from camera frames at about one learner '
-          f'update per second per core at batch 256 (BENCHMARKS.md), so '
+  return (f'ohs-sweep: {task} learns from camera frames at about '
+          f'{PIXEL_UPDATES_PER_CORE_SECOND_AT_256:g} learner updates per '
+          f'second per core at batch 256 (BENCHMARKS.md), so '
           f'grid {grid.name}\'s training alone is about {hours:,.0f} CPU '
           f'hours before FQE; --grid=tiny checks the pipeline in minutes.')
 

@@ -340,12 +340,17 @@ def test_a_pixel_sweep_of_hours_says_so_before_it_starts():
   from launch import grids  # pylint: disable=g-import-not-at-top
   from launch import sweep  # pylint: disable=g-import-not-at-top
   cpu = grids.cpu_grid()
-  # 32 cells of 3,000 updates at batch 256, one update per second per core.
-  hours = sum(max(c.snapshot_steps) for c in cpu.cells) / 3600
-  assert round(hours) == 27
+  # 32 cells of 3,000 updates at batch 256, 1.8 updates per second per core.
+  hours = sum(max(c.snapshot_steps) for c in cpu.cells) / 1.8 / 3600
+  assert round(hours) == 15
   warning = sweep.pixel_cost_warning('cartpole_swingup_pixels', cpu)
   assert f'about {round(hours)} CPU hours' in warning
   assert warning.endswith('--grid=tiny checks the pipeline in minutes.')
+  assert 'about 1.8 learner updates per second' in warning
+  # The `pixels` grid (8 cells of 3,000 updates at batch 64): 0.9 CPU hours,
+  # under the 1-hour threshold.
+  assert sweep.pixel_cost_warning('cartpole_swingup_pixels',
+                                  grids.pixels_grid()) is None
   # State tasks and the tiny grid (8 policies of 40 updates at batch 32) run
   # without it.
   assert sweep.pixel_cost_warning('cartpole_swingup', cpu) is None
