@@ -31,6 +31,7 @@ import sonnet as snt
 import tensorflow as tf
 
 from agents import networks
+from offline import specs
 
 SNAPSHOT_JSON = 'snapshot.json'
 POLICY_DIR = 'policy'
@@ -53,15 +54,11 @@ def spec_to_json(observation_spec) -> Any:
     return {'shape': [int(observation_spec)], 'dtype': 'float32'}
 
   def leaf(spec):
-    if isinstance(spec, tf.TensorSpec):
-      shape = spec.shape.as_list()[1:]
-      dtype = spec.dtype.name
-    else:
-      shape, dtype = list(spec.shape), np.dtype(spec.dtype).name
-    return {'shape': [int(d) for d in shape], 'dtype': dtype}
-  if isinstance(observation_spec, dict):
-    return {k: leaf(v) for k, v in sorted(observation_spec.items())}
-  return leaf(observation_spec)
+    if isinstance(spec, tf.TensorSpec):  # [None, ...]: drop the batch axis.
+      return {'shape': [int(d) for d in spec.shape.as_list()[1:]],
+              'dtype': spec.dtype.name}
+    return specs.spec_json(spec)
+  return specs.spec_json(observation_spec, leaf)
 
 
 def _is_leaf_json(value) -> bool:

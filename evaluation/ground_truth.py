@@ -258,7 +258,7 @@ def check_snapshot_spec(task: str, meta: Mapping[str, Any],
   tasks) and its action size with the task's.
   """
   spec = specs.task_spec(task)
-  want = spec_json(spec.observation_spec())
+  want = specs.spec_json(spec.observation_spec())
   if 'observation_spec' in meta:
     got = meta['observation_spec']
   elif meta.get('observation_size') is not None:
@@ -273,17 +273,6 @@ def check_snapshot_spec(task: str, meta: Mapping[str, Any],
         f'size {action_size}, but task {task} has observations '
         f'{_describe(want)} and actions of size {spec.action_size}; evaluate '
         f'it on the task it was trained on.')
-
-
-def spec_json(observation_spec) -> Any:
-  """A task's observation spec as snapshot.json stores it: {'shape': [...],
-  'dtype': name} per leaf, a dict of them for a pixel task."""
-  def leaf(s):
-    return {'shape': [int(d) for d in s.shape],
-            'dtype': np.dtype(s.dtype).name}
-  if isinstance(observation_spec, Mapping):
-    return {k: leaf(v) for k, v in sorted(observation_spec.items())}
-  return leaf(observation_spec)
 
 
 def _describe(spec) -> str:

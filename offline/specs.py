@@ -231,6 +231,24 @@ def task_spec(name: str) -> TaskSpec:
     ) from None
 
 
+def spec_json(observation_spec, leaf=None) -> Any:
+  """An observation spec as snapshot.json stores it: {'shape': [...],
+  'dtype': name} per leaf (per-step shape), a dict of them for a pixel task.
+
+  Args:
+    observation_spec: `TaskSpec.observation_spec()` (dm_env Arrays) or a dict
+      of leaves.
+    leaf: leaf -> its JSON dict; default reads `.shape` and `.dtype`.
+  """
+  if leaf is None:
+    def leaf(s):
+      return {'shape': [int(d) for d in s.shape],
+              'dtype': np.dtype(s.dtype).name}
+  if isinstance(observation_spec, Mapping):
+    return {k: leaf(v) for k, v in sorted(observation_spec.items())}
+  return leaf(observation_spec)
+
+
 def network_observation(observation: Mapping[str, np.ndarray],
                         spec: TaskSpec,
                         batch_dims: int = 0) -> Any:
