@@ -49,8 +49,10 @@ import numpy as np
 import sonnet as snt
 import tensorflow as tf
 
-# The key of the flat proprioceptive vector (offline.specs.STATE_KEY).
-STATE_KEY = 'state'
+from offline import specs
+
+# The key of the flat proprioceptive vector, the contract's own.
+STATE_KEY = specs.STATE_KEY
 # ConvTorso defaults: channels per strided 3x3 convolution, features out.
 CONV_CHANNELS = (32, 32, 32)
 FEATURE_SIZE = 64
