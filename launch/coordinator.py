@@ -25,6 +25,18 @@ TRAIN, FQE, GT, BOOTSTRAP = 'train', 'fqe', 'gt', 'fqe_bootstrap'
 KINDS = (TRAIN, FQE, GT, BOOTSTRAP)
 
 DEFAULT_FQE_BATCH_SIZE = 16
+# Pixel tasks: stacking pixel critics saves nothing (each member runs its own
+# convolutions; BENCHMARKS.md, pixel learner throughput), so small batches let
+# FQE start while training still runs instead of after it.
+PIXEL_FQE_BATCH_SIZE = 4
+
+
+def default_fqe_batch_size(task: str) -> int:
+  """Policies per vectorised FQE task unless --fqe_batch_size says."""
+  from offline import specs  # pylint: disable=g-import-not-at-top
+  if specs.task_spec(task).has_images:
+    return PIXEL_FQE_BATCH_SIZE
+  return DEFAULT_FQE_BATCH_SIZE
 # A task handed out this many times, its worker dying each time, fails for good.
 MAX_TASK_RUNS = 3
 

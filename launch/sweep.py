@@ -45,8 +45,11 @@ _GT_EPISODES = flags.DEFINE_integer(
     'gt_episodes', None, 'Ground-truth episodes per policy (default: the '
     "grid's; 0 skips ground truth, the real-world case).")
 _FQE_BATCH = flags.DEFINE_integer(
-    'fqe_batch_size', coordinator_lib.DEFAULT_FQE_BATCH_SIZE,
-    'Policies fitted at once by one vectorised FQE task.')
+    'fqe_batch_size', None,
+    'Policies fitted at once by one vectorised FQE task (default: '
+    f'{coordinator_lib.DEFAULT_FQE_BATCH_SIZE}; '
+    f'{coordinator_lib.PIXEL_FQE_BATCH_SIZE} for pixel tasks, whose stacked '
+    'critics save nothing, so FQE starts while training runs).')
 _LEASE = flags.DEFINE_float(
     'lease_seconds', 120.0,
     'A task whose worker is silent this long is handed to another worker.')
@@ -401,7 +404,9 @@ def main(argv):
       num_learners=_NUM_LEARNERS.value, num_fqe=_NUM_FQE.value,
       num_actors=_NUM_ACTORS.value, threads_per_worker=_THREADS.value,
       gt_episodes=_GT_EPISODES.value, lease_seconds=_LEASE.value,
-      fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value)
+      fqe_batch_size=(_FQE_BATCH.value if _FQE_BATCH.value is not None else
+                      coordinator_lib.default_fqe_batch_size(_TASK.value)),
+      new_run=_NEW_RUN.value)
   for name, value in (('num_learners', config.num_learners),
                       ('num_fqe', config.num_fqe),
                       ('num_actors', config.num_actors)):

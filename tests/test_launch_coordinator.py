@@ -356,3 +356,12 @@ def test_a_pixel_sweep_of_hours_says_so_before_it_starts():
   assert sweep.pixel_cost_warning('cartpole_swingup', cpu) is None
   assert sweep.pixel_cost_warning('cartpole_swingup_pixels',
                                   grids.tiny_grid()) is None
+
+
+def test_pixel_tasks_hand_out_fqe_in_small_batches():
+  # Stacked pixel critics cost P times one, so a pixel sweep's FQE starts
+  # after 4 snapshots instead of waiting for 16 (often the whole grid).
+  from launch import coordinator  # pylint: disable=g-import-not-at-top
+  assert coordinator.default_fqe_batch_size('cartpole_swingup_pixels') == 4
+  assert coordinator.default_fqe_batch_size('humanoid_corridor') == 4
+  assert coordinator.default_fqe_batch_size('cartpole_swingup') == 16
