@@ -27,10 +27,20 @@ Everything random is seeded from the run's seed: the network initialisers
 sampling. With TensorFlow pinned to one thread and op determinism on
 (`configure_tensorflow`), a run is a function of its seed on one machine and
 software stack.
+
+Between episodes the agent's whole state is what `checkpoint_objects` (the
+learner's networks, target networks, Adam states and step counter, for a
+`tf.train.Checkpoint`) and `get_state` (the replay's filled part, insert
+position, size and sampler, the noise generator, the schedule's and the
+learner's counters) return: the n-step accumulator is empty then, and no
+TensorFlow op draws random numbers after the initialisers. An agent built
+with the same seed and given both back (`offline.run_checkpoint`) acts and
+learns bitwise as the one that saved them, so a resumed run is still a
+function of its seed.
 """
 
 import copy
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -175,6 +185,11 @@ class NStepTransitions:
     return (self._observations[start], self._actions[start], n_step_return,
             total_discount, self._observations[end])
 
+  @property
+  def between_episodes(self) -> bool:
+    """True after an episode's last step (or before the first episode)."""
+    return not self._observations
+
 
 class ReplayBuffer:
   """A FIFO ring buffer of flat transitions, sampled by a seeded generator.
@@ -182,6 +197,8 @@ class ReplayBuffer:
   Uniform sampling with replacement over the stored transitions, as Reverb's
   `Uniform` selector (and Acme's `Fifo` remover once full).
   """
+
+  FIELDS = ('observation', 'action', 'reward', 'discount', 'next_observation')
 
   def __init__(self, capacity: int, observation_size: int, action_size: int,
                seed: np.random.SeedSequence):
@@ -216,6 +233,32 @@ class ReplayBuffer:
     return (self._observation[index], self._action[index],
             self._reward[index], self._discount[index],
             self._next_observation[index])
+
+  def get_state(self) -> Dict[str, Any]:
+    """The filled part of each array (views), insert position, size, sampler.
+
+    The ring fills from index 0, so the filled part is the first `size` rows.
+    """
+    state = {name: getattr(self, '_' + name)[:self._size]
+             for name in self.FIELDS}
+    state.update(size=self._size, next=self._next,
+                 rng=self._rng.bit_generator.state)
+    return state
+
+  def set_state(self, state: Dict[str, Any]) -> None:
+    """Makes this buffer the one whose `get_state` gave `state`."""
+    size = int(state['size'])
+    if size > self._capacity:
+      raise ValueError(f'A replay of {size} transitions does not fit in '
+                       f'{self._capacity}.')
+    for name in self.FIELDS:
+      array = getattr(self, '_' + name)
+      if state[name].shape != (size,) + array.shape[1:]:
+        raise ValueError(f'Replay {name} of shape {state[name].shape} is not '
+                         f'{size} rows of {array.shape[1:]}.')
+      array[:size] = state[name]
+    self._size, self._next = size, int(state['next'])
+    self._rng.bit_generator.state = state['rng']
 
 
 class _Feed:
@@ -386,6 +429,54 @@ class SynchronousD4PG:
   @property
   def replay_size(self) -> int:
     return len(self._replay)
+
+  def checkpoint_objects(self) -> Dict[str, Any]:
+    """The learner's TensorFlow state, for `tf.train.Checkpoint`.
+
+    What Acme's `D4PGLearner` checkpoints (its own `Checkpointer`'s objects)
+    but its counter, which `get_state` holds.
+    """
+    # pylint: disable=protected-access
+    learner = self.learner
+    return {
+        'policy': learner._policy_network,
+        'critic': learner._critic_network,
+        'observation': learner._observation_network,
+        'target_policy': learner._target_policy_network,
+        'target_critic': learner._target_critic_network,
+        'target_observation': learner._target_observation_network,
+        'policy_optimizer': learner._policy_optimizer,
+        'critic_optimizer': learner._critic_optimizer,
+        'num_steps': learner._num_steps,
+    }
+    # pylint: enable=protected-access
+
+  def get_state(self) -> Dict[str, Any]:
+    """The rest of the agent's state between episodes: flat keys, each an
+    array or a JSON value.
+
+    Raises:
+      RuntimeError: during an episode (its n-step transitions are pending).
+    """
+    if not self._transitions.between_episodes:
+      raise RuntimeError('The agent can be checkpointed between episodes '
+                         'only.')
+    state = {'replay/' + k: v for k, v in self._replay.get_state().items()}
+    state['noise_rng'] = self._noise_rng.bit_generator.state
+    state['num_observations'] = self._num_observations
+    counter = self.learner._counter  # pylint: disable=protected-access
+    state['learner_counter'] = counter.save()
+    return state
+
+  def set_state(self, state: Dict[str, Any]) -> None:
+    """Restores what `get_state` returned (the networks are restored apart,
+    from `checkpoint_objects`)."""
+    self._replay.set_state({k[len('replay/'):]: v for k, v in state.items()
+                            if k.startswith('replay/')})
+    self._noise_rng.bit_generator.state = state['noise_rng']
+    self._num_observations = int(state['num_observations'])
+    counter = self.learner._counter  # pylint: disable=protected-access
+    counter.restore(state['learner_counter'])
 
 
 def transitions_of(observations: Sequence[np.ndarray],
