@@ -1,9 +1,13 @@
 """The per-run cache: every episode of a finished behaviour run, on disk.
 
-The runs of a dataset at `<output>` live in `<output>.runs/<run name>/`, each
-holding `episodes.npz` (all the run's episodes, concatenated) and `run.json`
-(its info). A run directory is published whole once its run is over, so one
-that has `run.json` is finished and is never played again.
+The runs of a dataset at `<output>` live in `<output>.runs/<run name>/`. A run
+plays in its directory: while unfinished it holds the run's log
+(`episodes.csv`) and, for D4PG, its latest checkpoint
+(`offline.run_checkpoint`), from which an interrupted run resumes. Once the
+run is over, `episodes.npz` (all its episodes, concatenated) and then
+`run.json` (its info) are written, each under a temporary name and renamed
+into place, and the checkpoint is removed: a run directory that has
+`run.json` is finished and is never played again.
 """
 
 import json
@@ -30,19 +34,19 @@ def is_finished(run_dir: str) -> bool:
 
 def save_run(directory: str, episodes: Sequence[rlu_format.Episode],
              info: Dict[str, Any]) -> None:
-  """Writes a run's episodes (npz, all of them) and its info (run.json)."""
-  arrays = {
-      'lengths': np.array([e.num_transitions for e in episodes]),
-      'actions': np.concatenate([e.actions for e in episodes]),
-      'rewards': np.concatenate([e.rewards for e in episodes]),
-      'discounts': np.concatenate([e.discounts for e in episodes]),
-  }
-  for key in episodes[0].observations:
-    arrays['observation/' + key] = np.concatenate(
-        [e.observations[key] for e in episodes])
-  np.savez_compressed(os.path.join(directory, EPISODES_FILE), **arrays)
-  with open(os.path.join(directory, RUN_FILE), 'w') as f:
+  """Writes a run's episodes (npz, all of them), then its info (run.json).
+
+  Each file is written under a temporary name and renamed, `run.json` last:
+  its presence marks the run finished.
+  """
+  episodes_file = os.path.join(directory, EPISODES_FILE)
+  with open(episodes_file + '.tmp', 'wb') as f:
+    np.savez_compressed(f, **episode_arrays(episodes))
+  os.replace(episodes_file + '.tmp', episodes_file)
+  run_file = os.path.join(directory, RUN_FILE)
+  with open(run_file + '.tmp', 'w') as f:
     json.dump(info, f, indent=1)
+  os.replace(run_file + '.tmp', run_file)
 
 
 def load_run(directory: str
@@ -51,10 +55,30 @@ def load_run(directory: str
   with open(os.path.join(directory, RUN_FILE)) as f:
     info = json.load(f)
   with np.load(os.path.join(directory, EPISODES_FILE)) as data:
-    lengths = data['lengths']
-    ends = np.cumsum(lengths)
-    obs_ends = np.cumsum(lengths + 1)
     arrays = {k: data[k] for k in data.files}
+  return info, episodes_of(arrays)
+
+
+def episode_arrays(episodes: Sequence[rlu_format.Episode]
+                  ) -> Dict[str, np.ndarray]:
+  """Episodes as concatenated arrays ('lengths', 'actions', 'observation/k')."""
+  arrays = {
+      'lengths': np.array([e.num_transitions for e in episodes], np.int64),
+      'actions': np.concatenate([e.actions for e in episodes]),
+      'rewards': np.concatenate([e.rewards for e in episodes]),
+      'discounts': np.concatenate([e.discounts for e in episodes]),
+  }
+  for key in episodes[0].observations:
+    arrays['observation/' + key] = np.concatenate(
+        [e.observations[key] for e in episodes])
+  return arrays
+
+
+def episodes_of(arrays: Dict[str, np.ndarray]) -> List[rlu_format.Episode]:
+  """The episodes `episode_arrays` made `arrays` of (views into them)."""
+  lengths = arrays['lengths']
+  ends = np.cumsum(lengths)
+  obs_ends = np.cumsum(lengths + 1)
   episodes = []
   for i, length in enumerate(lengths):
     a, b = ends[i] - length, ends[i]
@@ -66,4 +90,4 @@ def load_run(directory: str
         actions=arrays['actions'][a:b],
         rewards=arrays['rewards'][a:b],
         discounts=arrays['discounts'][a:b]))
-  return info, episodes
+  return episodes
