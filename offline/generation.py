@@ -5,10 +5,13 @@ every episode of every whole run saved, so the data mixes poor and good
 behaviour. One run here is one `run_episodes` call; it returns every episode
 it played. D4PG runs use `offline.synchronous_d4pg`: Acme's D4PG learner and
 behaviour policy with a synchronous, seeded replay, so a run is a function of
-its seed. Pixel tasks (camera frames kept uint8) play 'random' only: no
-online learner runs on their pixels on 2 cores, so their generated datasets
-exercise the pipeline and are not for results (cartpole_swingup_pixels can
-instead render a state dataset's episodes, `offline.rendering`).
+its seed. Given its run directory, a D4PG run checkpoints itself between
+episodes and resumes from its latest checkpoint (`offline.run_checkpoint`),
+bitwise the run played uninterrupted; random runs replay from their start.
+Pixel tasks (camera frames kept uint8) play 'random' only: no online learner
+runs on their pixels on 2 cores, so their generated datasets exercise the
+pipeline and are not for results (cartpole_swingup_pixels can instead render
+a state dataset's episodes, `offline.rendering`).
 `ACME_REFERENCE` ('d4pg_acme', not a dataset behaviour) is Acme's
 own single-process agent with Reverb, as generation used before; it is kept
 for the benchmark that compares the two (benchmarks/generation_speed.py) and
@@ -21,6 +24,7 @@ from typing import Callable, List, Optional
 import numpy as np
 
 from offline import rlu_format
+from offline import run_checkpoint
 from offline import specs
 from offline import synchronous_d4pg
 
@@ -133,7 +137,9 @@ def run_episodes(task: str,
                  on_episode: Optional[Callable[[int, float, int, float],
                                                None]] = None,
                  samples_per_insert: float = D4PG_SAMPLES_PER_INSERT,
-                 min_replay_size: Optional[int] = None
+                 min_replay_size: Optional[int] = None,
+                 checkpoint_dir: Optional[str] = None,
+                 checkpoint_seconds: float = run_checkpoint.DEFAULT_SECONDS
                 ) -> List[rlu_format.Episode]:
   """Plays one whole behaviour run and returns all its episodes.
 
@@ -144,13 +150,20 @@ def run_episodes(task: str,
     num_episodes: episodes in the run.
     seed: seed of the environment and of the agent (below 1_000_000).
     time_limit: episode length in seconds (None: the task's 1000 steps).
-    on_episode: called after each episode with (index, return, number of
-      transitions, seconds).
+    on_episode: called after each episode played (not after those restored)
+      with (index, return, number of transitions, seconds).
     samples_per_insert: D4PG's replay ratio (see `make_d4pg_agent`).
     min_replay_size: D4PG's environment steps before learning (None: 1000).
+    checkpoint_dir: for 'd4pg', the run's directory: the run resumes from
+      its checkpoint there, if any, and checkpoints itself there after an
+      episode once `checkpoint_seconds` have passed since the last save (or
+      the start), but not after its last episode. Other behaviours replay
+      from their start.
+    checkpoint_seconds: seconds of play between checkpoints (0: after every
+      episode).
 
   Returns:
-    The episodes in the order played.
+    The episodes in the order played (the restored ones first).
   """
   if behaviour not in BEHAVIOURS + (ACME_REFERENCE,):
     raise ValueError(f'Unknown behaviour {behaviour!r}; use one of '
@@ -171,31 +184,45 @@ def run_episodes(task: str,
                                  min_replay_size)
   else:
     agent = RandomActor(spec.action_size, seed)
+  if behaviour != 'd4pg':
+    checkpoint_dir = None
   episodes = []
-  for index in range(num_episodes):
+  if checkpoint_dir is not None:
+    episodes = run_checkpoint.restore(checkpoint_dir, agent, environment)
+  saved = time.time()
+  for index in range(len(episodes), num_episodes):
     start = time.time()
-    timestep = environment.reset()
-    agent.observe_first(timestep)
-    observations = {k: [_stored(v)] for k, v in timestep.observation.items()}
-    actions, rewards, discounts = [], [], []
-    while not timestep.last():
-      action = np.asarray(agent.select_action(timestep.observation),
-                          np.float32)
-      timestep = environment.step(action)
-      agent.observe(action, next_timestep=timestep)
-      agent.update()
-      for k, v in timestep.observation.items():
-        observations[k].append(_stored(v))
-      actions.append(action)
-      rewards.append(timestep.reward)
-      discounts.append(timestep.discount)
-    episode = rlu_format.Episode(
-        observations={k: np.stack(v) for k, v in observations.items()},
-        actions=np.clip(np.stack(actions), -1., 1.).astype(np.float32),
-        rewards=np.asarray(rewards, np.float32),
-        discounts=np.asarray(discounts, np.float32))
+    episode = play_episode(environment, agent)
     episodes.append(episode)
     if on_episode is not None:
       on_episode(index, episode.episode_return, episode.num_transitions,
                  time.time() - start)
+    if (checkpoint_dir is not None and index + 1 < num_episodes and
+        time.time() - saved >= checkpoint_seconds):
+      run_checkpoint.save(checkpoint_dir, episodes, agent, environment)
+      saved = time.time()
   return episodes
+
+
+def play_episode(environment, agent) -> rlu_format.Episode:
+  """Plays an episode from a reset; the agent observes and learns on the way."""
+  timestep = environment.reset()
+  agent.observe_first(timestep)
+  observations = {k: [_stored(v)] for k, v in timestep.observation.items()}
+  actions, rewards, discounts = [], [], []
+  while not timestep.last():
+    action = np.asarray(agent.select_action(timestep.observation),
+                        np.float32)
+    timestep = environment.step(action)
+    agent.observe(action, next_timestep=timestep)
+    agent.update()
+    for k, v in timestep.observation.items():
+      observations[k].append(_stored(v))
+    actions.append(action)
+    rewards.append(timestep.reward)
+    discounts.append(timestep.discount)
+  return rlu_format.Episode(
+      observations={k: np.stack(v) for k, v in observations.items()},
+      actions=np.clip(np.stack(actions), -1., 1.).astype(np.float32),
+      rewards=np.asarray(rewards, np.float32),
+      discounts=np.asarray(discounts, np.float32))
