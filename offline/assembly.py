@@ -3,9 +3,11 @@
 Several independent behaviour runs, each long enough to learn; every episode
 of every run is kept in the run cache (`offline.run_cache`), and the dataset
 takes an even subsample of each run (for example every third episode) so it
-spans poor to good behaviour. Finished runs are reused, so an interrupted
-generation resumes at the first unfinished run. The shards and
-`metadata.json` are written to `<output>.writing` and renamed into place.
+spans poor to good behaviour. Finished runs are reused and an unfinished
+D4PG run continues from its latest checkpoint (`offline.run_checkpoint`), so
+an interrupted generation resumes within the run it was playing, and makes
+the same dataset as an uninterrupted one. The shards and `metadata.json` are
+written to `<output>.writing` and renamed into place.
 """
 
 import os
@@ -19,13 +21,16 @@ from offline import generation_config
 from offline import generation_runs
 from offline import rlu_format
 from offline import run_cache
+from offline import run_checkpoint
 
 
 def make_dataset(config: generation_config.GenerationConfig,
                  output: str,
                  progress: bool = True,
                  overwrite: bool = False,
-                 jobs: Optional[int] = None) -> Dict[str, Any]:
+                 jobs: Optional[int] = None,
+                 checkpoint_seconds: float = run_checkpoint.DEFAULT_SECONDS
+                ) -> Dict[str, Any]:
   """Plays (or reuses) every run, subsamples them and writes the dataset.
 
   Args:
@@ -35,6 +40,8 @@ def make_dataset(config: generation_config.GenerationConfig,
     overwrite: replace an existing dataset at `output`.
     jobs: runs played side by side, each in its own process (None: for D4PG
       one per core, at most `config.runs`). The dataset does not depend on it.
+    checkpoint_seconds: seconds of a D4PG run's play between its checkpoints
+      (0: after every episode). The dataset does not depend on it either.
 
   Returns:
     The metadata written beside the shards.
@@ -55,7 +62,8 @@ def make_dataset(config: generation_config.GenerationConfig,
   try:
     if bar is not None:
       bar.update(per_run * (config.runs - len(missing)))
-    generation_runs.play_runs(config, missing, run_dirs, bar, jobs)
+    generation_runs.play_runs(config, missing, run_dirs, bar, jobs,
+                              checkpoint_seconds)
     for run, run_dir in enumerate(run_dirs):
       info, episodes = run_cache.load_run(run_dir)
       index = subsample(len(episodes), keep[run])

@@ -2,11 +2,15 @@
 
 Several independent behaviour runs (D4PG, Acme's learner, by default), each
 long enough to learn; the dataset takes an even subsample of each run (for
-example every third episode) so it spans poor to good behaviour. Finished runs
-are cached under `<output>.runs/`, so an interrupted generation resumes at the
-first unfinished run (`offline.assembly`). The same flags make the same bytes
-on one machine and software stack, whatever --jobs (runs side by side, one
-process each; default one per core).
+example every third episode) so it spans poor to good behaviour. Runs are
+played and cached under `<output>.runs/`, and a D4PG run checkpoints itself
+there every --checkpoint_seconds (two minutes; a save takes about 0.3 s on a
+cheetah_run run of 300k transitions), so an interrupted generation (Ctrl-C,
+kill, end of session) resumes within the run it was playing, from that run's
+latest checkpoint, with finished runs kept (`offline.assembly`). The same
+flags make the same bytes on one machine and software stack, whatever --jobs
+(runs side by side, one process each; default one per core) and wherever it
+was interrupted.
 
   ohs-make-dataset --task=cartpole_swingup --output=/tmp/cartpole
   ohs-make-dataset --output=/tmp/tiny --behaviour=random --episodes=6 \\
@@ -42,6 +46,7 @@ from common import cli
 from offline import assembly
 from offline import dataset_cache
 from offline import generation_config
+from offline import run_checkpoint
 
 # The names other packages import from here, kept for them.
 GenerationConfig = generation_config.GenerationConfig
@@ -87,6 +92,11 @@ def define_flags() -> None:
   flags.DEFINE_integer('jobs', None, 'Runs played side by side, one process '
                        'each (default: one per core, at most --runs). The '
                        'dataset is the same for any value.')
+  flags.DEFINE_float('checkpoint_seconds', run_checkpoint.DEFAULT_SECONDS,
+                     'Seconds of a D4PG run\'s play between its checkpoints, '
+                     'saved after an episode in <output>.runs/<run>/ (0: '
+                     'after every episode); an interrupted run resumes from '
+                     'its latest. The dataset is the same for any value.')
   flags.DEFINE_string('from_state_dataset', None,
                       'cartpole_swingup_pixels only: render the episodes of '
                       'this cartpole_swingup dataset instead of playing new '
@@ -110,9 +120,13 @@ def main(argv: Sequence[str]) -> int:
   config.validate()
   if f.jobs is not None and f.jobs < 1:
     raise ValueError(f'--jobs={f.jobs} must be at least 1.')
+  if f.checkpoint_seconds < 0:
+    raise ValueError(f'--checkpoint_seconds={f.checkpoint_seconds} must not '
+                     'be negative.')
   output = f.output or dataset_cache.default_dataset_path(f.task)
   metadata = assembly.make_dataset(config, output, progress=f.progress,
-                                   overwrite=f.overwrite, jobs=f.jobs)
+                                   overwrite=f.overwrite, jobs=f.jobs,
+                                   checkpoint_seconds=f.checkpoint_seconds)
   print(json.dumps({
       'output': os.path.abspath(output),
       'episodes': metadata['episodes'],

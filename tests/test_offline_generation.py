@@ -1,7 +1,6 @@
 """Generation: subsampled runs, episode view, layout, resume, cache, CLI."""
 
 import collections
-import glob
 import json
 import os
 import shutil
@@ -26,6 +25,7 @@ from offline import generation_runs
 from offline import make_dataset
 from offline import rlu_format
 from offline import run_cache
+from offline import run_checkpoint
 from offline import specs
 from offline import synchronous_d4pg
 
@@ -57,11 +57,12 @@ def _without_created(metadata):
   return {k: v for k, v in metadata.items() if k != 'created'}
 
 
-def _in_this_process(config, runs, run_dirs, bar, jobs):
+def _in_this_process(config, runs, run_dirs, bar, jobs, checkpoint_seconds):
   """generation_runs.play_runs_in_processes, but here (so mocks apply)."""
   del jobs
   for run in runs:
-    generation_runs.play_run(config, run, run_dirs[run], bar)
+    generation_runs.play_run(config, run, run_dirs[run], bar,
+                             checkpoint_seconds)
 
 
 class GenerationTest(absltest.TestCase):
@@ -157,9 +158,15 @@ class GenerationTest(absltest.TestCase):
       with self.assertRaises(KeyboardInterrupt):
         assembly.make_dataset(_tiny(), self.out, progress=False, jobs=1)
     self.assertFalse(os.path.exists(self.out))  # no half dataset
-    finished = os.listdir(run_cache.runs_dir(self.out))
-    self.assertIn(_tiny().run_name(0), finished)
-    self.assertNotIn(_tiny().run_name(1), finished)
+    runs = run_cache.runs_dir(self.out)
+    self.assertTrue(run_cache.is_finished(
+        os.path.join(runs, _tiny().run_name(0))))
+    # The unfinished run's directory holds its log only (random runs are not
+    # checkpointed).
+    self.assertFalse(run_cache.is_finished(
+        os.path.join(runs, _tiny().run_name(1))))
+    self.assertEqual(os.listdir(os.path.join(runs, _tiny().run_name(1))),
+                     ['episodes.csv'])
 
     calls.clear()
     with mock.patch.object(generation, 'run_episodes',
@@ -483,7 +490,8 @@ class DeterministicD4PGTest(absltest.TestCase):
     process = _cli(output, '--seed=3', '--jobs=1')
     # Interrupt (Ctrl-C) once the first run is cached and the second started.
     deadline = time.time() + 300
-    while not glob.glob(glob.escape(second_run) + '.tmp-*'):
+    while not os.path.exists(os.path.join(second_run,
+                                          generation_runs.LOG_FILE)):
       self.assertIsNone(process.poll(), 'finished before the interrupt')
       self.assertLess(time.time(), deadline)
       time.sleep(0.05)
@@ -496,7 +504,46 @@ class DeterministicD4PGTest(absltest.TestCase):
     code, _, err = _finish(_cli(output, '--seed=3', '--jobs=1'))
     self.assertEqual(code, 0, err)
     self.assertEqual(_shard_bytes(output), _shard_bytes(self.dirs['jobs1']))
-    self.assertEqual(glob.glob(glob.escape(second_run) + '.tmp-*'), [])
+    self.assertEqual(sorted(os.listdir(second_run)),
+                     ['episodes.csv', 'episodes.npz', 'run.json'])
+
+  def test_a_run_killed_mid_run_resumes_within_it_to_the_same_bytes(self):
+    # SIGKILL of the command and its run process, as the end of a session:
+    # the first run resumes from its latest checkpoint (one after every
+    # episode here), not from its start.
+    output = os.path.join(self.tmp, 'killed')
+    config = generation_config.GenerationConfig(
+        task=TASK, episodes=4, runs=2, episodes_per_run=4, time_limit=1.,
+        seed=3, num_shards=2, min_replay_size=256)
+    first_run = os.path.join(run_cache.runs_dir(output), config.run_name(0))
+    log = os.path.join(first_run, generation_runs.LOG_FILE)
+    process = _cli(output, '--seed=3', '--jobs=1', '--checkpoint_seconds=0',
+                   start_new_session=True)
+    deadline = time.time() + 300
+    while run_checkpoint.saved_episodes(first_run) < 2:
+      self.assertIsNone(process.poll(), 'finished before the kill')
+      self.assertLess(time.time(), deadline)
+      time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGKILL)
+    code, _, err = _finish(process)
+    self.assertEqual(code, -signal.SIGKILL, err)
+    self.assertFalse(run_cache.is_finished(first_run))
+    saved = run_checkpoint.saved_episodes(first_run)
+    self.assertIn(saved, (2, 3))  # 3 if it saved again before it died.
+    with open(log) as f:
+      restored_lines = f.read().splitlines()[:1 + saved]
+    code, _, err = _finish(_cli(output, '--seed=3', '--jobs=1'))
+    self.assertEqual(code, 0, err)
+    self.assertEqual(_shard_bytes(output), _shard_bytes(self.dirs['jobs1']))
+    # The restored episodes were not played again: their log lines (and
+    # their first play's seconds) are kept, the rest follow in order.
+    with open(log) as f:
+      lines = f.read().splitlines()
+    self.assertEqual(lines[:1 + saved], restored_lines)
+    self.assertEqual([int(line.split(',')[0]) for line in lines[1:]],
+                     [0, 1, 2, 3])
+    self.assertEqual(sorted(os.listdir(first_run)),
+                     ['episodes.csv', 'episodes.npz', 'run.json'])
 
 
 if __name__ == '__main__':
