@@ -3,8 +3,8 @@
 A cheetah_run D4PG agent (samples per insert 64, cheetah_run's default: 250
 learner updates an episode) whose replay holds N transitions and whose run
 has played the episodes that made them (1000 steps, 1004 transitions each),
-as `ohs-make-dataset --task=cartpole_swingup`'s runs are checkpointed
-(`offline.run_checkpoint.save`, in this process, as a run process saves):
+checkpointed as `ohs-make-dataset --task=cheetah_run`'s run processes do
+(`offline.run_checkpoint.save`, here in this process):
 
   ours      seconds per `run_checkpoint.save` (median of 3) of that run, and
             of its `restore` into a freshly built agent
