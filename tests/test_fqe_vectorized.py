@@ -47,6 +47,13 @@ def test_vectorised_results_equal_single_runs(dataset):
     for key in ('v_s0', 'avg_q', 'td_err'):
       assert result.statistics[key] == pytest.approx(
           alone.statistics[key], rel=1e-5, abs=1e-6)
+    # Before the last point only V(s0) and the residual (Fig. 8's curve):
+    # the dataset-wide statistics are computed once, at the end.
+    first = result.curve[0]['statistics']
+    assert first['v_s0'] == pytest.approx(
+        alone.curve[0]['statistics']['v_s0'], rel=1e-5, abs=1e-6)
+    assert first['bellman_residual'] >= 0
+    assert 'avg_q' not in first and 'avg_q' in result.curve[-1]['statistics']
   # Different policies get different values.
   assert (together[0].statistics['v_s0'] !=
           pytest.approx(together[1].statistics['v_s0'], rel=1e-3))

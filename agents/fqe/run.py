@@ -115,8 +115,11 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
   mean of each replicate's last `convergence_window` checks (the estimate
   the rule judges) and the Bellman residual (cheap, from
   `FQELearner.check`), and the last point of each policy also its full
-  statistics (V(s0) that window mean). Without it, every curve point holds
-  the full statistics of the critics at that step.
+  statistics (V(s0) that window mean). Without it, the points before the
+  last hold the critics' V(s0) (the replicates' mean) and Bellman residual
+  at that step, from the same cheap check, and the last point the full
+  statistics: avg_q, td_err and Soft OPC pass over the whole dataset, which
+  on pixels (a convolution per frame and critic) costs more than the fit.
 
   Args:
     policies: Snapshots, policy modules with `pi_e`, or TF callables.
@@ -152,9 +155,15 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
     live = [p for p in range(num_policies) if not diverged[p] and not done[p]]
     steps_taken[live] = eval_step
     if rule is None:
-      for p, stats in _full_statistics(learner, evaluated, dataset, config,
-                                       live).items():
-        curves[p].append({'fqe_steps': eval_step, 'statistics': stats})
+      if eval_step == config.eval_steps[-1]:
+        for p, stats in _full_statistics(learner, evaluated, dataset, config,
+                                         live).items():
+          curves[p].append({'fqe_steps': eval_step, 'statistics': stats})
+      else:  # Fig. 8 needs V(s0) along the way, not the whole dataset's.
+        replicate_v_s0, residual = learner.check()
+        for p in live:
+          curves[p].append({'fqe_steps': eval_step, 'statistics': _check_point(
+              replicate_v_s0[p], residual[p], config)})
       continue
     replicate_v_s0, residual = learner.check()
     history.append(replicate_v_s0)
