@@ -138,7 +138,7 @@ def test_crr_and_d4pg_learn_on_pixels(kind):
   assert np.isfinite(logs[-1]['policy_loss'])
 
 
-def test_pixel_snapshot_round_trip_gives_identical_actions(tmp_path):
+def test_pixel_snapshot_round_trip_gives_the_same_actions(tmp_path):
   tf.random.set_seed(1)
   policy, critic = networks.make_task_networks('gaussian', SPEC, 16, 1,
                                                SUPPORT)
@@ -150,8 +150,10 @@ def test_pixel_snapshot_round_trip_gives_identical_actions(tmp_path):
       'shape': [SIZE, SIZE, 3], 'dtype': 'uint8'}
   assert 'observation_size' not in loaded.meta
   obs = _dataset(8, seed=2).observation
-  np.testing.assert_array_equal(loaded.policy_fn(obs),
-                                policy.pi_e(obs).numpy())
+  # Equal to float precision, not bit for bit: the SavedModel's graph runs
+  # oneDNN's fused convolution kernels, eager its separate ones (1e-10 here).
+  np.testing.assert_allclose(loaded.policy_fn(obs), policy.pi_e(obs).numpy(),
+                             rtol=1e-6, atol=1e-8)
   act = np.linspace(-1, 1, 8)[:, None].astype(np.float32)
   np.testing.assert_allclose(loaded.critic_fn(obs, act),
                              critic.mean(obs, act).numpy(), rtol=1e-6)
