@@ -118,8 +118,9 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
   statistics (V(s0) that window mean). Without it, the points before the
   last hold the critics' V(s0) (the replicates' mean) and Bellman residual
   at that step, from the same cheap check, and the last point the full
-  statistics: avg_q, td_err and Soft OPC pass over the whole dataset, which
-  on pixels (a convolution per frame and critic) costs more than the fit.
+  statistics: avg_q, td_err and Soft OPC pass over the whole dataset, and
+  on pixels (convolutions per frame and critic) a pass at every point made
+  the fit 2x slower (benchmarks/pixel_fqe_statistics.py).
 
   Args:
     policies: Snapshots, policy modules with `pi_e`, or TF callables.
