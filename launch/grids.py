@@ -202,7 +202,7 @@ def tiny_grid() -> Grid:
 
 
 def pixels_grid() -> Grid:
-  """cartpole_swingup_pixels at CPU size (issue 18): 16 policies, ~40 min.
+  """cartpole_swingup_pixels at CPU size (issue 18): 16 policies.
 
   8 cells (2 BC, 4 CRR, 2 D4PG: learning rates 1e-3/1e-4, CRR betas
   0.1/10), hidden 64 with one block, snapshotted at the `cpu` grid's 1k and
@@ -210,7 +210,9 @@ def pixels_grid() -> Grid:
   ConvTorso passes (agents/encoders.py), about 14 updates/s per core at batch
   64 against 1.8 at 256 (benchmarks/pixel_learner_throughput.py).
   FQE runs a fixed 2,000 updates at batch 64 (200 backups with the target
-  copied every 10), no bootstrap stage. Ground truth: 10 episodes per policy
+  copied every 10), no bootstrap stage; sweeps of pixel tasks hand FQE out
+  4 policies at a time (`coordinator.default_fqe_batch_size`), so with
+  --num_fqe=2 it runs beside training. Measured here: RESULTS.md. Ground truth: 10 episodes per policy
   of 5 s (500 steps) instead of 10 s: each step renders the camera (10-15 ms),
   and with gamma 0.99 the steps after 500 weigh 0.99^500 = 0.7% of the
   discounted return. The same grid on the state task (cartpole_swingup)
