@@ -28,10 +28,10 @@ are slower than TF's own kernels: `conv_cost` measures one torso's forward
 and backward both ways, with and without oneDNN) and `--steps_per_call`
 updates per call.
 
-Also measured without --quick (`fqe`): FQE critic updates/s for P stacked pixel critics
-(`agents.fqe.learning.FQELearner`, one image encoder per member, in-graph
-sampling of IndexedFrames) against P = 1, the per-member encoders being the
-expensive part.
+Also measured without --quick (`fqe`): FQE critic updates/s for P stacked
+pixel critics (`agents.fqe.learning.FQELearner`, one image encoder per
+member, in-graph sampling of IndexedFrames) against P = 1, the per-member
+encoders being the expensive part.
 
 Usage: python benchmarks/pixel_learner_throughput.py [--quick]
 Writes benchmarks/results/pixel_learner_throughput.json.
