@@ -406,8 +406,16 @@ def _cli(output, *flags, **popen_kwargs):
          '--behaviour=d4pg', '--runs=2', '--episodes=4', '--episodes_per_run=4',
          '--time_limit=1', '--min_replay_size=256', '--shards=2',
          '--noprogress'] + list(flags)
+  # A shell without job control starts background processes with SIGINT
+  # ignored, and children inherit that: give the CLI Ctrl-C as a terminal
+  # would, however this test process was started.
+  popen_kwargs.setdefault('preexec_fn', _default_sigint)
   return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True, **popen_kwargs)
+
+
+def _default_sigint():
+  signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _finish(process, timeout=600):
