@@ -29,16 +29,16 @@ DEFAULT_FQE_BATCH_SIZE = 16
 # convolutions; BENCHMARKS.md, pixel learner throughput), so small batches let
 # FQE start while training still runs instead of after it.
 PIXEL_FQE_BATCH_SIZE = 4
+# A task handed out this many times, its worker dying each time, fails for good.
+MAX_TASK_RUNS = 3
 
 
 def default_fqe_batch_size(task: str) -> int:
-  """Policies per vectorised FQE task unless --fqe_batch_size says."""
+  """Policies per vectorised FQE task unless the sweep's config says."""
   from offline import specs  # pylint: disable=g-import-not-at-top
   if specs.task_spec(task).has_images:
     return PIXEL_FQE_BATCH_SIZE
   return DEFAULT_FQE_BATCH_SIZE
-# A task handed out this many times, its worker dying each time, fails for good.
-MAX_TASK_RUNS = 3
 
 def node_log(workdir: str, worker: Optional[str]) -> Optional[str]:
   """The log file of the node a worker ran on: WORKDIR/logs/<group>/<i>."""

@@ -44,7 +44,8 @@ class SweepConfig:
     gt_episodes: ground-truth episodes per policy (None: the grid's).
     lease_seconds: heartbeat-less time after which a task is handed out again
       (workers renew their leases every lease_seconds / 4, at most every 10 s).
-    fqe_batch_size: policies per vectorised FQE task.
+    fqe_batch_size: policies per vectorised FQE task (None: the task's
+      default, `coordinator.default_fqe_batch_size`).
     new_run: discard a different run found in the workdir.
     seed: base seed of the learners.
   """
@@ -58,9 +59,14 @@ class SweepConfig:
   threads_per_worker: int = 1
   gt_episodes: Optional[int] = None
   lease_seconds: float = 120.0
-  fqe_batch_size: int = coordinator_lib.DEFAULT_FQE_BATCH_SIZE
+  fqe_batch_size: Optional[int] = None
   new_run: bool = False
   seed: int = 0
+
+  def __post_init__(self):
+    if self.fqe_batch_size is None:
+      object.__setattr__(self, 'fqe_batch_size',
+                         coordinator_lib.default_fqe_batch_size(self.task))
 
   def run_config(self, dataset_summary: Dict[str, Any]) -> Dict[str, Any]:
     """The JSON config stored in results.sqlite; a restart must match it."""

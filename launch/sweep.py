@@ -404,9 +404,7 @@ def main(argv):
       num_learners=_NUM_LEARNERS.value, num_fqe=_NUM_FQE.value,
       num_actors=_NUM_ACTORS.value, threads_per_worker=_THREADS.value,
       gt_episodes=_GT_EPISODES.value, lease_seconds=_LEASE.value,
-      fqe_batch_size=(_FQE_BATCH.value if _FQE_BATCH.value is not None else
-                      coordinator_lib.default_fqe_batch_size(_TASK.value)),
-      new_run=_NEW_RUN.value)
+      fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value)
   for name, value in (('num_learners', config.num_learners),
                       ('num_fqe', config.num_fqe),
                       ('num_actors', config.num_actors)):

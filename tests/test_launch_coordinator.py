@@ -365,3 +365,13 @@ def test_pixel_tasks_hand_out_fqe_in_small_batches():
   assert coordinator.default_fqe_batch_size('cartpole_swingup_pixels') == 4
   assert coordinator.default_fqe_batch_size('humanoid_corridor') == 4
   assert coordinator.default_fqe_batch_size('cartpole_swingup') == 16
+  # A SweepConfig built in Python gets the same default as ohs-sweep's flag.
+  from launch import grids  # pylint: disable=g-import-not-at-top
+  from launch import program  # pylint: disable=g-import-not-at-top
+  config = program.SweepConfig(task='cartpole_swingup_pixels',
+                               dataset_path='d', grid=grids.tiny_grid(),
+                               workdir='w')
+  assert config.fqe_batch_size == 4
+  assert program.SweepConfig(task='cartpole_swingup_pixels', dataset_path='d',
+                             grid=grids.tiny_grid(), workdir='w',
+                             fqe_batch_size=16).fqe_batch_size == 16
