@@ -28,8 +28,6 @@ import time
 
 import result_file  # benchmarks/result_file.py, beside this script
 
-import numpy as np
-
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
@@ -42,17 +40,6 @@ RESULT = os.path.join(_ROOT, 'benchmarks', 'results',
                       'pixel_fqe_statistics.json')
 TASK = 'cartpole_swingup_pixels'
 NUM_POINTS = 4  # config.DEFAULT_NUM_EVALUATIONS: points of a fixed-length fit
-
-
-def _dataset(episodes, length, seed=0):
-  from agents.fqe import synthetic  # pylint: disable=g-import-not-at-top
-  rng = np.random.default_rng(seed)
-  frames = rng.integers(0, 256, [episodes, length + 1, 64, 64, 3],
-                        dtype=np.uint8)
-  return synthetic.pixel_from_episodes(
-      frames, rng.uniform(-1, 1, [episodes, length, 1]).astype(np.float32),
-      rng.uniform(0, 1, [episodes, length]).astype(np.float32),
-      terminal=False, task=TASK)
 
 
 def _seconds(fn):
@@ -69,6 +56,7 @@ def main(argv=None):
   args = parser.parse_args(argv)
   import tensorflow as tf  # pylint: disable=g-import-not-at-top
   from agents import fqe  # pylint: disable=g-import-not-at-top
+  from agents.fqe import synthetic  # pylint: disable=g-import-not-at-top
   from agents.fqe import learning  # pylint: disable=g-import-not-at-top
   from agents.fqe import policies as policies_lib  # pylint: disable=g-import-not-at-top
   from agents.fqe import run as run_lib  # pylint: disable=g-import-not-at-top
@@ -77,7 +65,7 @@ def main(argv=None):
   episodes, length = (20, 1000) if args.quick else (100, 1000)
   num_policies, steps = (2, 200) if args.quick else (4, 2000)
   start = time.time()
-  dataset = _dataset(episodes, length)
+  dataset = synthetic.random_pixel_dataset(episodes, length, task=TASK)
   spec = specs.task_spec(TASK)
   support = networks.value_support(spec.reward_range, 0.99)
   policies = []

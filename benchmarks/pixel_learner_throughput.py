@@ -136,14 +136,7 @@ def fqe_rates(num_policies_list, rounds, updates, steps_per_call):
   from agents.fqe import learning  # pylint: disable=g-import-not-at-top
   from agents.fqe import policies as policies_lib  # pylint: disable=g-import-not-at-top
   from agents.fqe import synthetic  # pylint: disable=g-import-not-at-top
-  rng = np.random.default_rng(0)
-  episodes, length = 10, 100
-  frames = rng.integers(0, 256, [episodes, length + 1, 64, 64, 3],
-                        dtype=np.uint8)
-  dataset = synthetic.pixel_from_episodes(
-      frames, rng.uniform(-1, 1, [episodes, length, 1]),
-      rng.uniform(0, 1, [episodes, length]).astype(np.float32),
-      terminal=False, task=TASK)
+  dataset = synthetic.random_pixel_dataset(10, 100, task=TASK)
   spec = specs.task_spec(TASK)
   support = networks.value_support(spec.reward_range, 0.99)
   config = fqe.FQEConfig(batch_size=BATCH_SIZE,

@@ -10,7 +10,8 @@ value r / (1 - gamma) when episodes end by time limit and r (1 - gamma^k) /
 pixel observations: a dict {'pixels': uint8 [H, W, C]} (optionally with a
 'state' vector) whose frames are `offline.frames.IndexedFrames`, each step's
 frame stored once and shared by observation and next observation, as a
-loaded pixel dataset holds them.
+loaded pixel dataset holds them. `random_pixel_dataset` is one of uniformly
+random frames, for timing.
 """
 
 from typing import Optional
@@ -174,6 +175,21 @@ def pixel_constant_reward_dataset(reward: float, num_episodes: int,
   actions = rng.uniform(-1, 1, size=[num_episodes, length, action_size])
   rewards = np.full([num_episodes, length], reward, np.float32)
   return pixel_from_episodes(frames, actions, rewards, terminal, task=task)
+
+
+def random_pixel_dataset(num_episodes: int, length: int, size: int = 64,
+                         action_size: int = 1, seed: int = 0,
+                         task: str = DEFAULT_TASK
+                         ) -> dataset_lib.OfflineDataset:
+  """Uniformly random uint8 frames, actions and rewards in [0, 1], episodes
+  ending by time limit: data of a pixel dataset's size and layout, for
+  timing (its values mean nothing)."""
+  rng = np.random.default_rng(seed)
+  frames = rng.integers(0, 256, [num_episodes, length + 1, size, size, 3],
+                        dtype=np.uint8)
+  return pixel_from_episodes(
+      frames, rng.uniform(-1, 1, [num_episodes, length, action_size]),
+      rng.uniform(0, 1, [num_episodes, length]), terminal=False, task=task)
 
 
 def materialised(dataset: dataset_lib.OfflineDataset
