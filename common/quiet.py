@@ -84,8 +84,8 @@ def configure(verbose: bool = False) -> None:
   if verbose:
     os.environ[_VERBOSE_ENV] = '1'
   # oneDNN's CPU kernels (TF 2.9's default; TF 2.8 ships them off): pixel
-  # learners' convolutions run 1.8x faster with them on this machine's CPU
-  # (benchmarks/pixel_learner_throughput.py); read once, when TensorFlow is
+  # learners' convolutions run 2x to 3x faster with them on this machine's
+  # CPU (benchmarks/pixel_learner_throughput.py); read once, when TensorFlow is
   # imported, by each process, so it also reaches every worker. Set
   # TF_ENABLE_ONEDNN_OPTS=0 to run TF 2.8's own kernels.
   os.environ.setdefault('TF_ENABLE_ONEDNN_OPTS', ONEDNN_DEFAULT)

@@ -212,10 +212,10 @@ def pixels_grid() -> Grid:
   FQE runs a fixed 2,000 updates at batch 64 (200 backups with the target
   copied every 10), no bootstrap stage; sweeps of pixel tasks hand FQE out
   4 policies at a time (`coordinator.default_fqe_batch_size`), so with
-  --num_fqe=2 it runs beside training. Measured here: RESULTS.md. Ground truth: 10 episodes per policy
-  of 5 s (500 steps) instead of 10 s: each step renders the camera (10-15 ms),
-  and with gamma 0.99 the steps after 500 weigh 0.99^500 = 0.7% of the
-  discounted return. The same grid on the state task (cartpole_swingup)
+  --num_fqe=2 it runs beside training. Ground truth: 10 episodes per policy
+  of 5 s (500 steps) instead of 10 s: each step renders the camera (10-15
+  ms), and with gamma 0.99 the steps after 500 weigh 0.99^500 = 0.7% of the
+  discounted return. Measured here: RESULTS.md. The same grid on the state task (cartpole_swingup)
   compares pixels with state on the same episodes (RESULTS.md).
   """
   return Grid(
