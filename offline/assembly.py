@@ -7,7 +7,8 @@ spans poor to good behaviour. Finished runs are reused and an unfinished
 D4PG run continues from its latest checkpoint (`offline.run_checkpoint`), so
 an interrupted generation resumes within the run it was playing, and makes
 the same dataset as an uninterrupted one. The shards and `metadata.json` are
-written to `<output>.writing` and renamed into place.
+written to `<output>.writing` and renamed into place, all under the dataset's
+lock (`run_cache.locked`): a second generation of the same output is refused.
 """
 
 import os
@@ -51,6 +52,14 @@ def make_dataset(config: generation_config.GenerationConfig,
     raise errors.DatasetError(
         f'{output!r} already exists; remove it, pass --overwrite or choose '
         'another --output.')
+  with run_cache.locked(output):
+    return _make_dataset(config, output, progress, overwrite, jobs,
+                         checkpoint_seconds)
+
+
+def _make_dataset(config, output, progress, overwrite, jobs,
+                  checkpoint_seconds) -> Dict[str, Any]:
+  """make_dataset's work, with the dataset's lock held."""
   per_run = config.run_episodes()
   bar = generation_runs.progress_bar(config, output, progress)
   run_infos, selected = [], []

@@ -10,7 +10,8 @@ kill, end of session) resumes within the run it was playing, from that run's
 latest checkpoint, with finished runs kept (`offline.assembly`). The same
 flags make the same bytes on one machine and software stack, whatever --jobs
 (runs side by side, one process each; default one per core) and wherever it
-was interrupted.
+was interrupted. One generation at a time writes an output: a second one
+started on the same --output is refused while the first runs.
 
   ohs-make-dataset --task=cartpole_swingup --output=/tmp/cartpole
   ohs-make-dataset --output=/tmp/tiny --behaviour=random --episodes=6 \\
