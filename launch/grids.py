@@ -206,17 +206,21 @@ def pixels_grid() -> Grid:
 
   8 cells (2 BC, 4 CRR, 2 D4PG: learning rates 1e-3/1e-4, CRR betas
   0.1/10), hidden 64 with one block, snapshotted at the `cpu` grid's 1k and
-  3k learner steps, at batch 64: a pixel learner step costs about 8
-  ConvTorso passes (agents/encoders.py), about 14 updates/s per core at batch
-  64 against 1.8 at 256 (benchmarks/pixel_learner_throughput.py).
-  FQE runs a fixed 2,000 updates at batch 64 (200 backups with the target
+  3k learner steps, at batch 32. Sized to end within 45 minutes on 2 cores
+  with --num_learners=2 --num_fqe=2: at batch 64 with 10 ground-truth
+  episodes the same grid needed about 97 CPU minutes (training 8 x 4.7,
+  FQE 4 x 10, ground truth 16 x 1.2), more than 2 cores give in 45. A pixel
+  learner step costs about 8 ConvTorso passes (agents/encoders.py), so its
+  cost is about proportional to the batch.
+  FQE runs a fixed 2,000 updates at batch 32 (200 backups with the target
   copied every 10), no bootstrap stage; sweeps of pixel tasks hand FQE out
   4 policies at a time (`coordinator.default_fqe_batch_size`), so with
-  --num_fqe=2 it runs beside training. Ground truth: 10 episodes per policy
+  --num_fqe=2 it runs beside training. Ground truth: 5 episodes per policy
   of 5 s (500 steps) instead of 10 s: each step renders the camera (10-15
   ms), and with gamma 0.99 the steps after 500 weigh 0.99^500 = 0.7% of the
-  discounted return. Measured here: RESULTS.md. The same grid on the state task (cartpole_swingup)
-  compares pixels with state on the same episodes (RESULTS.md).
+  discounted return. Measured here: RESULTS.md. The same grid on the state
+  task (cartpole_swingup) compares pixels with state on the same episodes
+  (RESULTS.md).
   """
   return Grid(
       name='pixels',
@@ -224,10 +228,10 @@ def pixels_grid() -> Grid:
           algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
           shared={'hidden_size': (64,), 'num_blocks': (1,),
                   'learning_rate': (1e-3, 1e-4),
-                  'target_update_period': (10,), 'batch_size': (64,)},
+                  'target_update_period': (10,), 'batch_size': (32,)},
           snapshot_steps=(1_000, 3_000)),
-      fqe=(('batch_size', 64), ('num_steps', 2_000)),
-      gt_episodes=10,
+      fqe=(('batch_size', 32), ('num_steps', 2_000)),
+      gt_episodes=5,
       time_limit=5.0,
       bootstrap_candidates=0)
 
