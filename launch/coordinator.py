@@ -55,6 +55,7 @@ class Coordinator:
                config: Dict[str, Any],
                lease_seconds: float = 120.0,
                fqe_batch_size: int = DEFAULT_FQE_BATCH_SIZE,
+               fqe_workers: int = 1,
                new_run: bool = False,
                stop_program: bool = True,
                write_report: bool = True,
@@ -69,6 +70,8 @@ class Coordinator:
       lease_seconds: a task whose worker sends no heartbeat for this long is
         handed out again.
       fqe_batch_size: policies per FQE task batch (vectorised FQE).
+      fqe_workers: FQE nodes of the program; once training is over, the
+        pending FQE work is split evenly between them.
       new_run: discard a different run found in the workdir.
       stop_program: call lp.stop() when everything is done (off in tests).
       write_report: write WORKDIR/report when everything is done.
@@ -81,6 +84,7 @@ class Coordinator:
     self._config = config
     self._lease_seconds = lease_seconds
     self._fqe_batch_size = fqe_batch_size
+    self._fqe_workers = max(1, fqe_workers)
     self._stop_program = stop_program
     self._write_report = write_report
     self._report_writer = report_writer
@@ -130,6 +134,11 @@ class Coordinator:
     FQE tasks are handed out in batches of fqe_batch_size while training still
     produces policies, so vectorised FQE fits many critics at once; bootstrap
     tasks come only after training and the screen, never in the same batch.
+    Once training is over, a batch is at most an even share of what is
+    pending then (pending / fqe_workers, rounded up): the last policies go to
+    every FQE node instead of one node fitting them all while the others idle
+    (a critic's cost is per member, so smaller batches cost little per
+    policy).
     `peak_rss_mib` is the worker process's peak resident memory so far (for
     the report's memory per stage).
     """
@@ -142,9 +151,12 @@ class Coordinator:
     kinds = list(kinds)
     if FQE in kinds and limit > 1:
       counts = self._store.counts()
-      if not _training_finished(counts) and counts.get(FQE, {}).get(
-          results_store.PENDING, 0) < min(limit, self._fqe_batch_size):
-        return {'tasks': [], 'done': False}
+      if not _training_finished(counts):
+        if counts.get(FQE, {}).get(results_store.PENDING, 0) < min(
+            limit, self._fqe_batch_size):
+          return {'tasks': [], 'done': False}
+      else:
+        limit = min(limit, _even_share(counts, kinds, self._fqe_workers))
     tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit,
                               max_runs=MAX_TASK_RUNS,
                               why_failed=self._why_failed)
@@ -345,6 +357,14 @@ def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
   train = counts.get(TRAIN, {})
   return not (train.get(results_store.PENDING, 0) or
               train.get(results_store.LEASED, 0))
+
+
+def _even_share(counts: Dict[str, Dict[str, int]], kinds: Sequence[str],
+                workers: int) -> int:
+  """One worker's share of the pending FQE-node tasks of `kinds`."""
+  pending = sum(counts.get(kind, {}).get(results_store.PENDING, 0)
+                for kind in kinds if kind in (FQE, BOOTSTRAP))
+  return max(1, -(-pending // workers))
 
 
 STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth',

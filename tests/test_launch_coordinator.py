@@ -96,6 +96,25 @@ def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
   assert len(extra['fqe_curves']) == 8
 
 
+def test_after_training_pending_fqe_is_split_between_the_fqe_nodes(tmp_path):
+  # 4 policies pending once training is over, batches of up to 16: with two
+  # FQE nodes the first request takes its share, 2 (no longer all 4 while
+  # the other node idles), the next half of the 2 left, then the last; with
+  # one node, all 4 at once. Before training ends, full batches as before.
+  for workers, sizes in ((2, [2, 1, 1]), (3, [2, 1, 1]), (1, [4])):
+    c, _, _ = _coordinator(tmp_path / str(workers), fqe_batch_size=16,
+                           fqe_workers=workers,
+                           config=_config(gt_episodes=0))
+    _train_all(c)
+    taken = []
+    while True:
+      tasks = c.request(f'f{len(taken)}', ['fqe'], limit=16)['tasks']
+      if not tasks:
+        break
+      taken.append(len(tasks))
+    assert taken == sizes, workers
+
+
 def test_failure_is_recorded_and_does_not_block_the_end(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_config(gt_episodes=0))
   (task,) = c.request('l', ['train'])['tasks']
