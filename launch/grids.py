@@ -208,7 +208,7 @@ def pixels_grid() -> Grid:
   0.1/10), hidden 64 with one block, snapshotted at the `cpu` grid's 1k and
   3k learner steps, at batch 32. Sized to end within 45 minutes on 2 cores
   with --num_learners=2 --num_fqe=2: at batch 64 with 10 ground-truth
-  episodes the same grid needed about 97 CPU minutes (training 8 x 4.7,
+  episodes the same grid needed about 97 CPU minutes (training 8 x 4.5,
   FQE 4 x 10, ground truth 16 x 1.2), more than 2 cores give in 45. A pixel
   learner step costs about 8 ConvTorso passes (agents/encoders.py), so its
   cost is about proportional to the batch.
