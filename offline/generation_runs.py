@@ -22,6 +22,7 @@ restored on.
 import glob
 import os
 import shutil
+import signal
 import sys
 import time
 from typing import Optional, Sequence
@@ -125,10 +126,30 @@ def play_run(config: generation_config.GenerationConfig, run: int,
   run_checkpoint.remove(run_dir)
 
 
-def _init_process() -> None:
-  """First thing in a run process: TensorFlow on one thread, deterministic."""
+def _init_process(parent: Optional[int] = None) -> None:
+  """First thing in a run process: it dies with `parent`; TensorFlow on one
+  thread, deterministic.
+
+  A run process killed with its parent is what a checkpointed run expects;
+  one that outlived it would go on writing the run's checkpoints beside the
+  next generation of the same output (which the output's lock, held by the
+  parent, no longer keeps out).
+  """
+  _die_with_parent(parent)
   from offline import synchronous_d4pg  # pylint: disable=g-import-not-at-top
   synchronous_d4pg.configure_tensorflow(threads=1)
+
+
+def _die_with_parent(parent: Optional[int]) -> None:
+  """Linux: SIGKILL this process when its parent ends (PR_SET_PDEATHSIG)."""
+  if parent is None or not sys.platform.startswith('linux'):
+    return
+  import ctypes  # pylint: disable=g-import-not-at-top
+  libc = ctypes.CDLL(None, use_errno=True)
+  pr_set_pdeathsig = 1
+  libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+  if os.getppid() != parent:  # The parent ended before prctl took effect.
+    os._exit(1)  # pylint: disable=protected-access
 
 
 def play_runs_in_processes(
@@ -142,7 +163,7 @@ def play_runs_in_processes(
       _rewind_log(run_dirs[run], run_checkpoint.saved_episodes(run_dirs[run]))
   context = multiprocessing.get_context('spawn')  # TF does not survive fork.
   with context.Pool(min(jobs, len(runs)), initializer=_init_process,
-                    maxtasksperchild=1) as pool:
+                    initargs=(os.getpid(),), maxtasksperchild=1) as pool:
     pending = [pool.apply_async(play_run, (config, run, run_dirs[run], None,
                                            checkpoint_seconds))
                for run in runs]

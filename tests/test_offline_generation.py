@@ -427,6 +427,31 @@ class GenerationTest(absltest.TestCase):
 
 
 
+def _children(pid):
+  kids = []
+  for tid in os.listdir(f'/proc/{pid}/task'):
+    with open(f'/proc/{pid}/task/{tid}/children') as f:
+      kids.extend(int(k) for k in f.read().split())
+  return kids
+
+
+def _cmdline(pid):
+  try:
+    with open(f'/proc/{pid}/cmdline', 'rb') as f:
+      return f.read().decode(errors='replace')
+  except OSError:
+    return ''
+
+
+def _alive(pid):
+  """True while `pid` runs (a zombie, not yet reaped, has ended)."""
+  try:
+    with open(f'/proc/{pid}/stat') as f:
+      return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+  except OSError:
+    return False
+
+
 def _cli(output, *flags, **popen_kwargs):
   """`ohs-make-dataset` on a tiny D4PG setting that still learns.
 
@@ -545,6 +570,37 @@ class DeterministicD4PGTest(absltest.TestCase):
     self.assertEqual(_shard_bytes(output), _shard_bytes(self.dirs['jobs1']))
     self.assertEqual(sorted(os.listdir(second_run)),
                      ['episodes.csv', 'episodes.npz', 'run.json'])
+
+  def test_run_processes_die_with_the_command(self):
+    # SIGKILL of the command alone (not its process group): its run
+    # processes must not play on beside the next generation of the output.
+    # Runs of 1000 episodes (minutes), so a run process that outlived the
+    # command would still be playing when the test looks.
+    output = os.path.join(self.tmp, 'orphans')
+    first_run = os.path.join(run_cache.runs_dir(output),
+                             generation_config.GenerationConfig(
+                                 task=TASK, episodes=4, runs=2,
+                                 episodes_per_run=1000, time_limit=1., seed=3,
+                                 num_shards=2, min_replay_size=256
+                             ).run_name(0))
+    process = _cli(output, '--seed=3', '--jobs=2', '--checkpoint_seconds=0',
+                   '--episodes_per_run=1000')
+    deadline = time.time() + 300
+    while generation_runs._episodes_logged(first_run)[0] < 1:
+      self.assertIsNone(process.poll(), 'finished before the kill')
+      self.assertLess(time.time(), deadline)
+      time.sleep(0.05)
+    workers = [pid for pid in _children(process.pid)
+               if 'resource_tracker' not in _cmdline(pid)]
+    self.assertLen(workers, 2)
+    process.kill()
+    process.wait()  # Not communicate(): a surviving child holds its pipes.
+    process.stdout.close()
+    process.stderr.close()
+    deadline = time.time() + 30
+    while any(_alive(pid) for pid in workers):
+      self.assertLess(time.time(), deadline, 'a run process outlived it')
+      time.sleep(0.1)
 
   def test_a_run_killed_mid_run_resumes_within_it_to_the_same_bytes(self):
     # SIGKILL of the command and its run process, as the end of a session:
