@@ -126,7 +126,7 @@ def play_run(config: generation_config.GenerationConfig, run: int,
   run_checkpoint.remove(run_dir)
 
 
-def _init_process(parent: Optional[int] = None) -> None:
+def _init_process(parent: int) -> None:
   """First thing in a run process: it dies with `parent`; TensorFlow on one
   thread, deterministic.
 
@@ -140,12 +140,12 @@ def _init_process(parent: Optional[int] = None) -> None:
   synchronous_d4pg.configure_tensorflow(threads=1)
 
 
-def _die_with_parent(parent: Optional[int]) -> None:
+def _die_with_parent(parent: int) -> None:
   """Linux: SIGKILL this process when its parent ends (PR_SET_PDEATHSIG)."""
-  if parent is None or not sys.platform.startswith('linux'):
+  if not sys.platform.startswith('linux'):
     return
   import ctypes  # pylint: disable=g-import-not-at-top
-  libc = ctypes.CDLL(None, use_errno=True)
+  libc = ctypes.CDLL(None)
   pr_set_pdeathsig = 1
   libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
   if os.getppid() != parent:  # The parent ended before prctl took effect.

@@ -21,10 +21,9 @@ import json
 import os
 from typing import Any, Dict, Iterator, List, Sequence, Tuple
 
-from offline import errors
-
 import numpy as np
 
+from offline import errors
 from offline import rlu_format
 
 RUN_FILE = 'run.json'
