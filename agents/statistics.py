@@ -314,6 +314,83 @@ def _initial_values(q_fn, policy_fn, episodes, observation, q_s_pi,
   return values
 
 
+class ValueSums:
+  """The four statistics of K critics, accumulated over chunks of rows.
+
+  The statistics are means over the dataset's rows (and over its initial
+  states for V(s0)), so K critics' values never need to be held for all N
+  rows at once: `add` takes one chunk's [K, T] values and keeps per-critic
+  sums; `statistics` divides them. Memory is O(K) plus the per-row masks,
+  not O(K * N) (at 2M transitions, 16 critics' three [K, N] float64 value
+  arrays were 768 MB; BENCHMARKS.md, dataset scale). With one chunk of every
+  row it is `statistics_from_values`.
+  """
+
+  def __init__(self, num_critics: int, dataset, discount: float,
+               soft_opc_percentiles: Sequence[float] = SOFT_OPC_PERCENTILES):
+    transitions, episodes = dataset.transitions, dataset.episodes
+    self._reward = np.asarray(transitions.reward, np.float64)
+    self._discount = discount * np.asarray(transitions.discount, np.float64)
+    self._size = self._reward.shape[0]
+    self._thresholds = soft_opc_thresholds(episodes.returns,
+                                           soft_opc_percentiles)
+    returns = np.asarray(episodes.returns)[np.asarray(
+        episodes.transition_episode)]
+    # An episode is successful when its return is strictly above the
+    # threshold; [thresholds, N] row masks.
+    self._success = np.stack([returns > t for t in self._thresholds.values()])
+    self._success_rows = self._success.sum(1)
+    shape = [num_critics]
+    self._sum_q_sa = np.zeros(shape)
+    self._sum_q_s_pi = np.zeros(shape)
+    self._sum_td = np.zeros(shape)
+    self._sum_success = np.zeros([len(self._thresholds), num_critics])
+    self._rows = 0
+
+  def add(self, start: int, q_sa: np.ndarray, q_s_pi: np.ndarray,
+          q_next: np.ndarray) -> None:
+    """Adds rows start .. start + T - 1: [K, T] values of each critic.
+
+    Args:
+      start: the chunk's first row.
+      q_sa: Q(s, a) with the dataset's actions.
+      q_s_pi: Q(s, pi_e(s)).
+      q_next: Q(s', pi_e(s')).
+    """
+    q_sa = np.asarray(q_sa, np.float64)
+    rows = slice(start, start + q_sa.shape[1])
+    target = self._reward[rows] + self._discount[rows] * np.asarray(
+        q_next, np.float64)
+    self._sum_q_sa += q_sa.sum(1)
+    self._sum_q_s_pi += np.asarray(q_s_pi, np.float64).sum(1)
+    self._sum_td += np.square(target - q_sa).sum(1)
+    self._sum_success += np.einsum('jt,kt->jk', self._success[:, rows], q_sa)
+    self._rows += q_sa.shape[1]
+
+  def statistics(self, critic: int, q_s0: np.ndarray) -> dict:
+    """`compute_statistics`' dict of one critic; q_s0 [E] its initial values.
+
+    Soft OPC is NaN when no episode is successful (for example when all
+    returns are equal).
+    """
+    if self._rows != self._size:
+      raise ValueError(f'Values of {self._rows} rows were added; the dataset '
+                       f'has {self._size}.')
+    mean_q_sa = self._sum_q_sa[critic] / self._size
+    soft = {}
+    for j, (key, threshold) in enumerate(self._thresholds.items()):
+      count = self._success_rows[j]
+      value = (self._sum_success[j, critic] / count - mean_q_sa if count else
+               float('nan'))
+      soft[key] = {'threshold': threshold, 'value': float(value)}
+    return {
+        'v_s0': float(np.mean(np.asarray(q_s0, np.float64))),
+        'avg_q': float(self._sum_q_s_pi[critic] / self._size),
+        'td_err': float(self._sum_td[critic] / self._size),
+        'soft_opc': soft,
+    }
+
+
 def statistics_from_values(q_sa: np.ndarray, q_s_pi: np.ndarray,
                            q_next: np.ndarray, q_s0: np.ndarray, dataset,
                            discount: float,
@@ -333,19 +410,10 @@ def statistics_from_values(q_sa: np.ndarray, q_s_pi: np.ndarray,
   Returns:
     The dict of `compute_statistics`.
   """
-  transitions, episodes = dataset.transitions, dataset.episodes
-  thresholds = soft_opc_thresholds(episodes.returns, soft_opc_percentiles)
-  return {
-      'v_s0': float(np.mean(q_s0)),
-      'avg_q': float(np.mean(q_s_pi)),
-      'td_err': td_err(q_sa, q_next, transitions.reward, transitions.discount,
-                       discount),
-      'soft_opc': {
-          key: {'threshold': threshold,
-                'value': soft_opc(q_sa, episodes.transition_episode,
-                                  episodes.returns, threshold)}
-          for key, threshold in thresholds.items()},
-  }
+  sums = ValueSums(1, dataset, discount, soft_opc_percentiles)
+  sums.add(0, np.asarray(q_sa)[None], np.asarray(q_s_pi)[None],
+           np.asarray(q_next)[None])
+  return sums.statistics(0, q_s0)
 
 
 def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,

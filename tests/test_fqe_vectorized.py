@@ -105,11 +105,12 @@ def _fqe_learner(policies, data, config, iterator_seed=None):
 def test_vectorised_update_is_each_single_policy_update(dataset, source):
   # Same seed, same batches: each member's losses and weights are those of
   # FQE of its policy alone, to float precision, after several updates.
-  # Under XLA (FQEConfig's default) both compute bit for bit the same. TF's
-  # own kernels sum the rows of one and of two members in different orders,
-  # and Adam's first step divides each gradient element by its own size, so
-  # there a gradient element at noise level can move its weight by a tenth
-  # of the learning rate.
+  # The stacked and the single critic sum their rows in different orders
+  # (under XLA too, on some CPUs: bit for bit on one machine, 3e-7 apart on
+  # an AMD EPYC), and Adam divides each gradient element by its own size, so
+  # a gradient element at noise level can move its weight by a fraction of
+  # the learning rate (3e-4); atol 1e-6 is 0.3% of one step, while a wrong
+  # member's gradient would be off by whole steps.
   config = TINY.replace(steps_per_call=10, jit_compile=True)
   seed = None if source == 'in_graph' else 1
   together = _fqe_learner([policy_a, policy_b], dataset, config, seed)
@@ -127,7 +128,7 @@ def test_vectorised_update_is_each_single_policy_update(dataset, source):
     want = single.critic.member(0).variables
     assert len(got) == len(want)
     for x, y in zip(got, want):
-      np.testing.assert_allclose(x.numpy(), y.numpy(), rtol=1e-5, atol=1e-7)
+      np.testing.assert_allclose(x.numpy(), y.numpy(), rtol=1e-5, atol=1e-6)
   # The two policies' critics did move apart.
   assert not np.allclose(together.critic.member(0).variables[-1].numpy(),
                          together.critic.member(1).variables[-1].numpy())
@@ -192,6 +193,37 @@ def test_all_members_statistics_equal_each_members_own(dataset, irregular):
       assert batched[k]['soft_opc'][key]['value'] == pytest.approx(
           entry['value'], rel=1e-5, abs=1e-6)
   assert batched[0]['v_s0'] != pytest.approx(batched[1]['v_s0'], rel=1e-3)
+
+
+@pytest.mark.parametrize('chunk_size', [1, 7])
+def test_statistics_do_not_depend_on_the_chunks(dataset, chunk_size):
+  # The statistics are summed chunk by chunk (memory O(K), not O(K * N)):
+  # chunks of 2 and 14 rows cut through episodes, so a chunk's last Q(s',
+  # pi(s')) comes from the next chunk's first row, and initial states fall
+  # in every chunk; the irregular rows send ends and starts to the fallbacks.
+  from agents.fqe import member_statistics  # pylint: disable=g-import-not-at-top
+  data = _irregular(dataset)
+  evaluated = [policies_lib.as_evaluated_policy(p, i)
+               for i, p in enumerate([policy_a, policy_b])]
+  learner = learning.FQELearner(evaluated, data, TINY)
+  learner.step(100)
+  next_actions = np.stack([
+      policies_lib.policy_actions(p, np.asarray(
+          data.transitions.next_observation, np.float32)) for p in evaluated])
+  chunked = member_statistics.MemberStatistics(
+      learner.critic, evaluated, data, next_actions, TINY.discount,
+      chunk_size=chunk_size)
+  whole, whole_s0 = learner.member_statistics.statistics_and_initial_values(
+      [0, 1])
+  got, got_s0 = chunked.statistics_and_initial_values([0, 1])
+  # To float32 precision: the critic's rows in calls of other sizes.
+  np.testing.assert_allclose(got_s0, whole_s0, rtol=1e-5)
+  for k in range(2):
+    for key in ('v_s0', 'avg_q', 'td_err'):
+      assert got[k][key] == pytest.approx(whole[k][key], rel=1e-5, abs=1e-6)
+    for key, entry in whole[k]['soft_opc'].items():
+      assert got[k]['soft_opc'][key]['value'] == pytest.approx(
+          entry['value'], rel=1e-5, abs=1e-6)
 
 
 def test_replicates_count_against_the_critics_per_graph(dataset,

@@ -144,9 +144,13 @@ class FQELearner(compiled_learner.CompiledLearner):
       self._sampler = sampler_lib.InGraphSampler(
           transitions, next_actions, config.batch_size, config.seed,
           self.counts, dataset.episodes.transition_episode)
+      # The statistics read pi_p(s') from the sampler's variable: the numpy
+      # copy goes when __init__ ends (768 MB for 16 policies at 2M
+      # transitions; BENCHMARKS.md, dataset scale).
       self.member_statistics = member_statistics.MemberStatistics(
-          self.critic, self._policies, dataset, next_actions, config.discount,
-          self.num_replicates, jit_compile=jit_compile or self.flat)
+          self.critic, self._policies, dataset, self._sampler.next_actions,
+          config.discount, self.num_replicates,
+          jit_compile=jit_compile or self.flat)
     else:
       next_actions = None  # pi_p(s') is computed on each batch instead.
       self.member_statistics = None  # Statistics per member (q_fn) instead.

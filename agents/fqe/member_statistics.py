@@ -18,7 +18,7 @@ Pixel observations (nests with `IndexedFrames` leaves) are walked in chunks
 (`statistics.take`): only a chunk's frames are gathered at a time.
 """
 
-from typing import Dict, List, Sequence
+from typing import List, Sequence, Tuple
 
 import numpy as np
 import tensorflow as tf
@@ -34,11 +34,18 @@ CHUNK_SIZE = statistics_lib.CHUNK_SIZE
 PIXEL_CHUNK_SIZE = 256
 
 
+def _columns(next_actions, rows: np.ndarray) -> np.ndarray:
+  """next_actions[:, rows] of a numpy array or a TF variable, as numpy."""
+  if isinstance(next_actions, np.ndarray):
+    return next_actions[:, rows]
+  return tf.gather(next_actions, rows, axis=1).numpy()
+
+
 class MemberStatistics:
   """Statistics of every member of a `StackedCritic` on one dataset."""
 
   def __init__(self, critic: stacked.StackedCritic, policies: Sequence[object],
-               dataset, next_actions: np.ndarray, discount: float,
+               dataset, next_actions, discount: float,
                num_replicates: int = 1, chunk_size: int = CHUNK_SIZE,
                jit_compile: bool = True):
     """Prepares every policy's pi_p at the states the statistics need.
@@ -48,7 +55,9 @@ class MemberStatistics:
         training).
       policies: P `policies.EvaluatedPolicy`s (only `tf_fn` is used here).
       dataset: the `OfflineDataset`.
-      next_actions: pi_p(s') of every transition, [P, N, A].
+      next_actions: pi_p(s') of every transition, [P, N, A]: a numpy array
+        or the in-graph sampler's variable (`InGraphSampler.next_actions`),
+        read a chunk's columns at a time, so the node holds them once.
       discount: gamma.
       num_replicates: R, critics per policy.
       chunk_size: half the rows per member of one graph call.
@@ -83,7 +92,8 @@ class MemberStatistics:
     # Next states that are not the following row's state: evaluated apart.
     self._end_observation = statistics_lib.take(next_observation,
                                                 ~self._continues)
-    self._end_actions = next_actions[:, ~self._continues]
+    self._end_actions = _columns(next_actions, np.flatnonzero(
+        ~self._continues))
     # Initial states that are not a row's state: evaluated apart too.
     initial = as_rows(dataset.episodes.initial_observations)
     self._initial_rows = statistics_lib.initial_rows(dataset.episodes,
@@ -121,52 +131,78 @@ class MemberStatistics:
     rows = np.arange(start, end)
     reached = self._reached[start:end]
     out = np.empty((self._next_actions.shape[0], end - start,
-                    self._next_actions.shape[-1]), self._next_actions.dtype)
-    out[:, reached] = self._next_actions[:, rows[reached] - 1]
+                    self._next_actions.shape[-1]), np.float32)
+    out[:, reached] = _columns(self._next_actions, rows[reached] - 1)
     out[:, ~reached] = self._start_actions[
         :, np.searchsorted(self._start_rows, rows[~reached])]
     return out
 
-  def _evaluate(self, observation, actions) -> np.ndarray:
-    """[K, B] values of every member, in chunks of rows.
+  def _chunk_values(self, observation, actions: np.ndarray) -> np.ndarray:
+    """[K, T] values of every member on T rows, in one graph call.
 
     Args:
-      observation: [B, O] states (or a nest of [B, ...]).
-      actions: [P, B, A] one action per policy and state, or a callable
-        (start, end) -> [P, end - start, A] giving them chunk by chunk.
+      observation: [T, O] states (or a nest of [T, ...]).
+      actions: [P, T, A] one action per policy and state.
     """
+    rows = tf.nest.map_structure(lambda x, spec: tf.constant(x, spec.dtype),
+                                 observation, self._observation_spec)
+    chunk = np.repeat(actions, self._num_replicates, axis=0)
+    return self._values(rows, tf.constant(chunk)).numpy().astype(np.float64)
+
+  def _evaluate(self, observation, actions: np.ndarray) -> np.ndarray:
+    """[K, B] values of every member on a few rows (episode ends, starts)."""
     out = [np.zeros([self._critic.num_members, 0])]
     for start in range(0, statistics_lib.num_rows(observation),
                        2 * self._chunk):
-      end = start + 2 * self._chunk
-      part = (actions(start, end) if callable(actions) else
-              actions[:, start:end])
-      chunk = np.repeat(part, self._num_replicates, axis=0)
-      rows = tf.nest.map_structure(
-          lambda x, spec: tf.constant(x, spec.dtype),
-          statistics_lib.take(observation, slice(start, end)),
-          self._observation_spec)
-      out.append(self._values(rows, tf.constant(chunk)).numpy())
-    return np.concatenate(out, axis=1).astype(np.float64)
+      rows = slice(start, start + 2 * self._chunk)
+      out.append(self._chunk_values(statistics_lib.take(observation, rows),
+                                    actions[:, rows]))
+    return np.concatenate(out, axis=1)
 
-  def values(self) -> Dict[str, np.ndarray]:
-    """q_sa, q_s_pi, q_next [K, N] and q_s0 [K, E] of every member now."""
+  def sums(self) -> Tuple[statistics_lib.ValueSums, np.ndarray]:
+    """Every member's `ValueSums` over the dataset, and q_s0 [K, E], now.
+
+    One pass over the dataset in chunks of 2 * chunk_size rows: a chunk's
+    Q(s, a) and Q(s, pi(s)) (on one row more, the next chunk's first, whose
+    Q(s, pi(s)) is the chunk's last Q(s', pi(s'))) are added to the sums and
+    dropped, so memory does not grow with K * N.
+    """
     num_members = self._critic.num_members
-    dataset_actions = np.broadcast_to(self._action,
-                                      (self._next_actions.shape[0],) +
-                                      self._action.shape)
-    q_sa = self._evaluate(self._observation, dataset_actions)
-    q_s_pi = self._evaluate(self._observation, self._policy_actions)
+    size = statistics_lib.num_rows(self._observation)
     ends = self._evaluate(self._end_observation, self._end_actions)
-    q_next = np.stack([statistics_lib.next_values(q_s_pi[k], self._continues,
-                                                  ends[k])
-                       for k in range(num_members)])
-    rows = self._initial_rows
-    q_s0 = np.empty([num_members, rows.shape[0]])
-    q_s0[:, rows >= 0] = q_s_pi[:, rows[rows >= 0]]
-    q_s0[:, rows < 0] = self._evaluate(self._missing_initial,
-                                       self._missing_initial_actions)
-    return {'q_sa': q_sa, 'q_s_pi': q_s_pi, 'q_next': q_next, 'q_s0': q_s0}
+    # Per row that does not continue, its column in `ends`.
+    end_column = np.cumsum(~self._continues) - 1
+    q_s0 = np.empty([num_members, self._initial_rows.shape[0]])
+    found = np.flatnonzero(self._initial_rows >= 0)
+    found_rows = self._initial_rows[found]
+    if found.size < self._initial_rows.shape[0]:
+      q_s0[:, self._initial_rows < 0] = self._evaluate(
+          self._missing_initial, self._missing_initial_actions)
+    sums = statistics_lib.ValueSums(num_members, self._dataset,
+                                    self._discount)
+    num_policies = self._start_actions.shape[0]
+    for start in range(0, size, 2 * self._chunk):
+      end = min(start + 2 * self._chunk, size)
+      extended = min(end + 1, size)
+      observation = statistics_lib.take(self._observation,
+                                        slice(start, extended))
+      dataset_actions = np.broadcast_to(
+          self._action[start:end],
+          (num_policies, end - start, self._action.shape[-1]))
+      q_sa = self._chunk_values(
+          statistics_lib.take(self._observation, slice(start, end)),
+          dataset_actions)
+      q_s_pi = self._chunk_values(observation,
+                                  self._policy_actions(start, extended))
+      continues = self._continues[start:end]
+      q_next = np.empty_like(q_sa)
+      # A row that continues is never the dataset's last: row + 1 is here.
+      q_next[:, continues] = q_s_pi[:, np.flatnonzero(continues) + 1]
+      q_next[:, ~continues] = ends[:, end_column[start:end][~continues]]
+      sums.add(start, q_sa, q_s_pi[:, :end - start], q_next)
+      here = (found_rows >= start) & (found_rows < end)
+      q_s0[:, found[here]] = q_s_pi[:, found_rows[here] - start]
+    return sums, q_s0
 
   def __call__(self, members: Sequence[int]) -> List[dict]:
     """compute_statistics' dict for each of `members`, in order."""
@@ -174,8 +210,6 @@ class MemberStatistics:
 
   def statistics_and_initial_values(self, members: Sequence[int]):
     """(compute_statistics' dicts, q_s0 [len(members), E]) of `members`."""
-    v = self.values()
-    stats = [statistics_lib.statistics_from_values(
-        v['q_sa'][k], v['q_s_pi'][k], v['q_next'][k], v['q_s0'][k],
-        self._dataset, self._discount) for k in members]
-    return stats, v['q_s0'][list(members)]
+    sums, q_s0 = self.sums()
+    stats = [sums.statistics(k, q_s0[k]) for k in members]
+    return stats, q_s0[list(members)]

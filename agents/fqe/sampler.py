@@ -82,6 +82,11 @@ class InGraphSampler:
     self._batch_size = batch_size
     self._seed = seed
 
+  @property
+  def next_actions(self) -> tf.Variable:
+    """pi_p(s') of every transition, [P, N, A] (read by the statistics)."""
+    return self._next_actions
+
   def sample(self, step: tf.Tensor):
     """(transitions, next_actions, weights) for update `step`.
 
