@@ -5,7 +5,10 @@ A dataset program has one `lp.ReverbNode(make_tables_fn(...))` and one
 
 - `TABLE`: one item per transition (Uniform sampler, MinSize(1), max_size the
   dataset; never SampleToInsertRatio, which stalls once inserts stop). Learners
-  stream batches from it (`make_iterator(..., mode='stream')`).
+  stream batches from it (`make_iterator(..., mode='stream')`). Filled only
+  when some reader streams: a sweep whose learners all sample locally skips
+  it (`DatasetLoader(transitions=False)`), since 2M per-transition inserts
+  take minutes.
 - `WHOLE_TABLE`: a single item holding the whole dataset, so a learner can
   fetch it once and sample locally (`mode='local'`, the default when the data
   fits in memory). Streaming every sample from another process delivers
@@ -210,7 +213,7 @@ def from_compact(data: Dict[str, Any]) -> types.Transition:
 
 
 def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
-         whole: Optional[bool] = None) -> int:
+         whole: Optional[bool] = None, transitions: bool = True) -> int:
   """Inserts every transition as one item of TABLE (and all as WHOLE_TABLE).
 
   Args:
@@ -218,12 +221,16 @@ def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
     dataset: the dataset to serve.
     whole: also insert the whole dataset as the single item of WHOLE_TABLE;
       None to do so when it fits in one item (`fits_one_item`).
+    transitions: insert every transition into TABLE (what 'stream' mode
+      samples). Local-mode readers need only the whole item: one insert
+      instead of one per transition (200k transitions: about 1 s against 74
+      s, on a loaded machine; BENCHMARKS.md, Reverb fill).
 
   Returns:
     The number of transition items inserted.
   """
   if _images(dataset.transitions.observation):
-    return _fill_pixels(client, dataset, whole)
+    return _fill_pixels(client, dataset, whole, transitions)
   t = dataset.transitions
   fields = specs.TRANSITION_FIELDS
   columns = [np.asarray(getattr(t, name)) for name in fields]
@@ -237,6 +244,8 @@ def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
           types.Transition(**{name: step[name][-1] for name in fields},
                            extras=()))
       writer.flush()
+  if not transitions:
+    return 0
   with client.trajectory_writer(num_keep_alive_refs=1) as writer:
     for i in range(dataset.num_transitions):
       writer.append({name: col[i] for name, col in zip(fields, columns)})
@@ -250,7 +259,7 @@ def fill(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
 
 
 def _fill_pixels(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
-                 whole: Optional[bool]) -> int:
+                 whole: Optional[bool], transitions: bool = True) -> int:
   """`fill` for a pixel dataset: steps appended once, items over two steps.
 
   Each appended step holds one row of the observation nest (each frame
@@ -267,6 +276,8 @@ def _fill_pixels(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
       writer.create_item(WHOLE_TABLE, 1.0,
                          tree.map_structure(lambda c: c[-1], writer.history))
       writer.flush()
+  if not transitions:
+    return 0
   images, next_images = _images(t.observation), _images(t.next_observation)
   keys = sorted(images)
   first = images[keys[0]]
@@ -316,12 +327,23 @@ def table_size(client: reverb.Client, table: str = TABLE) -> int:
 def wait_until_filled(client: reverb.Client, num_transitions: int,
                       whole: bool = True, timeout: float = 600.,
                       poll: float = 0.2) -> None:
-  """Blocks until TABLE holds the dataset (and WHOLE_TABLE its item)."""
+  """Blocks until WHOLE_TABLE has its item (whole) or TABLE the dataset.
+
+  Args:
+    client: a client of the dataset's server.
+    num_transitions: the dataset's transitions.
+    whole: wait for the whole item ('local' mode; the loader inserts it
+      first, and TABLE may stay empty); else for every transition in TABLE.
+    timeout: seconds before giving up.
+    poll: seconds between looks.
+  """
   deadline = time.time() + timeout
   while True:
     info = client.server_info()
+    if whole and info[WHOLE_TABLE].current_size >= 1:
+      return
     if info[TABLE].current_size >= num_transitions:
-      if not whole or info[WHOLE_TABLE].current_size >= 1:
+      if not whole:
         return
       raise errors.DatasetError(
           f'The served dataset ({num_transitions} transitions) has no '
@@ -329,8 +351,9 @@ def wait_until_filled(client: reverb.Client, num_transitions: int,
     if time.time() > deadline:
       raise TimeoutError(
           f'Reverb table {TABLE!r} holds {info[TABLE].current_size} of '
-          f'{num_transitions} transitions after {timeout:.0f} s; is the '
-          'dataset loader node running?')
+          f'{num_transitions} transitions (and {WHOLE_TABLE!r} '
+          f'{info[WHOLE_TABLE].current_size} items) after {timeout:.0f} s; '
+          'is the dataset loader node running?')
     time.sleep(poll)
 
 
@@ -401,21 +424,27 @@ class DatasetLoader:
   """The node that loads a dataset from disk and fills the Reverb tables.
 
   Use as `lp.CourierNode(DatasetLoader, reverb_handle, path, task)`;
-  Launchpad hands it a dereferenced `reverb.Client`.
+  Launchpad hands it a dereferenced `reverb.Client`. With `transitions`
+  False (a program whose readers all use 'local' mode) only the whole item
+  is inserted: at 2M transitions the per-transition items would take
+  minutes, during which the learners wait (`fill`).
   """
 
-  def __init__(self, client: reverb.Client, path: str, task: str):
+  def __init__(self, client: reverb.Client, path: str, task: str,
+               transitions: bool = True):
     self._client = client
     self._path = path
     self._task = task
+    self._transitions = transitions
     self._num_transitions = None
 
   def load(self) -> int:
     """Fills the tables (once) and returns the number of transitions."""
     if self._num_transitions is None:
       dataset = dataset_lib.load_dataset(self._path, self._task)
-      if table_size(self._client) == 0:
-        fill(self._client, dataset)
+      if (table_size(self._client) == 0 and
+          table_size(self._client, WHOLE_TABLE) == 0):
+        fill(self._client, dataset, transitions=self._transitions)
       self._num_transitions = dataset.num_transitions
     return self._num_transitions
 

@@ -117,6 +117,26 @@ class ReverbTest(_DatasetTest):
                                       num_transitions=30)
     self.assert_batch_from_dataset(next(it), 4)
 
+  def test_local_readers_need_only_the_whole_item(self):
+    # A sweep of local-mode learners skips the per-transition items: one
+    # insert, and a local iterator is served at once; a streaming reader
+    # would wait for TABLE and time out.
+    server = reverb.Server(reverb_dataset.make_tables_fn(self.data)(),
+                           port=None)
+    self.addCleanup(server.stop)
+    address = f'localhost:{server.port}'
+    client = reverb.Client(address)
+    self.assertEqual(reverb_dataset.fill(client, self.data, transitions=False),
+                     0)
+    self.assertEqual(reverb_dataset.table_size(client), 0)
+    self.assertEqual(
+        reverb_dataset.table_size(client, reverb_dataset.WHOLE_TABLE), 1)
+    it = reverb_dataset.make_iterator(address, batch_size=8, mode='local',
+                                      num_transitions=30)
+    self.assert_batch_from_dataset(next(it), 8)
+    with self.assertRaisesRegex(TimeoutError, 'holds 0 of 30'):
+      reverb_dataset.wait_until_filled(client, 30, whole=False, timeout=0.5)
+
   def test_unknown_mode(self):
     with self.assertRaisesRegex(ValueError, "mode 'fast'"):
       reverb_dataset.make_iterator('localhost:1', mode='fast')
