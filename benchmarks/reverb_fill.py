@@ -16,6 +16,10 @@ Reverb server in this process:
             transition
   ratio     baseline / ours: how many times sooner the learners can start
 
+and, beside them, what a local-mode learner then does: fetch the whole item
+(`fetch_whole`) and draw 200 batches of 256 (`make_iterator`), with the peak
+RSS growth of the fetch.
+
 Usage: python benchmarks/reverb_fill.py [--quick] [--transitions N]
   --quick: 200k transitions (under 2 minutes); default 2M.
 Writes benchmarks/results/reverb_fill.json.
@@ -41,16 +45,33 @@ from offline import reverb_dataset
 RESULT = os.path.join(_ROOT, 'benchmarks', 'results', 'reverb_fill.json')
 
 
-def fill_seconds(dataset, transitions: bool) -> float:
-  """Seconds to fill a fresh server's tables with `dataset`."""
+def fill_seconds(dataset, transitions: bool, learner: bool = False):
+  """Seconds to fill a fresh server's tables with `dataset`.
+
+  With `learner`, also (fetch seconds, fetch peak MiB, seconds of 200
+  batches) of a local-mode reader.
+  """
   server = reverb.Server(
       reverb_dataset.make_tables(dataset.num_transitions, dataset_scale.OBS,
                                  dataset_scale.ACT), port=None)
   try:
-    client = reverb.Client(f'localhost:{server.port}')
+    address = f'localhost:{server.port}'
+    client = reverb.Client(address)
     start = time.perf_counter()
     reverb_dataset.fill(client, dataset, whole=True, transitions=transitions)
-    return time.perf_counter() - start
+    seconds = time.perf_counter() - start
+    if not learner:
+      return seconds
+    _, fetch_s, fetch_mib = dataset_scale.measure(
+        lambda: reverb_dataset.fetch_whole(client))
+    iterator = reverb_dataset.make_iterator(
+        address, batch_size=256, mode='local',
+        num_transitions=dataset.num_transitions)
+    next(iterator)
+    start = time.perf_counter()
+    for _ in range(200):
+      next(iterator)
+    return seconds, fetch_s, fetch_mib, time.perf_counter() - start
   finally:
     server.stop()
 
@@ -63,7 +84,8 @@ def main(argv=None):
   args = parser.parse_args(argv)
   size = 200_000 if args.quick else args.transitions
   dataset = dataset_scale.make_dataset(size)
-  ours = fill_seconds(dataset, transitions=False)
+  ours, fetch_s, fetch_mib, batches_s = fill_seconds(
+      dataset, transitions=False, learner=True)
   baseline = fill_seconds(dataset, transitions=True)
   result_file.write(RESULT, {
       'name': 'reverb_fill',
@@ -76,6 +98,9 @@ def main(argv=None):
       'command': 'python benchmarks/reverb_fill.py' +
                  (' --quick' if args.quick else ''),
       'transitions': int(dataset.num_transitions),
+      'learner_fetch_seconds': round(fetch_s, 2),
+      'learner_fetch_peak_mib': round(fetch_mib, 1),
+      'learner_200_batches_seconds': round(batches_s, 2),
   })
   return 0
 
