@@ -22,8 +22,8 @@ restored on.
 import glob
 import os
 import shutil
-import signal
 import sys
+import threading
 import time
 from typing import Optional, Sequence
 
@@ -140,16 +140,35 @@ def _init_process(parent: int) -> None:
   synchronous_d4pg.configure_tensorflow(threads=1)
 
 
-def _die_with_parent(parent: int) -> None:
-  """Linux: SIGKILL this process when its parent ends (PR_SET_PDEATHSIG)."""
-  if not sys.platform.startswith('linux'):
-    return
-  import ctypes  # pylint: disable=g-import-not-at-top
-  libc = ctypes.CDLL(None)
-  pr_set_pdeathsig = 1
-  libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-  if os.getppid() != parent:  # The parent ended before prctl took effect.
+def _die_with_parent(parent: int, poll_seconds: float = 0.5) -> None:
+  """Ends this process within `poll_seconds` of its parent's end.
+
+  A daemon thread watches the parent's pid (an orphan is re-parented, so
+  getppid() changes). Not PR_SET_PDEATHSIG: that signal follows the parent
+  *thread* that started the process, and the pool starts its replacement
+  workers (maxtasksperchild=1) from its worker-handler thread, which ends
+  inside Pool.terminate; the signal then killed an idle worker holding the
+  task queue's lock, and terminate waited for that lock for ever (every
+  generation with more runs than jobs, the default 3 runs on 2 cores, hung
+  once its runs were done).
+  """
+  def watch():
+    while os.getppid() == parent:
+      time.sleep(poll_seconds)
     os._exit(1)  # pylint: disable=protected-access
+  threading.Thread(target=watch, name='die_with_parent', daemon=True).start()
+
+
+def run_pool(jobs: int):
+  """The pool runs play in: `jobs` fresh spawned processes, one run each.
+
+  A process per run (maxtasksperchild=1; TensorFlow does not survive fork),
+  each dying with this process (`_init_process`).
+  """
+  import multiprocessing  # pylint: disable=g-import-not-at-top
+  context = multiprocessing.get_context('spawn')
+  return context.Pool(jobs, initializer=_init_process,
+                      initargs=(os.getpid(),), maxtasksperchild=1)
 
 
 def play_runs_in_processes(
@@ -157,13 +176,10 @@ def play_runs_in_processes(
     run_dirs: Sequence[str], bar, jobs: int,
     checkpoint_seconds: float = run_checkpoint.DEFAULT_SECONDS) -> None:
   """Plays `runs` in fresh processes, up to `jobs` at once; the bar follows."""
-  import multiprocessing  # pylint: disable=g-import-not-at-top
   for run in runs:  # The bar starts at the episodes restored.
     if os.path.exists(os.path.join(run_dirs[run], LOG_FILE)):
       _rewind_log(run_dirs[run], run_checkpoint.saved_episodes(run_dirs[run]))
-  context = multiprocessing.get_context('spawn')  # TF does not survive fork.
-  with context.Pool(min(jobs, len(runs)), initializer=_init_process,
-                    initargs=(os.getpid(),), maxtasksperchild=1) as pool:
+  with run_pool(min(jobs, len(runs))) as pool:
     pending = [pool.apply_async(play_run, (config, run, run_dirs[run], None,
                                            checkpoint_seconds))
                for run in runs]

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from unittest import mock
 
@@ -31,6 +32,7 @@ from offline import specs
 from offline import synchronous_d4pg
 
 TASK = 'cartpole_swingup'
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _tiny(**kwargs):
@@ -570,6 +572,29 @@ class DeterministicD4PGTest(absltest.TestCase):
     self.assertEqual(_shard_bytes(output), _shard_bytes(self.dirs['jobs1']))
     self.assertEqual(sorted(os.listdir(second_run)),
                      ['episodes.csv', 'episodes.npz', 'run.json'])
+
+  def test_a_pool_with_more_runs_than_jobs_ends(self):
+    # 3 runs on 2 processes (the default on 2 cores): the pool starts the
+    # third run's process, and idle ones after it, from its worker-handler
+    # thread. A parent-death signal tied to that thread (PR_SET_PDEATHSIG)
+    # killed an idle worker holding the task queue's lock when the thread
+    # ended in Pool.terminate, and the generation hung after its last run.
+    script = textwrap.dedent("""
+        import time
+        from offline import generation_runs
+        with generation_runs.run_pool(2) as pool:
+          pending = [pool.apply_async(time.sleep, (4,)) for _ in range(3)]
+          while not all(p.ready() for p in pending):
+            time.sleep(0.2)
+        print('ended')
+        """)
+    try:
+      done = subprocess.run([sys.executable, '-c', script], cwd=ROOT,
+                            capture_output=True, text=True, timeout=240)
+    except subprocess.TimeoutExpired:
+      self.fail('the pool did not end 240 s after its 3 runs were started')
+    self.assertEqual(done.returncode, 0, done.stderr[-2000:])
+    self.assertIn('ended', done.stdout)
 
   def test_run_processes_die_with_the_command(self):
     # SIGKILL of the command alone (not its process group): its run
