@@ -588,13 +588,17 @@ class DeterministicD4PGTest(absltest.TestCase):
             time.sleep(0.2)
         print('ended')
         """)
+    process = subprocess.Popen([sys.executable, '-c', script], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True)
     try:
-      done = subprocess.run([sys.executable, '-c', script], cwd=ROOT,
-                            capture_output=True, text=True, timeout=240)
+      out, err = process.communicate(timeout=240)
     except subprocess.TimeoutExpired:
+      os.killpg(process.pid, signal.SIGKILL)  # The pool's workers too.
+      process.communicate()
       self.fail('the pool did not end 240 s after its 3 runs were started')
-    self.assertEqual(done.returncode, 0, done.stderr[-2000:])
-    self.assertIn('ended', done.stdout)
+    self.assertEqual(process.returncode, 0, err[-2000:])
+    self.assertIn('ended', out)
 
   def test_run_processes_die_with_the_command(self):
     # SIGKILL of the command alone (not its process group): its run
