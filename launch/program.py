@@ -113,7 +113,7 @@ def make_program(config: SweepConfig, dataset,
   with program.group('dataset_loader'):
     program.add_node(lp.CourierNode(
         reverb_dataset.DatasetLoader, dataset_server, files.path, files.task,
-        settings.data_mode == 'stream'))
+        transitions=settings.data_mode == 'stream'))
 
   with program.group('coordinator'):
     coordinator = program.add_node(lp.CourierNode(

@@ -184,14 +184,14 @@ class MemberStatistics:
     for start in range(0, size, 2 * self._chunk):
       end = min(start + 2 * self._chunk, size)
       extended = min(end + 1, size)
+      # One gather of the chunk's rows serves both calls (a pixel chunk's
+      # frames are gathered once); Q(s, a) of the extra row is dropped.
       observation = statistics_lib.take(self._observation,
                                         slice(start, extended))
       dataset_actions = np.broadcast_to(
-          self._action[start:end],
-          (num_policies, end - start, self._action.shape[-1]))
-      q_sa = self._chunk_values(
-          statistics_lib.take(self._observation, slice(start, end)),
-          dataset_actions)
+          self._action[start:extended],
+          (num_policies, extended - start, self._action.shape[-1]))
+      q_sa = self._chunk_values(observation, dataset_actions)[:, :end - start]
       q_s_pi = self._chunk_values(observation,
                                   self._policy_actions(start, extended))
       continues = self._continues[start:end]
