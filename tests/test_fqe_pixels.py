@@ -67,8 +67,10 @@ def test_pixel_terminal_value_is_the_finite_horizon_sum():
   length = 12
   dataset = synthetic.pixel_constant_reward_dataset(
       reward=1.0, num_episodes=30, length=length, terminal=True)
-  # A value that varies with the frame needs a gentler rate and more steps.
-  config = CONFIG.replace(learning_rate=3e-4, num_steps=1200)
+  # A value that varies with the frame needs a gentler rate and more steps:
+  # at 1200 steps the fit is still rising (V(s0) 6.79, 5.4% short; 7.15 at
+  # 2400), and whether it passed depended on what ran before it.
+  config = CONFIG.replace(learning_rate=3e-4, num_steps=2400)
   result = fqe.fitted_q_evaluation(zero_policy, dataset, config)
   want = synthetic.discounted_value(1.0, GAMMA, length)  # 7.18
   assert result.statistics['v_s0'] == pytest.approx(want, rel=0.05)
