@@ -162,23 +162,32 @@ def claims(report) -> List[str]:
 
 
 def strategies_table(report) -> List[str]:
-  """Each selection strategy's pick and normalised regret@1 / @5."""
+  """Each selection strategy's pick, its regret, and regret@1 / @5.
+
+  The pick's normalised regret is over every policy (the best policy of the
+  whole set is the reference); a strategy's regret@k columns are over the
+  policies it scores (the bootstrap strategies score only the candidates), so
+  the two differ when the candidates miss the best policy.
+  """
   rows = report.get('strategies') or []
   if not rows:
     return ['(no strategies in this report)']
   groups = [g for g in ('all', 'bc', 'crr', 'd4pg')
             if g in (rows[0].get('regret') or {})]
-  lines = ['| strategy | pick | ' + ' | '.join(
-      f'{g} nregret@1 / @5' for g in groups) + ' |',
-           '| --- | --- | ' + ' | '.join('---' for _ in groups) + ' |']
+  lines = ['| strategy | pick | pick nregret (over all policies) | ' +
+           ' | '.join(f'{g} nregret@1 / @5 (over scored)' for g in groups) +
+           ' |',
+           '| --- | --- | --- | ' + ' | '.join('---' for _ in groups) + ' |']
   for row in rows:
     regret = row.get('regret') or {}
     cells = [f"{_f(regret[g]['normalized_regret_at_k'].get('1'))} / "
              f"{_f(regret[g]['normalized_regret_at_k'].get('5'))}"
              for g in groups]
     name = row['name'] + (' (recommended)' if row.get('recommended') else '')
-    pick = (row.get('pick') or {}).get('policy_id')
-    lines.append(f'| {name} | {pick} | ' + ' | '.join(cells) + ' |')
+    pick = row.get('pick') or {}
+    lines.append(f"| {name} | {pick.get('policy_id')} | "
+                 f"{_f(pick.get('normalized_regret'))} | " +
+                 ' | '.join(cells) + ' |')
   return lines
 
 
