@@ -83,7 +83,7 @@ def _make_dataset(config, output, progress, overwrite, jobs,
     if bar is not None:
       bar.close()
   rlu_format.write_shards(output + '.writing', selected, config.num_shards,
-                          overwrite=True)
+                          overwrite=True, progress=progress)
   metadata = dataset_metadata.build(config, selected, run_infos)
   dataset_metadata.write(output + '.writing', metadata)
   rlu_format.publish(output + '.writing', output, overwrite=overwrite)

@@ -149,7 +149,7 @@ def render_state_dataset(state_path: str, output: str,
   if bar is not None:
     bar.close()
   rlu_format.write_shards(output + '.writing', rendered, num_shards,
-                          overwrite=True)
+                          overwrite=True, progress=progress)
   returns = [e.episode_return for e in rendered]
   metadata = {
       'task': task,

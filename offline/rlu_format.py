@@ -19,6 +19,7 @@ import dataclasses
 import os
 import re
 import shutil
+import sys
 from typing import (Any, Callable, Dict, Iterable, Iterator, List, Mapping,
                     Optional, Sequence)
 
@@ -159,7 +160,8 @@ def serialize_window(window: Mapping[str, np.ndarray]) -> bytes:
 def write_shards(directory: str,
                  episodes: Sequence[Episode],
                  num_shards: int = 1,
-                 overwrite: bool = False) -> List[str]:
+                 overwrite: bool = False,
+                 progress: bool = False) -> List[str]:
   """Writes episodes as RL Unplugged shards, atomically.
 
   The shards go to a temporary sibling directory that is renamed to
@@ -171,11 +173,14 @@ def write_shards(directory: str,
     episodes: the episodes, in the order to store them.
     num_shards: number of shard files (at most the number of episodes).
     overwrite: replace an existing directory.
+    progress: show a tqdm bar over the episodes written (2M transitions take
+      minutes).
 
   Returns:
     The shard paths.
   """
   import tensorflow as tf  # pylint: disable=g-import-not-at-top
+  import tqdm  # pylint: disable=g-import-not-at-top
   if not episodes:
     raise errors.DatasetError(f'No episodes to write to {directory!r}.')
   if os.path.exists(directory) and not overwrite:
@@ -186,13 +191,17 @@ def write_shards(directory: str,
   os.makedirs(tmp)
   bounds = np.linspace(0, len(episodes), num_shards + 1).round().astype(int)
   names = []
-  for i in range(num_shards):
-    name = shard_name(i, num_shards)
-    names.append(name)
-    with tf.io.TFRecordWriter(os.path.join(tmp, name), 'GZIP') as writer:
-      for episode in episodes[bounds[i]:bounds[i + 1]]:
-        for window in episode_windows(episode):
-          writer.write(serialize_window(window))
+  with tqdm.tqdm(total=len(episodes), unit='episode', disable=not progress,
+                 desc='writing', file=sys.stderr,
+                 dynamic_ncols=True) as bar:
+    for i in range(num_shards):
+      name = shard_name(i, num_shards)
+      names.append(name)
+      with tf.io.TFRecordWriter(os.path.join(tmp, name), 'GZIP') as writer:
+        for episode in episodes[bounds[i]:bounds[i + 1]]:
+          for window in episode_windows(episode):
+            writer.write(serialize_window(window))
+          bar.update(1)
   publish(tmp, directory, overwrite)
   return [os.path.join(directory, n) for n in names]
 

@@ -1,6 +1,8 @@
 """RL Unplugged format: write then read, reference layout, bad input."""
 
+import contextlib
 import gzip
+import io
 import os
 import shutil
 import subprocess
@@ -67,6 +69,20 @@ class _TempDirTest(parameterized.TestCase):
 
 
 class RoundTripTest(_TempDirTest):
+
+  def test_writing_shows_a_bar_over_the_episodes_when_asked(self):
+    rng = np.random.default_rng(0)
+    episodes = [_random_episode(rng, 'cartpole_swingup', n) for n in (4, 6, 5)]
+    for progress in (False, True):
+      err = io.StringIO()
+      with contextlib.redirect_stderr(err):
+        rlu_format.write_shards(os.path.join(self.tmpdir(), 'data'), episodes,
+                                num_shards=2, progress=progress)
+      if progress:
+        self.assertIn('writing: 100%', err.getvalue())
+        self.assertIn('3/3', err.getvalue())
+      else:
+        self.assertEqual(err.getvalue(), '')
 
   def test_write_then_read_gives_back_what_was_written(self):
     rng = np.random.default_rng(0)
