@@ -10,6 +10,7 @@ numbers behind each of the paper's claims (issue 9), each with a held / not
 held verdict computed from the same numbers.
 """
 
+import argparse
 import json
 import sys
 from typing import Any, Dict, List, Optional
@@ -216,12 +217,20 @@ def trust(report) -> List[str]:
   return lines or ['(nothing to report)']
 
 
-def main(argv) -> int:
-  if len(argv) != 2:
-    print(__doc__.strip().splitlines()[2], file=sys.stderr)
-    return 2
-  with open(argv[1]) as f:
-    report = json.load(f)
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(
+      description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument('report', help="a sweep's WORKDIR/report/report.json")
+  args = parser.parse_args(argv)
+  try:
+    with open(args.report) as f:
+      report = json.load(f)
+  except OSError as e:
+    parser.error(f'cannot read {args.report!r} ({e.strerror}); pass the '
+                 "report.json under a sweep's WORKDIR/report/.")
+  except json.JSONDecodeError as e:
+    parser.error(f'{args.report!r} is not JSON ({e.msg}, line {e.lineno}); '
+                 'pass the report.json ohs-sweep or ohs-report wrote.')
   sections = [('Ranking', ranking_table), ('Errors', error_table),
               ('Actual values', spread), ('Wall time', stages),
               ('Claims', claims), ('Selection strategies', strategies_table),
@@ -234,4 +243,4 @@ def main(argv) -> int:
 
 
 if __name__ == '__main__':
-  sys.exit(main(sys.argv))
+  sys.exit(main())

@@ -118,3 +118,16 @@ def test_strategies_table_shows_the_picks_regret_over_all_policies():
   assert cells[columns.index('pick nregret (over all policies)')] == '0.53'
   assert cells[columns.index('all nregret@1 / @5 (over scored)')] == (
       '0.00 / 0.00')
+
+
+def test_results_tables_names_a_missing_or_broken_report(tmp_path):
+  script = os.path.join(_SCRIPTS, 'results_tables.py')
+  broken = tmp_path / 'report.json'
+  broken.write_text('{')
+  for path, says in [(tmp_path / 'none.json', 'cannot read'),
+                     (broken, 'is not JSON')]:
+    result = subprocess.run([sys.executable, script, str(path)],
+                            capture_output=True, text=True, check=False)
+    assert result.returncode == 2
+    last = result.stderr.strip().splitlines()[-1]
+    assert says in last and str(path) in last, result.stderr
