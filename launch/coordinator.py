@@ -165,11 +165,17 @@ class Coordinator:
     return {'tasks': tasks, 'done': self._finished.is_set() and not tasks}
 
   def heartbeat(self, worker: str, task_ids: Sequence[str],
-                peak_rss_mib: Optional[float] = None) -> None:
+                peak_rss_mib: Optional[float] = None,
+                progress: Optional[Sequence[int]] = None) -> None:
+    """Keeps the worker's leases alive; `progress` is (done, total) of its
+    tasks (FQE updates), shown by the sweep's progress bars."""
     self._last_contact[worker] = time.time()
     self._store.heartbeat(task_ids, worker, self._lease_seconds)
     if peak_rss_mib is not None:
       self._store.record_memory(worker, peak_rss_mib)
+    if progress is not None:
+      done, total = progress
+      self._store.record_progress(task_ids, worker, done, total)
 
   def report_snapshot(self, worker: str, task_id: str, policy_id: str,
                       path: str, learner_steps: int) -> None:

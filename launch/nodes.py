@@ -12,7 +12,8 @@ import os
 import socket
 import threading
 import traceback
-from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional
+from typing import Sequence, Tuple
 
 from absl import logging
 
@@ -84,15 +85,25 @@ def configure_threads(intra_op: int, inter_op: int = 1) -> None:
 
 @contextlib.contextmanager
 def heartbeats(coordinator, worker: str, task_ids: Sequence[str],
-               period: float = _HEARTBEAT_SECONDS) -> Iterator[None]:
-  """Keeps the leases of `task_ids` alive while the body runs."""
+               period: float = _HEARTBEAT_SECONDS,
+               progress: Optional[Callable[[], Optional[Tuple[int, int]]]] = None
+               ) -> Iterator[None]:
+  """Keeps the leases of `task_ids` alive while the body runs.
+
+  Each beat also sends the process's peak memory and, if `progress` returns
+  one, the tasks' (done, total).
+  """
   stop = threading.Event()
 
   def beat():
     while not stop.wait(period):
       try:
+        kwargs = {}
+        current = progress() if progress is not None else None
+        if current is not None:
+          kwargs['progress'] = list(current)
         coordinator.heartbeat(worker, list(task_ids),
-                              peak_rss_mib=peak_rss_mib())
+                              peak_rss_mib=peak_rss_mib(), **kwargs)
       except Exception:  # pylint: disable=broad-except
         logging.warning('heartbeat failed:\n%s', traceback.format_exc())
 
@@ -137,6 +148,7 @@ class _Worker:
     self._heartbeat_seconds = heartbeat_seconds
     self._batch_size = batch_size
     self._name = _worker_name(self.ROLE, index)
+    self._progress: Optional[Tuple[int, int]] = None  # of the tasks in hand
 
   def run(self) -> None:
     configure_threads(self._threads)
@@ -154,8 +166,9 @@ class _Worker:
           return
         continue
       ids = [t['task_id'] for t in tasks]
+      self._progress = None
       with heartbeats(self._coordinator, self._name, ids,
-                      self._heartbeat_seconds):
+                      self._heartbeat_seconds, lambda: self._progress):
         try:
           self.work(tasks)
         except Exception as e:  # pylint: disable=broad-except
@@ -167,6 +180,10 @@ class _Worker:
 
   def setup(self) -> None:
     """Loads what every task of this worker needs (once, before the first)."""
+
+  def _report_progress(self, done: int, total: int) -> None:
+    """Sent with the next heartbeat: how far `work` is into its tasks."""
+    self._progress = (int(done), int(total))
 
   def work(self, tasks: List[Dict[str, Any]]) -> None:
     raise NotImplementedError
@@ -269,8 +286,9 @@ class FQEWorker(_Worker):
     orl = [statistics.compute_statistics(
         s.critic_fn, s.policy_fn, self._dataset, self._settings.discount)
            for s in loaded]
-    results = fqe.vectorized_fitted_q_evaluation(loaded, self._dataset,
-                                                 self._config())
+    results = fqe.vectorized_fitted_q_evaluation(
+        loaded, self._dataset, self._config(),
+        on_progress=self._report_progress)
     for task, snapshot_stats, result in zip(tasks, orl, results):
       error = None
       if result.error is None:
@@ -289,7 +307,8 @@ class FQEWorker(_Worker):
     loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
     replicates = int(tasks[0]['payload']['num_replicates'])
     results = fqe.vectorized_fitted_q_evaluation(
-        loaded, self._dataset, self._config(num_replicates=replicates))
+        loaded, self._dataset, self._config(num_replicates=replicates),
+        on_progress=self._report_progress)
     for task, result in zip(tasks, results):
       error = (None if result.error is None else
                f'{type(result.error).__name__}: {result.error}')

@@ -81,6 +81,9 @@ CREATE TABLE IF NOT EXISTS ground_truth (
   episodes INTEGER NOT NULL, result TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS nodes (
   worker TEXT PRIMARY KEY, peak_rss_mib REAL NOT NULL, updated REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS progress (
+  task_id TEXT PRIMARY KEY, worker TEXT NOT NULL, done INTEGER NOT NULL,
+  total INTEGER NOT NULL, updated REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS online_episodes (
   step INTEGER PRIMARY KEY, policy_id TEXT NOT NULL, seed INTEGER NOT NULL,
   discounted_return REAL NOT NULL, created REAL NOT NULL);
@@ -273,6 +276,30 @@ class ResultsStore:
             'UPDATE tasks SET lease_expires=? WHERE task_id=? AND worker=? '
             'AND status=?', (self._clock() + lease_seconds, task_id, worker,
                              LEASED))
+
+  def record_progress(self, task_ids: Iterable[str], worker: str, done: int,
+                      total: int) -> None:
+    """How far the worker is into its leased tasks (FQE: updates of total)."""
+    with self._transaction() as db:
+      for task_id in task_ids:
+        db.execute(
+            'INSERT OR REPLACE INTO progress SELECT task_id, worker, ?, ?, ? '
+            'FROM tasks WHERE task_id=? AND worker=? AND status=?',
+            (int(done), int(total), self._clock(), task_id, worker, LEASED))
+
+  def running(self, kind: str) -> List[Dict[str, Any]]:
+    """The leased tasks of `kind`: task_id, worker and progress done / total
+    (None until the worker holding the lease reports it: a task leased again
+    after its worker died does not show the dead worker's progress)."""
+    try:
+      rows = self._query(
+          'SELECT t.task_id, t.worker, p.done, p.total FROM tasks t '
+          'LEFT JOIN progress p '
+          'ON p.task_id = t.task_id AND p.worker = t.worker '
+          'WHERE t.kind=? AND t.status=? ORDER BY t.task_id', (kind, LEASED))
+    except sqlite3.OperationalError:  # a database from before the table
+      return []
+    return [dict(r) for r in rows]
 
   def record_memory(self, worker: str, peak_rss_mib: float) -> None:
     """Keeps the largest peak resident memory a worker process reported."""

@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional
 
 from absl import flags
 
@@ -71,6 +71,27 @@ def default_workdir(task: str, grid: str) -> str:
   return os.path.join('ohs_workdir', f'{task}-{name}')
 
 
+# Stages whose workers send how far they are into a task (FQE updates): a
+# task runs for minutes, so its bar shows the tasks in hand between counts.
+_REPORTS_PROGRESS = ('fqe', 'fqe_bootstrap')
+
+
+def running_postfix(running: List[Dict[str, Any]]) -> str:
+  """'4 running: 12000/30000, 8000/30000 updates' (one entry per worker)."""
+  if not running:
+    return ''
+  by_worker = {}
+  for task in running:
+    if task['done'] is not None:
+      by_worker.setdefault(task['worker'], (task['done'], task['total']))
+  text = f'{len(running)} running'
+  if by_worker:
+    text += ': ' + ', '.join(
+        f'{done}/{total}' for done, total in
+        (by_worker[w] for w in sorted(by_worker))) + ' updates'
+  return text
+
+
 def _progress_loop(results: str, totals: Dict[str, int],
                    finished: threading.Event) -> None:
   """tqdm bars per stage on the launcher's terminal, read from results.sqlite."""
@@ -95,6 +116,9 @@ def _progress_loop(results: str, totals: Dict[str, int],
         done = counts.get(kind, {}).get('done', 0) + counts.get(
             kind, {}).get('failed', 0)
         bar.update(done - bar.n)
+        if kind in _REPORTS_PROGRESS:
+          bar.set_postfix_str(running_postfix(store.running(kind)),
+                              refresh=False)
   finally:
     for bar in bars.values():
       bar.close()

@@ -67,6 +67,16 @@ def test_groups_of_max_policies_give_the_same_results(dataset):
       grouped[0].statistics['v_s0'], rel=1e-4)
 
 
+def test_progress_counts_updates_over_groups(dataset):
+  """on_progress sees each check, counted over all groups: 3 policies in
+  groups of 2 are 2 groups of 200 updates, so 400 in all."""
+  calls = []
+  fqe.vectorized_fitted_q_evaluation(
+      [policy_a, policy_b, policy_a], dataset, TINY, max_policies=2,
+      on_progress=lambda done, total: calls.append((done, total)))
+  assert calls == [(100, 400), (200, 400), (300, 400), (400, 400)]
+
+
 def test_a_nan_policy_fails_alone_naming_the_step(dataset):
   results = fqe.vectorized_fitted_q_evaluation([policy_a, nan_policy],
                                                dataset, TINY)

@@ -3,11 +3,14 @@ failures, resume and the end-of-sweep report."""
 
 
 import json
+import time
 
 import pytest
 
 from launch import coordinator as coordinator_lib
 from launch import grids
+from launch import nodes
+from launch import sweep
 
 
 def _config(gt_episodes=2):
@@ -330,6 +333,49 @@ def test_bootstrap_candidates_skip_policies_without_an_estimate():
               policy('d', None), policy('e', 7.0)]
   got = coordinator_lib.bootstrap_candidates(policies, 3)
   assert [p['policy_id'] for p in got] == ['e', 'a', 'b']  # ties: lower id
+
+
+def test_heartbeat_progress_reaches_the_sweep_s_bar(tmp_path):
+  """A worker's heartbeat (done, total) is what `ohs-sweep`'s FQE bar shows
+  beside its count, one entry per worker."""
+  c = coordinator_lib.Coordinator(str(tmp_path), config=_config(),
+                                  stop_program=False, write_report=False)
+  store = c._store  # pylint: disable=protected-access
+  for policy in ('p1', 'p2', 'p3'):
+    store.add_task(f'fqe/{policy}', 'fqe', {'policy_id': policy})
+  a = [t['task_id'] for t in store.lease(['fqe'], 'fqe-0@h:1', 60, limit=2)]
+  b = [t['task_id'] for t in store.lease(['fqe'], 'fqe-1@h:2', 60, limit=1)]
+  assert sweep.running_postfix(store.running('fqe')) == '3 running'
+  c.heartbeat('fqe-0@h:1', a, peak_rss_mib=100.0, progress=[4000, 16000])
+  c.heartbeat('fqe-1@h:2', b, progress=(500, 16000))
+  assert sweep.running_postfix(store.running('fqe')) == (
+      '3 running: 4000/16000, 500/16000 updates')
+  c.heartbeat('fqe-1@h:2', b)  # no progress: the last report stays
+  assert sweep.running_postfix(store.running('fqe')).endswith(
+      '500/16000 updates')
+  assert sweep.running_postfix([]) == ''
+
+
+def test_worker_heartbeats_carry_its_progress(tmp_path):
+  """launch.nodes.heartbeats sends what the worker's progress callback
+  returns, and nothing before the first report."""
+  c = coordinator_lib.Coordinator(str(tmp_path), config=_config(),
+                                  stop_program=False, write_report=False)
+  store = c._store  # pylint: disable=protected-access
+  store.add_task('fqe/p1', 'fqe', {'policy_id': 'p1'})
+  (task,) = store.lease(['fqe'], 'fqe-0@h:1', 60)
+  progress = [None]
+  with nodes.heartbeats(c, 'fqe-0@h:1', [task['task_id']], period=0.02,
+                        progress=lambda: progress[0]):
+    time.sleep(0.2)
+    assert store.running('fqe')[0]['done'] is None
+    progress[0] = (2000, 16000)
+    deadline = time.time() + 10
+    while store.running('fqe')[0]['done'] is None:
+      assert time.time() < deadline
+      time.sleep(0.02)
+  assert (store.running('fqe')[0]['done'],
+          store.running('fqe')[0]['total']) == (2000, 16000)
 
 
 def test_stage_memory_is_the_largest_peak_of_the_stage_s_workers(tmp_path):

@@ -134,3 +134,32 @@ def test_report_policies_joins_statistics_and_ground_truth(tmp_path):
   reader = results_store.ResultsStore(str(tmp_path / 'r.sqlite'),
                                       readonly=True)
   assert len(reader.report_policies()) == 2
+
+
+def test_progress_shows_only_the_lease_holder_s_report(tmp_path):
+  """FQE workers send (updates, max) with heartbeats; `running` lists each
+  leased task with its holder's last report, and forgets a dead worker's."""
+  now = [1000.0]
+  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'),
+                                     clock=lambda: now[0])
+  store.init_run({'task': 't'})
+  for task_id in ('fqe/a', 'fqe/b', 'fqe/c'):
+    store.add_task(task_id, 'fqe', {})
+  store.lease(['fqe'], 'w1', lease_seconds=10, limit=2)  # a, b
+  assert store.running('fqe') == [
+      {'task_id': 'fqe/a', 'worker': 'w1', 'done': None, 'total': None},
+      {'task_id': 'fqe/b', 'worker': 'w1', 'done': None, 'total': None}]
+  store.record_progress(['fqe/a', 'fqe/b', 'fqe/c'], 'w1', 3000, 16000)
+  store.record_progress(['fqe/a'], 'w2', 9999, 16000)  # not w2's lease
+  assert [(t['done'], t['total']) for t in store.running('fqe')] == [
+      (3000, 16000), (3000, 16000)]  # c is pending: not running, no row
+  now[0] += 11  # w1 died; w2 takes a and b again
+  store.lease(['fqe'], 'w2', lease_seconds=10, limit=2)
+  running = store.running('fqe')
+  assert [(t['task_id'], t['worker'], t['done']) for t in running] == [
+      ('fqe/a', 'w2', None), ('fqe/b', 'w2', None)]
+  store.record_progress(['fqe/a', 'fqe/b'], 'w2', 500, 16000)
+  store.complete('fqe/a')
+  assert [(t['task_id'], t['done']) for t in store.running('fqe')] == [
+      ('fqe/b', 500)]
+  assert store.running('train') == []

@@ -103,7 +103,9 @@ def _check_point(replicate_v_s0: np.ndarray, residual: float,
 def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
             iterator: Optional[Iterator[types.Transition]] = None,
             logger: Optional[loggers.Logger] = None,
-            first_index: int = 0) -> List[FQEResult]:
+            first_index: int = 0,
+            on_check: Optional[Callable[[int, int], None]] = None
+            ) -> List[FQEResult]:
   """FQE of K policies at once, with statistics along `config.eval_steps`.
 
   A policy whose loss becomes NaN gets no further statistics (its result
@@ -129,6 +131,9 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
     iterator: optional batch source instead of in-graph sampling.
     logger: Acme logger for the training fetches.
     first_index: position of policies[0] in the caller's list (messages).
+    on_check: called as on_check(updates, max_updates) after each step of
+      `config.eval_steps` (progress; with convergence the run may end before
+      max_updates, `config.eval_steps[-1]`).
 
   Returns:
     One FQEResult per policy, in order.
@@ -152,6 +157,8 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
   for eval_step in config.eval_steps:
     while learner.num_steps < eval_step:
       learner.step(min(config.steps_per_call, eval_step - learner.num_steps))
+    if on_check is not None:
+      on_check(eval_step, config.eval_steps[-1])
     diverged = learner.diverged_at() > 0
     live = [p for p in range(num_policies) if not diverged[p] and not done[p]]
     steps_taken[live] = eval_step

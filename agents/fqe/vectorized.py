@@ -13,7 +13,7 @@ A policy whose loss becomes NaN gets an FQEResult with `error` set and
 `statistics` None; the other policies of the batch are unaffected.
 """
 
-from typing import Any, Iterator, List, Optional, Sequence
+from typing import Any, Callable, Iterator, List, Optional, Sequence
 
 from acme import types
 from acme.utils import loggers
@@ -33,7 +33,9 @@ def vectorized_fitted_q_evaluation(
     config: Optional[config_lib.FQEConfig] = None,
     iterator: Optional[Iterator[types.Transition]] = None,
     logger: Optional[loggers.Logger] = None,
-    max_policies: int = DEFAULT_MAX_POLICIES) -> List[run.FQEResult]:
+    max_policies: int = DEFAULT_MAX_POLICIES,
+    on_progress: Optional[Callable[[int, int], None]] = None
+) -> List[run.FQEResult]:
   """Fitted Q Evaluation of many policies, K at a time in one graph.
 
   Args:
@@ -47,6 +49,10 @@ def vectorized_fitted_q_evaluation(
     max_policies: critics per graph (memory grows with it): that many
       policies, or with `config.num_replicates` R > 1, max(1, max_policies //
       R) policies of R critics each.
+    on_progress: called as on_progress(updates, max_updates) at each check,
+      counted over all groups (each group's updates are its critics'
+      shared steps, up to `config.eval_steps[-1]`); a run that converges
+      ends below max_updates.
 
   Returns:
     One FQEResult per policy, in order; check `result.error` (an
@@ -60,9 +66,25 @@ def vectorized_fitted_q_evaluation(
     raise ValueError(f'max_policies must be positive, got {max_policies}.')
   policies = list(policies)
   group_size = max(1, max_policies // config.num_replicates)
+  starts = range(0, len(policies), group_size)
+  max_updates = len(starts) * config.eval_steps[-1]
   results = []
-  for start in range(0, len(policies), group_size):
+  for group_index, start in enumerate(starts):
+    on_check = None
+    if on_progress is not None:
+      on_check = _counted_over_groups(
+          on_progress, group_index * config.eval_steps[-1], max_updates)
     group = policies[start:start + group_size]
     results.extend(run.run_fqe(group, dataset, config, iterator=iterator,
-                               logger=logger, first_index=start))
+                               logger=logger, first_index=start,
+                               on_check=on_check))
   return results
+
+
+def _counted_over_groups(on_progress: Callable[[int, int], None],
+                         updates_before: int,
+                         max_updates: int) -> Callable[[int, int], None]:
+  """A group's on_check(step, _) as on_progress(updates so far, max)."""
+  def on_check(step: int, unused_group_max: int) -> None:
+    on_progress(updates_before + step, max_updates)
+  return on_check
