@@ -281,3 +281,56 @@ def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
                   'mean_v_s0': float(np.mean(stat)) if stat else None,
                   'spearman': nan_to_none(metrics.spearman(stat, actual))})
   return out
+
+
+# Below this split-half Spearman the report warns that its ground truth does
+# not rank the policies (rankings against it are then mostly noise).
+RELIABLE_SPLIT_HALF = 0.5
+
+
+def ground_truth_reliability(policies) -> Optional[Dict[str, Any]]:
+  """How well the ground truth itself ranks the policies, per group.
+
+  Each policy's ground-truth episodes split in two halves (even and odd
+  episodes, the same environment seeds for every policy); the Spearman
+  correlation of the policies' two half means says whether their actual
+  values differ by more than the episodes' noise. Near 1 the ground truth
+  ranks them; near 0 no statistic can be judged against it.
+
+  Returns:
+    None without two halves for three policies; otherwise {'groups': [{
+    'algorithm', 'n_policies', 'split_half_spearman'}], 'episodes_per_half',
+    'threshold', 'warning'} (warning: a sentence when the 'all' value is
+    below RELIABLE_SPLIT_HALF, else None).
+  """
+  halved = [p for p in policies if has_ground_truth(p) and
+            isinstance(p.get('actual_value_halves'), (list, tuple)) and
+            len(p['actual_value_halves']) == 2 and
+            all(is_number(x) for x in p['actual_value_halves'])]
+  if len(halved) < 3:
+    return None
+  rows = []
+  for group in groups(halved):
+    members = [p for p in halved if in_group(p, group)]
+    first = [p['actual_value_halves'][0] for p in members]
+    second = [p['actual_value_halves'][1] for p in members]
+    value = metrics.spearman(first, second) if len(members) >= 3 else None
+    rows.append({'algorithm': group, 'n_policies': len(members),
+                 'split_half_spearman': nan_to_none(value)})
+  overall = next(r['split_half_spearman'] for r in rows
+                 if r['algorithm'] == ALL)
+  episodes = int(np.median([p.get('gt_episodes') or 0 for p in halved]))
+  warning = None
+  if overall is None or overall < RELIABLE_SPLIT_HALF:
+    # round() then + 0.0: -0.004 reads 0.00, not -0.00.
+    shown = ('undefined' if overall is None else
+             f'{round(overall, 2) + 0.0:.2f}')
+    warning = (
+        f'The ground truth does not rank these policies: their actual values '
+        f'from even and odd episodes correlate at Spearman {shown} (below '
+        f'{RELIABLE_SPLIT_HALF}), so their differences are mostly episode '
+        f'noise and every ranking metric here is too; run more ground-truth '
+        f'episodes (--gt_episodes, now {episodes}) or train policies that '
+        f'differ more.')
+  return {'groups': rows, 'episodes_per_half': episodes // 2,
+          'threshold': RELIABLE_SPLIT_HALF, 'warning': warning}

@@ -158,6 +158,8 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
           policies, k=max(ks), strategy=strategy),
       'calibration': report_selection.calibration(policies),
       'convergence': report_selection.convergence(policies),
+      'ground_truth_reliability': report_data.ground_truth_reliability(
+          policies),
       'best_policy': ({'policy_id': best['policy_id'],
                        'algorithm': best['algorithm'],
                        'actual_value': best['actual_value']}

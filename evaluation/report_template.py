@@ -70,6 +70,12 @@ minute as results arrive; every number below may still change.
 </div>
 {% endif %}
 
+{% if r.ground_truth_reliability and r.ground_truth_reliability.warning %}
+<div class="card warn" id="gt-reliability">
+<b>Unreliable ground truth.</b> {{ r.ground_truth_reliability.warning }}
+</div>
+{% endif %}
+
 {% if r.failed_tasks %}
 <div class="card warn" id="failed-tasks">
 <b>{{ r.failed_tasks|length }} task(s) failed for good</b>; their policies lack

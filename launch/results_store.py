@@ -90,6 +90,18 @@ CREATE TABLE IF NOT EXISTS online_episodes (
 """
 
 
+def _halves(gt: Optional[Mapping[str, Any]]) -> Optional[List[float]]:
+  """Mean discounted return of the even and of the odd ground-truth episodes
+  (the report's split-half check of the ground truth), None below 2."""
+  if not gt:
+    return None
+  returns = json.loads(gt['result']).get('discounted_returns') or []
+  if len(returns) < 2:
+    return None
+  return [sum(returns[0::2]) / len(returns[0::2]),
+          sum(returns[1::2]) / len(returns[1::2])]
+
+
 class WorkdirConfigError(ValueError):
   """The workdir holds a run with a different configuration."""
 
@@ -444,6 +456,7 @@ class ResultsStore:
           'actual_value': gt['mean'] if gt else None,
           'actual_value_stderr': gt['stderr'] if gt else None,
           'gt_episodes': gt['episodes'] if gt else 0,
+          'actual_value_halves': _halves(gt),
           'statistics': stats.get(row['policy_id'], {}),
       })
     return out

@@ -80,6 +80,15 @@ def spread(report) -> List[str]:
       lines.append(f'- {g}: {len(values)} policies, actual value '
                    f'{values[0]:.2f} to {values[-1]:.2f} '
                    f'(median {values[len(values) // 2]:.2f})')
+  reliability = report.get('ground_truth_reliability')
+  if reliability:
+    lines.append(
+        '- ground truth split-half Spearman (even vs odd episodes, '
+        f"{reliability['episodes_per_half']} each): " + ', '.join(
+            f"{g['algorithm']} {_f(g['split_half_spearman'])}"
+            for g in reliability['groups']))
+    if reliability.get('warning'):
+      lines.append(f"- **{reliability['warning']}**")
   return lines
 
 

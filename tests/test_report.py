@@ -538,6 +538,65 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertNotIn('norm. regret@1', page)
 
 
+class GroundTruthReliabilityTest(absltest.TestCase):
+  """The split-half check of the ground truth, by hand."""
+
+  def _policies(self, second_halves):
+    firsts = [1.0, 2.0, 3.0, 4.0]
+    policies = []
+    for i, (first, second) in enumerate(zip(firsts, second_halves)):
+      policy = _policy(f'p{i}', 'bc' if i < 2 else 'crr', (first + second) / 2,
+                       orl=float(i), ope=float(i))
+      policy['gt_episodes'] = 100
+      policy['actual_value_halves'] = [first, second]
+      policies.append(policy)
+    return policies
+
+  def test_halves_that_agree_rank_and_do_not_warn(self):
+    # Ranks 1 2 3 4 against 1 3 2 4: 1 - 6 * 2 / (4 * 15) = 0.8.
+    rep = report_json.build_report(RUN, self._policies([1.0, 3.0, 2.0, 4.0]),
+                                   num_resamples=10)
+    reliability = rep['ground_truth_reliability']
+    groups = {g['algorithm']: g for g in reliability['groups']}
+    self.assertAlmostEqual(groups['all']['split_half_spearman'], 0.8)
+    self.assertEqual(groups['all']['n_policies'], 4)
+    self.assertIsNone(groups['bc']['split_half_spearman'])  # 2 policies
+    self.assertEqual(reliability['episodes_per_half'], 50)
+    self.assertIsNone(reliability['warning'])
+
+  def test_halves_that_disagree_warn_in_json_html_and_tables(self):
+    policies = self._policies([4.0, 3.0, 2.0, 1.0])  # reversed: -1
+    _, rep, html = _written(self, policies)
+    reliability = rep['ground_truth_reliability']
+    self.assertAlmostEqual(reliability['groups'][-1]['split_half_spearman'],
+                           -1.0)
+    self.assertIn('Spearman -1.00', reliability['warning'])
+    self.assertIn('--gt_episodes, now 100', reliability['warning'])
+    self.assertIn('id="gt-reliability"', html)
+    _, _, quiet = _written(self, self._policies([1.0, 2.0, 3.0, 4.0]))
+    self.assertNotIn('id="gt-reliability"', quiet)
+
+  def test_without_halves_there_is_no_check(self):
+    rep = report_json.build_report(RUN, _hand_policies(), num_resamples=10)
+    self.assertIsNone(rep['ground_truth_reliability'])
+
+  def test_the_results_database_halves_even_and_odd_episodes(self):
+    from launch import results_store  # pylint: disable=g-import-not-at-top
+    store = results_store.ResultsStore(
+        results_store.results_path(_tempdir(self)))
+    store.add_policy('p', 'c', 'bc', {}, 10, '/nowhere')
+    store.add_ground_truth('p', {'mean': 5.5, 'stderr': 1.0,
+                                 'discounted_returns': [0.0, 10.0, 2.0, 10.0,
+                                                        4.0]})
+    store.add_policy('q', 'c', 'bc', {}, 10, '/nowhere')
+    store.add_ground_truth('q', {'mean': 1.0, 'stderr': None,
+                                 'discounted_returns': [1.0]})
+    by_id = {p['policy_id']: p for p in store.report_policies()}
+    self.assertEqual(by_id['p']['actual_value_halves'], [2.0, 10.0])
+    self.assertIsNone(by_id['q']['actual_value_halves'])
+    store.close()
+
+
 class ResultsDatabaseTest(absltest.TestCase):
   """Renders from a synthetic results.sqlite the way `ohs-report` does."""
 

@@ -131,3 +131,21 @@ def test_results_tables_names_a_missing_or_broken_report(tmp_path):
     assert result.returncode == 2
     last = result.stderr.strip().splitlines()[-1]
     assert says in last and str(path) in last, result.stderr
+
+
+def test_results_tables_show_the_ground_truth_check_and_its_warning():
+  tables = _load('results_tables')
+  report = {'algorithms': ['bc'], 'policies': [
+      {'algorithm': 'bc', 'actual_value': 1.0}],
+            'ground_truth_reliability': {
+                'episodes_per_half': 50, 'warning': 'W: no ranking.',
+                'groups': [{'algorithm': 'bc', 'split_half_spearman': None},
+                           {'algorithm': 'all',
+                            'split_half_spearman': 0.123}]}}
+  lines = tables.spread(report)
+  assert len(lines) == 4  # bc, all, the check, its warning
+  assert lines[2] == ('- ground truth split-half Spearman (even vs odd '
+                      'episodes, 50 each): bc -, all 0.12')
+  assert lines[3] == '- **W: no ranking.**'
+  del report['ground_truth_reliability']
+  assert len(tables.spread(report)) == 2  # older reports: no line
