@@ -7,7 +7,9 @@ For each report (one sweep's `report/report.json`, one task), prints in
 Markdown the Spearman rank correlation (Fig. 6) and the normalised regret@5
 (Fig. 7) of each critic's statistics against the actual values, per algorithm
 and over all policies: one row per task and algorithm, one column per critic
-and statistic. Soft OPC is shown at the threshold the report marks as best
+and statistic. A task whose report warns that its ground truth does not rank
+the policies (split-half check) is marked with a star and named below the
+tables. Soft OPC is shown at the threshold the report marks as best
 across all algorithms (the paper's choice; needs ground truth). With
 --figure it also draws the two tables as heat maps side by side.
 """
@@ -54,13 +56,28 @@ def value(metric: Optional[Mapping[str, Any]], what: str) -> Optional[float]:
   return (metric.get('normalized_regret_at_k') or {}).get('5')
 
 
+UNRELIABLE = ' *'
+
+
+def unreliable(report: Mapping[str, Any]) -> Optional[float]:
+  """The split-half Spearman of a report whose ground truth does not rank
+  its policies (the report's warning), else None."""
+  check = report.get('ground_truth_reliability') or {}
+  if not check.get('warning'):
+    return None
+  overall = [g['split_half_spearman'] for g in check.get('groups') or []
+             if g['algorithm'] == ALL]
+  return overall[0] if overall and overall[0] is not None else float('nan')
+
+
 def rows(reports: Sequence[Mapping[str, Any]], what: str
          ) -> Tuple[List[str], List[List[Optional[float]]]]:
   """(row labels 'task / algorithm', values [row][critic x statistic])."""
   labels, values = [], []
   for report in reports:
+    mark = UNRELIABLE if unreliable(report) is not None else ''
     for algorithm in list(report['algorithms']) + [ALL]:
-      labels.append(f"{report.get('task') or '?'} / {algorithm}")
+      labels.append(f"{report.get('task') or '?'} / {algorithm}{mark}")
       values.append([value(cell(report, c, s, algorithm), what)
                      for c in CRITICS for s in STATISTICS])
   return labels, values
@@ -134,6 +151,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
   print('\n'.join(markdown(reports, 'spearman')))
   print('\nNormalised regret@5 (Fig. 7):\n')
   print('\n'.join(markdown(reports, 'regret5')))
+  for report in reports:
+    split_half = unreliable(report)
+    if split_half is not None:
+      print(f"\n{UNRELIABLE.strip()} {report.get('task') or '?'}: its ground "
+            'truth does not rank its policies (split-half Spearman '
+            f'{round(split_half, 2) + 0.0:.2f}), so its rows are noise.')
   if args.figure:
     figure(reports, args.figure)
     print(f'\nFigure: {args.figure}')

@@ -149,3 +149,27 @@ def test_results_tables_show_the_ground_truth_check_and_its_warning():
   assert lines[3] == '- **W: no ranking.**'
   del report['ground_truth_reliability']
   assert len(tables.spread(report)) == 2  # older reports: no line
+
+
+def test_summary_table_stars_a_task_whose_ground_truth_does_not_rank(
+    tmp_path, capsys):
+  summary = _load('summary_table')
+  def report(task, warning):
+    return {'task': task, 'algorithms': ['bc'], 'metrics': [
+        _metric('ope', 'v_s0', 'bc', 0.4), _metric('ope', 'v_s0', 'all', 0.4)],
+            'ground_truth_reliability': {'warning': warning, 'groups': [
+                {'algorithm': 'all', 'split_half_spearman': -0.004}]}}
+  reports = [report('cheetah_run', None), report('finger_turn_hard', 'noise')]
+  labels, _ = summary.rows(reports, 'spearman')
+  assert labels == ['cheetah_run / bc', 'cheetah_run / all',
+                    'finger_turn_hard / bc *', 'finger_turn_hard / all *']
+  paths = []
+  for r in reports:
+    path = tmp_path / f"{r['task']}.json"
+    path.write_text(json.dumps(r))
+    paths.append(str(path))
+  assert summary.main(paths) == 0
+  out = capsys.readouterr().out
+  assert ('* finger_turn_hard: its ground truth does not rank its policies '
+          '(split-half Spearman 0.00)') in out
+  assert 'cheetah_run: its ground truth' not in out
