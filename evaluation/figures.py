@@ -120,7 +120,9 @@ def estimates_vs_actual(policies, task: str = '') -> Optional[
         lims = _diagonal(ax, [p[0] for p in pts] + [p[1] for p in pts])
         ax.set_xlim(lims)
         ax.set_ylim(lims)
-        ax.legend(loc='upper left')
+        # Below the diagonal (under-estimated and good): the corner offline
+        # critics leave empty, where upper left holds the over-estimates.
+        ax.legend(loc='lower right')
       else:
         _no_data(ax, 'no policy has this critic and ground truth')
       ax.set_xlabel('actual value')
