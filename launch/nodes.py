@@ -98,12 +98,10 @@ def heartbeats(coordinator, worker: str, task_ids: Sequence[str],
   def beat():
     while not stop.wait(period):
       try:
-        kwargs = {}
         current = progress() if progress is not None else None
-        if current is not None:
-          kwargs['progress'] = list(current)
-        coordinator.heartbeat(worker, list(task_ids),
-                              peak_rss_mib=peak_rss_mib(), **kwargs)
+        coordinator.heartbeat(
+            worker, list(task_ids), peak_rss_mib=peak_rss_mib(),
+            progress=None if current is None else list(current))
       except Exception:  # pylint: disable=broad-except
         logging.warning('heartbeat failed:\n%s', traceback.format_exc())
 
