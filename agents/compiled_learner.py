@@ -92,6 +92,14 @@ class CompiledLearner(acme.Learner):
     self._fetch_specs = None
     self._timestamp = None
 
+  def set_iterator(self, iterator: Optional[Iterator[Any]]) -> None:
+    """Replaces the iterator; only before the first `step()` (train_cell
+    makes a resumed cell's iterator once the checkpoint gave its step)."""
+    if self._fetch_and_update:
+      raise RuntimeError('set_iterator after the first step() would leave '
+                         'the traced graphs reading the old iterator.')
+    self._iterator = iterator
+
   # --- What a subclass writes. -------------------------------------------
 
   def _update(self, inputs) -> Dict[str, tf.Tensor]:

@@ -107,6 +107,12 @@ class OfflineLearner(compiled_learner.CompiledLearner):
         clip_norm=config.clip_norm,
         extra_target_pairs=[(policy_network, self._target_policy_network)])
 
+    # The seed of every sampled action: (this draw, the update number), so
+    # the samples depend on the cell's seed (train_cell sets TF's) and the
+    # step only, and a cell resumed from a checkpoint continues them.
+    self._sampling_seed = int(tf.random.uniform(
+        (), maxval=2**31 - 1, dtype=tf.int32))
+
     if checkpoint_dir is not None:
       self._checkpointer = tf2_savers.Checkpointer(
           objects_to_save=self.checkpoint_objects(),
@@ -156,11 +162,20 @@ class OfflineLearner(compiled_learner.CompiledLearner):
         'critic_update': self._critic_update,
     }
 
+  def sample_seed(self, use: int) -> tf.Tensor:
+    """A stateless seed for the update about to run: [2] int32 (TFP's
+    seed type) of the learner's seed and (update number, `use`), `use` in
+    0..3 telling apart the draws of one update (0: the critic target's a')."""
+    return tf.stack([tf.constant(self._sampling_seed, tf.int32),
+                     tf.cast(self._critic_update.num_steps * 4 + use,
+                             tf.int32)])
+
   def _next_actions(self, next_observation: tf.Tensor) -> tf.Tensor:
     """a' ~ target pi(s'): [N, B, A] for stochastic, [B, A] deterministic."""
     policy = self._target_policy_network
     if hasattr(policy, 'sample'):
-      return policy.sample(next_observation, self._config.num_td_samples)
+      return policy.sample(next_observation, self._config.num_td_samples,
+                           seed=self.sample_seed(0))
     return policy(next_observation)
 
   def _update(self, transitions: types.Transition) -> Dict[str, tf.Tensor]:

@@ -129,9 +129,16 @@ class GaussianPolicy(snt.Module):
     """The evaluation policy: the mode of pi(.|s), [B, A] in [-1, 1]."""
     return self(observation).mode()
 
-  def sample(self, observation: tf.Tensor, num_samples: int) -> tf.Tensor:
-    """`num_samples` actions a ~ pi(.|s) clipped to [-1, 1], [N, B, A]."""
-    actions = self(observation).sample(num_samples)
+  def sample(self, observation: tf.Tensor, num_samples: int,
+             seed: Optional[tf.Tensor] = None) -> tf.Tensor:
+    """`num_samples` actions a ~ pi(.|s) clipped to [-1, 1], [N, B, A].
+
+    `seed`: an int [2] tensor makes the draw stateless, a function of the
+    seed alone (learners pass one made of the update number, so a resumed
+    cell draws what an uninterrupted one would); None draws from TF's
+    stateful generator.
+    """
+    actions = self(observation).sample(num_samples, seed=seed)
     return tf.clip_by_value(actions, -1.0, 1.0)
 
 

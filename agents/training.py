@@ -76,7 +76,10 @@ def train_cell(task: str,
     algorithm: registered algorithm name (`agents.registry.names()`).
     hparams: the cell's hyperparameters (missing ones take defaults).
     snapshot_steps: learner-step counts to snapshot at.
-    iterator: yields Transition batches of hparams['batch_size'].
+    iterator: yields Transition batches of hparams['batch_size'], or a
+      function of a learner step that returns such an iterator starting at
+      that step's batch: it is called once the checkpoint is restored, so
+      a resumed cell draws the batches an uninterrupted one would have.
     cell_id: the cell's id; policy ids are f'{cell_id}-{steps}'.
     cell_dir: the cell's own directory (checkpoints, logs).
     policies_dir: WORKDIR/policies.
@@ -108,12 +111,16 @@ def train_cell(task: str,
   tf.random.set_seed(seed)
   np.random.seed(seed)
   logger = make_learner_logger(cell_dir, terminal=terminal_log)
-  learner = algorithm_spec.builder(spec, resolved, iterator, discount,
+  from_step = callable(iterator) and not hasattr(iterator, '__next__')
+  learner = algorithm_spec.builder(spec, resolved,
+                                   None if from_step else iterator, discount,
                                    counting.Counter(), logger, cell_dir)
   steps_per_call = int(resolved['steps_per_call'])
   if learner.num_steps:
     logging.info('Cell %s resumed at learner step %d.', cell_id,
                  learner.num_steps)
+  if from_step:
+    learner.set_iterator(iterator(learner.num_steps))
 
   records = []
   try:

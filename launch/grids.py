@@ -2,8 +2,9 @@
 
 A cell is one learner run (algorithm + hyperparameters); it is snapshotted at several
 learner-step counts, and each snapshot is one policy to rank. `paper` is Table 3 of the
-paper exactly; `cpu` (the default) and `tiny` (tests) scale the same axes down so they
-finish on a 2-core machine. A user grid is a JSON file (see `load_grid`).
+paper exactly; `cpu` (the default, about 30 minutes) and `tiny` (tests) scale the same
+axes down so they finish on a 2-core machine; `long` trains into the paper's range of
+learner steps (about 2.5 hours a task on 2 cores). A user grid is a JSON file (see `load_grid`).
 """
 
 import dataclasses
@@ -184,6 +185,38 @@ def cpu_grid() -> Grid:
       bootstrap_replicates=8)
 
 
+def long_grid() -> Grid:
+  """Policies trained into the paper's range: 48 policies, 16 cells.
+
+  Table 3's algorithms, betas and learning rates (1e-3, 1e-5), hidden 64
+  (the paper's smaller size; 1024 is beyond 2 cores) with 1 or 2 blocks
+  (the paper's 5 costs about 3x the updates of 2), the paper's target copy
+  every 100 updates and batch 256, each cell snapshotted at 50k, 100k and
+  150k learner steps (Table 3: 50k-225k). FQE and its bootstrap stage as in
+  the `cpu` grid; 100 ground-truth episodes per policy, as the paper.
+
+  Cost on this 2-core machine with --num_learners=2 --num_fqe=2
+  --num_actors=2: training is 2.4M learner updates at 120-350 updates/s per
+  core (BENCHMARKS.md, sweep_training), about 3 CPU hours; ground truth
+  about 1 CPU hour (48 x 100 episodes); FQE 0.5-1 (more on 2M-transition
+  datasets): about 2.5 hours of wall time. A sweep this long will be
+  interrupted: run the same command again and it resumes, keeping every
+  finished task and continuing each cell from its last checkpoint (every
+  5 minutes and at each snapshot).
+  """
+  return Grid(
+      name='long',
+      cells=make_cells(
+          algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
+          shared={'hidden_size': (64,), 'num_blocks': (1, 2),
+                  'learning_rate': (1e-3, 1e-5)},
+          snapshot_steps=(50_000, 100_000, 150_000)),
+      fqe=CPU_FQE,
+      gt_episodes=100,
+      bootstrap_candidates=8,
+      bootstrap_replicates=8)
+
+
 def tiny_grid() -> Grid:
   """For tests: every algorithm, both CRR betas, small networks, short runs."""
   return Grid(
@@ -236,8 +269,8 @@ def pixels_grid() -> Grid:
       bootstrap_candidates=0)
 
 
-BUILTIN = {'paper': paper_grid, 'cpu': cpu_grid, 'tiny': tiny_grid,
-           'pixels': pixels_grid}
+BUILTIN = {'paper': paper_grid, 'cpu': cpu_grid, 'long': long_grid,
+           'tiny': tiny_grid, 'pixels': pixels_grid}
 
 
 def load_grid(name_or_path: str) -> Grid:

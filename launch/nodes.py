@@ -114,6 +114,27 @@ def heartbeats(coordinator, worker: str, task_ids: Sequence[str],
     thread.join()
 
 
+def lower_priority(niceness: int) -> None:
+  """Raises this process's niceness by `niceness`, for every thread.
+
+  Linux keeps a niceness per thread, and threads inherit it when they are
+  created: every thread that exists now (TF's pools, Courier's) is reniced
+  as well as the main one, so the whole process yields the CPU.
+  """
+  if niceness <= 0:
+    return
+  try:
+    tids = [int(t) for t in os.listdir('/proc/self/task')]
+  except OSError:
+    tids = [0]
+  for tid in tids:
+    try:
+      os.setpriority(os.PRIO_PROCESS, tid, min(
+          19, os.getpriority(os.PRIO_PROCESS, tid) + niceness))
+    except OSError:
+      pass  # the thread ended meanwhile
+
+
 def peak_rss_mib() -> float:
   """This process's peak resident memory so far, in MiB (Linux: KiB units)."""
   import resource  # pylint: disable=g-import-not-at-top
@@ -138,8 +159,9 @@ class _Worker:
 
   def __init__(self, coordinator, settings: WorkerSettings, index: int = 0,
                threads: int = 1, heartbeat_seconds: float = _HEARTBEAT_SECONDS,
-               batch_size: int = 1):
+               batch_size: int = 1, niceness: int = 0):
     self._coordinator = coordinator
+    self._niceness = niceness
     self._settings = settings
     self._index = index
     self._threads = threads
@@ -149,6 +171,7 @@ class _Worker:
     self._progress: Optional[Tuple[int, int]] = None  # of the tasks in hand
 
   def run(self) -> None:
+    lower_priority(self._niceness)
     configure_threads(self._threads)
     self._coordinator.join(self._name)
     self.setup()
@@ -204,22 +227,33 @@ class LearnerWorker(_Worker):
     super().__init__(coordinator, settings, index, threads, heartbeat_seconds)
     # A reverb.Client: Launchpad dereferences the ReverbNode's handle.
     self._dataset_server = dataset_server
+    self._whole = None  # the fetched dataset ('local' mode), for every cell
 
   def work(self, tasks):
     from agents import training  # pylint: disable=g-import-not-at-top
+    import reverb  # pylint: disable=g-import-not-at-top
     from offline import reverb_dataset  # pylint: disable=g-import-not-at-top
     (task,) = tasks
     cell = task['payload']
     settings = self._settings
     workdir = settings.workdir
     batch_size = int(cell['hparams'].get('batch_size', 256))
-    # Waits for the loader node to fill the table, then fetches the dataset
-    # once and samples it locally (streaming over loopback would starve a
-    # small learner; see offline/reverb_dataset.py).
-    iterator = reverb_dataset.make_iterator(
-        self._dataset_server.server_address, batch_size=batch_size,
-        mode=settings.data_mode, seed=settings.seed,
-        num_transitions=settings.num_transitions)
+
+    def iterator(start_step):
+      # The first cell waits for the loader node to fill the table, then
+      # fetches the dataset once; every cell samples it locally (streaming
+      # over loopback would starve a small learner; see
+      # offline/reverb_dataset.py), from the batch of the step it starts at.
+      if settings.data_mode == 'local' and self._whole is None:
+        client = reverb.Client(self._dataset_server.server_address)
+        reverb_dataset.wait_until_filled(client, settings.num_transitions,
+                                         whole=True)
+        self._whole = reverb_dataset.fetch_whole(client)
+      return reverb_dataset.make_iterator(
+          self._dataset_server.server_address, batch_size=batch_size,
+          mode=settings.data_mode, seed=settings.seed,
+          num_transitions=settings.num_transitions, start_step=start_step,
+          whole=self._whole)
 
     def on_snapshot(policy_id, path, learner_steps):
       self._coordinator.report_snapshot(self._name, task['task_id'], policy_id,
@@ -250,9 +284,9 @@ class FQEWorker(_Worker):
   def __init__(self, coordinator, dataset_files: DatasetFiles,
                settings: WorkerSettings, index: int = 0, threads: int = 1,
                heartbeat_seconds: float = _HEARTBEAT_SECONDS,
-               batch_size: int = 1):
+               batch_size: int = 1, niceness: int = 0):
     super().__init__(coordinator, settings, index, threads, heartbeat_seconds,
-                     batch_size)
+                     batch_size, niceness)
     self._dataset_files = dataset_files
     self._dataset = None
 

@@ -48,6 +48,12 @@ class SweepConfig:
       default, `coordinator.default_fqe_batch_size`).
     new_run: discard a different run found in the workdir.
     seed: base seed of the learners.
+    evaluation_niceness: how much lower the FQE and actor processes' CPU
+      priority is than the learners' (Linux niceness; 0: the same). The
+      learners then train at their own speed while evaluation takes the
+      cycles they leave; the work done is the same, so the policies are too.
+      Only for launch types that give every node its own process
+      (`local_mp`); under `test_mt` it would renice the whole test process.
   """
   task: str
   dataset_path: str
@@ -62,6 +68,7 @@ class SweepConfig:
   fqe_batch_size: Optional[int] = None
   new_run: bool = False
   seed: int = 0
+  evaluation_niceness: int = 0
 
   def __post_init__(self):
     if self.fqe_batch_size is None:
@@ -136,13 +143,15 @@ def make_program(config: SweepConfig, dataset,
           nodes.FQEWorker, coordinator, files, settings, index=i,
           threads=config.threads_per_worker,
           heartbeat_seconds=heartbeat_seconds,
-          batch_size=config.fqe_batch_size))
+          batch_size=config.fqe_batch_size,
+          niceness=config.evaluation_niceness))
 
   with program.group('actor'):
     for i in range(config.num_actors):
       program.add_node(lp.CourierNode(
           nodes.ActorWorker, coordinator, settings, index=i,
           threads=config.threads_per_worker,
-          heartbeat_seconds=heartbeat_seconds))
+          heartbeat_seconds=heartbeat_seconds,
+          niceness=config.evaluation_niceness))
 
   return program

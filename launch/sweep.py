@@ -31,8 +31,11 @@ _DATASET = flags.DEFINE_string(
     'made on first use (about 30 min for cartpole_swingup) and cached in '
     '~/.cache/ohs/datasets/<task> ($OHS_CACHE moves it) for later sweeps.')
 _GRID = flags.DEFINE_string(
-    'grid', 'cpu', 'Grid: paper, cpu, tiny, pixels (cartpole_swingup_pixels at CPU '
-    'size), or a JSON file (see launch/grids.py).')
+    'grid', 'cpu', 'Grid: cpu (64 policies at 1k/3k learner steps, about 30 min), '
+    'long (48 policies at 50k/100k/150k steps, the paper\'s range, about 2.5 h '
+    'a task on 2 cores; resumable), paper (Table 3, 256 policies), tiny '
+    '(tests), pixels (cartpole_swingup_pixels at CPU size), or a JSON file '
+    '(see launch/grids.py).')
 _WORKDIR = flags.DEFINE_string(
     'workdir', None, 'Where results, policies, logs and the report go. '
     'Default: ./ohs_workdir/<task>-<grid>.')
@@ -60,6 +63,12 @@ _NETWORK = flags.DEFINE_enum(
     'run is exposed and go on; private: refuse to start without isolation; '
     'host: listen on all interfaces as Launchpad does (multi-machine launch '
     'types).')
+_EVALUATION_NICENESS = flags.DEFINE_integer(
+    'evaluation_niceness', 19,
+    'How much lower the CPU priority of the FQE and actor processes is than '
+    "the learners' (Linux niceness, 0-19; local_mp only): learners train at "
+    'their own speed and evaluation takes the cycles they leave. 0 shares '
+    'the cores evenly.')
 _NEW_RUN = flags.DEFINE_bool(
     'new_run', False, 'Discard a different run found in the workdir.')
 
@@ -428,7 +437,12 @@ def main(argv):
       num_learners=_NUM_LEARNERS.value, num_fqe=_NUM_FQE.value,
       num_actors=_NUM_ACTORS.value, threads_per_worker=_THREADS.value,
       gt_episodes=_GT_EPISODES.value, lease_seconds=_LEASE.value,
-      fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value)
+      fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value,
+      evaluation_niceness=(_EVALUATION_NICENESS.value
+                           if launch_type == 'local_mp' else 0))
+  if not 0 <= _EVALUATION_NICENESS.value <= 19:
+    raise ValueError(f'--evaluation_niceness={_EVALUATION_NICENESS.value}: '
+                     'give a niceness from 0 to 19.')
   for name, value in (('num_learners', config.num_learners),
                       ('num_fqe', config.num_fqe),
                       ('num_actors', config.num_actors)):

@@ -391,7 +391,9 @@ def make_iterator(server_address: str,
                   batch_size: int = 256,
                   mode: str = 'local',
                   seed: int = 0,
-                  num_transitions: Optional[int] = None
+                  num_transitions: Optional[int] = None,
+                  start_step: int = 0,
+                  whole: Optional[types.Transition] = None
                  ) -> Iterator[types.Transition]:
   """Iterator of Transition batches served by a dataset's Reverb server.
 
@@ -405,18 +407,25 @@ def make_iterator(server_address: str,
     seed: seed of local sampling ('stream' sampling is the server's).
     num_transitions: when given, first wait until the loader has inserted
       this many transitions.
+    start_step: 'local' mode: the first batch's index (a learner resumed at
+      step s continues the batch sequence from s).
+    whole: 'local' mode: the dataset `fetch_whole` returned before, to
+      sample again without a second fetch.
 
   Returns:
     An endless iterator of Transitions of [batch_size, ...] tensors.
   """
   if mode not in MODES:
     raise ValueError(f'Unknown mode {mode!r}; use one of {", ".join(MODES)}.')
+  if mode == 'local' and whole is not None:
+    return iter(tf_dataset.transitions_dataset(whole, batch_size, seed,
+                                               start_step))
   client = reverb.Client(server_address)
   if num_transitions is not None:
     wait_until_filled(client, num_transitions, whole=mode == 'local')
   if mode == 'local':
     return iter(tf_dataset.transitions_dataset(fetch_whole(client), batch_size,
-                                               seed))
+                                               seed, start_step))
   return iter(stream_dataset(server_address, batch_size, table))
 
 

@@ -75,7 +75,8 @@ def gather(fields: dict, indices: tf.Tensor) -> types.Transition:
 
 def transitions_dataset(transitions: types.Transition,
                         batch_size: int,
-                        seed: int = 0) -> tf.data.Dataset:
+                        seed: int = 0,
+                        start_step: int = 0) -> tf.data.Dataset:
   """An endless tf.data.Dataset of uniformly sampled Transition batches.
 
   Args:
@@ -84,6 +85,9 @@ def transitions_dataset(transitions: types.Transition,
       `extras` is ignored and comes back as ().
     batch_size: transitions per batch.
     seed: seed of the sampling.
+    start_step: the index of the first batch: a learner resumed at step s
+      passes s and draws the batches s, s + 1, ... an uninterrupted run
+      would have drawn.
 
   Returns:
     A dataset whose elements are Transitions of [batch_size, ...] tensors.
@@ -99,7 +103,7 @@ def transitions_dataset(transitions: types.Transition,
     return tf.random.stateless_uniform([batch_size], tf.stack([seed, step]),
                                        minval=0, maxval=size, dtype=tf.int64)
 
-  return (tf.data.experimental.Counter(dtype=tf.int64)
+  return (tf.data.experimental.Counter(start=int(start_step), dtype=tf.int64)
           .map(batch_indices)
           .map(lambda indices: gather(fields, indices),
                num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
@@ -108,10 +112,12 @@ def transitions_dataset(transitions: types.Transition,
 
 def make_iterator(dataset: Union[dataset_lib.OfflineDataset, types.Transition],
                   batch_size: int,
-                  seed: int = 0) -> Iterator[types.Transition]:
-  """Iterator of Transition batches from an OfflineDataset (or Transition)."""
+                  seed: int = 0,
+                  start_step: int = 0) -> Iterator[types.Transition]:
+  """Iterator of Transition batches from an OfflineDataset (or Transition),
+  from batch `start_step` on (`transitions_dataset`)."""
   transitions = getattr(dataset, 'transitions', dataset)
-  return iter(transitions_dataset(transitions, batch_size, seed))
+  return iter(transitions_dataset(transitions, batch_size, seed, start_step))
 
 
 def stream_shards(path: str,

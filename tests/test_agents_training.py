@@ -143,6 +143,47 @@ def test_resumed_cell_continues_its_step_count(tmp_path):
     assert json.load(f)['discount'] == 0.99
 
 
+def test_batches_from_a_start_step_continue_the_sequence():
+  whole = [b.observation.numpy() for _, b in zip(range(7), _iterator())]
+  later = tf_dataset.make_iterator(_transitions(), batch_size=32, seed=0,
+                                   start_step=4)
+  for expected, got in zip(whole[4:], later):
+    np.testing.assert_array_equal(got.observation.numpy(), expected)
+  assert not np.array_equal(whole[0], whole[4])  # the batches do differ
+
+
+@pytest.mark.parametrize('algorithm', ['bc', 'crr', 'd4pg'])
+def test_interrupted_cell_saves_the_uninterrupted_policy(tmp_path, algorithm):
+  # The sweep's learners pass a function of the start step: the resumed
+  # cell draws the batches and the sampled actions from its restored step
+  # on, as an uninterrupted cell does, not from step 0 again.
+  def batches(start_step):
+    return tf_dataset.make_iterator(_transitions(), batch_size=32, seed=0,
+                                    start_step=start_step)
+
+  policies = str(tmp_path / 'policies')
+  states = _transitions(64, seed=3).observation
+  ((_, straight, _),) = training.train_cell(
+      TASK, algorithm, HPARAMS, [16], batches, 'a', str(tmp_path / 'a'),
+      policies)
+  # Interrupted at step 8 (as a checkpoint leaves it), then resumed.
+  training.train_cell(TASK, algorithm, HPARAMS, [8], batches, 'b',
+                      str(tmp_path / 'b'), policies)
+  resumed = training.train_cell(TASK, algorithm, HPARAMS, [8, 16], batches,
+                                'b', str(tmp_path / 'b'), policies)[-1][1]
+  want = snapshots.load_snapshot(straight).policy_fn(states)
+  got = snapshots.load_snapshot(resumed).policy_fn(states)
+  np.testing.assert_array_equal(got, want)
+  # A resume that starts the batches at 0 again trains another policy.
+  training.train_cell(TASK, algorithm, HPARAMS, [8], batches, 'c',
+                      str(tmp_path / 'c'), policies)
+  restarted = training.train_cell(TASK, algorithm, HPARAMS, [8, 16],
+                                  batches(0), 'c', str(tmp_path / 'c'),
+                                  policies)[-1][1]
+  assert not np.array_equal(
+      snapshots.load_snapshot(restarted).policy_fn(states), want)
+
+
 class _HalfBCLearner(bc.BCLearner):
   """A new algorithm for the test: BC with its policy loss scaled."""
 

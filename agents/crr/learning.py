@@ -56,7 +56,8 @@ class CRRLearner(learning.OfflineLearner):
   def advantage(self, observation: tf.Tensor, action: tf.Tensor) -> tf.Tensor:
     """A(s, a) = Q(s, a) - mean over a_j ~ pi(s) of Q(s, a_j), [B]."""
     num_samples = self._config.num_advantage_samples
-    sampled = self._policy_network.sample(observation, num_samples)
+    sampled = self._policy_network.sample(observation, num_samples,
+                                          seed=self.sample_seed(1))
     batch_size = encoders.batch_size(observation)
     critic = self._critic_network
     # The states are encoded once, for Q(s, a) and the N sampled actions.

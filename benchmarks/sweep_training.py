@@ -1,0 +1,171 @@
+"""Learner speed inside a real sweep against the same learner alone, in one run.
+
+  python benchmarks/sweep_training.py --quick   # 2 cells x 4k steps (~2 min)
+  python benchmarks/sweep_training.py           # 2 cells x 20k steps, and the same
+                                                # sweep with evaluation at niceness 0
+
+A local_mp sweep of cartpole_swingup with 2 learner, 2 FQE and 2 actor nodes on
+this machine's cores (the paper-size runs' node counts), whose cells snapshot
+early so that FQE and ground truth run beside training. Each cell's learner
+updates per second come from its own Acme CSV log (cumulative `steps` and
+`walltime` of every `step()` call; the first call, which traces and compiles,
+is left out). The same cells are then trained alone in this process by
+`agents.training.train_cell` on one TF thread (what a learner node gets), on
+the same data, and timed the same way.
+
+ours = median in-sweep updates/s over the cells, baseline = median alone,
+ratio = ours / baseline (1.0: the sweep costs a learner nothing). The full run
+also repeats the sweep with `evaluation_niceness=0` (every process at the same
+priority, as before) and reports its ratio beside. Each cell's wall time is
+split into training (the CSV's walltime) and the rest (start-up, dataset
+fetch, tracing and compiling, snapshot saves), from results.sqlite.
+"""
+
+import argparse
+import csv
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+import result_file  # benchmarks/result_file.py, beside this script
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# pylint: disable=g-import-not-at-top,wrong-import-position
+from agents import training
+from launch import grids
+from launch import nodes
+from launch import program as program_lib
+from launch import results_store
+from launch import sweep
+from offline import dataset as dataset_lib
+from offline import make_dataset
+from offline import tf_dataset
+# pylint: enable=g-import-not-at-top,wrong-import-position
+
+TASK = 'cartpole_swingup'
+RESULT = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'results',
+                      'sweep_training.json')
+
+
+def make_grid(max_steps: int) -> grids.Grid:
+  """Two cells (BC, D4PG at hidden 64, 2 blocks), snapshotted early and at
+  the end so that evaluation tasks exist while they train."""
+  steps = (max_steps // 8, max_steps // 2, max_steps)
+  return grids.Grid(
+      name='sweep_training',
+      cells=grids.make_cells(
+          algorithms={'bc': {}, 'd4pg': {}},
+          shared={'hidden_size': (64,), 'num_blocks': (2,),
+                  'learning_rate': (1e-4,)},
+          snapshot_steps=steps),
+      fqe=grids.CPU_FQE, gt_episodes=10, bootstrap_candidates=0)
+
+
+def csv_rate(cell_dir: str) -> float:
+  """Updates/s of a cell from its Acme CSV log, its first call left out."""
+  with open(training.learner_log_path(cell_dir)) as f:
+    rows = [(int(r['steps']), float(r['walltime'])) for r in csv.DictReader(f)]
+  (s0, t0), (s1, t1) = rows[0], rows[-1]
+  return (s1 - s0) / (t1 - t0)
+
+
+def csv_seconds(cell_dir: str) -> float:
+  with open(training.learner_log_path(cell_dir)) as f:
+    rows = list(csv.DictReader(f))
+  return float(rows[-1]['walltime'])
+
+
+def in_sweep(dataset: str, grid: grids.Grid, workdir: str, niceness: int):
+  config = program_lib.SweepConfig(
+      task=TASK, dataset_path=dataset, grid=grid, workdir=workdir,
+      num_learners=2, num_fqe=2, num_actors=2, evaluation_niceness=niceness)
+  start = time.time()
+  outcome = sweep.run_sweep(config)
+  if outcome.report is None:
+    raise RuntimeError(f'the sweep in {workdir} did not finish')
+  store = results_store.ResultsStore(results_store.results_path(workdir),
+                                     readonly=True)
+  cells = {}
+  for task in store.tasks('train'):
+    cell_id = json.loads(task['payload'])['cell_id']
+    cell_dir = os.path.join(workdir, 'checkpoints', cell_id)
+    wall = task['finished'] - task['started']
+    train = csv_seconds(cell_dir)
+    cells[cell_id] = {'updates_per_s': round(csv_rate(cell_dir), 1),
+                      'task_seconds': round(wall, 1),
+                      'training_seconds': round(train, 1),
+                      'other_seconds': round(wall - train, 1)}
+  busy = [t for kind in ('fqe', 'gt') for t in store.tasks(kind)
+          if t['started'] and t['started'] < max(
+              x['finished'] for x in store.tasks('train'))]
+  return {'seconds': round(time.time() - start, 1), 'cells': cells,
+          'evaluation_tasks_started_during_training': len(busy)}
+
+
+def alone(dataset: str, grid: grids.Grid, root: str):
+  nodes.configure_threads(1)
+  data = dataset_lib.load_dataset(dataset, TASK)
+  rates = {}
+  for cell in grid.cells:
+    cell_dir = os.path.join(root, cell.cell_id)
+
+    def batches(start_step, cell=cell):
+      return tf_dataset.make_iterator(
+          data, int(cell.hparams_dict.get('batch_size', 256)),
+          start_step=start_step)
+
+    training.train_cell(TASK, cell.algorithm, cell.hparams_dict,
+                        cell.snapshot_steps, batches, cell.cell_id, cell_dir,
+                        os.path.join(root, 'policies'))
+    rates[cell.cell_id] = round(csv_rate(cell_dir), 1)
+  return rates
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument('--quick', action='store_true',
+                      help='2 cells of 4k updates, one sweep (about 2 min)')
+  args = parser.parse_args()
+  tmp = tempfile.mkdtemp(prefix='ohs-bench-sweep-training-')
+  dataset = os.path.join(tmp, 'dataset')
+  make_dataset.make_dataset(make_dataset.GenerationConfig(
+      task=TASK, episodes=20, runs=1, behaviour='random'), dataset,
+                            progress=False)
+  grid = make_grid(4_000 if args.quick else 20_000)
+  baseline = alone(dataset, grid, os.path.join(tmp, 'alone'))
+  runs = {'niceness_19': in_sweep(dataset, grid, os.path.join(tmp, 'sweep'),
+                                  niceness=19)}
+  if not args.quick:
+    runs['niceness_0'] = in_sweep(dataset, grid, os.path.join(tmp, 'even'),
+                                  niceness=0)
+
+  def ratio_of(run):
+    return {c: round(v['updates_per_s'] / baseline[c], 3)
+            for c, v in run['cells'].items()}
+
+  ours = statistics.median(
+      v['updates_per_s'] for v in runs['niceness_19']['cells'].values())
+  base = statistics.median(baseline.values())
+  result = {
+      'name': 'sweep_training',
+      'metric': 'learner updates/s of a cell inside a local_mp sweep (2 '
+                'learners, 2 FQE, 2 actors on this machine) / the same cell '
+                'trained alone on one thread, median over cells',
+      'ours': round(ours, 1), 'baseline': round(base, 1),
+      'ratio': round(ours / base, 3), 'unit': 'updates/s',
+      'command': 'python benchmarks/sweep_training.py' + (
+          ' --quick' if args.quick else ''),
+      'alone_updates_per_s': baseline,
+      'per_cell_ratio': {k: ratio_of(v) for k, v in runs.items()},
+      'runs': runs,
+      'cpus': os.cpu_count(),
+  }
+  result_file.write(RESULT, result, indent=1)
+
+
+if __name__ == '__main__':
+  main()
