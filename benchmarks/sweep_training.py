@@ -62,7 +62,7 @@ def make_grid(max_steps: int) -> grids.Grid:
           shared={'hidden_size': (64,), 'num_blocks': (2,),
                   'learning_rate': (1e-4,)},
           snapshot_steps=steps),
-      fqe=grids.CPU_FQE, gt_episodes=10, bootstrap_candidates=0)
+      fqe=(('num_steps', 1_000),), gt_episodes=5, bootstrap_candidates=0)
 
 
 def csv_rate(cell_dir: str) -> float:
@@ -118,10 +118,16 @@ def alone(dataset: str, grid: grids.Grid, root: str):
           data, int(cell.hparams_dict.get('batch_size', 256)),
           start_step=start_step)
 
+    start = time.time()
     training.train_cell(TASK, cell.algorithm, cell.hparams_dict,
                         cell.snapshot_steps, batches, cell.cell_id, cell_dir,
                         os.path.join(root, 'policies'))
-    rates[cell.cell_id] = round(csv_rate(cell_dir), 1)
+    wall = time.time() - start
+    rates[cell.cell_id] = {
+        'updates_per_s': round(csv_rate(cell_dir), 1),
+        'task_seconds': round(wall, 1),
+        'training_seconds': round(csv_seconds(cell_dir), 1),
+        'other_seconds': round(wall - csv_seconds(cell_dir), 1)}
   return rates
 
 
@@ -144,12 +150,12 @@ def main():
                                   niceness=0)
 
   def ratio_of(run):
-    return {c: round(v['updates_per_s'] / baseline[c], 3)
+    return {c: round(v['updates_per_s'] / baseline[c]['updates_per_s'], 3)
             for c, v in run['cells'].items()}
 
   ours = statistics.median(
       v['updates_per_s'] for v in runs['niceness_19']['cells'].values())
-  base = statistics.median(baseline.values())
+  base = statistics.median(v['updates_per_s'] for v in baseline.values())
   result = {
       'name': 'sweep_training',
       'metric': 'learner updates/s of a cell inside a local_mp sweep (2 '
@@ -159,7 +165,7 @@ def main():
       'ratio': round(ours / base, 3), 'unit': 'updates/s',
       'command': 'python benchmarks/sweep_training.py' + (
           ' --quick' if args.quick else ''),
-      'alone_updates_per_s': baseline,
+      'alone': baseline,
       'per_cell_ratio': {k: ratio_of(v) for k, v in runs.items()},
       'runs': runs,
       'cpus': os.cpu_count(),

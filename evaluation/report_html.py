@@ -111,6 +111,13 @@ def render_html(
       for k in ('episodes', 'transitions', 'mean_episode_return',
                 'max_episode_return')
       if isinstance(summary, Mapping) and summary.get(k) is not None)
+  data_value = dataset.get('mean_discounted_return')
+  if data_value is not None:
+    # The data's own discounted return, beside what the grid reached.
+    summary += (', ' if summary else '') + (
+        f'mean discounted return {fmt(data_value)}' + (
+            f' (the best policy: {fmt(with_gt[0]["actual_value"])})'
+            if with_gt else ''))
   return template.render(
       r=context, rec=report['recommendation'], summary=summary,
       figures=_figure_context(rendered), columns=columns, ranks=ranks,

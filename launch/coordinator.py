@@ -22,6 +22,8 @@ from launch import grids
 from launch import results_store
 
 TRAIN, FQE, GT, BOOTSTRAP = 'train', 'fqe', 'gt', 'fqe_bootstrap'
+# The run-table key of the data's own values (Coordinator's dataset_values).
+DATASET_VALUES = 'dataset_values'
 KINDS = (TRAIN, FQE, GT, BOOTSTRAP)
 
 DEFAULT_FQE_BATCH_SIZE = 16
@@ -60,7 +62,8 @@ class Coordinator:
                stop_program: bool = True,
                write_report: bool = True,
                report_writer: Optional[Callable[..., Dict[str, str]]] = None,
-               clock: Callable[[], float] = time.time):
+               clock: Callable[[], float] = time.time,
+               dataset_values: Optional[Mapping[str, float]] = None):
     """Opens (or resumes) the sweep in `workdir`.
 
     Args:
@@ -78,6 +81,9 @@ class Coordinator:
       report_writer: what writes it (default evaluation.report.write_report;
         tests pass their own).
       clock: seconds since the epoch, for leases (tests pass a fake).
+      dataset_values: values of the data the report shows beside the
+      policies' (`mean_discounted_return`), kept in results.sqlite's run
+      table (not in the config, so older workdirs still resume).
     """
     os.makedirs(workdir, exist_ok=True)
     self._workdir = workdir
@@ -91,6 +97,8 @@ class Coordinator:
     self._store = results_store.ResultsStore(results_store.results_path(workdir),
                                              clock=clock)
     resumed = self._store.init_run(config, new_run=new_run)
+    if dataset_values:
+      self._store.set_run_value(DATASET_VALUES, dict(dataset_values))
     released = self._store.release_all_leases()
     if resumed:
       logging.info('Resuming %s: %d interrupted tasks handed out again.',
@@ -464,6 +472,7 @@ def write_workdir_report(
   dataset = dict(config.get('dataset') or {})
   if dataset:
     dataset['path'] = dataset_display_path(dataset.get('path'), workdir)
+    dataset.update(store.run_value(DATASET_VALUES) or {})
   run = {
       'task': config.get('task'),
       'grid': config.get('grid', {}).get('name'),

@@ -128,7 +128,9 @@ def make_program(config: SweepConfig, dataset,
         config=run_config, lease_seconds=config.lease_seconds,
         fqe_batch_size=config.fqe_batch_size, fqe_workers=config.num_fqe,
         new_run=config.new_run,
-        stop_program=stop_program))
+        stop_program=stop_program,
+        dataset_values={'mean_discounted_return': float(
+            dataset.discounted_returns(config.grid.discount).mean())}))
 
   with program.group('learner'):
     for i in range(config.num_learners):

@@ -385,7 +385,12 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
     manager = lp.launch(program, launch_type=launch_type,
                         terminal='output_to_files')
     try:
-      _supervise(manager, log_dir)
+      if _supervise(manager, log_dir):
+        # Ten seconds after lp.stop() Launchpad SIGKILLs every node and this
+        # process too, unless `wait` has seen every node exit (only it
+        # disarms that alarm): a rerun of a finished sweep, which re-renders
+        # its report after the stop, was killed with exit code 137.
+        manager.wait(raise_error=False)
     finally:
       finished.set()
       bars.join()

@@ -60,6 +60,21 @@ class OfflineDataset:
   def num_transitions(self) -> int:
     return int(self.transitions.reward.shape[0])
 
+  def discounted_returns(self, discount: float) -> np.ndarray:
+    """[E] each episode's sum of discount^t r_t from its initial state,
+    t counting its transitions (the return ground truth measures), stopped
+    at a terminal transition (data discount 0)."""
+    episode = self.episodes.transition_episode
+    starts = np.concatenate([[0], np.cumsum(self.episodes.lengths)[:-1]])
+    t = np.arange(self.num_transitions) - starts[episode]
+    alive = np.ones(self.num_transitions)
+    terminal = np.flatnonzero(self.transitions.discount == 0.)
+    for i in terminal:  # transitions after a terminal one in its episode
+      alive[i + 1:starts[episode[i]] + self.episodes.lengths[episode[i]]] = 0.
+    weights = np.power(float(discount), t) * alive
+    return np.bincount(episode, weights=weights * self.transitions.reward,
+                       minlength=self.episodes.num_episodes)
+
   def metadata(self) -> Dict[str, Any]:
     """The metadata file beside the shards ({} when there is none)."""
     return dataset_metadata.read(self.path)

@@ -119,6 +119,17 @@ class RoundTripTest(_TempDirTest):
                                [e.episode_return for e in episodes],
                                rtol=1e-6)
 
+  def test_discounted_returns_sum_each_episode_from_its_start(self):
+    rng = np.random.default_rng(2)
+    episodes = [_random_episode(rng, 'cartpole_swingup', n) for n in (4, 3)]
+    episodes[1].discounts[1] = 0.  # terminal at t=1: its t=2 reward is gone
+    out = os.path.join(self.tmpdir(), 'data')
+    rlu_format.write_shards(out, episodes, num_shards=1)
+    data = dataset_lib.load_dataset(out, 'cartpole_swingup')
+    r0, r1 = episodes[0].rewards, episodes[1].rewards
+    want = [sum(0.9**t * r0[t] for t in range(4)), r1[0] + 0.9 * r1[1]]
+    np.testing.assert_allclose(data.discounted_returns(0.9), want, rtol=1e-6)
+
   def test_existing_output_is_not_overwritten(self):
     rng = np.random.default_rng(1)
     out = self.tmpdir()

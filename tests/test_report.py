@@ -634,6 +634,19 @@ class ResultsDatabaseTest(absltest.TestCase):
     steps = sorted({r['fqe_steps'] for r in rep['fqe_rank_correlation']})
     self.assertEqual(steps, [250, 500, 1000])
     self.assertIn('rank_vs_fqe_steps', paths)
+    self.assertNotIn('mean_discounted_return', rep['dataset'])
+    # The data's value, as the coordinator stores it, beside the best policy.
+    store.set_run_value(coordinator.DATASET_VALUES,
+                        {'mean_discounted_return': 12.5})
+    paths = coordinator.write_workdir_report(workdir, store)
+    with open(paths['report_json']) as f:
+      rep = json.load(f)
+    self.assertEqual(rep['dataset']['mean_discounted_return'], 12.5)
+    best = max(p['actual_value'] for p in policies)
+    with open(paths['index_html']) as f:
+      page = ' '.join(f.read().split())
+    self.assertIn('mean discounted return 12.5 (the best policy: '
+                  f'{best:.4g})', page)
     store.close()
 
 
