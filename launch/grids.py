@@ -4,7 +4,7 @@ A cell is one learner run (algorithm + hyperparameters); it is snapshotted at se
 learner-step counts, and each snapshot is one policy to rank. `paper` is Table 3 of the
 paper exactly; `cpu` (the default, about 30 minutes) and `tiny` (tests) scale the same
 axes down so they finish on a 2-core machine; `long` trains into the paper's range of
-learner steps (about 2.5 hours a task on 2 cores). A user grid is a JSON file (see `load_grid`).
+learner steps (2-3 hours a task on 2 cores). A user grid is a JSON file (see `load_grid`).
 """
 
 import dataclasses
@@ -186,20 +186,22 @@ def cpu_grid() -> Grid:
 
 
 def long_grid() -> Grid:
-  """Policies trained into the paper's range: 48 policies, 16 cells.
+  """Policies trained into the paper's range: 24 policies, 8 cells.
 
   Table 3's algorithms, betas and learning rates (1e-3, 1e-5), hidden 64
-  (the paper's smaller size; 1024 is beyond 2 cores) with 1 or 2 blocks
-  (the paper's 5 costs about 3x the updates of 2), the paper's target copy
-  every 100 updates and batch 256, each cell snapshotted at 50k, 100k and
-  150k learner steps (Table 3: 50k-225k). FQE and its bootstrap stage as in
-  the `cpu` grid; 100 ground-truth episodes per policy, as the paper.
+  and 1 block (the paper's smaller sizes: 1024 units or 5 blocks cost
+  several times the updates, beyond 2 cores), the paper's target copy every
+  100 updates and batch 256, each cell snapshotted at 50k, 100k and 150k
+  learner steps (Table 3: 50k-225k). FQE and its bootstrap stage as in the
+  `cpu` grid; 100 ground-truth episodes per policy, as the paper.
 
-  Cost on this 2-core machine with --num_learners=2 --num_fqe=2
-  --num_actors=2: training is 2.4M learner updates at 120-350 updates/s per
-  core (BENCHMARKS.md, sweep_training), about 3 CPU hours; ground truth
-  about 1 CPU hour (48 x 100 episodes); FQE 0.5-1 (more on 2M-transition
-  datasets): about 2.5 hours of wall time. A sweep this long will be
+  Cost on an AMD EPYC 2-vCPU machine with --num_learners=2 --num_fqe=2
+  --num_actors=2: training is 1.2M learner updates at 85-120 updates/s per
+  core inside the sweep (BC 117, CRR and D4PG fewer; a second block costs
+  about 1.6x), about 3.3 CPU hours, 1.7 hours of wall time with the two
+  learners at the front of the queue (--evaluation_niceness); then ground
+  truth (24 x 100 episodes), FQE and its bootstrap, about half an hour more
+  on a 100k-transition dataset. A sweep this long will be
   interrupted: run the same command again and it resumes, keeping every
   finished task and continuing each cell from its last checkpoint (every
   5 minutes and at each snapshot).
@@ -208,7 +210,7 @@ def long_grid() -> Grid:
       name='long',
       cells=make_cells(
           algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
-          shared={'hidden_size': (64,), 'num_blocks': (1, 2),
+          shared={'hidden_size': (64,), 'num_blocks': (1,),
                   'learning_rate': (1e-3, 1e-5)},
           snapshot_steps=(50_000, 100_000, 150_000)),
       fqe=CPU_FQE,

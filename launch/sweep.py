@@ -32,8 +32,8 @@ _DATASET = flags.DEFINE_string(
     '~/.cache/ohs/datasets/<task> ($OHS_CACHE moves it) for later sweeps.')
 _GRID = flags.DEFINE_string(
     'grid', 'cpu', 'Grid: cpu (64 policies at 1k/3k learner steps, about 30 min), '
-    'long (48 policies at 50k/100k/150k steps, the paper\'s range, about 2.5 h '
-    'a task on 2 cores; resumable), paper (Table 3, 256 policies), tiny '
+    'long (24 policies at 50k/100k/150k steps, the paper\'s range, 2-3 h a '
+    'task on 2 cores; resumable), paper (Table 3, 256 policies), tiny '
     '(tests), pixels (cartpole_swingup_pixels at CPU size), or a JSON file '
     '(see launch/grids.py).')
 _WORKDIR = flags.DEFINE_string(
@@ -268,8 +268,35 @@ def _supervise(manager, log_dir: str) -> bool:
         print(f'ohs-sweep: the {node} node {how_it_died(code)}; a new process '
               f'takes its place and its task (log: {log}).', file=sys.stderr)
         _replace(manager, label, proc, log)
-  manager.wait(raise_error=False)
   return True
+
+
+def _let_nodes_exit(manager, grace: float = 60.0) -> None:
+  """Once the program is stopping, waits for every node's process to exit.
+
+  Launchpad's stop sends the nodes SIGTERM and, 10 s later, SIGKILLs every
+  node and this process too, unless its `wait` saw every node exit first: a
+  rerun of a finished sweep, whose nodes were still starting (busy, not yet
+  listening for the stop) when the coordinator, with nothing to do, stopped
+  the program, exited 137 before its last line. That alarm is disarmed
+  here; each node's own Launchpad ends a node within its 10 s, and any node
+  still alive after `grace` seconds is killed, this process spared.
+  """
+  # pylint: disable=protected-access
+  manager._disable_alarm()
+  workers = getattr(manager, '_active_workers', {})
+  deadline = time.time() + grace
+  while True:
+    alive = [p for procs in list(workers.values()) for p in list(procs)
+             if hasattr(p, 'poll') and p.poll() is None]
+    if not alive:
+      return
+    if time.time() > deadline:
+      for proc in alive:
+        manager._kill_process_tree(proc.pid)
+      return
+    time.sleep(0.2)
+  # pylint: enable=protected-access
 
 
 def _failed_tasks_summary(store, workdir: str) -> List[str]:
@@ -348,10 +375,23 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   os.makedirs(workdir, exist_ok=True)
   results = results_store.results_path(workdir)
   run_config = config.run_config(summary)
+  report = os.path.join(workdir, 'report', 'index.html')
   if os.path.exists(results):
     store = results_store.ResultsStore(results)
     try:
-      store.check_run(run_config, config.new_run)
+      same = store.check_run(run_config, config.new_run)
+      if (same and store.run_value('finished') is not None and
+          store.all_finished()):
+        # Nothing left to do: no program to start, only the report to
+        # render again (from this code: a newer version's report).
+        coordinator_lib.write_workdir_report(workdir, store)
+        failed = _failed_tasks_summary(store, workdir)
+        print(f'ohs-sweep: finished before (every task done; nothing to run); '
+              f'report rendered again: {report}')
+        if failed:
+          print(f'ohs-sweep: {len(failed)} task(s) failed for good:\n' +
+                '\n'.join(failed), file=sys.stderr)
+        return SweepOutcome(report=report, failed=failed)
     finally:
       store.close()
   log_dir = os.path.join(workdir, 'logs')
@@ -370,7 +410,6 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   warning = pixel_cost_warning(config.task, config.grid)
   if warning:
     print(warning, file=sys.stderr)
-  report = os.path.join(workdir, 'report', 'index.html')
   finished = threading.Event()
   bars = threading.Thread(target=_progress_loop,
                           args=(results, totals, finished), daemon=True)
@@ -385,12 +424,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
     manager = lp.launch(program, launch_type=launch_type,
                         terminal='output_to_files')
     try:
-      if _supervise(manager, log_dir):
-        # Ten seconds after lp.stop() Launchpad SIGKILLs every node and this
-        # process too, unless `wait` has seen every node exit (only it
-        # disarms that alarm): a rerun of a finished sweep, which re-renders
-        # its report after the stop, was killed with exit code 137.
-        manager.wait(raise_error=False)
+      _supervise(manager, log_dir)
+      _let_nodes_exit(manager)
     finally:
       finished.set()
       bars.join()

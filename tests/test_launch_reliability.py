@@ -204,6 +204,29 @@ def test_whole_program_killed_and_restarted_redoes_nothing_finished(dataset,
   assert _report_policy_ids(workdir) == _grid_policy_ids()
 
 
+@pytest.mark.slow
+def test_the_same_command_on_a_finished_sweep_exits_0_with_its_summary(
+    dataset, tmp_path):
+  # It used to start the program, whose coordinator stopped it at once while
+  # its nodes were still starting, and Launchpad SIGKILLed the launcher 10 s
+  # later (exit 137). Now nothing starts: the report is rendered again.
+  workdir = str(tmp_path / 'work')
+  first = _start(dataset, workdir)
+  out = _finish(first)
+  assert first.returncode == 0, out[-3000:]
+  runs = {t['task_id']: t['runs'] for t in _tasks(workdir)}
+  again = _start(dataset, workdir)
+  out = _finish(again, timeout=120)
+  assert again.returncode == 0, out[-3000:]
+  assert 'ohs-sweep: finished before' in out, out[-3000:]
+  assert {t['task_id']: t['runs'] for t in _tasks(workdir)} == runs
+  os.remove(os.path.join(workdir, 'report', 'report.json'))
+  again = _start(dataset, workdir)
+  _finish(again, timeout=120)
+  assert again.returncode == 0
+  assert _report_policy_ids(workdir) == _grid_policy_ids()  # rendered again
+
+
 def test_corrupt_dataset_is_refused_before_any_node_starts(dataset, tmp_path):
   broken = tmp_path / 'broken'
   broken.mkdir()
