@@ -492,7 +492,12 @@ def write_workdir_report(
   run['active_selection'] = select_report.selection_section(workdir, store,
                                                            partial)
   extra = {} if strategy is None else {'strategy': strategy}
-  return writer(os.path.join(workdir, 'report'), run, store.report_policies(),
+  policies = store.report_policies()
+  for policy in policies:  # a report is shared: paths inside the workdir
+    if policy.get('path'):
+      policy['path'] = os.path.relpath(os.path.abspath(policy['path']),
+                                       os.path.abspath(workdir))
+  return writer(os.path.join(workdir, 'report'), run, policies,
                 fqe_curves=store.fqe_curves(),
                 learner_curves=learner_logs.read_learner_curves(workdir),
                 **extra)

@@ -47,6 +47,63 @@ def run_until_finished(test_case, config, dataset, timeout=_TIMEOUT):
   return coordinator
 
 
+_RENICE_CHILD = '''
+import os, threading, time
+from launch import nodes
+started = threading.Event()
+def spin():
+  started.set()
+  time.sleep(5)
+thread = threading.Thread(target=spin, daemon=True)
+thread.start()
+started.wait()
+before = {t: os.getpriority(os.PRIO_PROCESS, int(t))
+          for t in os.listdir('/proc/self/task')}
+nodes.lower_priority(5)
+nodes.lower_priority(30)  # capped at 19
+after = {t: os.getpriority(os.PRIO_PROCESS, int(t))
+         for t in os.listdir('/proc/self/task')}
+later = []
+threading.Thread(target=lambda: later.append(
+    os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))).start()
+time.sleep(0.5)
+print(sorted(before.values()), sorted(after.values()), later)
+'''
+
+
+def test_evaluation_workers_lower_every_thread_of_their_process():
+  import subprocess  # pylint: disable=g-import-not-at-top
+  import sys  # pylint: disable=g-import-not-at-top
+  out = subprocess.run(
+      [sys.executable, '-c', _RENICE_CHILD], capture_output=True, text=True,
+      check=True, cwd=os.path.dirname(os.path.dirname(
+          os.path.abspath(__file__)))).stdout.split('] [')
+  before = [int(x) for x in out[0].strip('[] \n').split(',')]
+  after = [int(x) for x in out[1].strip('[] \n').split(',')]
+  later = [int(x) for x in out[2].strip('[] \n').split(',')]
+  assert len(before) == len(after) >= 2  # the main thread and another
+  assert after == [min(19, b + 35) for b in before]  # every existing thread
+  assert later == [after[0]]  # and a thread started afterwards inherits it
+
+
+def test_program_lowers_evaluation_and_not_learners():
+  # Which nodes get the niceness: FQE and actors, never learners.
+  tmp = tempfile.mkdtemp(prefix='ohs-test-nice-')
+  try:
+    dataset = dataset_lib.load_dataset(tiny_dataset(tmp), 'cartpole_swingup')
+    config = program_lib.SweepConfig(
+        task='cartpole_swingup', dataset_path=dataset.path,
+        grid=grids.tiny_grid(), workdir=os.path.join(tmp, 'work'),
+        num_learners=2, num_fqe=2, num_actors=1, evaluation_niceness=7)
+    program = program_lib.make_program(config, dataset, stop_program=False)
+    niceness = {group: [node._kwargs.get('niceness', 0)  # pylint: disable=protected-access
+                        for node in program.groups[group]]
+                for group in ('learner', 'fqe', 'actor')}
+    assert niceness == {'learner': [0, 0], 'fqe': [7, 7], 'actor': [7]}
+  finally:
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
 @pytest.mark.slow
 class SweepProgramTest(absltest.TestCase):
 

@@ -611,7 +611,8 @@ class ResultsDatabaseTest(absltest.TestCase):
                     'discount': 0.99, 'dataset': run['dataset']})
     for p in policies:
       store.add_policy(p['policy_id'], p['cell_id'], p['algorithm'],
-                       p['hparams'], p['learner_steps'], '/nowhere')
+                       p['hparams'], p['learner_steps'],
+                       os.path.join(workdir, 'policies', p['policy_id']))
       store.add_statistics(p['policy_id'], 'orl', 0, p['statistics']['orl'])
     for point in fqe_curves:
       store.add_statistics(point['policy_id'], 'ope', point['fqe_steps'],
@@ -635,6 +636,12 @@ class ResultsDatabaseTest(absltest.TestCase):
     self.assertEqual(steps, [250, 500, 1000])
     self.assertIn('rank_vs_fqe_steps', paths)
     self.assertNotIn('mean_discounted_return', rep['dataset'])
+    # Policy paths are relative to the workdir: no machine path is shared.
+    self.assertEqual({p['path'] for p in rep['policies']},
+                     {f'policies/{p["policy_id"]}' for p in policies})
+    self.assertNotIn(workdir, json.dumps(rep))
+    with open(paths['policies_csv']) as f:
+      self.assertNotIn(workdir, f.read())
     # The data's value, as the coordinator stores it, beside the best policy.
     store.set_run_value(coordinator.DATASET_VALUES,
                         {'mean_discounted_return': 12.5})
