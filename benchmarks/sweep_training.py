@@ -1,24 +1,26 @@
 """Learner speed inside a real sweep against the same learner alone, in one run.
 
-  python benchmarks/sweep_training.py --quick   # 2 cells x 4k steps (~2 min)
-  python benchmarks/sweep_training.py           # 2 cells x 20k steps, and the same
-                                                # sweep with evaluation at niceness 0
+  python benchmarks/sweep_training.py --quick   # 1 learner node, 1 cell of 3k steps
+  python benchmarks/sweep_training.py           # also 2 learner nodes (2 cells of 20k),
+                                                # and evaluation at niceness 0
 
-A local_mp sweep of cartpole_swingup with 2 learner, 2 FQE and 2 actor nodes on
-this machine's cores (the paper-size runs' node counts), whose cells snapshot
-early so that FQE and ground truth run beside training. Each cell's learner
-updates per second come from its own Acme CSV log (cumulative `steps` and
-`walltime` of every `step()` call; the first call, which traces and compiles,
-is left out). The same cells are then trained alone in this process by
-`agents.training.train_cell` on one TF thread (what a learner node gets), on
-the same data, and timed the same way.
+A local_mp sweep of cartpole_swingup (random-behaviour data, 20 episodes) whose cells
+snapshot early, so that FQE and ground truth have work while the learners train. Each
+cell's learner updates per second come from its own Acme CSV log (cumulative `steps`
+and `walltime` of every `step()` call; the first call, which traces and compiles, is
+left out). The same cells are trained alone in this process by
+`agents.training.train_cell` on one TF thread (what a learner node gets), on the same
+data, and timed the same way; alone, a learner also has the machine's other core for
+its tf.data threads.
 
-ours = median in-sweep updates/s over the cells, baseline = median alone,
-ratio = ours / baseline (1.0: the sweep costs a learner nothing). The full run
-also repeats the sweep with `evaluation_niceness=0` (every process at the same
-priority, as before) and reports its ratio beside. Each cell's wall time is
-split into training (the CSV's walltime) and the rest (start-up, dataset
-fetch, tracing and compiling, snapshot saves), from results.sqlite.
+ours = median in-sweep updates/s over the cells of the sweep with 1 learner, 1 FQE and
+1 actor node (the default node counts; evaluation at niceness 19), baseline = median
+alone, ratio = ours / baseline (1.0: the sweep costs a learner nothing). The full run
+also measures 2 learner, 2 FQE and 2 actor nodes (the paper-size runs' counts: two
+learners then share the two cores with each other) and the same sweep with
+`evaluation_niceness=0` (every process at one priority, as before). Each cell's wall
+time is split into training (the CSV's walltime) and the rest (start-up, dataset
+fetch, tracing and XLA compiling, snapshot saves).
 """
 
 import argparse
@@ -51,18 +53,17 @@ RESULT = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'results',
                       'sweep_training.json')
 
 
-def make_grid(max_steps: int) -> grids.Grid:
-  """Two cells (BC, D4PG at hidden 64, 2 blocks), snapshotted early and at
-  the end so that evaluation tasks exist while they train."""
-  steps = (max_steps // 8, max_steps // 2, max_steps)
+def make_grid(algorithms, max_steps: int) -> grids.Grid:
+  """Cells at hidden 64, 1 block (the long grid's networks), snapshotted
+  early and at the end so that evaluation tasks exist while they train."""
   return grids.Grid(
       name='sweep_training',
       cells=grids.make_cells(
-          algorithms={'bc': {}, 'd4pg': {}},
-          shared={'hidden_size': (64,), 'num_blocks': (2,),
+          algorithms={a: {} for a in algorithms},
+          shared={'hidden_size': (64,), 'num_blocks': (1,),
                   'learning_rate': (1e-4,)},
-          snapshot_steps=steps),
-      fqe=(('num_steps', 1_000),), gt_episodes=5, bootstrap_candidates=0)
+          snapshot_steps=(max_steps // 6, max_steps // 2, max_steps)),
+      fqe=(('num_steps', 500),), gt_episodes=3, bootstrap_candidates=0)
 
 
 def csv_rate(cell_dir: str) -> float:
@@ -79,10 +80,12 @@ def csv_seconds(cell_dir: str) -> float:
   return float(rows[-1]['walltime'])
 
 
-def in_sweep(dataset: str, grid: grids.Grid, workdir: str, niceness: int):
+def in_sweep(dataset: str, grid: grids.Grid, workdir: str, niceness: int,
+             nodes_per_group: int):
   config = program_lib.SweepConfig(
       task=TASK, dataset_path=dataset, grid=grid, workdir=workdir,
-      num_learners=2, num_fqe=2, num_actors=2, evaluation_niceness=niceness)
+      num_learners=nodes_per_group, num_fqe=nodes_per_group,
+      num_actors=nodes_per_group, evaluation_niceness=niceness)
   start = time.time()
   outcome = sweep.run_sweep(config)
   if outcome.report is None:
@@ -134,33 +137,40 @@ def alone(dataset: str, grid: grids.Grid, root: str):
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--quick', action='store_true',
-                      help='2 cells of 4k updates, one sweep (about 2 min)')
+                      help='1 learner node, 1 cell of 3k updates (about 2 min)')
   args = parser.parse_args()
   tmp = tempfile.mkdtemp(prefix='ohs-bench-sweep-training-')
   dataset = os.path.join(tmp, 'dataset')
   make_dataset.make_dataset(make_dataset.GenerationConfig(
       task=TASK, episodes=20, runs=1, behaviour='random'), dataset,
                             progress=False)
-  grid = make_grid(4_000 if args.quick else 20_000)
-  baseline = alone(dataset, grid, os.path.join(tmp, 'alone'))
-  runs = {'niceness_19': in_sweep(dataset, grid, os.path.join(tmp, 'sweep'),
-                                  niceness=19)}
+  one = make_grid(['d4pg'], 3_000 if args.quick else 20_000)
+  baseline = alone(dataset, one, os.path.join(tmp, 'alone'))
+  runs = {'1_learner': in_sweep(dataset, one, os.path.join(tmp, 'one'),
+                                niceness=19, nodes_per_group=1)}
   if not args.quick:
-    runs['niceness_0'] = in_sweep(dataset, grid, os.path.join(tmp, 'even'),
-                                  niceness=0)
+    two = make_grid(['bc', 'd4pg'], 20_000)
+    baseline.update(alone(dataset, make_grid(['bc'], 20_000),
+                          os.path.join(tmp, 'alone_bc')))
+    runs['2_learners'] = in_sweep(dataset, two, os.path.join(tmp, 'two'),
+                                  niceness=19, nodes_per_group=2)
+    runs['2_learners_niceness_0'] = in_sweep(
+        dataset, two, os.path.join(tmp, 'even'), niceness=0,
+        nodes_per_group=2)
 
   def ratio_of(run):
     return {c: round(v['updates_per_s'] / baseline[c]['updates_per_s'], 3)
             for c, v in run['cells'].items()}
 
   ours = statistics.median(
-      v['updates_per_s'] for v in runs['niceness_19']['cells'].values())
-  base = statistics.median(v['updates_per_s'] for v in baseline.values())
+      v['updates_per_s'] for v in runs['1_learner']['cells'].values())
+  base = statistics.median(baseline[c]['updates_per_s']
+                           for c in runs['1_learner']['cells'])
   result = {
       'name': 'sweep_training',
-      'metric': 'learner updates/s of a cell inside a local_mp sweep (2 '
-                'learners, 2 FQE, 2 actors on this machine) / the same cell '
-                'trained alone on one thread, median over cells',
+      'metric': 'learner updates/s of a cell inside a local_mp sweep (1 '
+                'learner, 1 FQE, 1 actor node; evaluation at niceness 19) / '
+                'the same cell trained alone on one TF thread',
       'ours': round(ours, 1), 'baseline': round(base, 1),
       'ratio': round(ours / base, 3), 'unit': 'updates/s',
       'command': 'python benchmarks/sweep_training.py' + (

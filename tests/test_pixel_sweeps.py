@@ -68,7 +68,8 @@ def _check_sweep(task, dataset, workdir, grid, num_policies):
   assert report['recommendation']['policy']['policy_id'] in {
       p['policy_id'] for p in policies}
   # Every snapshot takes the task's frames, uint8, as the network sees them.
-  with open(os.path.join(policies[0]['path'], 'snapshot.json')) as f:
+  # Report paths are relative to the workdir.
+  with open(os.path.join(workdir, policies[0]['path'], 'snapshot.json')) as f:
     spec = json.load(f)['observation_spec']
   images = [k for k, v in spec.items() if v['dtype'] == 'uint8']
   assert images and all(len(spec[k]['shape']) == 3 for k in images)
