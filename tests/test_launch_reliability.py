@@ -141,6 +141,62 @@ def test_the_only_worker_of_each_group_killed_is_replaced(dataset, tmp_path):
             'killer does); a new process takes its place') in out, out[-3000:]
 
 
+# One BC cell (its updates sample actions too) whose checkpoint at its first
+# snapshot comes long before its last, with little evaluation after it.
+_RESUME_GRID = {
+    'algorithms': {'bc': {}},
+    'shared': {'hidden_size': [16], 'batch_size': [32],
+               'learning_rate': [0.001]},
+    'snapshot_steps': [20, 3000],
+    'fqe': {'hidden_size': 16, 'num_blocks': 1, 'num_steps': 100,
+            'batch_size': 32},
+    'gt_episodes': 1, 'time_limit': 0.5, 'bootstrap_candidates': 0,
+}
+
+
+def _policy_outputs(workdir, policy_id):
+  from agents import snapshots  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  states = np.random.default_rng(0).normal(size=(32, 5)).astype(np.float32)
+  return snapshots.load_snapshot(
+      os.path.join(workdir, 'policies', policy_id)).policy_fn(states)
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_inside_a_cell_saves_the_uninterrupted_policies(
+    dataset, tmp_path):
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  grid = tmp_path / 'resume.json'
+  grid.write_text(json.dumps(_RESUME_GRID))
+  straight = str(tmp_path / 'straight')
+  proc = _start(dataset, straight, f'--grid={grid}')
+  out = _finish(proc)
+  assert proc.returncode == 0, out[-3000:]
+
+  workdir = str(tmp_path / 'killed')
+  proc = _start(dataset, workdir, f'--grid={grid}')
+
+  def first_snapshot_saved(tasks):
+    train = [t for t in tasks if t['kind'] == 'train']
+    return (train and train[0]['status'] == 'leased' and
+            any(t['kind'] == 'gt' for t in tasks))
+
+  _wait_for(first_snapshot_saved, workdir)
+  os.killpg(proc.pid, signal.SIGKILL)  # the machine "crashes" mid-cell
+  proc.communicate()
+  assert not any(name.endswith('-3000') for name in
+                 os.listdir(os.path.join(workdir, 'policies')))
+  proc = _start(dataset, workdir, f'--grid={grid}')
+  out = _finish(proc)
+  assert proc.returncode == 0, out[-3000:]
+  (train,) = [t for t in _tasks(workdir) if t['kind'] == 'train']
+  assert train['runs'] == 2  # it really was interrupted and resumed
+  (policy_id,) = [n for n in os.listdir(os.path.join(straight, 'policies'))
+                  if n.endswith('-3000')]
+  np.testing.assert_array_equal(_policy_outputs(workdir, policy_id),
+                                _policy_outputs(straight, policy_id))
+
+
 @pytest.mark.slow
 def test_a_node_that_keeps_dying_ends_the_run_with_a_sentence(dataset,
                                                               tmp_path):
