@@ -61,8 +61,18 @@ def test_bad_user_grid_is_one_sentence(tmp_path, content, message):
 
 
 def test_unknown_grid_names_the_builtins():
-  with pytest.raises(grids.GridError, match='paper, cpu, tiny'):
+  with pytest.raises(grids.GridError, match='paper, cpu, long, tiny, pixels'):
     grids.load_grid('huge')
+
+
+def test_long_grid_trains_in_the_papers_range_of_learner_steps():
+  grid = grids.load_grid('long')
+  assert (len(grid.cells), grid.num_policies, grid.gt_episodes) == (8, 24, 100)
+  assert {c.algorithm for c in grid.cells} == {'bc', 'crr', 'd4pg'}
+  for cell in grid.cells:  # Table 3: range(50k, 250k, 25k)
+    assert cell.snapshot_steps == (50_000, 100_000, 150_000)
+    assert cell.hparams_dict['learning_rate'] in (1e-3, 1e-5)
+    assert 'target_update_period' not in cell.hparams_dict  # the paper's 100
 
 
 def test_lease_expiry_hands_task_out_again(tmp_path):
