@@ -86,7 +86,8 @@ def test_tiny_sweep_from_the_cli_on_cartpole_from_pixels(tmp_path):
   # The other console scripts on what the sweep produced: a trained pixel
   # snapshot through ohs-fqe, the pixel dataset through ohs-dataset-info.
   fqe = _cli('ohs-fqe', f'--task={task}', f'--dataset={dataset}',
-             f'--policy={policies[0]["path"]}', '--num_steps=20',
+             f'--policy={os.path.join(workdir, policies[0]["path"])}',
+             '--num_steps=20',
              '--batch_size=16', f'--output={tmp_path / "fqe"}')
   result = json.loads(fqe.stdout)
   assert result['fqe_steps'] == 20 and result['v_s0'] == result['v_s0']
