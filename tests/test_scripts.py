@@ -173,3 +173,26 @@ def test_summary_table_stars_a_task_whose_ground_truth_does_not_rank(
   assert ('* finger_turn_hard: its ground truth does not rank its policies '
           '(split-half Spearman 0.00)') in out
   assert 'cheetah_run: its ground truth' not in out
+
+
+def test_benchmarks_table_has_one_row_per_result(tmp_path):
+  benchmarks_table = _load('benchmarks_table')
+  for name, ratio in (('b_fast', 2.345678), ('a_slow', 0.5)):
+    (tmp_path / f'{name}.json').write_text(json.dumps({
+        'name': name, 'metric': 'steps/s', 'ours': 10.0,
+        'baseline': 10.0 / ratio, 'ratio': ratio, 'unit': 'steps/s',
+        'command': f'python benchmarks/{name}.py --quick'}))
+  lines = benchmarks_table.table(str(tmp_path)).splitlines()
+  assert len(lines) == 4  # header, rule, one row each
+  assert lines[2].startswith('| `a_slow` |') and '| 0.5 |' in lines[2]
+  assert '| 2.346 |' in lines[3]
+  assert '`python benchmarks/b_fast.py --quick`' in lines[3]
+
+
+def test_benchmarks_md_table_is_the_latest_results():
+  benchmarks_table = _load('benchmarks_table')
+  with open(os.path.join(_SCRIPTS, '..', 'BENCHMARKS.md')) as f:
+    text = f.read()
+  assert benchmarks_table.table() in text, (
+      'BENCHMARKS.md\'s table is stale: paste the output of '
+      'python scripts/benchmarks_table.py')
