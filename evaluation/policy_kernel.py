@@ -15,10 +15,22 @@ median distance between distinct policies (A-OPS's initial value), so the
 kernel is invariant to the distance's units and a typical pair of policies is
 correlated by exp(-1).
 
+The same states also say how far each policy acts from the data: its
+*distance from the data* is the same mean distance between its pi_e action
+and the action logged at each state,
+
+  d_data(i) = (1 / S) sum_s || pi_i(s) - a_s ||_2,
+
+as if the data were one more policy (`data_distances`). FQE's target queries
+Q(s', pi(s')); the farther pi_e acts from the logged actions, the more that
+query extrapolates beyond what the data fits, and the more FQE can
+over-estimate unseen (evaluation/selection.py uses it).
+
 The states are drawn once per sweep with a fixed seed (`DEFAULT_NUM_STATES`
 of them, the same for every policy), every snapshot's pi_e runs on them in one
 batched call, and the [S, P, A] actions are cached in
-WORKDIR/selection/actions.npz, so they are computed once per sweep.
+WORKDIR/selection/actions.npz with the logged actions [S, A], so each policy's
+are computed once per sweep (a new policy adds its column).
 
 Depends on numpy; `policy_actions` lazily loads snapshots (agents) and the
 dataset (offline).
@@ -93,22 +105,55 @@ def matern12(distances: np.ndarray,
   return np.exp(-np.asarray(distances, np.float64) / lengthscale)
 
 
+def sample_index(size: int, num_states: int = DEFAULT_NUM_STATES,
+                 seed: int = DEFAULT_STATE_SEED) -> np.ndarray:
+  """Sorted rows of a fixed sample of min(S, N) of N transitions."""
+  rng = np.random.default_rng(seed)
+  return np.sort(rng.choice(size, min(int(num_states), size), replace=False))
+
+
 def sample_states(observations, num_states: int = DEFAULT_NUM_STATES,
                   seed: int = DEFAULT_STATE_SEED):
   """A fixed sample of dataset states, [min(S, N), ...], without replacement.
 
   `observations` is a batch of network observations: a flat [N, obs] array,
   or a nest whose leaves (`offline.frames.IndexedFrames` among them) index
-  by rows; the sample has the same structure with numpy leaves.
+  by rows; the sample has the same structure with numpy leaves (the rows of
+  `sample_index`).
   """
   import tree  # pylint: disable=g-import-not-at-top
   if isinstance(observations, (list, tuple)):
     observations = np.asarray(observations)
-  size = len(tree.flatten(observations)[0])
-  rng = np.random.default_rng(seed)
-  count = min(int(num_states), size)
-  index = np.sort(rng.choice(size, count, replace=False))
+  index = sample_index(len(tree.flatten(observations)[0]), num_states, seed)
   return tree.map_structure(lambda x: np.asarray(x[index]), observations)
+
+
+def data_distances(actions: np.ndarray, data_actions: np.ndarray
+                   ) -> np.ndarray:
+  """[P] mean Euclidean distance of each policy's actions from the data's.
+
+  Args:
+    actions: [S, P, A], policy p's action on state s.
+    data_actions: [S, A], the action logged at state s.
+
+  Returns:
+    [P] float64, in the units of `action_distances`.
+
+  Raises:
+    PolicyKernelError: the shapes do not match or a value is not finite.
+  """
+  actions = np.asarray(actions, np.float64)
+  data_actions = np.asarray(data_actions, np.float64)
+  if (actions.ndim != 3 or data_actions.shape !=
+      (actions.shape[0], actions.shape[2])):
+    raise PolicyKernelError(
+        f'actions {actions.shape} and logged actions {data_actions.shape} '
+        'must be [S, P, A] and [S, A] on the same S states.')
+  if not (np.isfinite(actions).all() and np.isfinite(data_actions).all()):
+    raise PolicyKernelError('actions hold NaN or infinite values; every '
+                            'policy must give finite actions on every state.')
+  diff = actions - data_actions[:, None]
+  return np.sqrt((diff ** 2).sum(axis=-1)).mean(axis=0)
 
 
 def policy_actions(paths: Sequence[str], states) -> np.ndarray:
@@ -125,15 +170,26 @@ def policy_actions(paths: Sequence[str], states) -> np.ndarray:
   return np.stack(columns, axis=1)
 
 
+def _read_cache(path: str):
+  """(policy ids, actions [S, P, A], logged actions [S, A] or None) or None."""
+  if not os.path.exists(path):
+    return None
+  with np.load(path) as data:
+    return ([str(p) for p in data['policy_ids']], data['actions'],
+            data['data_actions'] if 'data_actions' in data.files else None)
+
+
 def workdir_actions(workdir: str, policy_ids: Sequence[str],
                     paths: Sequence[str], dataset_path: str, task: str,
                     num_states: int = DEFAULT_NUM_STATES,
-                    seed: int = DEFAULT_STATE_SEED) -> np.ndarray:
+                    seed: int = DEFAULT_STATE_SEED,
+                    with_data: bool = False):
   """The [S, P, A] actions of a sweep's policies, cached in the workdir.
 
-  The cache (WORKDIR/selection/actions.npz) holds `actions`, `policy_ids`
-  and `states`; it is reused when it covers every policy asked for (columns
-  are picked by id), and recomputed for all asked policies otherwise.
+  The cache (WORKDIR/selection/actions.npz) holds `actions`, `policy_ids`,
+  the logged actions `data_actions` and, on state tasks, `states`. Columns
+  are picked by id; a policy the cache lacks is computed and added (the
+  others are kept), so a growing sweep loads each snapshot once.
 
   Args:
     workdir: the sweep's directory.
@@ -144,25 +200,47 @@ def workdir_actions(workdir: str, policy_ids: Sequence[str],
     task: the dataset's task.
     num_states: S.
     seed: seed of the state sample.
+    with_data: also return the logged actions at the states.
 
   Returns:
-    [S, P, A] float32.
+    [S, P, A] float32, and [S, A] with `with_data`.
   """
   cache = os.path.join(workdir, ACTIONS_FILE)
   policy_ids = [str(p) for p in policy_ids]
-  if os.path.exists(cache):
-    with np.load(cache) as data:
-      cached_ids = [str(p) for p in data['policy_ids']]
-      if set(policy_ids) <= set(cached_ids):
-        columns = [cached_ids.index(p) for p in policy_ids]
-        return data['actions'][:, columns]
-  from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
-  dataset = dataset_lib.load_dataset(dataset_path, task)
-  states = sample_states(dataset.transitions.observation, num_states, seed)
-  actions = policy_actions(paths, states)
-  os.makedirs(os.path.dirname(cache), exist_ok=True)
-  tmp = cache + '.tmp.npz'
-  extra = {'states': states} if isinstance(states, np.ndarray) else {}
-  np.savez(tmp, actions=actions, policy_ids=np.asarray(policy_ids), **extra)
-  os.replace(tmp, cache)  # A reader never sees half a file.
-  return actions
+  cached = _read_cache(cache)
+  if cached is not None and cached[2] is not None:
+    cached_ids, cached_actions, data_actions = cached
+  else:  # No cache, or one written before the logged actions were kept.
+    cached_ids, cached_actions, data_actions = [], None, None
+  missing = [i for i, p in enumerate(policy_ids) if p not in cached_ids]
+  if missing:
+    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
+    dataset = dataset_lib.load_dataset(dataset_path, task)
+    transitions = dataset.transitions
+    states = sample_states(transitions.observation, num_states, seed)
+    index = sample_index(len(transitions.action), num_states, seed)
+    data_actions = np.asarray(transitions.action, np.float32)[index]
+    new = policy_actions([paths[i] for i in missing], states)
+    new_ids = [policy_ids[i] for i in missing]
+    if cached_actions is None:
+      cached_ids, cached_actions = new_ids, new
+    else:
+      cached_ids = cached_ids + new_ids
+      cached_actions = np.concatenate([cached_actions, new], axis=1)
+    os.makedirs(os.path.dirname(cache), exist_ok=True)
+    tmp = cache + '.tmp.npz'
+    extra = {'states': states} if isinstance(states, np.ndarray) else {}
+    np.savez(tmp, actions=cached_actions, policy_ids=np.asarray(cached_ids),
+             data_actions=data_actions, **extra)
+    os.replace(tmp, cache)  # A reader never sees half a file.
+  actions = cached_actions[:, [cached_ids.index(p) for p in policy_ids]]
+  return (actions, data_actions) if with_data else actions
+
+
+def cached_data_distances(workdir: str) -> dict:
+  """{policy_id: distance from the data} of the policies the cache holds."""
+  cached = _read_cache(os.path.join(workdir, ACTIONS_FILE))
+  if cached is None or cached[2] is None:
+    return {}
+  ids, actions, data_actions = cached
+  return dict(zip(ids, data_distances(actions, data_actions).tolist()))

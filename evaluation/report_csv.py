@@ -70,7 +70,7 @@ def _policy_rows(report) -> List[Dict[str, Any]]:
   for p in report['policies']:
     row = {k: p.get(k) for k in (
         'policy_id', 'algorithm', 'cell_id', 'learner_steps', 'actual_value',
-        'actual_value_stderr', 'gt_episodes')}
+        'actual_value_stderr', 'gt_episodes', 'data_distance')}
     for h in hparams:
       row[f'hparams.{h}'] = (p.get('hparams') or {}).get(h)
     for critic in report_data.CRITICS:

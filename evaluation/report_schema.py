@@ -91,6 +91,8 @@ def validate_report(report: Mapping[str, Any]) -> None:
     where = f'policies[{i}]'
     _need(policy, POLICY, where)
     _numbers(policy, ('actual_value', 'actual_value_stderr'), where)
+    if 'data_distance' in policy:  # optional: reports before it lack it
+      _numbers(policy, ('data_distance',), where)
     if not isinstance(policy['statistics'], Mapping):
       raise ReportSchemaError(f'{where}.statistics must be an object.')
     for critic, stats in policy['statistics'].items():

@@ -78,7 +78,8 @@ def ope_estimates(policies) -> selection.Estimates:
       mean=[report_data.statistic_value(p, OPE, STATISTIC) for p in policies],
       std=[np.nan if v_s0_std(p) is None else v_s0_std(p) for p in policies],
       replicates=padded,
-      orl=[report_data.statistic_value(p, ORL, STATISTIC) for p in policies])
+      orl=[report_data.statistic_value(p, ORL, STATISTIC) for p in policies],
+      data_distance=[p.get('data_distance') for p in policies])
 
 
 def shown_ks(ks: Sequence[int]) -> List[int]:
@@ -156,11 +157,9 @@ def _why(strategy, policies, estimates, order) -> str:
     return ('FQE has not finished for any policy yet, so this is the highest '
             'ORL V(s0), from the learners\' own critics; every strategy '
             'needs FQE\'s estimates.')
-  reason = ('the default strategy: in RESULTS.md its pick was closer to the '
-            'best policy than the paper\'s argmax on three cartpole_swingup '
-            'datasets (normalised regret 0.48 against 0.78 on average) and '
-            'as close on cheetah_run (0.65 both); measured on those tasks '
-            'only'
+  reason = ('the default strategy, by the rule the README gives: FQE '
+            'over-estimates the policies that act far from the data, so the '
+            'pick trusts it only on the half of the policies nearest the data'
             if strategy == selection.DEFAULT_STRATEGY else
             'the strategy this report was asked to use')
   why = f'Ranked by {selection.STRATEGIES[strategy][1]}, {reason}'

@@ -258,13 +258,16 @@ critics and, where run, its actual value (mean discounted return over
 ground-truth episodes, &plusmn; standard error). OPE V(s0) is the mean over
 FQE's bootstrap replicates, with their interval; FQE steps are the updates its
 critics took, and a policy whose FQE stopped at the cap before converging is
-marked <span class="unconv">not converged</span>. Also in policies.csv.</p>
+marked <span class="unconv">not converged</span>. Distance from the data: the
+mean Euclidean distance between the policy's action and the logged one on 1000
+dataset states (the default strategy trusts FQE only on the nearer half). Also in
+policies.csv.</p>
 <div class="scroll"><table class="sortable" id="policies_table">
 <thead><tr><th class="l">policy</th><th class="l">algorithm</th>
 <th class="l">hyperparameters</th><th>learner steps</th><th>actual value</th>
 <th>&plusmn;</th><th>episodes</th><th>OPE V(s0)</th>
 <th class="l">{{ interval_name(r.calibration.confidence) }}</th><th>FQE steps</th>
-<th class="l">FQE converged</th>
+<th class="l">FQE converged</th><th>distance from the data</th>
 {% for c, k in columns %}<th>{{ critic_name(c) }} {{ label(k) }}</th>{% endfor %}</tr></thead>
 <tbody>
 {% for p in r.policies %}{% set f = fqe(p) %}
@@ -273,7 +276,7 @@ marked <span class="unconv">not converged</span>. Also in policies.csv.</p>
 <td class="l">{{ hp(p.hparams) }}</td><td>{{ p.learner_steps }}</td>
 {{ num(p.actual_value) }}{{ num(p.actual_value_stderr) }}<td>{{ p.gt_episodes or 0 }}</td>
 {{ num(value(p, 'ope', 'v_s0')) }}<td class="l">{{ interval_text(interval(p)) }}</td>
-{{ num(f.fqe_steps) }}{{ converged_cell(f) }}
+{{ num(f.fqe_steps) }}{{ converged_cell(f) }}{{ num(p.get('data_distance')) }}
 {% for c, k in columns %}{{ num(value(p, c, k)) }}{% endfor %}</tr>
 {% endfor %}
 </tbody></table></div>

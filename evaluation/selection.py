@@ -48,14 +48,18 @@ class Estimates:
     replicates: [N, B] V(s0) of each bootstrap replicate, NaN-padded where a
       policy has fewer (B may be 0).
     orl: [N] ORL V(s0), the learner's own critic; NaN where missing.
+    data_distance: [N] how far each policy acts from the data
+      (`evaluation.policy_kernel.data_distances`); NaN where unknown.
   """
   mean: np.ndarray
   std: np.ndarray
   replicates: np.ndarray
   orl: np.ndarray
+  data_distance: np.ndarray
 
   @classmethod
-  def of(cls, mean, std=None, replicates=None, orl=None) -> 'Estimates':
+  def of(cls, mean, std=None, replicates=None, orl=None,
+         data_distance=None) -> 'Estimates':
     """Estimates from sequences; a missing field is all NaN (or [N, 0])."""
     mean = np.asarray(mean, dtype=np.float64).reshape(-1)
     nan = np.full(mean.shape, np.nan)
@@ -66,7 +70,10 @@ class Estimates:
     return cls(mean=mean,
                std=nan if std is None else np.asarray(std, np.float64),
                replicates=replicates,
-               orl=nan if orl is None else np.asarray(orl, np.float64))
+               orl=nan if orl is None else np.asarray(orl, np.float64),
+               data_distance=(nan if data_distance is None else np.asarray(
+                   [np.nan if d is None else d for d in data_distance],
+                   np.float64)))
 
 
 def argmax_mean(estimates: Estimates) -> np.ndarray:
@@ -155,6 +162,50 @@ def rank_consensus(estimates: Estimates) -> np.ndarray:
   return out
 
 
+def near_data(estimates: Estimates) -> np.ndarray:
+  """[N] bool: the policies at most the median distance from the data.
+
+  The median is over the policies with an OPE mean and a known distance, so
+  half of the ranked grid (ties included) is near; with no distance known,
+  every policy is.
+  """
+  known = np.isfinite(estimates.mean) & np.isfinite(estimates.data_distance)
+  if not known.any():
+    return np.ones(estimates.mean.shape, bool)
+  median = np.median(estimates.data_distance[known])
+  return known & (estimates.data_distance <= median)
+
+
+def near_data_lcb(estimates: Estimates,
+                  z: float = Z_ONE_SIDED_95) -> np.ndarray:
+  """The lower confidence bound, among the policies near the data only.
+
+  FQE's target queries Q(s', pi_e(s')), and where pi_e acts far from the
+  logged actions the data does not pin that value down: every paper-size
+  report's pick was a policy FQE over-estimated, acting far from the data,
+  beyond what the bootstrap's spread saw (RESULTS.md). The rule, fixed
+  before it was scored: trust FQE only on the half of the grid nearest the
+  data (`near_data`); among those, rank by `lower_confidence_bound` where a
+  bootstrap spread exists, else (no near policy among the bootstrap
+  candidates) by the mean. Without any distance (an older run) it is
+  `lower_confidence_bound`.
+
+  Args:
+    estimates: the policies' estimates.
+    z: as in `lower_confidence_bound`.
+
+  Returns:
+    [N] scores, NaN outside the near half.
+  """
+  if not np.isfinite(estimates.data_distance).any():
+    return lower_confidence_bound(estimates, z)
+  near = near_data(estimates)
+  has_std = near & np.isfinite(estimates.std)
+  if has_std.any():
+    return np.where(has_std, estimates.mean - z * estimates.std, np.nan)
+  return np.where(near, estimates.mean, np.nan)
+
+
 Strategy = Callable[[Estimates], np.ndarray]
 
 STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
@@ -171,14 +222,21 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
     'rank_consensus': (
         rank_consensus,
         'the best mean of the OPE and ORL V(s0) ranks'),
+    'near_data_lcb': (
+        near_data_lcb,
+        f'the highest OPE V(s0) minus {Z_ONE_SIDED_95} bootstrap standard '
+        'deviations among the half of the policies that act nearest the '
+        'data'),
 }
 
-# The strategy the report recommends by: on three cartpole_swingup datasets
-# its pick's normalised regret was 0.48 on average and 0.94 at worst, against
-# 0.78 and 1.00 for the argmax of the mean (RESULTS.md, issue 16): the
-# screen's best candidates are often the policies FQE over-estimates most,
-# and their replicates disagree most.
-DEFAULT_STRATEGY = 'lower_confidence_bound'
+# The strategy the report recommends by. Chosen by a rule written down before
+# it was scored (README, "The recommendation"): on every paper-size `cpu`
+# report the lower confidence bound's pick was a policy FQE over-estimated
+# far from the data (normalised regret 0.53-0.87), so the default trusts FQE
+# only on the half of the grid nearest the data. The lower confidence bound
+# alone (issue 16's default: mean regret 0.48 against the argmax's 0.78 on
+# three cartpole datasets) stays in the table.
+DEFAULT_STRATEGY = 'near_data_lcb'
 
 
 def check_strategy(name: str) -> str:

@@ -459,6 +459,7 @@ def write_workdir_report(
   """
   # pylint: disable=g-import-not-at-top
   from launch import learner_logs
+  from launch import select_data
   from launch import select_report
   # pylint: enable=g-import-not-at-top
   if writer is None:
@@ -493,6 +494,11 @@ def write_workdir_report(
                                                            partial)
   extra = {} if strategy is None else {'strategy': strategy}
   policies = store.report_policies()
+  problem = select_data.attach_data_distances(
+      workdir, policies, config.get('dataset', {}).get('path'),
+      config.get('task'), compute=not partial)
+  if problem:
+    run['data_distance_skipped'] = problem
   for policy in policies:  # a report is shared: paths inside the workdir
     if policy.get('path'):
       policy['path'] = os.path.relpath(os.path.abspath(policy['path']),

@@ -15,8 +15,9 @@ flags.mark_flag_as_required('workdir')
 _STRATEGY = flags.DEFINE_string(
     'strategy', None,
     'Selection strategy of the recommendation: argmax_mean (the paper\'s), '
-    'lower_confidence_bound, replicate_quantile or rank_consensus (default: '
-    'evaluation.selection.DEFAULT_STRATEGY; RESULTS.md says why).')
+    'lower_confidence_bound, replicate_quantile, rank_consensus or '
+    'near_data_lcb (default: evaluation.selection.DEFAULT_STRATEGY, '
+    'near_data_lcb; the README says why).')
 
 
 def main(argv):

@@ -117,3 +117,46 @@ def replay_policy_set(workdir: str, policies: WorkdirPolicies,
     actions = policies.actions(workdir)[:, keep]
   return selection_replay.make_policy_set(
       returns, policies.ope[keep], actions, ids, where=workdir)
+
+
+def attach_data_distances(workdir: str, policies: List[dict],
+                          dataset_path: Optional[str], task: Optional[str],
+                          compute: bool = True) -> Optional[str]:
+  """Sets each report policy's `data_distance` (None where unknown).
+
+  The distance is `evaluation.policy_kernel.data_distances` on the sweep's
+  fixed state sample, cached with the policy kernel's actions. With
+  `compute` False (a mid-sweep report) only the cache is read, since
+  computing loads every new snapshot.
+
+  Args:
+    workdir: the sweep's directory.
+    policies: report policies (`ResultsStore.report_policies()`), changed in
+      place; those with a snapshot `path` get a distance.
+    dataset_path: the run's dataset.
+    task: its task.
+    compute: compute what the cache lacks.
+
+  Returns:
+    None, or one sentence on why the distances could not be computed.
+  """
+  known = policy_kernel.cached_data_distances(workdir)
+  missing = [p for p in policies
+             if p.get('path') and p['policy_id'] not in known]
+  problem = None
+  if missing and compute and dataset_path and task:
+    chosen = [p for p in policies if p.get('path')]
+    try:
+      actions, data_actions = policy_kernel.workdir_actions(
+          workdir, [p['policy_id'] for p in chosen],
+          [p['path'] for p in chosen], dataset_path, task, with_data=True)
+      known = dict(zip([p['policy_id'] for p in chosen],
+                       policy_kernel.data_distances(actions,
+                                                    data_actions).tolist()))
+    except Exception as e:  # pylint: disable=broad-except
+      # Never the report's end: a missing dataset, a snapshot TF cannot load.
+      problem = (f'The distances from the data could not be computed '
+                 f'({type(e).__name__}: {e}).')
+  for policy in policies:
+    policy['data_distance'] = known.get(policy['policy_id'])
+  return problem

@@ -188,3 +188,22 @@ def test_the_report_figures_draw_one_line_per_strategy_or_nothing():
   bars = selection_figures.live_allocation(live).axes[0].patches
   assert sorted(b.get_width() for b in bars) == [1, 2]
   assert selection_figures.live_allocation({}) is None
+
+
+def test_data_distance_is_the_mean_euclidean_distance_from_the_logged_action():
+  # Two states, two policies, 2-D actions. Policy 0 acts as logged on state
+  # 0 and 3-4-5 away on state 1; policy 1 is the data exactly.
+  data = np.array([[0.0, 0.0], [1.0, 1.0]])
+  actions = np.array([[[0.0, 0.0], [0.0, 0.0]],
+                      [[-2.0, 5.0], [1.0, 1.0]]])
+  np.testing.assert_allclose(policy_kernel.data_distances(actions, data),
+                             [2.5, 0.0])
+  with pytest.raises(policy_kernel.PolicyKernelError, match='same S states'):
+    policy_kernel.data_distances(actions, data[:1])
+  with pytest.raises(policy_kernel.PolicyKernelError, match='NaN'):
+    policy_kernel.data_distances(actions, np.array([[0.0, np.nan],
+                                                    [1.0, 1.0]]))
+  # The state sample is fixed by its seed and never repeats a row.
+  index = policy_kernel.sample_index(50, 20, seed=3)
+  assert len(set(index.tolist())) == 20 and (np.diff(index) > 0).all()
+  np.testing.assert_array_equal(index, policy_kernel.sample_index(50, 20, 3))

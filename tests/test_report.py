@@ -408,7 +408,9 @@ class StrategiesReportTest(absltest.TestCase):
     want = {'argmax_mean': ('d', 0.7, {'bc': 0.0, 'crr': 0.625}),
             'lower_confidence_bound': ('c', 0.2, {'bc': 0.0, 'crr': 0.0}),
             'replicate_quantile': ('e', 0.3, {'bc': 0.0, 'crr': 0.0}),
-            'rank_consensus': ('e', 0.3, {'bc': 0.0, 'crr': 0.625})}
+            'rank_consensus': ('e', 0.3, {'bc': 0.0, 'crr': 0.625}),
+            # No distance from the data is known here: the LCB's pick.
+            'near_data_lcb': ('c', 0.2, {'bc': 0.0, 'crr': 0.0})}
     self.assertEqual([s['name'] for s in self.rep['strategies']], list(want))
     for name, (pick, regret1, within) in want.items():
       s = _strategy(self.rep, name)
@@ -432,7 +434,7 @@ class StrategiesReportTest(absltest.TestCase):
   def test_recommendation_uses_the_default_strategy_with_its_interval(self):
     rec = self.rep['recommendation']
     self.assertEqual((rec['strategy'], rec['fallback'], rec['confidence']),
-                     ('lower_confidence_bound', False, 0.9))
+                     ('near_data_lcb', False, 0.9))
     self.assertEqual(rec['policy']['policy_id'], 'c')
     self.assertEqual(rec['policy']['interval'], [7.5, 9.0])
     self.assertEqual(rec['policy']['v_s0_std'], 0.5)
@@ -472,7 +474,7 @@ class StrategiesReportTest(absltest.TestCase):
     paths, _, page = _written(self, _bootstrapped_policies())
     table = page[page.index('id="strategies_table"'):]
     table = table[:table.index('</table>')]
-    self.assertEqual(table.count('<tr'), 1 + 4)  # Header and 4 strategies.
+    self.assertEqual(table.count('<tr'), 1 + 5)  # Header and 5 strategies.
     self.assertIn('<td class="l">lower_confidence_bound</td>', table)
     self.assertIn('id="pick-interval">90% interval 7.5 to 9</span>', page)
     self.assertIn(self.rep['recommendation']['why'].replace("'", '&#39;'),
@@ -488,10 +490,11 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertIn('strategies', paths)
     with open(paths['strategies_csv']) as f:
       rows = {(r['strategy'], r['algorithm']): r for r in csv.DictReader(f)}
-    self.assertLen(rows, 4 * 4)  # Strategies x (bc, crr, d4pg, all).
+    self.assertLen(rows, 5 * 4)  # Strategies x (bc, crr, d4pg, all).
     row = rows[('lower_confidence_bound', 'all')]
     self.assertEqual((row['recommended'], row['pick_policy_id']),
-                     ('True', 'c'))
+                     ('False', 'c'))
+    self.assertEqual(rows[('near_data_lcb', 'all')]['recommended'], 'True')
     self.assertAlmostEqual(float(row['normalized_regret_at_1']), 0.2)
     self.assertEqual(float(row['pick_interval_low']), 7.5)
     with open(paths['policies_csv']) as f:

@@ -8,6 +8,7 @@ dm_control episodes (0.5 s, 50 steps) of those snapshots.
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -17,7 +18,9 @@ import launchpad as lp
 import numpy as np
 import pytest
 
+from agents import snapshots
 from agents import training
+from evaluation import policy_kernel
 from launch import coordinator
 from launch import results_store
 from launch import select_data
@@ -100,6 +103,44 @@ def test_export_writes_the_replay_format_and_caches_the_actions(workdir,
   assert os.path.getmtime(cache) == mtime  # computed once per sweep
   # Distinct snapshots act differently on the shared states.
   assert np.abs(actions[:, 0] - actions[:, 2]).mean() > 1e-4
+
+
+def test_data_distances_are_computed_once_per_policy_and_match_by_hand(
+    workdir, tmp_path):
+  work = str(tmp_path / 'copy')
+  shutil.copytree(workdir, work, ignore=shutil.ignore_patterns('selection'))
+  store = select_data.open_store(work)
+  config = store.run_config()
+  policies = store.report_policies()
+  for p in policies:  # the copy's own snapshots
+    p['path'] = os.path.join(work, 'policies', p['policy_id'])
+  first = [dict(p) for p in policies[:2]]
+  assert select_data.attach_data_distances(
+      work, first, config['dataset']['path'], TASK) is None
+  cache = os.path.join(work, policy_kernel.ACTIONS_FILE)
+  with np.load(cache) as data:
+    assert data['actions'].shape[1] == 2
+  # A mid-sweep report reads the cache only: the third is unknown.
+  partial = [dict(p) for p in policies]
+  select_data.attach_data_distances(work, partial, config['dataset']['path'],
+                                    TASK, compute=False)
+  assert partial[2]['data_distance'] is None
+  assert partial[0]['data_distance'] == first[0]['data_distance']
+  select_data.attach_data_distances(work, policies, config['dataset']['path'],
+                                    TASK)
+  with np.load(cache) as data:
+    assert data['actions'].shape[1] == 3  # one column added, two kept
+  # By hand: the mean distance of pi_e's action from the logged one on the
+  # same sample of the dataset's transitions (all 160 here).
+  dataset = dataset_lib.load_dataset(config['dataset']['path'], TASK)
+  index = policy_kernel.sample_index(len(dataset.transitions.action))
+  states = dataset.transitions.observation[index]
+  logged = dataset.transitions.action[index]
+  for p in policies:
+    acts = np.asarray(snapshots.load_snapshot(p['path']).policy_fn(states))
+    want = np.linalg.norm(acts - logged, axis=-1).mean()
+    np.testing.assert_allclose(p['data_distance'], want, rtol=1e-5)
+  assert len({round(p['data_distance'], 6) for p in policies}) == 3
 
 
 def test_replay_on_the_workdir_prints_one_json_object(workdir):

@@ -78,6 +78,30 @@ class StrategyTest(absltest.TestCase):
     self.assertScores(selection.scores('rank_consensus', e),
                       [-1.0, -3.0, -2.0])
 
+  def test_near_data_keeps_the_nearer_half_by_the_median(self):
+    e = _estimates()
+    # Policy 3 (no OPE mean) is left out of the median: median of
+    # [0.2, 0.9, 0.5] is 0.5, so policies 0 and 2 are near.
+    e = selection.Estimates.of(e.mean, e.std, e.replicates, e.orl,
+                               data_distance=[0.2, 0.9, 0.5, 0.1])
+    self.assertEqual(selection.near_data(e).tolist(),
+                     [True, False, True, False])
+    # Near and a bootstrap candidate: only policy 0, by its LCB; policy 1's
+    # higher mean is far from the data.
+    self.assertScores(selection.near_data_lcb(e), [8.355, NAN, NAN, NAN])
+    # No near policy has a spread: the near ones rank by their mean.
+    far = selection.Estimates.of(e.mean, e.std, e.replicates, e.orl,
+                                 data_distance=[0.9, 0.2, 0.5, None])
+    self.assertEqual(selection.near_data(far).tolist(),
+                     [False, True, True, False])
+    self.assertScores(selection.near_data_lcb(
+        selection.Estimates.of(far.mean, [NAN, NAN, NAN, 1.0],
+                               data_distance=far.data_distance)),
+                      [NAN, 12.0, 11.0, NAN])
+    # Without any distance it is the lower confidence bound.
+    self.assertScores(selection.near_data_lcb(_estimates()),
+                      selection.lower_confidence_bound(_estimates()))
+
   def test_registry_and_pick(self):
     self.assertIn(selection.DEFAULT_STRATEGY, selection.STRATEGIES)
     for name, (fn, description) in selection.STRATEGIES.items():
