@@ -56,10 +56,17 @@ def selection_order(statistic, higher_is_better: bool = True) -> np.ndarray:
 
 
 def top_k(statistic, k: int, higher_is_better: bool = True) -> np.ndarray:
-  """Indices of the k policies the statistic ranks highest, best first."""
+  """Indices of the k policies the statistic ranks highest, best first.
+
+  A policy whose statistic is NaN is not ranked (a strategy that ranks only
+  some policies), so fewer than k come back when fewer than k are finite.
+  """
   if k < 1:
     raise ValueError(f'k must be at least 1, got {k}.')
-  return selection_order(statistic, higher_is_better)[:k]
+  order = selection_order(statistic, higher_is_better)
+  ranked = order[~np.isnan(np.asarray(statistic, np.float64).reshape(-1)[
+      order])]
+  return ranked[:k]
 
 
 def spearman(statistic, actual, higher_is_better: bool = True) -> float:
@@ -78,7 +85,37 @@ def regret_at_k(statistic, actual, k: int,
   if not actual.size:
     return float('nan')
   picked = top_k(statistic, k, higher_is_better)
+  if not picked.size:
+    return float('nan')
   return float(actual.max() - actual[picked].max())
+
+
+def worst_at_k(statistic, actual, k: int,
+               higher_is_better: bool = True) -> float:
+  """The lowest actual value among the top k (SCOPE-RL's worst@k)."""
+  statistic, actual = _as_arrays(statistic, actual)
+  picked = top_k(statistic, k, higher_is_better) if actual.size else []
+  return float(actual[picked].min()) if len(picked) else float('nan')
+
+
+def sharpe_ratio_at_k(statistic, actual, k: int, behaviour_value: float,
+                      higher_is_better: bool = True) -> float:
+  """(best@k - J(pi_b)) / std@k over the top k (SCOPE-RL's SharpeRatio@k).
+
+  best@k and std@k are the highest actual value among the top k and the
+  standard deviation of their actual values (numpy's, ddof 0): how much a
+  shortlist of k gains over the behaviour policy per unit of the risk of
+  deploying a wrong one of them. NaN when fewer than two are ranked or the
+  k values are equal.
+  """
+  statistic, actual = _as_arrays(statistic, actual)
+  picked = top_k(statistic, k, higher_is_better) if actual.size else []
+  if len(picked) < 2 or not np.isfinite(behaviour_value):
+    return float('nan')
+  spread = float(np.std(actual[picked]))
+  if spread == 0.0:
+    return float('nan')
+  return float((actual[picked].max() - behaviour_value) / spread)
 
 
 def _normalise(regret, best):

@@ -38,6 +38,8 @@ def write_strategies_csv(path: str, report: Mapping[str, Any]) -> str:
   columns = (['strategy', 'recommended', 'algorithm', 'n_policies'] +
              [f'regret_at_{k}' for k in ks] +
              [f'normalized_regret_at_{k}' for k in ks] +
+             [f'worst_at_{k}' for k in ks] +
+             [f'sharpe_ratio_at_{k}' for k in ks] +
              [f'pick_{c}' for c in _PICK_COLUMNS])
   rows = []
   for s in report['strategies']:
@@ -52,6 +54,9 @@ def write_strategies_csv(path: str, report: Mapping[str, Any]) -> str:
       for k in ks:
         row[f'regret_at_{k}'] = r['regret_at_k'][str(k)]
         row[f'normalized_regret_at_{k}'] = r['normalized_regret_at_k'][str(k)]
+        row[f'worst_at_{k}'] = (r.get('worst_at_k') or {}).get(str(k))
+        row[f'sharpe_ratio_at_{k}'] = (r.get('sharpe_ratio_at_k') or
+                                       {}).get(str(k))
       rows.append(row)
   _write_csv(path, columns, rows)
   return path

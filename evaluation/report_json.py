@@ -153,7 +153,10 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'policies': policies,
       'metrics': table,
       'selection': chosen,
-      'strategies': report_selection.strategies(policies, ks, strategy),
+      'strategies': report_selection.strategies(
+          policies, ks, strategy,
+          behaviour_value=(dataset.get('mean_discounted_return')
+                           if isinstance(dataset, Mapping) else None)),
       'recommendation': report_selection.recommendation(
           policies, k=max(ks), strategy=strategy),
       'calibration': report_selection.calibration(policies),

@@ -106,17 +106,32 @@ def _actual(policies) -> np.ndarray:
                    else np.nan for p in policies], dtype=np.float64)
 
 
-def _group_regrets(policies, score, actual, group, ks) -> Dict[str, Any]:
-  """regret@k of ranking by `score` the group's policies with ground truth."""
+def _group_regrets(policies, score, actual, group, ks,
+                   behaviour_value=None) -> Dict[str, Any]:
+  """regret@k, worst@k, SharpeRatio@k of ranking the group's policies by `score`.
+
+  Over every policy of the group with ground truth, so regret is against
+  the group's best even when the strategy ranks only some policies (NaN
+  scores: the bootstrap candidates, the near half); its top k are taken
+  among those it ranks (`n_ranked`).
+  """
   mine = [i for i, p in enumerate(policies)
-          if report_data.in_group(p, group) and np.isfinite(actual[i])
-          and np.isfinite(score[i])]
-  return dict(n_policies=len(mine),
-              **report_data.regrets(score[mine], actual[mine], ks))
+          if report_data.in_group(p, group) and np.isfinite(actual[i])]
+  stat, values = score[mine], actual[mine]
+  behaviour = (float(behaviour_value) if report_data.is_number(behaviour_value)
+               else float('nan'))
+  return dict(
+      n_policies=len(mine), n_ranked=int(np.isfinite(stat).sum()),
+      worst_at_k={str(k): report_data.nan_to_none(
+          metrics.worst_at_k(stat, values, k)) for k in ks},
+      sharpe_ratio_at_k={str(k): report_data.nan_to_none(
+          metrics.sharpe_ratio_at_k(stat, values, k, behaviour)) for k in ks},
+      **report_data.regrets(stat, values, ks))
 
 
 def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
-               recommended: str = selection.DEFAULT_STRATEGY
+               recommended: str = selection.DEFAULT_STRATEGY,
+               behaviour_value: Optional[float] = None
                ) -> List[Dict[str, Any]]:
   """Every strategy's pick, scores and regret@k (all and per algorithm).
 
@@ -124,12 +139,15 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
     policies: the report.json policy objects.
     ks: the k of regret@k.
     recommended: the strategy the report recommends by (flagged).
+    behaviour_value: J(pi_b), the data's mean discounted return, for
+      SharpeRatio@k (None: not computed).
 
   Returns:
     One entry per strategy in `selection.STRATEGIES` order: `name`,
     `description`, `recommended`, `pick` (None when no policy has OPE V(s0)),
-    `regret` {group: {n_policies, regret_at_k, normalized_regret_at_k}} over
-    the policies with ground truth (None values without any), and `scores`
+    `regret` {group: {n_policies, n_ranked, regret_at_k,
+    normalized_regret_at_k, worst_at_k, sharpe_ratio_at_k}} over the
+    policies with ground truth (None values without any), and `scores`
     {policy_id: score or None}.
   """
   estimates = ope_estimates(policies)
@@ -144,7 +162,8 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
         'recommended': name == recommended,
         'pick': (None if i is None else
                  _entry(policies[i], OPE, score[i], best_value)),
-        'regret': {g: _group_regrets(policies, score, actual, g, ks)
+        'regret': {g: _group_regrets(policies, score, actual, g, ks,
+                                     behaviour_value)
                    for g in report_data.groups(policies)},
         'scores': {p['policy_id']: report_data.nan_to_none(s)
                    for p, s in zip(policies, score)}})

@@ -160,7 +160,10 @@ tables mark them <span class="unconv">not converged</span>.
 V(s0)) and picks the highest score; the bold row is the one the
 recommendation uses. {% if r.mode != 'selection_only' %}Normalised regret@k
 is the best actual value minus the best among the strategy's top k, over the
-best value, over all policies and within each algorithm.{% else %}Regret
+best value, over all policies and within each algorithm. Over all policies,
+worst@k is the lowest actual value among its top k and SharpeRatio@k (SCOPE-RL)
+the best of them minus the data's mean discounted return, over their standard
+deviation.{% else %}Regret
 needs ground truth, which this report has none of.{% endif %}
 {% if calibration_all.n_policies %}<span id="calibration-note">Calibration:
 {{ calibration_all.n_inside }} of {{ calibration_all.n_policies }} policies
@@ -171,7 +174,8 @@ value inside their {{ interval_name(r.calibration.confidence) }}{% for g in r.al
 <th class="l">pick</th><th class="l">algorithm</th><th>OPE V(s0)</th>
 <th class="l">{{ interval_name(r.calibration.confidence) }}</th><th>score</th>
 {% if r.mode != 'selection_only' %}<th>actual value</th>
-{% for g in strategy_groups %}{% for k in strategy_ks %}<th>{{ name(g) }}<br>norm. regret@{{ k }}</th>{% endfor %}{% endfor %}{% endif %}</tr></thead>
+{% for g in strategy_groups %}{% for k in strategy_ks %}<th>{{ name(g) }}<br>norm. regret@{{ k }}</th>{% endfor %}{% endfor %}
+<th>worst@{{ r.k|max }}</th><th>SharpeRatio@{{ r.k|max }}</th>{% endif %}</tr></thead>
 <tbody>
 {% for s in r.strategies %}
 <tr{% if s.recommended and rec and not rec.fallback %} class="best"{% endif %}>
@@ -182,7 +186,8 @@ value inside their {{ interval_name(r.calibration.confidence) }}{% for g in r.al
 <td class="l">{{ interval_text(s.pick.interval if s.pick else None) }}</td>
 {{ num(s.pick.score if s.pick else None) }}
 {% if r.mode != 'selection_only' %}{{ num(s.pick.actual_value if s.pick else None) }}
-{% for g in strategy_groups %}{% for k in strategy_ks %}{{ num(s.regret[g].normalized_regret_at_k[k|string]) }}{% endfor %}{% endfor %}{% endif %}</tr>
+{% for g in strategy_groups %}{% for k in strategy_ks %}{{ num(s.regret[g].normalized_regret_at_k[k|string]) }}{% endfor %}{% endfor %}
+{{ num(s.regret['all'].get('worst_at_k', {}).get((r.k|max)|string)) }}{{ num(s.regret['all'].get('sharpe_ratio_at_k', {}).get((r.k|max)|string)) }}{% endif %}</tr>
 {% endfor %}
 </tbody></table></div>
 

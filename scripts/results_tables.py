@@ -172,27 +172,32 @@ def claims(report) -> List[str]:
 
 
 def strategies_table(report) -> List[str]:
-  """Each selection strategy's pick, its regret, and regret@1 / @5.
+  """Each selection strategy's pick, its regret, regret@1 / @5, worst@5, Sharpe@5.
 
-  The pick's normalised regret is over every policy (the best policy of the
-  whole set is the reference); a strategy's regret@k columns are over the
-  policies it scores (the bootstrap strategies score only the candidates), so
-  the two differ when the candidates miss the best policy.
+  Regret is against the best policy of the group (all, or one algorithm)
+  whether the strategy ranks it or not; a strategy's top k are among the
+  policies it ranks (the bootstrap strategies rank only the candidates,
+  near_data_lcb only the near half). Reports written before that change
+  held regret over the ranked policies only.
   """
   rows = report.get('strategies') or []
   if not rows:
     return ['(no strategies in this report)']
   groups = [g for g in ('all', 'bc', 'crr', 'd4pg')
             if g in (rows[0].get('regret') or {})]
-  lines = ['| strategy | pick | pick nregret (over all policies) | ' +
-           ' | '.join(f'{g} nregret@1 / @5 (over scored)' for g in groups) +
-           ' |',
-           '| --- | --- | --- | ' + ' | '.join('---' for _ in groups) + ' |']
+  lines = ['| strategy | pick | pick nregret | ' +
+           ' | '.join(f'{g} nregret@1 / @5' for g in groups) +
+           ' | worst@5 | SharpeRatio@5 |',
+           '| --- | --- | --- | ' + ' | '.join('---' for _ in groups) +
+           ' | --- | --- |']
   for row in rows:
     regret = row.get('regret') or {}
     cells = [f"{_f(regret[g]['normalized_regret_at_k'].get('1'))} / "
              f"{_f(regret[g]['normalized_regret_at_k'].get('5'))}"
              for g in groups]
+    every = regret.get('all') or {}
+    cells += [_f((every.get('worst_at_k') or {}).get('5')),
+              _f((every.get('sharpe_ratio_at_k') or {}).get('5'))]
     name = row['name'] + (' (recommended)' if row.get('recommended') else '')
     pick = row.get('pick') or {}
     lines.append(f"| {name} | {pick.get('policy_id')} | "

@@ -63,6 +63,29 @@ class RegretTest(absltest.TestCase):
         metrics.selection_order([np.nan, 3, 1], higher_is_better=False),
         [2, 1, 0])
 
+  def test_a_policy_not_ranked_is_never_in_the_top_k(self):
+    # Only policies 1 and 2 are ranked: top 3 is those two, and regret is
+    # against the best of all (10, unranked).
+    stat, actual = [np.nan, 0.5, 0.2, np.nan], [10., 4., 6., 1.]
+    np.testing.assert_array_equal(metrics.top_k(stat, 3), [1, 2])
+    self.assertEqual(metrics.regret_at_k(stat, actual, k=1), 6.0)
+    self.assertEqual(metrics.regret_at_k(stat, actual, k=3), 4.0)
+    self.assertTrue(np.isnan(metrics.regret_at_k([np.nan] * 2, [1., 2.], 1)))
+
+  def test_worst_and_sharpe_ratio_at_k(self):
+    # Top 3 by STATISTIC: actual 3, 1, 4. worst@3 = 1; best@3 = 4, std@3 =
+    # std([3, 1, 4]) = sqrt(14/9); behaviour value 2: (4 - 2) / std.
+    self.assertEqual(metrics.worst_at_k(self.STATISTIC, self.ACTUAL, 3), 1.0)
+    self.assertEqual(metrics.worst_at_k(self.STATISTIC, self.ACTUAL, 1), 3.0)
+    self.assertAlmostEqual(
+        metrics.sharpe_ratio_at_k(self.STATISTIC, self.ACTUAL, 3, 2.0),
+        2.0 / np.sqrt(14.0 / 9.0))
+    # One policy, equal values or no behaviour value: undefined.
+    for args in ((self.STATISTIC, self.ACTUAL, 1, 2.0),
+                 ([1., 2.], [5., 5.], 2, 0.0),
+                 (self.STATISTIC, self.ACTUAL, 3, float('nan'))):
+      self.assertTrue(np.isnan(metrics.sharpe_ratio_at_k(*args)), args)
+
   def test_lower_is_better_picks_the_smallest(self):
     self.assertEqual(
         metrics.regret_at_k([0.1, 5.0], [1, 10], k=1, higher_is_better=False),

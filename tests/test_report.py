@@ -431,6 +431,33 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertEqual(_strategy(self.rep, 'argmax_mean')['regret']['all'][
         'regret_at_k']['1'], 7.0)
 
+  def test_near_data_strategy_ranks_the_near_half_against_the_best_of_all(
+      self):
+    policies = _bootstrapped_policies()
+    for p, d in zip(policies, (0.1, 0.2, 0.9, 0.3, 1.0)):
+      p['data_distance'] = d
+    run = dict(RUN, dataset=dict(RUN['dataset'], mean_discounted_return=4.0))
+    rep = report_json.build_report(run, policies, num_resamples=10)
+    report_schema.validate_report(rep)
+    # Median distance 0.3: a, b, d are near; their LCBs 7.355, 5.1775, 4.13.
+    s = _strategy(rep, 'near_data_lcb')
+    self.assertEqual(s['pick']['policy_id'], 'a')
+    self.assertIsNone(s['scores']['c'])
+    got = s['regret']['all']
+    self.assertEqual((got['n_policies'], got['n_ranked']), (5, 3))
+    self.assertEqual(got['normalized_regret_at_k']['1'], 0.0)
+    self.assertEqual(got['worst_at_k']['3'], 3.0)  # min(10, 5, 3)
+    self.assertAlmostEqual(got['sharpe_ratio_at_k']['3'],
+                           (10.0 - 4.0) / np.sqrt(26.0 / 3.0))
+    self.assertIsNone(got['sharpe_ratio_at_k']['1'])
+    # Within CRR only d is near: regret against c, the best CRR (8).
+    crr = s['regret']['crr']
+    self.assertEqual((crr['n_policies'], crr['n_ranked']), (2, 1))
+    self.assertAlmostEqual(crr['normalized_regret_at_k']['1'], 5.0 / 8.0)
+    self.assertEqual(rep['recommendation']['policy']['policy_id'], 'a')
+    self.assertEqual([p['data_distance'] for p in rep['policies']],
+                     [0.1, 0.2, 0.9, 0.3, 1.0])
+
   def test_recommendation_uses_the_default_strategy_with_its_interval(self):
     rec = self.rep['recommendation']
     self.assertEqual((rec['strategy'], rec['fallback'], rec['confidence']),

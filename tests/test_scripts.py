@@ -104,9 +104,11 @@ def test_summary_table_puts_each_task_and_algorithm_on_a_row(tmp_path):
 
 def test_strategies_table_shows_the_picks_regret_over_all_policies():
   tables = _load('results_tables')
-  # The LCB scored 8 candidates; its pick is the best of them (0 over the
-  # scored) but 0.53 below the best of all policies.
-  scored = {'n_policies': 8, 'normalized_regret_at_k': {'1': 0.0, '5': 0.0}}
+  # An old report: the LCB's regret@k over the 8 candidates it scored (0),
+  # its pick 0.53 below the best of all policies; a new one adds worst@k
+  # and SharpeRatio@k.
+  scored = {'n_policies': 8, 'normalized_regret_at_k': {'1': 0.0, '5': 0.0},
+            'worst_at_k': {'5': 1.25}, 'sharpe_ratio_at_k': {'5': 3.5}}
   report = {'strategies': [{
       'name': 'lower_confidence_bound', 'recommended': True,
       'pick': {'policy_id': 'd4pg-3000', 'normalized_regret': 0.532},
@@ -115,9 +117,10 @@ def test_strategies_table_shows_the_picks_regret_over_all_policies():
   columns = [c.strip() for c in header.strip('|').split('|')]
   cells = [c.strip() for c in row.strip('|').split('|')]
   assert cells[0] == 'lower_confidence_bound (recommended)'
-  assert cells[columns.index('pick nregret (over all policies)')] == '0.53'
-  assert cells[columns.index('all nregret@1 / @5 (over scored)')] == (
-      '0.00 / 0.00')
+  assert cells[columns.index('pick nregret')] == '0.53'
+  assert cells[columns.index('all nregret@1 / @5')] == '0.00 / 0.00'
+  assert cells[columns.index('worst@5')] == '1.25'
+  assert cells[columns.index('SharpeRatio@5')] == '3.50'
 
 
 def test_results_tables_names_a_missing_or_broken_report(tmp_path):
