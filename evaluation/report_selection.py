@@ -194,6 +194,49 @@ def _why(strategy, policies, estimates, order) -> str:
   return why + '.'
 
 
+# Real episodes the report suggests when the candidates are near-ties: A-OPS
+# reached a mean normalised regret of 0.14 after 50 on its own cartpole
+# policies (the reference's replay; RESULTS.md, active selection).
+ONLINE_EPISODES = 50
+ONLINE_COMMAND = f'ohs-select --workdir=WORKDIR --online_episodes={ONLINE_EPISODES}'
+
+
+def decision(top: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+  """Whether the offline estimates single out the pick, in one sentence.
+
+  The shortlist is the pick and every policy of the top k whose interval
+  reaches the pick's lower end: offline, none of them can be ruled out in
+  the pick's favour. Without the pick's interval there is no shortlist.
+
+  Args:
+    top: the recommendation's top k, pick first (`interval` [low, high] or
+      None).
+
+  Returns:
+    `shortlist` (policy ids, or None), `settled` (True when the shortlist
+    is the pick alone), `sentence`, and `command` (the `ohs-select` run that
+    settles a near-tie with real episodes, or None).
+  """
+  pick = top[0] if top else None
+  if not pick or not pick.get('interval'):
+    return {'shortlist': None, 'settled': None, 'command': None,
+            'sentence': ('No interval for the pick, so the report cannot say '
+                         'whether its estimate stands out; run the top '
+                         f'{len(top)} online if you can.')}
+  low = pick['interval'][0]
+  shortlist = [t['policy_id'] for t in top
+               if t.get('interval') and t['interval'][1] >= low]
+  if len(shortlist) == 1:
+    return {'shortlist': shortlist, 'settled': True, 'command': None,
+            'sentence': ('No other candidate\'s interval reaches the pick\'s '
+                         'lower end: offline, it stands out.')}
+  return {'shortlist': shortlist, 'settled': False, 'command': ONLINE_COMMAND,
+          'sentence': (f'The top {len(shortlist)} cannot be told apart '
+                       'offline: their intervals reach the pick\'s lower end. '
+                       f'{ONLINE_EPISODES} real episodes spent by active '
+                       'selection settle it.')}
+
+
 def recommendation(policies, k: int = 5,
                    strategy: str = selection.DEFAULT_STRATEGY
                    ) -> Optional[Dict[str, Any]]:
@@ -208,8 +251,8 @@ def recommendation(policies, k: int = 5,
     `critic`, `statistic`, `strategy` (None on the ORL fallback),
     `description`, `fallback`, `why` (one sentence), `confidence` (of the
     intervals), `policy` (the pick, with `interval`, `v_s0_std`, `score`,
-    `fqe_steps`, `converged`), `top_k` and `n_ranked`; None when no policy
-    has either V(s0).
+    `fqe_steps`, `converged`), `top_k`, `n_ranked` and `decision`
+    (`decision()`); None when no policy has either V(s0).
 
   Raises:
     ValueError: `strategy` is not a known strategy.
@@ -227,7 +270,11 @@ def recommendation(policies, k: int = 5,
               hparams=policies[i].get('hparams'),
               learner_steps=policies[i].get('learner_steps'))
          for r, i in enumerate(order[:k])]
+  settle = decision(top) if strategy else {
+      'shortlist': None, 'settled': None, 'command': None,
+      'sentence': 'FQE has not finished, so nothing is settled yet.'}
   return {'critic': critic, 'statistic': STATISTIC, 'strategy': strategy,
+          'decision': settle,
           'description': (selection.STRATEGIES[strategy][1] if strategy
                           else 'the highest ORL V(s0)'),
           'fallback': strategy is None,

@@ -102,10 +102,10 @@ picked by <b>{{ rec.strategy or 'ORL V(s0)' }}</b>:
 stopped at its cap of {{ rec.policy.fqe_steps }} updates), so its estimate may
 still move.</div>
 {% endif %}
-{% if not rec.fallback %}
-<div>Run the top {{ rec.top_k|length }} online, if you can, and keep the
-best.</div>
-{% endif %}
+<div id="decision">{% if rec.decision.settled == false %}<b>{{ rec.decision.sentence }}</b>
+Shortlist: {% for i in rec.decision.shortlist %}<code>{{ i }}</code>{{ ', ' if not loop.last else '.' }}{% endfor %}
+Run <code>{{ rec.decision.command }}</code> (WORKDIR: this report's sweep,
+<code>{{ r.run.get('workdir') or '' }}</code>).{% else %}{{ rec.decision.sentence }}{% endif %}</div>
 <div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>
 {% if r.best_policy %}
 <div>With ground truth: its actual value is {{ fmt(rec.policy.actual_value) }};

@@ -20,6 +20,7 @@ from evaluation import report_demo
 from evaluation import report_figures
 from evaluation import report_json
 from evaluation import report_schema
+from evaluation import report_selection
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
        'dataset': {'path': '/data/cartpole', 'summary': {'episodes': 3}}}
@@ -467,6 +468,14 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertEqual(rec['policy']['v_s0_std'], 0.5)
     self.assertEqual([t['policy_id'] for t in rec['top_k']],
                      ['c', 'a', 'e', 'b', 'd'])
+    # c's interval starts at 7.5; a's (to 11), e's (18) and d's (24) reach
+    # it, b's (to 6.5) does not: four near-ties, settled online.
+    self.assertEqual(rec['decision']['shortlist'], ['c', 'a', 'e', 'd'])
+    self.assertIs(rec['decision']['settled'], False)
+    self.assertIn('The top 4 cannot be told apart offline',
+                  rec['decision']['sentence'])
+    self.assertEqual(rec['decision']['command'],
+                     'ohs-select --workdir=WORKDIR --online_episodes=50')
     self.assertIn('passes over d, whose mean V(s0) 14 is higher than the '
                   "pick's 8.5 but which this strategy ranks at 5.", rec['why'])
     self.assertTrue(rec['why'].endswith('.'))
@@ -689,3 +698,18 @@ class ResultsDatabaseTest(absltest.TestCase):
 
 if __name__ == '__main__':
   absltest.main()
+
+
+def test_decision_settles_only_when_no_interval_reaches_the_pick():
+  top = [{'policy_id': 'p', 'interval': [5.0, 7.0]},
+         {'policy_id': 'q', 'interval': [1.0, 4.9]},
+         {'policy_id': 'r', 'interval': None}]
+  got = report_selection.decision(top)
+  assert (got['shortlist'], got['settled'], got['command']) == (['p'], True,
+                                                                None)
+  top[1]['interval'] = [1.0, 5.0]  # reaches the pick's lower end exactly
+  got = report_selection.decision(top)
+  assert got['shortlist'] == ['p', 'q'] and got['settled'] is False
+  assert got['sentence'].startswith('The top 2 cannot be told apart')
+  got = report_selection.decision([{'policy_id': 'p', 'interval': None}])
+  assert got['shortlist'] is None and 'No interval' in got['sentence']
