@@ -104,8 +104,8 @@ still move.</div>
 {% endif %}
 <div id="decision">{% if rec.decision.settled == false %}<b>{{ rec.decision.sentence }}</b>
 Shortlist: {% for i in rec.decision.shortlist %}<code>{{ i }}</code>{{ ', ' if not loop.last else '.' }}{% endfor %}
-Run <code>{{ rec.decision.command }}</code> (WORKDIR: this report's sweep,
-<code>{{ r.run.get('workdir') or '' }}</code>).{% else %}{{ rec.decision.sentence }}{% endif %}</div>
+Run <code>{{ rec.decision.command }}</code>{% if r.run.get('workdir') %} (WORKDIR: this report's sweep,
+<code>{{ r.run.get('workdir') }}</code>){% endif %}.{% else %}{{ rec.decision.sentence }}{% endif %}</div>
 <div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>
 {% if r.best_policy %}
 <div>With ground truth: its actual value is {{ fmt(rec.policy.actual_value) }};
