@@ -13,10 +13,11 @@ test: venv
 	@scripts/install_test_tools.sh
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-# Skips the slow end-to-end tests.
+# The fast tier (docs/testing.md): skips the slow end-to-end programs and the
+# heavy tests that train or compile; every package's cheap checks remain.
 test-fast: venv
 	@scripts/install_test_tools.sh
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow and not heavy" $(PYTEST_ARGS)
 
 # The main job on its embedded default; see the README.
 demo: venv

@@ -164,6 +164,7 @@ def test_critic_learns_expected_reward_at_terminals(distributional):
   np.testing.assert_allclose(q_mean.mean(), 0.75, atol=0.05)
 
 
+@pytest.mark.heavy
 def test_several_updates_in_one_xla_graph_equal_separate_updates():
   batches = [_transitions(16, seed=s) for s in range(3)]
   tf.random.set_seed(0)

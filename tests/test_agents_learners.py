@@ -43,6 +43,7 @@ def _train(learner, calls):
   return [learner.step() for _ in range(calls)]
 
 
+@pytest.mark.heavy
 def test_bc_recovers_linear_behaviour_policy():
   weights = np.array([0.5, -0.3, 0.2], np.float32)
   data = _dataset(
@@ -69,6 +70,7 @@ def _two_action_data():
       lambda o, a: (a[:, 0] * o[:, 0] > 0).astype(np.float32))
 
 
+@pytest.mark.heavy
 def test_crr_binary_puts_mass_on_positive_advantage_action():
   data = _two_action_data()
   crr = _learner(crr_learning.CRRLearner, crr_learning.CRRConfig, data,
@@ -122,6 +124,7 @@ def test_d4pg_moves_action_to_the_critics_optimum():
   assert logs[-1]['policy_q'] > 0.9
 
 
+@pytest.mark.heavy
 def test_xla_multi_step_learner_matches_single_steps():
   data = _two_action_data()
   kwargs = dict(learner_cls=d4pg_learning.D4PGLearner,

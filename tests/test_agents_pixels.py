@@ -113,6 +113,7 @@ def _learner(kind, data, **config):
   return learner_cls(policy, critic, _iterator(data), config)
 
 
+@pytest.mark.heavy
 def test_bc_imitates_an_action_given_by_brightness():
   data = _dataset()
   learner = _learner('bc', data)
@@ -126,6 +127,7 @@ def test_bc_imitates_an_action_given_by_brightness():
   assert error.mean() < 0.15
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize('kind', ['crr', 'd4pg'])
 def test_crr_and_d4pg_learn_on_pixels(kind):
   # Reward 1 - |a - a_behaviour| is at its best on the data's actions.
@@ -138,6 +140,7 @@ def test_crr_and_d4pg_learn_on_pixels(kind):
   assert np.isfinite(logs[-1]['policy_loss'])
 
 
+@pytest.mark.heavy
 def test_pixel_snapshot_round_trip_gives_the_same_actions(tmp_path):
   tf.random.set_seed(1)
   policy, critic = networks.make_task_networks('gaussian', SPEC, 16, 1,
@@ -224,6 +227,7 @@ def test_statistics_on_indexed_frames_equal_those_materialised():
     assert got[key] == pytest.approx(want[key], rel=1e-5)
 
 
+@pytest.mark.heavy
 def test_train_cell_snapshots_a_pixel_task(tmp_path):
   from agents import training  # pylint: disable=g-import-not-at-top
   spec = specs.task_spec('cartpole_swingup_pixels')

@@ -113,6 +113,7 @@ def _read_log(cell_dir):
     return list(csv.DictReader(f))
 
 
+@pytest.mark.heavy
 def test_resumed_cell_continues_its_step_count(tmp_path):
   cell_dir, policies = str(tmp_path / 'cell'), str(tmp_path / 'policies')
   seen = []
@@ -152,6 +153,7 @@ def test_batches_from_a_start_step_continue_the_sequence():
   assert not np.array_equal(whole[0], whole[4])  # the batches do differ
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize('algorithm', ['bc', 'crr', 'd4pg'])
 def test_interrupted_cell_saves_the_uninterrupted_policy(tmp_path, algorithm):
   # The sweep's learners pass a function of the start step: the resumed

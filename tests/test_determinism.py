@@ -6,6 +6,7 @@ process (the sweep's learner workers train cell after cell).
 
 from acme import types
 import numpy as np
+import pytest
 import tensorflow as tf
 
 from agents import snapshots
@@ -32,6 +33,7 @@ def _train(dataset, algorithm, root, name):
           snapshot.critic_fn(obs, dataset.transitions.action))
 
 
+@pytest.mark.heavy
 def test_a_cell_trains_the_same_whatever_ran_before(tmp_path):
   rlu_format.write_shards(str(tmp_path / 'data'),
                           [fake_episodes.random_episode(

@@ -98,6 +98,7 @@ def test_resample_spread_matches_the_closed_form():
       rewards.std() / np.sqrt(len(rewards)), rel=0.1)
 
 
+@pytest.mark.heavy
 def test_each_replicate_fits_its_own_resample():
   dataset, rewards = _episode_reward_dataset()
   replicates = 8

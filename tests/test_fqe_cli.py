@@ -47,6 +47,7 @@ def _run(*args):
       text=True, env=env, timeout=300, check=False)
 
 
+@pytest.mark.heavy
 def test_prints_the_statistics_and_saves_the_critic(files):
   out = files['root'] / 'out'
   proc = _run(f'--policy={files["policy"]}', f'--dataset={files["data"]}',

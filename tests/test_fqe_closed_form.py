@@ -7,6 +7,8 @@ import tensorflow as tf
 from agents import fqe
 from agents.fqe import synthetic
 
+pytestmark = pytest.mark.heavy  # every test fits FQE to convergence
+
 GAMMA = fqe.FQEConfig().discount
 
 

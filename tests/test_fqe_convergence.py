@@ -84,6 +84,7 @@ def zero_policy(observation):
   return tf.zeros([tf.shape(observation)[0], 1])
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize('terminal', [False, True])
 def test_stops_on_a_closed_form_task_at_the_closed_form_value(terminal):
   length, episodes = (100, 20) if not terminal else (50, 40)
@@ -108,6 +109,7 @@ def test_stops_on_a_closed_form_task_at_the_closed_form_value(terminal):
   assert abs(last - previous) <= tolerance * abs(last) + 1e-6
 
 
+@pytest.mark.heavy
 def test_frozen_policies_keep_their_weights_while_others_train():
   dataset = synthetic.constant_reward_dataset(
       reward=1.0, num_episodes=10, length=50, terminal=False)
@@ -127,6 +129,7 @@ def test_frozen_policies_keep_their_weights_while_others_train():
              for old, new in zip(before, after))
 
 
+@pytest.mark.heavy
 def test_each_policy_records_its_own_steps():
   dataset = synthetic.constant_reward_dataset(
       reward=1.0, num_episodes=20, length=100, terminal=False)

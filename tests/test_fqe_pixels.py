@@ -18,6 +18,8 @@ from agents.fqe import saving
 from agents.fqe import stacked
 from agents.fqe import synthetic
 
+pytestmark = pytest.mark.heavy  # its fixtures train and compile pixel critics
+
 GAMMA = 0.9
 CONFIG = fqe.FQEConfig(hidden_size=32, num_steps=600, batch_size=64,
                        target_update_period=5, discount=GAMMA,

@@ -38,6 +38,7 @@ def nan_policy(observation):
   return tf.fill([tf.shape(observation)[0], 1], float('nan'))
 
 
+@pytest.mark.heavy
 def test_vectorised_results_equal_single_runs(dataset):
   together = fqe.vectorized_fitted_q_evaluation([policy_a, policy_b],
                                                 dataset, TINY)
@@ -67,6 +68,7 @@ def test_groups_of_max_policies_give_the_same_results(dataset):
       grouped[0].statistics['v_s0'], rel=1e-4)
 
 
+@pytest.mark.heavy
 def test_progress_counts_updates_over_groups(dataset):
   """on_progress sees each check, counted over all groups: 3 policies in
   groups of 2 are 2 groups of 200 updates, so 400 in all."""
@@ -111,6 +113,7 @@ def _fqe_learner(policies, data, config, iterator_seed=None):
   return learning.FQELearner(evaluated, data, config, iterator=iterator)
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize('source', ['in_graph', 'iterator'])
 def test_vectorised_update_is_each_single_policy_update(dataset, source):
   # Same seed, same batches: each member's losses and weights are those of
@@ -205,6 +208,7 @@ def test_all_members_statistics_equal_each_members_own(dataset, irregular):
   assert batched[0]['v_s0'] != pytest.approx(batched[1]['v_s0'], rel=1e-3)
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize('chunk_size', [1, 7])
 def test_statistics_do_not_depend_on_the_chunks(dataset, chunk_size):
   # The statistics are summed chunk by chunk (memory O(K), not O(K * N)):
@@ -236,6 +240,7 @@ def test_statistics_do_not_depend_on_the_chunks(dataset, chunk_size):
           entry['value'], rel=1e-5, abs=1e-6)
 
 
+@pytest.mark.heavy
 def test_replicates_count_against_the_critics_per_graph(dataset,
                                                        monkeypatch):
   from agents.fqe import run  # pylint: disable=g-import-not-at-top

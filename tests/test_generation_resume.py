@@ -16,6 +16,7 @@ from unittest import mock
 
 from absl.testing import absltest
 import numpy as np
+import pytest
 import tensorflow as tf
 
 from offline import assembly
@@ -27,6 +28,8 @@ from offline import run_cache
 from offline import run_checkpoint
 from offline import specs
 from offline import synchronous_d4pg
+
+pytestmark = pytest.mark.heavy  # its fixture generates and interrupts a D4PG run
 
 TASK = 'cartpole_swingup'
 CONFIG = generation_config.GenerationConfig(

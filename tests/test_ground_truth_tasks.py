@@ -101,6 +101,7 @@ def test_pixel_ground_truth_leaves_nothing_on_stderr_at_exit():
   assert done.stderr == ''
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize('task', sorted(specs.PIXEL_TASKS))
 def test_ground_truth_feeds_each_pixel_task_s_network_observation(task):
   """Every pixel task's actors hand the policy its network observation: uint8

@@ -221,6 +221,7 @@ def _statistics(v):
           'soft_opc': {'p50': {'threshold': 1.0, 'value': v / 2}}}
 
 
+@pytest.mark.heavy
 def test_the_live_report_renders_at_every_stage_of_a_sweep(tmp_path):
   # The real writer, from the first finished task to the last: a partial
   # report never fails on results that are still missing.

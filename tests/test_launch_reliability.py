@@ -318,6 +318,7 @@ def test_workdir_of_another_run_is_refused(dataset, tmp_path):
   assert not (workdir / 'logs').exists()
 
 
+@pytest.mark.heavy
 def test_bad_flags_are_one_sentence(tmp_path):
   for flag, message in (('--grid=huge', 'neither a built-in grid'),
                         ('--task=pong', 'Unknown task'),

@@ -13,6 +13,7 @@ import sys
 import tempfile
 
 from absl.testing import absltest
+import pytest
 
 # What common.quiet sets in this process when the tests import the project;
 # a user's shell has none of them.
@@ -50,6 +51,7 @@ class MakeDatasetQuietTest(absltest.TestCase):
     self.assertEqual(result.returncode, 0, result.stderr)
     return result
 
+  @pytest.mark.heavy
   def test_only_the_progress_bar_on_stderr(self):
     result = self._run()
     fragments = [f.strip() for f in re.split(r'[\r\n]', result.stderr)]
@@ -58,6 +60,7 @@ class MakeDatasetQuietTest(absltest.TestCase):
     self.assertTrue(any(_BAR.match(f) for f in fragments), result.stderr)
     self.assertIn('"episodes": 2', result.stdout)
 
+  @pytest.mark.heavy
   def test_verbose_shows_tensorflow_and_warnings(self):
     stderr = self._run('--verbose', '--noprogress').stderr
     lines = stderr.splitlines()

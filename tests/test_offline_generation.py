@@ -303,6 +303,7 @@ class GenerationTest(absltest.TestCase):
     self.assertEqual(_tiny(behaviour='d4pg',
                            episodes_per_run=None).run_episodes(), 100)
 
+  @pytest.mark.heavy
   def test_d4pg_run_learns_with_acme_schedule(self):
     # 3 x 600 steps: past min_replay_size (1000), so the learner steps too
     # (under TF 2.8 that step fails unless the Adam slots exist beforehand),

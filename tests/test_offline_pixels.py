@@ -16,6 +16,7 @@ import tempfile
 
 from absl.testing import absltest
 import numpy as np
+import pytest
 import tensorflow as tf
 import tree
 
@@ -386,6 +387,7 @@ class PixelEnvironmentTest(_TempDirTest):
   def test_cartpole_pixels_environment(self):
     self._check_environment(CARTPOLE)
 
+  @pytest.mark.heavy
   def test_rendered_states_equal_the_live_environment_frames(self):
     from offline import rendering  # pylint: disable=g-import-not-at-top
     rng = np.random.default_rng(9)
@@ -446,6 +448,7 @@ class PixelGenerationTest(_TempDirTest):
     data = self._make('jaco_lift_brick', 0.13)  # 40 ms control steps.
     self.assertGreaterEqual(data.num_transitions, 2 * 3)
 
+  @pytest.mark.heavy
   def test_cli_makes_a_pixel_dataset_quietly_and_info_describes_it(self):
     script = os.path.join(os.path.dirname(sys.executable), 'ohs-make-dataset')
     if not os.path.exists(script):
@@ -484,6 +487,7 @@ class PixelGenerationTest(_TempDirTest):
     with self.assertRaisesRegex(ValueError, '--behaviour=d4pg cannot play'):
       generation_config.GenerationConfig(task=CARTPOLE).validate()
 
+  @pytest.mark.heavy
   def test_rendered_from_a_state_dataset_has_its_transitions(self):
     from offline import assembly  # pylint: disable=g-import-not-at-top
     from offline import generation_config  # pylint: disable=g-import-not-at-top

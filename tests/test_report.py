@@ -11,6 +11,7 @@ import tempfile
 from absl.testing import absltest
 import markupsafe
 import numpy as np
+import pytest
 from scipy import stats as scipy_stats
 
 from evaluation import figures
@@ -247,6 +248,7 @@ class ColourTest(absltest.TestCase):
 
 class WrittenReportTest(absltest.TestCase):
 
+  @pytest.mark.heavy
   def test_full_report_files_agree(self):
     run, policies, fqe_curves, curves = report_demo.synthetic_sweep(
         cells_per_algorithm=2)
@@ -506,6 +508,7 @@ class StrategiesReportTest(absltest.TestCase):
         'not_converged': [{'policy_id': 'd', 'algorithm': 'crr',
                            'fqe_steps': 12000}]})
 
+  @pytest.mark.heavy
   def test_page_and_csvs_show_strategies_intervals_and_convergence(self):
     paths, _, page = _written(self, _bootstrapped_policies())
     table = page[page.index('id="strategies_table"'):]
@@ -603,6 +606,7 @@ class GroundTruthReliabilityTest(absltest.TestCase):
     self.assertEqual(reliability['episodes_per_half'], 50)
     self.assertIsNone(reliability['warning'])
 
+  @pytest.mark.heavy
   def test_halves_that_disagree_warn_in_json_html_and_tables(self):
     policies = self._policies([4.0, 3.0, 2.0, 1.0])  # reversed: -1
     _, rep, html = _written(self, policies)
@@ -639,6 +643,7 @@ class GroundTruthReliabilityTest(absltest.TestCase):
 class ResultsDatabaseTest(absltest.TestCase):
   """Renders from a synthetic results.sqlite the way `ohs-report` does."""
 
+  @pytest.mark.heavy
   def test_workdir_report_with_and_without_ground_truth(self):
     from launch import coordinator  # pylint: disable=g-import-not-at-top
     from launch import results_store  # pylint: disable=g-import-not-at-top

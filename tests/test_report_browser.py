@@ -22,6 +22,7 @@ import tempfile
 from absl.testing import absltest
 import numpy as np
 from PIL import Image
+import pytest
 
 from evaluation import figures
 from evaluation import report
@@ -231,6 +232,7 @@ class BrowserTest(absltest.TestCase):
     seen = _probe(page, os.path.join(out, name), self.profile)
     return _problems(seen, rep, out)
 
+  @pytest.mark.heavy
   def test_full_page_shows_the_report(self):
     paths, rep, page = self._render(ground_truth=True)
     self.assertEqual(rep['mode'], 'full')
@@ -244,6 +246,7 @@ class BrowserTest(absltest.TestCase):
                      ['top_policies', 'orl_vs_ope', 'learner_curves'])
     self.assertEqual(self._check(page, rep, paths), [])
 
+  @pytest.mark.heavy
   def test_the_check_rejects_pages_that_are_not_right(self):
     paths, rep, page = self._render(ground_truth=True)
     missing, n = re.subn(
@@ -279,6 +282,7 @@ class BrowserTest(absltest.TestCase):
                          self.profile)
     self.assertGreater((pixels.sum(axis=2) < 740).mean(), 0.02)
 
+  @pytest.mark.heavy
   def test_screenshot_shows_the_figures_in_paper_colours(self):
     paths, _, _ = self._render(ground_truth=True)
     # Tall enough to reach the figures below the strategies table.
@@ -297,6 +301,7 @@ class BrowserTest(absltest.TestCase):
       close = np.abs(body - target).sum(axis=1) < 12
       self.assertGreater(close.sum(), 2000, algorithm)
 
+  @pytest.mark.heavy
   def test_clicking_a_header_sorts_the_table(self):
     run, policies, _, _ = report_demo.synthetic_sweep(cells_per_algorithm=2)
     paths = report.write_report(os.path.join(self.dir, 'sort'), run,

@@ -9,6 +9,7 @@ import tempfile
 from absl.testing import absltest
 import launchpad as lp
 import numpy as np
+import pytest
 
 from launch import lp_utils
 from launch import smoke
@@ -25,6 +26,7 @@ class StackTest(absltest.TestCase):
     self.assertEqual(acme.__version__, '0.4.0')
     self.assertEqual(tf.__version__, '2.8.0')
 
+  @pytest.mark.heavy
   def test_quiet_logs_even_when_tensorflow_is_imported_first(self):
     # TensorFlow sets TF_CPP_MIN_LOG_LEVEL=1 on import; the project's packages
     # must still pass the quiet level on to the processes they start.

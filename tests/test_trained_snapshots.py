@@ -25,6 +25,8 @@ from offline import rlu_format
 import fake_episodes  # tests/fake_episodes.py
 from offline import tf_dataset
 
+pytestmark = pytest.mark.heavy  # its fixture trains a snapshot of every algorithm
+
 TASK = 'cartpole_swingup'
 PLUGIN = 'agents.examples.td3_bc'
 ALGORITHMS = ('bc', 'crr', 'd4pg', 'td3_bc')
