@@ -187,10 +187,17 @@ def _why(strategy, policies, estimates, order) -> str:
             'their spread ranks by the mean')
   highest = selection.pick(estimates.mean)
   if highest is not None and highest != order[0]:
+    if highest in order:
+      ranked = f'ranks at {order.index(highest) + 1}'
+    elif not selection.near_data(estimates)[highest]:
+      ranked = (f'acts farther from the data (distance '
+                f'{estimates.data_distance[highest]:.3g}) than half the '
+                'policies, so this strategy does not rank it')
+    else:
+      ranked = 'this strategy does not rank (it has no bootstrap interval)'
     why += (f'; it passes over {policies[highest]["policy_id"]}, whose mean '
             f'V(s0) {estimates.mean[highest]:.4g} is higher than the pick\'s '
-            f'{estimates.mean[order[0]]:.4g} but which this strategy ranks '
-            f'at {order.index(highest) + 1}')
+            f'{estimates.mean[order[0]]:.4g} but which {ranked}')
   return why + '.'
 
 

@@ -1,6 +1,7 @@
 """`ohs-dataset-info`: validate a dataset, print its summary as one JSON object.
 
   ohs-dataset-info --dataset=/path/to/shards --task=cartpole_swingup
+  ohs-dataset-info --list_tasks     # every task name the tools take
 """
 
 import json
@@ -20,12 +21,20 @@ def define_flags() -> None:
   if 'task' not in flags.FLAGS:
     flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
   flags.DEFINE_bool('returns', False, 'Also list every episode return.')
+  flags.DEFINE_bool('list_tasks', False,
+                    'Print every task name the tools take, one per line: the '
+                    'catalogue\'s (RL Unplugged and pixel tasks) and every '
+                    'dm_control suite task as domain_task; then exit.')
 
 
 def main(argv: Sequence[str]) -> int:
   if len(argv) > 1:
     raise ValueError(f'Unexpected arguments {argv[1:]}; use --flags only.')
   f = flags.FLAGS
+  if f.list_tasks:
+    from offline import specs  # pylint: disable=g-import-not-at-top
+    print('\n'.join(specs.all_task_names()))
+    return 0
   if not f.dataset:
     raise ValueError('--dataset is required: the directory of the shards.')
   # pylint: disable=g-import-not-at-top

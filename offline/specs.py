@@ -21,6 +21,7 @@ builds it from an environment's or a dataset's observation dict.
 """
 
 import dataclasses
+import functools
 from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
@@ -221,14 +222,59 @@ PIXEL_TASKS: Dict[str, TaskSpec] = {
 TASKS: Dict[str, TaskSpec] = {**STATE_TASKS, **PIXEL_TASKS}
 
 
+def suite_task_names() -> Tuple[str, ...]:
+  """Every dm_control suite task as a name, `domain_task`, sorted."""
+  from dm_control import suite  # pylint: disable=g-import-not-at-top
+  return tuple(sorted(f'{d}_{t}' for d, t in suite.ALL_TASKS))
+
+
+@functools.lru_cache(maxsize=None)
+def suite_task_spec(name: str) -> Optional[TaskSpec]:
+  """The spec of suite task `domain_task`, read off its environment.
+
+  What the catalogue writes by hand for its tasks (observation keys and
+  per-step shapes, action size) comes from the environment itself; scalar
+  observations are stored as one value per step, shape (1,), as RL
+  Unplugged stores them. Suite rewards lie in [0, 1]. None when `name` is
+  no suite task.
+  """
+  from dm_control import suite  # pylint: disable=g-import-not-at-top
+  for domain, task in suite.ALL_TASKS:
+    if f'{domain}_{task}' == name:
+      env = suite.load(domain, task)
+      shapes = {k: tuple(int(n) for n in v.shape) or (1,)
+                for k, v in env.observation_spec().items()}
+      action_size = int(np.prod(env.action_spec().shape))
+      env.close()
+      return TaskSpec(name=name, domain=domain, task=task,
+                      observation_shapes=shapes, action_size=action_size)
+  return None
+
+
 def task_spec(name: str) -> TaskSpec:
-  """Returns the spec of a task, or raises with the list of known tasks."""
-  try:
+  """The spec of a task of the catalogue or of any dm_control suite task.
+
+  The catalogue (`TASKS`) holds the RL Unplugged tasks and the pixel tasks;
+  any other `domain_task` of `dm_control.suite.ALL_TASKS` is read off its
+  environment (`suite_task_spec`).
+
+  Raises:
+    UnknownTaskError: neither; the sentence says how to list the names.
+  """
+  if name in TASKS:
     return TASKS[name]
-  except KeyError:
+  spec = suite_task_spec(name) if isinstance(name, str) else None
+  if spec is None:
     raise UnknownTaskError(
-        f'Unknown task {name!r}; known tasks are: {", ".join(sorted(TASKS))}.'
-    ) from None
+        f'Unknown task {name!r}; give a task of the catalogue ('
+        f'{", ".join(sorted(TASKS))}) or any dm_control suite task as '
+        'domain_task; ohs-dataset-info --list_tasks lists them all.')
+  return spec
+
+
+def all_task_names() -> Tuple[str, ...]:
+  """The catalogue's tasks and every suite task, sorted, without repeats."""
+  return tuple(sorted(set(TASKS) | set(suite_task_names())))
 
 
 def spec_json(observation_spec, leaf=None) -> Any:

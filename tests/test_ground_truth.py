@@ -223,7 +223,7 @@ def test_bad_arguments_are_refused(kwargs, match):
 
 def test_unknown_task_is_refused():
   with pytest.raises(specs.UnknownTaskError, match='cartpole_swingup'):
-    ground_truth.ground_truth_return(_offset_policy, 'cartpole_balance')
+    ground_truth.ground_truth_return(_offset_policy, 'cartpole_tumble')
 
 
 def test_to_dict_is_json_and_round_trips():

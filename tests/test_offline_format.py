@@ -254,9 +254,11 @@ class BadInputTest(_TempDirTest):
 
   def test_unknown_task_lists_the_known_ones(self):
     self._write([self._episode()])
-    with self.assertRaisesRegex(specs.UnknownTaskError,
-                                'known tasks are: cartpole_swingup, '):
-      dataset_lib.load_dataset(self.dir, 'cartpole_balance')
+    with self.assertRaisesRegex(
+        specs.UnknownTaskError, r"Unknown task 'cartpole_tumble'; give a task "
+        r'of the catalogue \(cartpole_swingup, .*ohs-dataset-info '
+        '--list_tasks lists them all'):
+      dataset_lib.load_dataset(self.dir, 'cartpole_tumble')
 
   def test_shuffled_windows_are_refused(self):
     self._write([self._episode(6)])

@@ -460,6 +460,15 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertEqual(rep['recommendation']['policy']['policy_id'], 'a')
     self.assertEqual([p['data_distance'] for p in rep['policies']],
                      [0.1, 0.2, 0.9, 0.3, 1.0])
+    # d, the highest mean (14), far from the data: the why says so.
+    for p, dist in zip(policies, (0.1, 0.2, 0.9, 1.0, 0.3)):
+      p['data_distance'] = dist
+    rec = report_json.build_report(run, policies,
+                                   num_resamples=10)['recommendation']
+    self.assertEqual(rec['policy']['policy_id'], 'a')
+    self.assertIn('it passes over d, whose mean V(s0) 14 is higher than the '
+                  "pick's 9 but which acts farther from the data (distance 1)",
+                  rec['why'])
 
   def test_recommendation_uses_the_default_strategy_with_its_interval(self):
     rec = self.rep['recommendation']
