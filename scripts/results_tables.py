@@ -15,6 +15,9 @@ import json
 import sys
 from typing import Any, Dict, List, Optional
 
+import numpy as np
+from scipy import stats as scipy_stats
+
 STATISTICS = ('v_s0', 'soft_opc_p50', 'soft_opc_p75', 'soft_opc_p90',
               'avg_q', 'td_err')
 
@@ -231,6 +234,36 @@ def trust(report) -> List[str]:
   return lines or ['(nothing to report)']
 
 
+def distance_table(report) -> List[str]:
+  """Distance from the data against FQE's error, per algorithm and over all.
+
+  The premise of the default strategy: the farther a policy acts from the
+  data, the more OPE V(s0) over-estimates it. Spearman over the policies
+  with a distance, an OPE V(s0) and ground truth.
+  """
+  rows = [(p['algorithm'], p['data_distance'],
+           p['statistics']['ope']['v_s0'] - p['actual_value'])
+          for p in report.get('policies') or []
+          if p.get('data_distance') is not None
+          and p.get('actual_value') is not None
+          and (p['statistics'].get('ope') or {}).get('v_s0') is not None]
+  if not rows:
+    return ['(no policy has a distance from the data, OPE V(s0) and ground '
+            'truth)']
+  lines = ['| algorithm | policies | mean distance from the data | mean OPE '
+           'V(s0) - actual | Spearman(distance, over-estimation) |',
+           '| --- | --- | --- | --- | --- |']
+  groups = sorted({a for a, _, _ in rows}) + ['all']
+  for group in groups:
+    mine = [(d, e) for a, d, e in rows if group in ('all', a)]
+    dist, err = (np.array(x, np.float64) for x in zip(*mine))
+    rho = (scipy_stats.spearmanr(dist, err).correlation if len(mine) > 2
+           else None)
+    lines.append(f'| {group} | {len(mine)} | {_f(dist.mean(), 3)} | '
+                 f'{_f(err.mean())} | {_f(rho)} |')
+  return lines
+
+
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(
       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -248,6 +281,7 @@ def main(argv=None) -> int:
   sections = [('Ranking', ranking_table), ('Errors', error_table),
               ('Actual values', spread), ('Wall time', stages),
               ('Claims', claims), ('Selection strategies', strategies_table),
+              ('Distance from the data', distance_table),
               ('Intervals and convergence', trust)]
   for title, fn in sections:
     print(f'### {title}\n')

@@ -199,3 +199,24 @@ def test_benchmarks_md_table_is_the_latest_results():
   assert benchmarks_table.table() in text, (
       'BENCHMARKS.md\'s table is stale: paste the output of '
       'python scripts/benchmarks_table.py')
+
+
+def test_distance_table_relates_distance_to_over_estimation():
+  tables = _load('results_tables')
+
+  def policy(algorithm, distance, ope, actual):
+    return {'algorithm': algorithm, 'data_distance': distance,
+            'actual_value': actual, 'statistics': {'ope': {'v_s0': ope}}}
+  # Over-estimation 0, 1, 4, 9 rises with distance: Spearman 1 over all.
+  report = {'policies': [policy('bc', 0.1, 10.0, 10.0),
+                         policy('bc', 0.2, 11.0, 10.0),
+                         policy('d4pg', 0.8, 14.0, 10.0),
+                         policy('d4pg', 0.9, 19.0, 10.0),
+                         policy('d4pg', None, 99.0, 10.0)]}
+  lines = tables.distance_table(report)
+  rows = {r.split('|')[1].strip(): [c.strip() for c in r.split('|')[2:-1]]
+          for r in lines[2:]}
+  assert rows['bc'] == ['2', '0.150', '0.50', '-']
+  assert rows['d4pg'] == ['2', '0.850', '6.50', '-']
+  assert rows['all'] == ['4', '0.500', '3.50', '1.00']
+  assert 'no policy' in tables.distance_table({'policies': []})[0]
