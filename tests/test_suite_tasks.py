@@ -12,7 +12,6 @@ import os
 import subprocess
 import sys
 
-from dm_control import suite
 import numpy as np
 import pytest
 
@@ -42,6 +41,8 @@ def _cli(name, *args, expect=0, timeout=900):
 
 
 def test_the_spec_is_read_off_the_environment():
+  # After offline (common.quiet picks MUJOCO_GL): no GLFW warning.
+  from dm_control import suite  # pylint: disable=g-import-not-at-top
   assert TASK not in specs.TASKS
   spec = specs.task_spec(TASK)
   env = suite.load('reacher', 'easy')
