@@ -23,6 +23,7 @@ import tree
 from offline import dataset_metadata
 from offline import errors
 from offline import frames as frames_lib
+from offline import rlds
 from offline import rlu_format
 from offline import specs
 
@@ -127,7 +128,8 @@ def load_dataset(path: str, task: str) -> OfflineDataset:
 
   Args:
     path: the directory of `train-XXXXX-of-YYYYY` shards (or an RL Unplugged
-      root holding `dm_control_suite/<task>/`).
+      root holding `dm_control_suite/<task>/`), or an RLDS dataset: the
+      version folder TensorFlow Datasets writes (`offline.rlds`).
     task: RL Unplugged task name; its spec fixes the keys and shapes.
 
   Returns:
@@ -140,6 +142,8 @@ def load_dataset(path: str, task: str) -> OfflineDataset:
     offline.specs.UnknownTaskError: an unknown task name.
   """
   spec = specs.task_spec(task)
+  if rlds.is_rlds_directory(path):
+    return _build(path, task, rlds.read_windows(path, spec))
   shards = rlu_format.find_shards(path, task)
   if spec.has_images:
     return _load_pixels(path, spec, shards)
