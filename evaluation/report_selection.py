@@ -188,7 +188,7 @@ def _why(strategy, policies, estimates, order) -> str:
   highest = selection.pick(estimates.mean)
   if highest is not None and highest != order[0]:
     if highest in order:
-      ranked = f'ranks at {order.index(highest) + 1}'
+      ranked = f'this strategy ranks at {order.index(highest) + 1}'
     elif not selection.near_data(estimates)[highest]:
       ranked = (f'acts farther from the data (distance '
                 f'{estimates.data_distance[highest]:.3g}) than half the '

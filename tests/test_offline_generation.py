@@ -297,7 +297,7 @@ class GenerationTest(absltest.TestCase):
       _tiny(seed=999_999).validate()
     with self.assertRaisesRegex(ValueError, 'too few'):
       _tiny(episodes_per_run=1).validate()
-    with self.assertRaisesRegex(ValueError, 'known tasks are'):
+    with self.assertRaisesRegex(ValueError, 'ohs-dataset-info --list_tasks'):
       _tiny(task='pong').validate()
     # D4PG runs are long enough to learn by default.
     self.assertEqual(_tiny(behaviour='d4pg',
