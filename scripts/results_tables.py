@@ -107,6 +107,17 @@ def stages(report) -> List[str]:
   return lines
 
 
+def _descending(*values) -> Optional[bool]:
+  """values[0] > values[1] > ...; None when one is missing."""
+  if any(v is None for v in values):
+    return None
+  return all(a > b for a, b in zip(values, values[1:]))
+
+
+def _yes(held: Optional[bool]) -> str:
+  return {True: 'yes', False: 'no'}.get(held, 'n/a (values missing)')
+
+
 def claims(report) -> List[str]:
   """The paper's claims (issue 9) with this run's numbers and verdicts."""
   by = _index(report)
@@ -123,42 +134,45 @@ def claims(report) -> List[str]:
   lines = ['| claim | held? | numbers |', '| --- | --- | --- |']
   over = {a: value('orl', 'v_s0', a, 'overestimation')
           for a in ('d4pg', 'crr', 'bc')}
-  held = over['d4pg'] > over['crr'] > over['bc'] > 0
+  held = _descending(over['d4pg'], over['crr'], over['bc'], 0.0)
   lines.append(
       '| ORL critics over-estimate, most for D4PG, then CRR, then BC | '
-      f"{'yes' if held else 'no'} | mean over-estimation D4PG "
+      f"{_yes(held)} | mean over-estimation D4PG "
       f"{_f(over['d4pg'])}, CRR {_f(over['crr'])}, BC {_f(over['bc'])} |")
   pairs = {a: (value('orl', 'v_s0', a, 'overestimation'),
                value('ope', 'v_s0', a, 'overestimation'))
            for a in ('bc', 'crr', 'd4pg')}
-  held = all(abs(o) < abs(r) for r, o in pairs.values())
+  held = (None if None in sum(pairs.values(), ()) else
+          all(abs(o) < abs(r) for r, o in pairs.values()))
   lines.append(
       '| FQE re-evaluation reduces over-estimation for every algorithm | '
-      f"{'yes' if held else 'no'} | " + ', '.join(
+      f"{_yes(held)} | " + ', '.join(
           f'{a.upper()} {_f(r)} -> {_f(o)}' for a, (r, o) in pairs.items())
       + ' |')
   soft = max((value('orl', k, 'all') or -1, k) for k in STATISTICS
              if k.startswith('soft_opc'))
   ope_v, orl_v = value('ope', 'v_s0', 'all'), value('orl', 'v_s0', 'all')
-  held = ope_v > orl_v > soft[0]
+  held = _descending(ope_v, orl_v, soft[0])
   lines.append(
       '| OPE V(s0) ranks best, then ORL V(s0), then Soft OPC | '
-      f"{'yes' if held else 'no'} | Spearman over all: OPE V(s0) "
+      f"{_yes(held)} | Spearman over all: OPE V(s0) "
       f'{_f(ope_v)}, ORL V(s0) {_f(orl_v)}, best ORL Soft OPC ({soft[1]}) '
       f'{_f(soft[0])} |')
   per = {a: value('ope', 'v_s0', a) for a in ('bc', 'crr', 'd4pg')}
   best_cell = max((m['spearman'], m['critic'], m['statistic'], m['algorithm'])
                   for m in report['metrics']
                   if m['algorithm'] != 'all' and m['spearman'] is not None)
-  held = (min(per['bc'], per['crr']) > per['d4pg'] and
+  held = (None if None in per.values() else
+          min(per['bc'], per['crr']) > per['d4pg'] and
           best_cell[1:] == ('ope', 'v_s0', 'crr'))
   lines.append(
       '| BC and CRR rank better than D4PG; CRR with FQE and V(s0) ranks best '
-      f"of all | {'yes' if held else 'no'} | OPE V(s0) Spearman BC "
+      f"of all | {_yes(held)} | OPE V(s0) Spearman BC "
       f"{_f(per['bc'])}, CRR {_f(per['crr'])}, D4PG {_f(per['d4pg'])}; best "
       f'cell {best_cell[1].upper()} {best_cell[2]} {best_cell[3].upper()} '
       f'({_f(best_cell[0])}) |')
-  above = [a.upper() for a in ('bc', 'crr') if per[a] > 0.9]
+  above = [a.upper() for a in ('bc', 'crr')
+           if per[a] is not None and per[a] > 0.9]
   verdict = ('yes' if len(above) == 2 else
              f'for {above[0]} only' if above else 'no')
   lines.append(
@@ -168,7 +182,7 @@ def claims(report) -> List[str]:
   held = all(r is not None and r < 0.5 * m for r, m in regrets.values())
   lines.append(
       '| regret@5 of BC and CRR well below the median-policy regret | '
-      f"{'yes' if held else 'no'} | OPE V(s0) normalised regret@5: " +
+      f"{_yes(held)} | OPE V(s0) normalised regret@5: " +
       ', '.join(f'{a.upper()} {_f(r)} (median policy {_f(m)})'
                 for a, (r, m) in regrets.items()) + ' |')
   return lines

@@ -220,3 +220,13 @@ def test_distance_table_relates_distance_to_over_estimation():
   assert rows['d4pg'] == ['2', '0.850', '6.50', '-']
   assert rows['all'] == ['4', '0.500', '3.50', '1.00']
   assert 'no policy' in tables.distance_table({'policies': []})[0]
+
+
+def test_claims_say_n_a_when_an_algorithm_has_no_ground_truth_yet():
+  tables = _load('results_tables')
+  metrics = [_metric(c, 'v_s0', a, 0.5, over=1.0)
+             for c in ('orl', 'ope') for a in ('bc', 'crr', 'all')]
+  lines = tables.claims({'metrics': metrics})
+  first = [c.strip() for c in lines[2].strip('|').split('|')]
+  assert first[1] == 'n/a (values missing)'  # no D4PG metric
+  assert 'D4PG -' in first[2]
