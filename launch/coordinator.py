@@ -473,6 +473,9 @@ def write_workdir_report(
   dataset = dict(config.get('dataset') or {})
   if dataset:
     dataset['path'] = dataset_display_path(dataset.get('path'), workdir)
+    if isinstance(dataset.get('summary'), Mapping) and 'path' in dataset[
+        'summary']:  # ohs-dataset-info's summary names it too
+      dataset['summary'] = dict(dataset['summary'], path=dataset['path'])
     dataset.update(store.run_value(DATASET_VALUES) or {})
   run = {
       'task': config.get('task'),

@@ -12,6 +12,7 @@ import dataclasses
 import os
 from typing import Dict, List, Optional
 
+from absl import logging
 import numpy as np
 
 from evaluation import policy_kernel
@@ -155,8 +156,11 @@ def attach_data_distances(workdir: str, policies: List[dict],
                                                     data_actions).tolist()))
     except Exception as e:  # pylint: disable=broad-except
       # Never the report's end: a missing dataset, a snapshot TF cannot load.
+      # The report is shared, so its sentence names no machine path; the
+      # log (--verbose) has the whole error.
+      logging.warning('Distances from the data not computed: %s', e)
       problem = (f'The distances from the data could not be computed '
-                 f'({type(e).__name__}: {e}).')
+                 f'({type(e).__name__}; ohs-report --verbose shows why).')
   for policy in policies:
     policy['data_distance'] = known.get(policy['policy_id'])
   return problem

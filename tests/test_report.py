@@ -660,8 +660,11 @@ class ResultsDatabaseTest(absltest.TestCase):
         cells_per_algorithm=1)
     workdir = _tempdir(self)
     store = results_store.ResultsStore(results_store.results_path(workdir))
+    data_path = os.path.join(workdir, 'data')  # a machine path, as a sweep's
     store.init_run({'task': run['task'], 'grid': {'name': 'tiny'},
-                    'discount': 0.99, 'dataset': run['dataset']})
+                    'discount': 0.99, 'dataset': {
+                        'path': data_path,
+                        'summary': {'episodes': 3, 'path': data_path}}})
     for p in policies:
       store.add_policy(p['policy_id'], p['cell_id'], p['algorithm'],
                        p['hparams'], p['learner_steps'],
@@ -693,7 +696,11 @@ class ResultsDatabaseTest(absltest.TestCase):
     self.assertEqual({p['path'] for p in rep['policies']},
                      {f'policies/{p["policy_id"]}' for p in policies})
     self.assertNotIn(workdir, json.dumps(rep))
+    self.assertEqual((rep['dataset']['path'],
+                      rep['dataset']['summary']['path']), ('data', 'data'))
     with open(paths['policies_csv']) as f:
+      self.assertNotIn(workdir, f.read())
+    with open(paths['index_html']) as f:
       self.assertNotIn(workdir, f.read())
     # The data's value, as the coordinator stores it, beside the best policy.
     store.set_run_value(coordinator.DATASET_VALUES,
