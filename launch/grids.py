@@ -195,13 +195,13 @@ def long_grid() -> Grid:
   learner steps (Table 3: 50k-225k). FQE and its bootstrap stage as in the
   `cpu` grid; 100 ground-truth episodes per policy, as the paper.
 
-  Cost on an AMD EPYC 2-vCPU machine with --num_learners=2 --num_fqe=2
-  --num_actors=2: training is 1.2M learner updates at 85-120 updates/s per
-  core inside the sweep (BC 117, CRR and D4PG fewer; a second block costs
-  about 1.6x), about 3.3 CPU hours, 1.7 hours of wall time with the two
-  learners at the front of the queue (--evaluation_niceness); then ground
-  truth (24 x 100 episodes), FQE and its bootstrap, about half an hour more
-  on a 100k-transition dataset. A sweep this long will be
+  Cost with --num_learners=2 --num_fqe=2 --num_actors=2 on cartpole_swingup's
+  100k-transition default dataset (RESULTS.md): on the AMD EPYC 2-vCPU
+  machine of 2026-12-21, 64 minutes end to end (training 33 minutes at
+  280-385 updates/s per learner, then FQE, its bootstrap and 24 x 100
+  ground-truth episodes); on a slower one of the same kind the learners ran
+  at 85-190 updates/s, about 1.7 hours of training. Datasets of 2M
+  transitions cost more in FQE and ground truth, not in training. A sweep this long will be
   interrupted: run the same command again and it resumes, keeping every
   finished task and continuing each cell from its last checkpoint (every
   5 minutes and at each snapshot).
