@@ -201,8 +201,9 @@ def long_grid() -> Grid:
   280-385 updates/s per learner, then FQE, its bootstrap and 24 x 100
   ground-truth episodes); on a slower one of the same kind the learners ran
   at 85-190 updates/s, about 1.7 hours of training. Datasets of 2M
-  transitions cost more in FQE and ground truth, not in training. A sweep this long will be
-  interrupted: run the same command again and it resumes, keeping every
+  transitions cost more in FQE and ground truth, not in training. A sweep
+  this long will be interrupted: run the same command again and it
+  resumes, keeping every
   finished task and continuing each cell from its last checkpoint (every
   5 minutes and at each snapshot).
   """
