@@ -9,6 +9,7 @@ within a few minutes; `--grid=tiny` itself ran in 3 minutes on
 cartpole_swingup_pixels (README).
 """
 
+import hashlib
 import json
 import os
 import sqlite3
@@ -46,9 +47,9 @@ def _make_dataset(task, output):
   return output
 
 
-def _check_sweep(task, dataset, workdir, grid, num_policies):
+def _check_sweep(task, dataset, workdir, grid, num_policies, *flags):
   done = _cli('ohs-sweep', f'--task={task}', f'--dataset={dataset}',
-              f'--workdir={workdir}', f'--grid={grid}')
+              f'--workdir={workdir}', f'--grid={grid}', *flags)
   assert 'ohs-sweep: finished in' in done.stdout + done.stderr
   db = sqlite3.connect(f'file:{workdir}/results.sqlite?mode=ro', uri=True)
   statuses = dict(db.execute(
@@ -94,6 +95,30 @@ def test_tiny_sweep_from_the_cli_on_cartpole_from_pixels(tmp_path):
   info = json.loads(_cli('ohs-dataset-info', f'--dataset={dataset}',
                          f'--task={task}').stdout)
   assert info['episodes'] == 3 and info['observation_size'] is None
+  # The same pixel sweep again, with two learner nodes: byte-identical
+  # policy, critic and FQE critic weights, and the same report numbers.
+  other = str(tmp_path / 'work2')
+  again = _check_sweep(task, dataset, other, str(grid), 3,
+                       '--num_learners=2')
+  assert _weights(workdir) == _weights(other)
+  assert len(_weights(workdir)) == 3 * 3  # policy, critic, fqe_critic each
+  values = lambda ps: [(p['policy_id'], p['statistics']['ope']['v_s0'],
+                        p['actual_value']) for p in ps]
+  assert values(policies) == values(again)
+
+
+def _weights(workdir):
+  """{relative path: sha256} of every saved network's variables."""
+  out = {}
+  root = os.path.join(workdir, 'policies')
+  for base, _, files in os.walk(root):
+    for name in files:
+      if '.data-' in name:
+        path = os.path.join(base, name)
+        with open(path, 'rb') as f:
+          out[os.path.relpath(path, root)] = hashlib.sha256(
+              f.read()).hexdigest()
+  return out
 
 
 @pytest.mark.parametrize(
