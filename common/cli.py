@@ -5,6 +5,7 @@ subclass ValueError (or OSError for files) are the user's: they print as one lin
 stderr and exit with code 2; with --verbose (or OHS_VERBOSE=1) the traceback follows.
 """
 
+import os
 import sys
 import traceback
 from typing import Callable, Sequence
@@ -28,6 +29,11 @@ def run_main(main: Callable[[Sequence[str]], int]) -> None:
       quiet.configure(verbose=True)
     try:
       return main(argv)
+    except BrokenPipeError:
+      # The reader left (`ohs-dataset-info --list_tasks | head`): not an
+      # error; point stdout at /dev/null so the exit's flush stays quiet.
+      os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+      return 0
     except USER_ERRORS as e:
       if quiet.verbose_requested():
         traceback.print_exc()

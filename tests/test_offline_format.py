@@ -282,6 +282,22 @@ class BadInputTest(_TempDirTest):
     self.assertTrue(last.startswith('error: Shard '), last)
     self.assertIn('train-00000-of-00001', last)
 
+  def test_task_list_piped_to_a_reader_that_leaves_is_no_error(self):
+    # `ohs-dataset-info --list_tasks | head -1`: the pipe closes early.
+    result = subprocess.run(
+        f'{sys.executable} -m offline.dataset_info --list_tasks | head -1',
+        shell=True, capture_output=True, text=True, check=False, timeout=120)
+    self.assertEqual(result.stdout.strip(), 'acrobot_swingup')
+    self.assertNotIn('error', result.stderr)
+    # Whole, it lists the catalogue and every suite task once.
+    names = subprocess.run(
+        [sys.executable, '-m', 'offline.dataset_info', '--list_tasks'],
+        capture_output=True, text=True, check=True,
+        timeout=120).stdout.split()
+    self.assertEqual(names, sorted(set(names)))
+    self.assertIn('cartpole_swingup_pixels', names)
+    self.assertIn('reacher_easy', names)
+
   def test_console_script_help_lists_its_flags(self):
     script = os.path.join(os.path.dirname(sys.executable), 'ohs-dataset-info')
     if not os.path.exists(script):
