@@ -185,6 +185,13 @@ def _why(strategy, policies, estimates, order) -> str:
   if not np.isfinite(estimates.std).any():
     why += ('; no policy has bootstrap replicates, so a strategy that needs '
             'their spread ranks by the mean')
+  elif (strategy == 'near_data_lcb' and
+        np.isfinite(estimates.data_distance).any() and
+        not (selection.near_data(estimates) &
+             np.isfinite(estimates.std)).any()):
+    why += ('; none of the policies near the data is a bootstrap candidate '
+            '(the candidates are the highest OPE V(s0) of all), so they are '
+            'ranked by their mean')
   highest = selection.pick(estimates.mean)
   if highest is not None and highest != order[0]:
     if highest in order:

@@ -469,6 +469,17 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertIn('it passes over d, whose mean V(s0) 14 is higher than the '
                   "pick's 9 but which acts farther from the data (distance 1)",
                   rec['why'])
+    self.assertNotIn('bootstrap candidate', rec['why'])
+    # No near policy has an interval: ranked by the mean, and the why says so.
+    for p in policies:
+      if p['policy_id'] in 'abe':
+        p['statistics']['ope'].update(v_s0_std=None, v_s0_ci=None,
+                                      v_s0_replicates=[], num_replicates=1)
+    rec = report_json.build_report(run, policies,
+                                   num_resamples=10)['recommendation']
+    self.assertEqual(rec['policy']['policy_id'], 'e')  # means 9, 6, 12
+    self.assertIn('none of the policies near the data is a bootstrap '
+                  'candidate', rec['why'])
 
   def test_recommendation_uses_the_default_strategy_with_its_interval(self):
     rec = self.rep['recommendation']
