@@ -12,9 +12,11 @@ cartpole_swingup_pixels (README).
 import hashlib
 import json
 import os
+import signal
 import sqlite3
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -129,3 +131,63 @@ def test_small_sweep_from_the_cli_on_each_camera_task(task, tmp_path):
   grid.write_text(json.dumps(_SMALL_GRID))
   _check_sweep(task, dataset, str(tmp_path / 'work'), str(grid),
                num_policies=3)
+
+
+_RESUME_GRID = {
+    'algorithms': {'crr': {'beta': [1.0]}},
+    'snapshot_steps': [20, 1000],
+    'shared': {'hidden_size': [16], 'batch_size': [16]},
+    'fqe': {'hidden_size': 16, 'num_steps': 20, 'batch_size': 16},
+    'gt_episodes': 1, 'time_limit': 0.2, 'bootstrap_candidates': 0,
+}
+
+
+def _train_task(workdir):
+  path = os.path.join(workdir, 'results.sqlite')
+  if not os.path.exists(path):
+    return None, False
+  try:
+    db = sqlite3.connect(f'file:{path}?mode=ro', uri=True, timeout=5)
+    rows = db.execute('SELECT kind, status, runs FROM tasks').fetchall()
+    db.close()
+  except sqlite3.Error:
+    return None, False
+  train = [r for r in rows if r[0] == 'train']
+  return (train[0] if train else None), any(r[0] == 'gt' for r in rows)
+
+
+def test_a_pixel_sweep_killed_inside_a_cell_saves_the_uninterrupted_policy(
+    tmp_path):
+  task = 'cartpole_swingup_pixels'
+  dataset = _make_dataset(task, str(tmp_path / 'dataset'))
+  grid = tmp_path / 'grid.json'
+  grid.write_text(json.dumps(_RESUME_GRID))
+  command = lambda workdir: [
+      os.path.join(os.path.dirname(sys.executable), 'ohs-sweep'),
+      f'--task={task}', f'--dataset={dataset}', f'--workdir={workdir}',
+      f'--grid={grid}']
+  straight = str(tmp_path / 'straight')
+  _cli('ohs-sweep', *command(straight)[1:])  # exit 0 checked
+  workdir = str(tmp_path / 'killed')
+  proc = subprocess.Popen(command(workdir), stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL, start_new_session=True,
+                          cwd=_ROOT)
+  deadline = time.time() + 600
+  while time.time() < deadline:  # the first snapshot is saved, the cell goes on
+    train, has_gt = _train_task(workdir)
+    if train and train[1] == 'leased' and has_gt:
+      break
+    time.sleep(0.3)
+  os.killpg(proc.pid, signal.SIGKILL)  # the machine "crashes" mid-cell
+  proc.wait()
+  assert not any(n.endswith('-1000')
+                 for n in os.listdir(os.path.join(workdir, 'policies')))
+  _cli('ohs-sweep', *command(workdir)[1:])
+  train, _ = _train_task(workdir)
+  assert train[2] == 2  # interrupted once, resumed once
+  final = {k: v for k, v in _weights(straight).items()
+           if k.split(os.sep)[0].endswith('-1000') and
+           k.split(os.sep)[1] in ('policy', 'critic')}
+  assert len(final) == 2
+  resumed = _weights(workdir)
+  assert {k: resumed[k] for k in final} == final
