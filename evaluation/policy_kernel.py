@@ -182,8 +182,7 @@ def _read_cache(path: str):
 def workdir_actions(workdir: str, policy_ids: Sequence[str],
                     paths: Sequence[str], dataset_path: str, task: str,
                     num_states: int = DEFAULT_NUM_STATES,
-                    seed: int = DEFAULT_STATE_SEED,
-                    with_data: bool = False):
+                    seed: int = DEFAULT_STATE_SEED) -> np.ndarray:
   """The [S, P, A] actions of a sweep's policies, cached in the workdir.
 
   The cache (WORKDIR/selection/actions.npz) holds `actions`, `policy_ids`,
@@ -200,10 +199,9 @@ def workdir_actions(workdir: str, policy_ids: Sequence[str],
     task: the dataset's task.
     num_states: S.
     seed: seed of the state sample.
-    with_data: also return the logged actions at the states.
 
   Returns:
-    [S, P, A] float32, and [S, A] with `with_data`.
+    [S, P, A] float32.
   """
   cache = os.path.join(workdir, ACTIONS_FILE)
   policy_ids = [str(p) for p in policy_ids]
@@ -233,8 +231,7 @@ def workdir_actions(workdir: str, policy_ids: Sequence[str],
     np.savez(tmp, actions=cached_actions, policy_ids=np.asarray(cached_ids),
              data_actions=data_actions, **extra)
     os.replace(tmp, cache)  # A reader never sees half a file.
-  actions = cached_actions[:, [cached_ids.index(p) for p in policy_ids]]
-  return (actions, data_actions) if with_data else actions
+  return cached_actions[:, [cached_ids.index(p) for p in policy_ids]]
 
 
 def cached_data_distances(workdir: str) -> dict:

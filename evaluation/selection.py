@@ -197,12 +197,9 @@ def near_data_lcb(estimates: Estimates,
   Returns:
     [N] scores, NaN outside the near half.
   """
-  if not np.isfinite(estimates.data_distance).any():
-    return lower_confidence_bound(estimates, z)
-  near = near_data(estimates)
-  has_std = near & np.isfinite(estimates.std)
-  if has_std.any():
-    return np.where(has_std, estimates.mean - z * estimates.std, np.nan)
+  near = near_data(estimates)  # every policy when no distance is known
+  if (near & np.isfinite(estimates.std)).any():
+    return np.where(near, lower_confidence_bound(estimates, z), np.nan)
   return np.where(near, estimates.mean, np.nan)
 
 

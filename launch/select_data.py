@@ -147,13 +147,11 @@ def attach_data_distances(workdir: str, policies: List[dict],
   problem = None
   if missing and compute and dataset_path and task:
     chosen = [p for p in policies if p.get('path')]
-    try:
-      actions, data_actions = policy_kernel.workdir_actions(
+    try:  # fills the cache with the missing policies' actions
+      policy_kernel.workdir_actions(
           workdir, [p['policy_id'] for p in chosen],
-          [p['path'] for p in chosen], dataset_path, task, with_data=True)
-      known = dict(zip([p['policy_id'] for p in chosen],
-                       policy_kernel.data_distances(actions,
-                                                    data_actions).tolist()))
+          [p['path'] for p in chosen], dataset_path, task)
+      known = policy_kernel.cached_data_distances(workdir)
     except Exception as e:  # pylint: disable=broad-except
       # Never the report's end: a missing dataset, a snapshot TF cannot load.
       # The report is shared, so its sentence names no machine path; the

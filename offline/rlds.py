@@ -142,8 +142,7 @@ def read_windows(path: str, spec: specs.TaskSpec) -> Dict[str, Any]:
     discount = steps['discount'].numpy().reshape(num_steps).astype(
         np.float32)[:t]
     if flags['is_terminal'][-1]:
-      discount = discount.copy()
-      discount[-1] = 0.0
+      discount[-1] = 0.0  # astype made it a copy
     step_type = np.full(t, rlu_format.MID, np.float32)
     step_type[0] = rlu_format.FIRST
     out['step_type'].append(step_type)
