@@ -128,6 +128,30 @@ def sample_states(observations, num_states: int = DEFAULT_NUM_STATES,
   return tree.map_structure(lambda x: np.asarray(x[index]), observations)
 
 
+def data_sample(transitions, num_states: int = DEFAULT_NUM_STATES,
+                seed: int = DEFAULT_STATE_SEED):
+  """(states, logged actions [S, A]) of the fixed sample of `transitions`.
+
+  The states are `sample_states` of the transitions' observations and the
+  actions those logged at the same rows: what every distance from the data
+  is measured on, in the sweep's FQE nodes and in the workdir cache alike.
+  """
+  index = sample_index(len(transitions.action), num_states, seed)
+  states = sample_states(transitions.observation, num_states, seed)
+  return states, np.asarray(transitions.action, np.float32)[index]
+
+
+def distance_from_data(policy_fn, sample) -> float:
+  """One policy's distance from the data on a `data_sample` (states, actions).
+
+  The FQE node computes it for every snapshot it screens, so the coordinator
+  knows each policy's distance before it picks the bootstrap candidates.
+  """
+  states, data_actions = sample
+  actions = np.asarray(policy_fn(states), np.float32)[:, None]
+  return float(data_distances(actions, data_actions)[0])
+
+
 def data_distances(actions: np.ndarray, data_actions: np.ndarray
                    ) -> np.ndarray:
   """[P] mean Euclidean distance of each policy's actions from the data's.
@@ -214,10 +238,7 @@ def workdir_actions(workdir: str, policy_ids: Sequence[str],
   if missing:
     from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
     dataset = dataset_lib.load_dataset(dataset_path, task)
-    transitions = dataset.transitions
-    states = sample_states(transitions.observation, num_states, seed)
-    index = sample_index(len(transitions.action), num_states, seed)
-    data_actions = np.asarray(transitions.action, np.float32)[index]
+    states, data_actions = data_sample(dataset.transitions, num_states, seed)
     new = policy_actions([paths[i] for i in missing], states)
     new_ids = [policy_ids[i] for i in missing]
     if cached_actions is None:

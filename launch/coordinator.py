@@ -115,6 +115,7 @@ class Coordinator:
     self._finished = threading.Event()
     self._finish_lock = threading.Lock()
     self._report_paths: Optional[Dict[str, str]] = None
+    self._queue_bootstrap()  # a resumed sweep whose screen was over
     self._check_finished()
 
   # RPC methods.
@@ -203,13 +204,19 @@ class Coordinator:
   def report_statistics(self, worker: str, task_id: str, policy_id: str,
                         orl: Dict[str, Any],
                         ope_curve: List[Dict[str, Any]],
-                        error: Optional[str] = None) -> None:
+                        error: Optional[str] = None,
+                        data_distance: Optional[float] = None) -> None:
     """An FQE worker's ORL statistics and OPE statistics along FQE steps.
 
     With `error` (FQE diverged) the task is recorded as failed with its cause,
-    keeping the statistics recorded before the failure.
+    keeping the statistics recorded before the failure. `data_distance` is
+    the snapshot's distance from the data, which the bootstrap candidates
+    are chosen by.
     """
     self._store.add_statistics(policy_id, 'orl', 0, orl)
+    if data_distance is not None:
+      self._store.add_statistics(policy_id, results_store.DATA_SOURCE, 0,
+                                 {'distance': float(data_distance)})
     for point in ope_curve:
       self._store.add_statistics(policy_id, 'ope', int(point['fqe_steps']),
                                  point['statistics'])
@@ -304,33 +311,11 @@ class Coordinator:
       time.sleep(0.5)
 
   def _queue_bootstrap(self) -> None:
-    """Once the FQE screen is over, queues the candidates' bootstrap FQE.
-
-    The candidates are the grid's `bootstrap_candidates` policies of highest
-    OPE V(s0) (ties to the first policy id); they are chosen once, recorded
-    in the run, and a resumed sweep keeps them.
-    """
-    grid = self._config['grid']
-    wanted = int(grid.get('bootstrap_candidates', 0))
-    if not wanted or self._store.run_value('bootstrap_candidates') is not None:
-      return
-    counts = self._store.counts()
-    fqe = counts.get(FQE, {})
-    if (not _training_finished(counts) or fqe.get(results_store.PENDING, 0) or
-        fqe.get(results_store.LEASED, 0)):
+    """Once the FQE screen is over, queues the candidates' bootstrap FQE."""
+    if self._store.run_value('bootstrap_rule') == BOOTSTRAP_RULE:
       return
     with self._finish_lock:
-      if self._store.run_value('bootstrap_candidates') is not None:
-        return
-      candidates = bootstrap_candidates(self._store.report_policies(), wanted)
-      for policy in candidates:
-        self._store.add_task(f'{BOOTSTRAP}/{policy["policy_id"]}', BOOTSTRAP, {
-            'policy_id': policy['policy_id'], 'path': policy['path'],
-            'num_replicates': int(grid.get('bootstrap_replicates', 8))})
-      self._store.set_run_value('bootstrap_candidates',
-                                [p['policy_id'] for p in candidates])
-      logging.info('FQE screen done: bootstrap FQE of %d candidates queued.',
-                   len(candidates))
+      queue_bootstrap(self._store, self._workdir, self._config)
 
   def _check_finished(self) -> None:
     if self._finished.is_set() or not self._store.all_finished():
@@ -350,20 +335,89 @@ class Coordinator:
       self._finished.set()
 
 
+# The rule `bootstrap_candidates` follows, recorded in the run when the
+# candidates are queued: a sweep whose candidates an older rule chose (one
+# without the name) gets the candidates this rule adds when it resumes.
+BOOTSTRAP_RULE = 'near_data_half'
+
+
+def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
+                    config: Mapping[str, Any]) -> int:
+  """Queues the bootstrap FQE of the candidates once the FQE screen is over.
+
+  The candidates (`bootstrap_candidates`) are chosen once, recorded in the
+  run with the rule's name, and a resumed sweep keeps them; one chosen by an
+  older rule keeps its candidates and adds the ones the current rule picks.
+  Before the screen is over (training or an `fqe` task still to do), or
+  with no bootstrap in the grid, it does nothing.
+
+  Returns:
+    How many candidates were added.
+  """
+  from launch import select_data  # pylint: disable=g-import-not-at-top
+  wanted = int(config['grid'].get('bootstrap_candidates', 0))
+  if not wanted or store.run_value('bootstrap_rule') == BOOTSTRAP_RULE:
+    return 0
+  counts = store.counts()
+  fqe = counts.get(FQE, {})
+  if (not _training_finished(counts) or fqe.get(results_store.PENDING, 0) or
+      fqe.get(results_store.LEASED, 0)):
+    return 0
+  policies = [p for p in store.report_policies()
+              if (p['statistics'].get('ope') or {}).get('v_s0') is not None]
+  # The screen measured every distance; an older sweep's come from the
+  # policy kernel's cache (or its snapshots, once).
+  select_data.attach_data_distances(workdir, policies,
+                                    config['dataset'].get('path'),
+                                    config.get('task'))
+  earlier = list(store.run_value('bootstrap_candidates') or [])
+  chosen = [p for p in bootstrap_candidates(policies, wanted)
+            if p['policy_id'] not in earlier]
+  by_id = {p['policy_id']: p for p in policies}
+  for policy_id in earlier + [p['policy_id'] for p in chosen]:
+    policy = by_id[policy_id]
+    store.add_task(f'{BOOTSTRAP}/{policy_id}', BOOTSTRAP, {
+        'policy_id': policy_id, 'path': policy['path'],
+        'num_replicates': int(config['grid'].get('bootstrap_replicates', 8))})
+  store.set_run_value('bootstrap_candidates',
+                      earlier + [p['policy_id'] for p in chosen])
+  store.set_run_value('bootstrap_rule', BOOTSTRAP_RULE)
+  if chosen and store.run_value('finished') is not None:
+    store.set_run_value('finished', None)  # it has work again
+  logging.info('FQE screen done: bootstrap FQE of %d candidates queued.',
+               len(chosen))
+  return len(chosen)
+
+
 def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
                          wanted: int) -> List[Mapping[str, Any]]:
-  """The `wanted` report.json policies of highest OPE V(s0), best first.
+  """The `wanted` report.json policies the bootstrap stage fits again.
 
-  Ties go to the lower policy id; policies without a finite OPE V(s0) (FQE
-  diverged or failed) are never candidates.
+  Half of them (rounded up) are the policies of highest OPE V(s0) among
+  those near the data (`evaluation.selection.near_data`: at most the median
+  distance from the data), the pool the default strategy picks from; the
+  rest are the highest OPE V(s0) of the others, for the strategies that
+  rank the whole grid. Without distances (none known) they are the `wanted`
+  highest. Ties go to the lower policy id; policies without a finite OPE
+  V(s0) (FQE diverged or failed) are never candidates.
   """
+  from evaluation import selection  # pylint: disable=g-import-not-at-top
   scored = []
   for policy in policies:
     value = (policy['statistics'].get('ope') or {}).get('v_s0')
     if value is not None and value == value:  # not NaN
       scored.append((-float(value), policy['policy_id'], policy))
-  return [policy for _, _, policy in sorted(scored, key=lambda t: t[:2])
-          [:wanted]]
+  ranked = [policy for _, _, policy in sorted(scored, key=lambda t: t[:2])]
+  near = selection.near_data(selection.Estimates.of(
+      [-value for value, _, _ in sorted(scored, key=lambda t: t[:2])],
+      data_distance=[p.get('data_distance') for p in ranked]))
+  if near.all():  # no distance known: every policy counts as near
+    return ranked[:wanted]
+  chosen = [p for p, is_near in zip(ranked, near) if is_near][
+      :(wanted + 1) // 2]
+  ids = {p['policy_id'] for p in chosen}
+  return chosen + [p for p in ranked if p['policy_id'] not in ids][
+      :wanted - len(chosen)]
 
 
 def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:

@@ -289,11 +289,17 @@ class FQEWorker(_Worker):
                      batch_size, niceness)
     self._dataset_files = dataset_files
     self._dataset = None
+    self._data_sample = None
 
   def setup(self):
-    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
+    # pylint: disable=g-import-not-at-top
+    from evaluation import policy_kernel
+    from offline import dataset as dataset_lib
+    # pylint: enable=g-import-not-at-top
     self._dataset = dataset_lib.load_dataset(self._dataset_files.path,
                                              self._dataset_files.task)
+    # The fixed states each snapshot's distance from the data is measured on.
+    self._data_sample = policy_kernel.data_sample(self._dataset.transitions)
 
   def _config(self, **changes):
     from agents import fqe  # pylint: disable=g-import-not-at-top
@@ -313,15 +319,20 @@ class FQEWorker(_Worker):
     from agents import fqe
     from agents import snapshots
     from agents import statistics
+    from evaluation import policy_kernel
     # pylint: enable=g-import-not-at-top
     loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
     orl = [statistics.compute_statistics(
         s.critic_fn, s.policy_fn, self._dataset, self._settings.discount)
            for s in loaded]
+    distances = [policy_kernel.distance_from_data(s.policy_fn,
+                                                  self._data_sample)
+                 for s in loaded]
     results = fqe.vectorized_fitted_q_evaluation(
         loaded, self._dataset, self._config(),
         on_progress=self._report_progress)
-    for task, snapshot_stats, result in zip(tasks, orl, results):
+    for task, snapshot_stats, distance, result in zip(tasks, orl, distances,
+                                                      results):
       error = None
       if result.error is None:
         fqe.save_fqe_critic(result, task['payload']['path'])
@@ -329,7 +340,7 @@ class FQEWorker(_Worker):
         error = f'{type(result.error).__name__}: {result.error}'
       self._coordinator.report_statistics(
           self._name, task['task_id'], task['payload']['policy_id'],
-          snapshot_stats, result.curve, error=error)
+          snapshot_stats, result.curve, error=error, data_distance=distance)
 
   def _bootstrap(self, tasks):
     # pylint: disable=g-import-not-at-top

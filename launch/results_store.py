@@ -22,6 +22,11 @@ RESULTS_FILE = 'results.sqlite'
 
 # The statistics source of the candidates' bootstrap FQE (launch.coordinator).
 BOOTSTRAP_SOURCE = 'ope_bootstrap'
+# The statistics source of each policy's distance from the data, measured by
+# the FQE node that screens it (`evaluation.policy_kernel.distance_from_data`),
+# one row {'distance': d} per policy; report policies carry it as
+# `data_distance`.
+DATA_SOURCE = 'data'
 # The keys a candidate's bootstrap lends its 'ope' statistics.
 _BOOTSTRAP_KEYS = ('v_s0_std', 'v_s0_replicates', 'num_replicates',
                    'confidence')
@@ -437,7 +442,10 @@ class ResultsStore:
         'SELECT * FROM statistics ORDER BY policy_id, source, fqe_steps'):
       stats.setdefault(row['policy_id'], {})[row['source']] = json.loads(
           row['stats'])
-    for sources in stats.values():
+    distances = {}
+    for policy_id, sources in stats.items():
+      distances[policy_id] = (sources.pop(DATA_SOURCE, None) or {}).get(
+          'distance')
       boot = sources.pop(BOOTSTRAP_SOURCE, None)
       if boot is not None and sources.get('ope'):
         sources['ope'] = with_bootstrap(sources['ope'], boot)
@@ -458,6 +466,7 @@ class ResultsStore:
           'gt_episodes': gt['episodes'] if gt else 0,
           'actual_value_halves': _halves(gt),
           'statistics': stats.get(row['policy_id'], {}),
+          'data_distance': distances.get(row['policy_id']),
       })
     return out
 

@@ -126,9 +126,11 @@ def attach_data_distances(workdir: str, policies: List[dict],
   """Sets each report policy's `data_distance` (None where unknown).
 
   The distance is `evaluation.policy_kernel.data_distances` on the sweep's
-  fixed state sample, cached with the policy kernel's actions. With
-  `compute` False (a mid-sweep report) only the cache is read, since
-  computing loads every new snapshot.
+  fixed state sample. A sweep's FQE nodes measure it as they screen each
+  snapshot (`ResultsStore.report_policies` already carries it); for the
+  policies of an older workdir it comes from the policy kernel's actions
+  cache, filled here if `compute`. With `compute` False (a mid-sweep report)
+  only the cache is read, since computing loads every new snapshot.
 
   Args:
     workdir: the sweep's directory.
@@ -136,22 +138,25 @@ def attach_data_distances(workdir: str, policies: List[dict],
       place; those with a snapshot `path` get a distance.
     dataset_path: the run's dataset.
     task: its task.
-    compute: compute what the cache lacks.
+    compute: compute what the store and the cache lack.
 
   Returns:
     None, or one sentence on why the distances could not be computed.
   """
-  known = policy_kernel.cached_data_distances(workdir)
+  known = {p['policy_id']: p['data_distance'] for p in policies
+           if p.get('data_distance') is not None}
+  if all(p['policy_id'] in known for p in policies if p.get('path')):
+    return None
+  known = {**policy_kernel.cached_data_distances(workdir), **known}
   missing = [p for p in policies
              if p.get('path') and p['policy_id'] not in known]
   problem = None
   if missing and compute and dataset_path and task:
-    chosen = [p for p in policies if p.get('path')]
     try:  # fills the cache with the missing policies' actions
       policy_kernel.workdir_actions(
-          workdir, [p['policy_id'] for p in chosen],
-          [p['path'] for p in chosen], dataset_path, task)
-      known = policy_kernel.cached_data_distances(workdir)
+          workdir, [p['policy_id'] for p in missing],
+          [p['path'] for p in missing], dataset_path, task)
+      known = {**policy_kernel.cached_data_distances(workdir), **known}
     except Exception as e:  # pylint: disable=broad-except
       # Never the report's end: a missing dataset, a snapshot TF cannot load.
       # The report is shared, so its sentence names no machine path; the

@@ -376,12 +376,14 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   results = results_store.results_path(workdir)
   run_config = config.run_config(summary)
   report = os.path.join(workdir, 'report', 'index.html')
+  candidates = 0
   if os.path.exists(results):
     store = results_store.ResultsStore(results)
     try:
       same = store.check_run(run_config, config.new_run)
       if (same and store.run_value('finished') is not None and
-          store.all_finished()):
+          store.all_finished() and
+          not coordinator_lib.queue_bootstrap(store, workdir, run_config)):
         # Nothing left to do: no program to start, only the report to
         # render again (from this code: a newer version's report).
         coordinator_lib.write_workdir_report(workdir, store)
@@ -392,6 +394,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
           print(f'ohs-sweep: {len(failed)} task(s) failed for good:\n' +
                 '\n'.join(failed), file=sys.stderr)
         return SweepOutcome(report=report, failed=failed)
+      # Candidates an older rule chose stay beside the current rule's.
+      candidates = len(store.run_value('bootstrap_candidates') or ())
     finally:
       store.close()
   log_dir = os.path.join(workdir, 'logs')
@@ -400,8 +404,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   gt = run_config['gt_episodes'] > 0
   totals = {'train': len(config.grid.cells), 'fqe': config.grid.num_policies}
   if config.grid.bootstrap_candidates:
-    totals['fqe_bootstrap'] = min(config.grid.bootstrap_candidates,
-                                  config.grid.num_policies)
+    totals['fqe_bootstrap'] = max(candidates, min(
+        config.grid.bootstrap_candidates, config.grid.num_policies))
   if gt:
     totals['gt'] = config.grid.num_policies
   print(f'ohs-sweep: {config.task}, grid {config.grid.name} '

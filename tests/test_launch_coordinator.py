@@ -274,8 +274,9 @@ def _bootstrap_config(candidates=2):
   return config
 
 
-def _screen(c, values):
-  """Runs every FQE task, policy i's OPE V(s0) being values[i]."""
+def _screen(c, values, distances=None):
+  """Runs every FQE task, policy i's OPE V(s0) being values[i] (and its
+  distance from the data distances[i], if given)."""
   done = 0
   while True:
     tasks = c.request('f', ['fqe', 'fqe_bootstrap'], limit=16)['tasks']
@@ -284,7 +285,8 @@ def _screen(c, values):
     for t in tasks:
       pid = t['payload']['policy_id']
       c.report_statistics('f', t['task_id'], pid, {'v_s0': 1.0}, [
-          {'fqe_steps': 10, 'statistics': {'v_s0': values[pid]}}])
+          {'fqe_steps': 10, 'statistics': {'v_s0': values[pid]}}],
+                          data_distance=(distances or {}).get(pid))
       done += 1
 
 
@@ -334,6 +336,74 @@ def test_bootstrap_candidates_skip_policies_without_an_estimate():
               policy('d', None), policy('e', 7.0)]
   got = coordinator_lib.bootstrap_candidates(policies, 3)
   assert [p['policy_id'] for p in got] == ['e', 'a', 'b']  # ties: lower id
+
+
+def test_bootstrap_candidates_are_half_near_the_data_half_overall():
+  def policy(pid, v_s0, distance):
+    return {'policy_id': pid, 'statistics': {'ope': {'v_s0': v_s0}},
+            'data_distance': distance}
+  # OPE order: f e d c b a; the median distance of the six is 0.35, so the
+  # near half is a, b, c (0.1-0.3).
+  policies = [policy('a', 1.0, 0.1), policy('b', 2.0, 0.2),
+              policy('c', 3.0, 0.3), policy('d', 4.0, 0.4),
+              policy('e', 5.0, 0.5), policy('f', 6.0, 0.6)]
+  got = coordinator_lib.bootstrap_candidates(policies, 4)
+  # The two best near (c, b), then the two best of the others (f, e).
+  assert [p['policy_id'] for p in got] == ['c', 'b', 'f', 'e']
+  # Odd: the near half gets the extra one (c, b, a), then f.
+  got = coordinator_lib.bootstrap_candidates(policies, 5)
+  assert [p['policy_id'] for p in got] == ['c', 'b', 'a', 'f', 'e']
+  # A near policy that is also the best overall is counted once.
+  policies[0]['statistics']['ope']['v_s0'] = 9.0
+  got = coordinator_lib.bootstrap_candidates(policies, 2)
+  assert [p['policy_id'] for p in got] == ['a', 'f']
+
+
+def test_the_screen_s_distances_choose_near_candidates(tmp_path):
+  c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=2))
+  _train_all(c)
+  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  values = dict(zip(ids, [3.0, 9.0, 1.0, 7.0]))
+  distances = dict(zip(ids, [0.2, 0.9, 0.1, 0.8]))
+  tasks = _screen(c, values, distances)
+  # Near half: ids[0], ids[2]; its best is ids[0] (3.0); then the best
+  # overall, ids[1] (9.0), where the old rule took ids[1] and ids[3].
+  assert [t['payload']['policy_id'] for t in tasks] == [ids[0], ids[1]]
+  assert c._store.run_value('bootstrap_rule') == coordinator_lib.BOOTSTRAP_RULE
+  by_id = {p['policy_id']: p for p in c._store.report_policies()}
+  assert [by_id[i]['data_distance'] for i in ids] == [0.2, 0.9, 0.1, 0.8]
+  assert 'data' not in by_id[ids[0]]['statistics']
+
+
+def test_a_sweep_an_older_rule_bootstrapped_adds_the_near_candidates(
+    tmp_path):
+  c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=2))
+  _train_all(c)
+  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  tasks = _screen(c, dict(zip(ids, [3.0, 9.0, 1.0, 7.0])),
+                  dict(zip(ids, [0.2, 0.9, 0.1, 0.8])))
+  stats = {'v_s0': 8.5, 'v_s0_std': 0.5, 'confidence': 0.9,
+           'v_s0_replicates': [8.0, 8.5, 9.0], 'num_replicates': 3,
+           'fqe_steps': 40, 'converged': True}
+  for t in tasks:
+    c.report_bootstrap('f', t['task_id'], t['payload']['policy_id'], stats)
+  assert c.is_finished()
+  # As an older sweep left it: the two best overall, no rule recorded.
+  store = c._store
+  store.set_run_value('bootstrap_candidates', [ids[1], ids[3]])
+  with store._transaction() as db:
+    db.execute("DELETE FROM run WHERE key='bootstrap_rule'")
+    db.execute('DELETE FROM tasks WHERE task_id=?',
+               (f'fqe_bootstrap/{ids[0]}',))
+  assert coordinator_lib.queue_bootstrap(store, str(tmp_path),
+                                         c._config) == 1
+  assert store.run_value('bootstrap_candidates') == [ids[1], ids[3], ids[0]]
+  assert store.run_value('finished') is None  # work again
+  counts = store.counts()['fqe_bootstrap']
+  assert counts == {'done': 1, 'pending': 2}  # ids[1] done, ids[3], ids[0]
+  # Once recorded, the rule is not applied again.
+  assert coordinator_lib.queue_bootstrap(store, str(tmp_path),
+                                         c._config) == 0
 
 
 def test_heartbeat_progress_reaches_the_sweep_s_bar(tmp_path):

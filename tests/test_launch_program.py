@@ -8,8 +8,10 @@ import time
 
 from absl.testing import absltest
 import launchpad as lp
+import numpy as np
 import pytest
 
+from evaluation import policy_kernel
 from launch import grids
 from launch import program as program_lib
 from launch import results_store
@@ -155,6 +157,18 @@ class SweepProgramTest(absltest.TestCase):
       self.assertGreater(high, p['statistics']['ope']['v_s0'])
       self.assertEqual(p['statistics']['ope']['num_replicates'],
                        grid.bootstrap_replicates)
+    # The FQE nodes measured each policy's distance from the data, as the
+    # policy kernel's cache measures it on the same states.
+    policy_kernel.workdir_actions(
+        config.workdir, [p['policy_id'] for p in policies],
+        [p['path'] for p in policies], dataset.path, 'cartpole_swingup')
+    cached = policy_kernel.cached_data_distances(config.workdir)
+    for p in policies:
+      self.assertAlmostEqual(p['data_distance'], cached[p['policy_id']],
+                             places=6)
+    # One candidate (of two) is among the near half, the default's pool.
+    median = np.median([p['data_distance'] for p in policies])
+    self.assertTrue(any(p['data_distance'] <= median for p in candidates))
 
 
 if __name__ == '__main__':
