@@ -8,6 +8,7 @@ Layout of a snapshot directory (docs/contracts.md), `WORKDIR/policies/<id>/`:
                   'state': float32 [B, O_s]} (`observation_spec`)
   critic/         SavedModel: (observation, action) -> mean Q [B] float32;
                   `logits(observation, action)` -> [B, atoms] if distributional
+                  (absent for a policy trained elsewhere, `agents.external`)
   snapshot.json   task, algorithm, hparams, learner_steps, observation_spec
                   (`spec_to_json`: {'shape', 'dtype'} per leaf),
                   observation_size (state tasks only), action_size,
@@ -179,15 +180,28 @@ def save_snapshot(path: str, policy_network: snt.Module,
     meta.setdefault('critic_support',
                     dataclasses.asdict(critic_network.support))
 
+  def write(tmp):
+    tf.saved_model.save(_PolicyExport(policy_network, observation_spec),
+                        os.path.join(tmp, POLICY_DIR))
+    save_critic(os.path.join(tmp, CRITIC_DIR), critic_network,
+                observation_spec, action_size)
+  return write_atomically(path, write, meta)
+
+
+def write_atomically(path: str, write: Callable[[str], None],
+                     meta: Dict[str, Any]) -> str:
+  """Makes snapshot directory `path` whole or not at all.
+
+  `write(tmp)` fills a temporary sibling directory with the SavedModels,
+  snapshot.json (`meta`) goes in last, and the directory is renamed into
+  place, replacing an older or incomplete one.
+  """
   parent = os.path.dirname(os.path.abspath(path))
   os.makedirs(parent, exist_ok=True)
   tmp = os.path.join(parent,
                      f'.tmp-{os.path.basename(path)}-{uuid.uuid4().hex[:8]}')
   try:
-    tf.saved_model.save(_PolicyExport(policy_network, observation_spec),
-                        os.path.join(tmp, POLICY_DIR))
-    save_critic(os.path.join(tmp, CRITIC_DIR), critic_network,
-                observation_spec, action_size)
+    write(tmp)
     with open(os.path.join(tmp, SNAPSHOT_JSON), 'w') as f:
       json.dump(meta, f, indent=2, sort_keys=True)
     if os.path.exists(path):  # An older, incomplete or replaced snapshot.
@@ -205,7 +219,9 @@ class Snapshot:
 
   Attributes:
     policy_fn: numpy pi_e, observation [B, obs] -> action [B, A].
-    critic_fn: numpy mean Q, (observation [B, obs], action [B, A]) -> [B].
+    critic_fn: numpy mean Q, (observation [B, obs], action [B, A]) -> [B];
+      None for a policy trained elsewhere (`agents.external`), which brings
+      no critic, so it has no ORL statistics.
     meta: the snapshot.json contents.
     policy_tf: the TF pi_e (callable inside tf.function graphs).
     critic_tf: the TF mean-Q callable.
@@ -213,10 +229,10 @@ class Snapshot:
     path: the snapshot directory.
   """
   policy_fn: Callable[[np.ndarray], np.ndarray]
-  critic_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
+  critic_fn: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]]
   meta: Dict[str, Any]
   policy_tf: Callable[[tf.Tensor], tf.Tensor]
-  critic_tf: Callable[[tf.Tensor, tf.Tensor], tf.Tensor]
+  critic_tf: Optional[Callable[[tf.Tensor, tf.Tensor], tf.Tensor]]
   critic_logits_tf: Optional[Callable[[tf.Tensor, tf.Tensor], tf.Tensor]]
   path: str
 
@@ -265,6 +281,12 @@ def load_critic(path: str):
           None if logits is None else RestoredFunction(module, logits, path))
 
 
+def load_snapshot_meta(path: str) -> Dict[str, Any]:
+  """A complete snapshot's snapshot.json, without loading its models."""
+  with open(os.path.join(path, SNAPSHOT_JSON)) as f:
+    return json.load(f)
+
+
 def load_snapshot(path: str) -> Snapshot:
   """Loads a snapshot written by `save_snapshot`.
 
@@ -278,16 +300,21 @@ def load_snapshot(path: str) -> Snapshot:
     raise SnapshotError(
         f'{path} is not a complete policy snapshot (no {SNAPSHOT_JSON}); '
         'train its cell again or point to a directory under WORKDIR/policies.')
-  with open(os.path.join(path, SNAPSHOT_JSON)) as f:
-    meta = json.load(f)
+  meta = load_snapshot_meta(path)
   policy_dir = os.path.join(path, POLICY_DIR)
   policy_module = tf.saved_model.load(policy_dir)
   policy_tf = RestoredFunction(policy_module, policy_module.__call__,
                                policy_dir)
-  critic_tf, critic_logits = load_critic(os.path.join(path, CRITIC_DIR))
 
   def policy_fn(observation: np.ndarray) -> np.ndarray:
     return policy_tf(observation).numpy()
+
+  critic_dir = os.path.join(path, CRITIC_DIR)
+  if not os.path.isdir(critic_dir):  # a policy trained elsewhere
+    return Snapshot(policy_fn=policy_fn, critic_fn=None, meta=meta,
+                    policy_tf=policy_tf, critic_tf=None,
+                    critic_logits_tf=None, path=path)
+  critic_tf, critic_logits = load_critic(critic_dir)
 
   def critic_fn(observation: np.ndarray, action: np.ndarray) -> np.ndarray:
     return critic_tf(observation, action).numpy()

@@ -22,6 +22,9 @@ from launch import grids
 from launch import results_store
 
 TRAIN, FQE, GT, BOOTSTRAP = 'train', 'fqe', 'gt', 'fqe_bootstrap'
+# The algorithm of policies trained elsewhere (agents.external.EXTERNAL; this
+# node does not import TensorFlow).
+EXTERNAL = 'external'
 # The run-table key of the data's own values (Coordinator's dataset_values).
 DATASET_VALUES = 'dataset_values'
 KINDS = (TRAIN, FQE, GT, BOOTSTRAP)
@@ -103,12 +106,19 @@ class Coordinator:
     if resumed:
       logging.info('Resuming %s: %d interrupted tasks handed out again.',
                    workdir, released)
-    grid = grids.grid_from_json(config['grid'], config['grid']['name'])
+    external = config.get('policies')
+    grid = grids.grid_from_json(config['grid'], config['grid']['name'],
+                                allow_empty=bool(external))
     for cell in grid.cells:
       self._store.add_task(f'train/{cell.cell_id}', TRAIN, {
           'cell_id': cell.cell_id, 'algorithm': cell.algorithm,
           'hparams': cell.hparams_dict,
           'snapshot_steps': list(cell.snapshot_steps)})
+    # Policies trained elsewhere (already imported into WORKDIR/policies by
+    # ohs-sweep): evaluated from the start, like a snapshot just saved.
+    for policy_id in (external or {}).get('ids', ()):
+      self._add_policy(policy_id, policy_id, EXTERNAL, {}, 0,
+                       os.path.join(workdir, 'policies', policy_id))
     # Worker name -> time of its last call; workers told the sweep is over.
     self._last_contact: Dict[str, float] = {}
     self._released = set()
@@ -194,8 +204,15 @@ class Coordinator:
     if task is None:
       raise ValueError(f'Unknown task {task_id!r}.')
     cell = task['payload']
-    self._store.add_policy(policy_id, cell['cell_id'], cell['algorithm'],
-                           cell['hparams'], learner_steps, path)
+    self._add_policy(policy_id, cell['cell_id'], cell['algorithm'],
+                     cell['hparams'], learner_steps, path)
+
+  def _add_policy(self, policy_id: str, cell_id: str, algorithm: str,
+                  hparams: Mapping[str, Any], learner_steps: int,
+                  path: str) -> None:
+    """Records a policy and queues its FQE and ground truth."""
+    self._store.add_policy(policy_id, cell_id, algorithm, hparams,
+                           learner_steps, path)
     evaluation = {'policy_id': policy_id, 'path': path}
     self._store.add_task(f'fqe/{policy_id}', FQE, evaluation)
     if self._config.get('gt_episodes', 0) > 0:
@@ -213,7 +230,8 @@ class Coordinator:
     the snapshot's distance from the data, which the bootstrap candidates
     are chosen by.
     """
-    self._store.add_statistics(policy_id, 'orl', 0, orl)
+    if orl:  # a policy trained elsewhere has no critic, so no ORL
+      self._store.add_statistics(policy_id, 'orl', 0, orl)
     if data_distance is not None:
       self._store.add_statistics(policy_id, results_store.DATA_SOURCE, 0,
                                  {'distance': float(data_distance)})

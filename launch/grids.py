@@ -302,8 +302,13 @@ def load_grid(name_or_path: str) -> Grid:
       os.path.basename(name_or_path))[0]))
 
 
-def grid_from_json(spec: Mapping[str, Any], name: str) -> Grid:
-  """Builds a grid from its JSON form (the inverse of Grid.to_json)."""
+def grid_from_json(spec: Mapping[str, Any], name: str,
+                   allow_empty: bool = False) -> Grid:
+  """Builds a grid from its JSON form (the inverse of Grid.to_json).
+
+  `allow_empty`: a grid without cells is valid (a sweep of policies trained
+  elsewhere, `ohs-sweep --policies`, trains nothing).
+  """
   try:
     if 'cells' in spec:
       cells = tuple(
@@ -317,7 +322,7 @@ def grid_from_json(spec: Mapping[str, Any], name: str) -> Grid:
   except (KeyError, TypeError) as e:
     raise GridError(f'Grid {name!r} lacks or misuses the field {e}; see '
                     'launch/grids.py:load_grid for the format.') from None
-  if not cells:
+  if not cells and not allow_empty:
     raise GridError(f'Grid {name!r} has no cells; add at least one.')
   for cell in cells:
     if not cell.snapshot_steps or min(cell.snapshot_steps) <= 0:

@@ -322,8 +322,9 @@ class FQEWorker(_Worker):
     from evaluation import policy_kernel
     # pylint: enable=g-import-not-at-top
     loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
-    orl = [statistics.compute_statistics(
-        s.critic_fn, s.policy_fn, self._dataset, self._settings.discount)
+    orl = [None if s.critic_fn is None else  # trained elsewhere: no critic
+           statistics.compute_statistics(
+               s.critic_fn, s.policy_fn, self._dataset, self._settings.discount)
            for s in loaded]
     distances = [policy_kernel.distance_from_data(s.policy_fn,
                                                   self._data_sample)

@@ -11,6 +11,10 @@
                                v              v
                        [coordinator] --> results.sqlite --> report/
 
+With --policies (policies trained elsewhere, `agents.external`) there is
+nothing to train: the program has no learners, no Reverb server and no loader,
+and the coordinator queues FQE and ground truth of each policy at once.
+
 Every edge is an argument of the node it enters: a Reverb or Courier handle,
 or a typed settings object (`nodes.WorkerSettings`, `nodes.DatasetFiles`).
 The learners sample the dataset from Reverb; FQE reads the same files itself
@@ -48,6 +52,9 @@ class SweepConfig:
       default, `coordinator.default_fqe_batch_size`).
     new_run: discard a different run found in the workdir.
     seed: base seed of the learners.
+    policies_dir: policies trained elsewhere (`agents.external`), one
+      SavedModel per subdirectory, evaluated instead of training the grid's
+      cells (the grid then gives FQE, ground truth and the bootstrap only).
     evaluation_niceness: how much lower the FQE and actor processes' CPU
       priority is than the learners' (Linux niceness; 0: the same). The
       learners then train at their own speed while evaluation takes the
@@ -69,14 +76,26 @@ class SweepConfig:
   new_run: bool = False
   seed: int = 0
   evaluation_niceness: int = 0
+  policies_dir: Optional[str] = None
 
   def __post_init__(self):
     if self.fqe_batch_size is None:
       object.__setattr__(self, 'fqe_batch_size',
                          coordinator_lib.default_fqe_batch_size(self.task))
+    if self.policies_dir and self.grid.cells:  # they replace the grid's
+      object.__setattr__(self, 'grid',
+                         dataclasses.replace(self.grid, cells=()))
+
+  @property
+  def num_policies(self) -> int:
+    """The grid's snapshots, or the policies --policies brings."""
+    from agents import external  # pylint: disable=g-import-not-at-top
+    return (self.grid.num_policies +
+            len(external.policy_names(self.policies_dir)))
 
   def run_config(self, dataset_summary: Dict[str, Any]) -> Dict[str, Any]:
     """The JSON config stored in results.sqlite; a restart must match it."""
+    from agents import external  # pylint: disable=g-import-not-at-top
     return {
         'task': self.task,
         'dataset': {'path': os.path.abspath(self.dataset_path),
@@ -89,7 +108,34 @@ class SweepConfig:
         'fqe': self.grid.fqe_dict,
         'seed': self.seed,
         'workdir': os.path.abspath(self.workdir),
+        **({'policies': {
+            'source': os.path.abspath(self.policies_dir),
+            'ids': list(external.policy_names(self.policies_dir))}}
+           if self.policies_dir else {}),
     }
+
+
+def import_external_policies(config: SweepConfig, dataset) -> None:
+  """Writes --policies' SavedModels as snapshots in WORKDIR/policies.
+
+  Each is checked against the task and tried on the dataset's fixed state
+  sample first (`agents.external.import_policy`), so a policy that does not
+  fit is refused before any node starts; a resumed sweep keeps the ones
+  imported before. Nothing to do without `config.policies_dir`.
+
+  Raises:
+    agents.external.ExternalPolicyError: a policy does not fit.
+  """
+  if not config.policies_dir:
+    return
+  # pylint: disable=g-import-not-at-top
+  from agents import external
+  from evaluation import policy_kernel
+  # pylint: enable=g-import-not-at-top
+  external.import_policies(
+      config.policies_dir, config.task,
+      os.path.join(config.workdir, 'policies'),
+      policy_kernel.sample_states(dataset.transitions.observation))
 
 
 def make_program(config: SweepConfig, dataset,
@@ -113,14 +159,17 @@ def make_program(config: SweepConfig, dataset,
   files = nodes.DatasetFiles(path=dataset.path, task=dataset.task)
   heartbeat_seconds = min(10.0, config.lease_seconds / 4)
 
-  with program.group('dataset'):
-    dataset_server = program.add_node(
-        lp.ReverbNode(reverb_dataset.make_tables_fn(dataset)))
+  # Only learners sample from Reverb: policies trained elsewhere
+  # (--policies) need neither the server nor its loader.
+  if config.grid.cells:
+    with program.group('dataset'):
+      dataset_server = program.add_node(
+          lp.ReverbNode(reverb_dataset.make_tables_fn(dataset)))
 
-  with program.group('dataset_loader'):
-    program.add_node(lp.CourierNode(
-        reverb_dataset.DatasetLoader, dataset_server, files.path, files.task,
-        transitions=settings.data_mode == 'stream'))
+    with program.group('dataset_loader'):
+      program.add_node(lp.CourierNode(
+          reverb_dataset.DatasetLoader, dataset_server, files.path, files.task,
+          transitions=settings.data_mode == 'stream'))
 
   with program.group('coordinator'):
     coordinator = program.add_node(lp.CourierNode(
@@ -132,12 +181,13 @@ def make_program(config: SweepConfig, dataset,
         dataset_values={'mean_discounted_return': float(
             dataset.discounted_returns(config.grid.discount).mean())}))
 
-  with program.group('learner'):
-    for i in range(config.num_learners):
-      program.add_node(lp.CourierNode(
-          nodes.LearnerWorker, coordinator, dataset_server, settings,
-          index=i, threads=config.threads_per_worker,
-          heartbeat_seconds=heartbeat_seconds))
+  if config.grid.cells:
+    with program.group('learner'):
+      for i in range(config.num_learners):
+        program.add_node(lp.CourierNode(
+            nodes.LearnerWorker, coordinator, dataset_server, settings,
+            index=i, threads=config.threads_per_worker,
+            heartbeat_seconds=heartbeat_seconds))
 
   with program.group('fqe'):
     for i in range(config.num_fqe):

@@ -69,6 +69,16 @@ _EVALUATION_NICENESS = flags.DEFINE_integer(
     "the learners' (Linux niceness, 0-19; local_mp only): learners train at "
     'their own speed and evaluation takes the cycles they leave. 0 shares '
     'the cores evenly.')
+_POLICIES = flags.DEFINE_string(
+    'policies', None,
+    'Evaluate policies trained elsewhere instead of training the grid: a '
+    'directory with one subdirectory per policy, each a TensorFlow '
+    'SavedModel of a policy network as Acme writes one '
+    '(tf.saved_model.save(acme.tf.savers.make_snapshot(network), DIR/<name>))'
+    ', called on a batch of the task\'s observations and returning a batch '
+    'of actions. The grid then gives FQE, ground truth and the bootstrap '
+    'only; there are no ORL statistics (no critic of their own). State '
+    'tasks only.')
 _NEW_RUN = flags.DEFINE_bool(
     'new_run', False, 'Discard a different run found in the workdir.')
 
@@ -372,6 +382,9 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   dataset = dataset_lib.load_dataset(config.dataset_path, config.task)
   summary = dataset.summary()
   workdir = config.workdir
+  # Refuses a policy trained elsewhere that does not fit before any node
+  # starts.
+  program_lib.import_external_policies(config, dataset)
   os.makedirs(workdir, exist_ok=True)
   results = results_store.results_path(workdir)
   run_config = config.run_config(summary)
@@ -402,15 +415,21 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   lp_utils.set_logging_dir(log_dir)
   program = program_lib.make_program(config, dataset)
   gt = run_config['gt_episodes'] > 0
-  totals = {'train': len(config.grid.cells), 'fqe': config.grid.num_policies}
+  num_policies = config.num_policies
+  totals = {'fqe': num_policies}
+  if config.grid.cells:
+    totals = {'train': len(config.grid.cells), **totals}
   if config.grid.bootstrap_candidates:
     totals['fqe_bootstrap'] = max(candidates, min(
-        config.grid.bootstrap_candidates, config.grid.num_policies))
+        config.grid.bootstrap_candidates, num_policies))
   if gt:
-    totals['gt'] = config.grid.num_policies
-  print(f'ohs-sweep: {config.task}, grid {config.grid.name} '
-        f'({len(config.grid.cells)} cells, {config.grid.num_policies} '
-        f'policies), workdir {workdir}; node logs in {log_dir}')
+    totals['gt'] = num_policies
+  what = (f'{num_policies} policies from {config.policies_dir}, grid '
+          f'{config.grid.name}\'s evaluation' if config.policies_dir else
+          f'grid {config.grid.name} ({len(config.grid.cells)} cells, '
+          f'{num_policies} policies)')
+  print(f'ohs-sweep: {config.task}, {what}, workdir {workdir}; node logs in '
+        f'{log_dir}')
   warning = pixel_cost_warning(config.task, config.grid)
   if warning:
     print(warning, file=sys.stderr)
@@ -462,7 +481,8 @@ def main(argv):
   # pylint: enable=g-import-not-at-top
   specs.task_spec(_TASK.value)
   grid = grids.load_grid(_GRID.value)
-  workdir = _WORKDIR.value or default_workdir(_TASK.value, _GRID.value)
+  workdir = _WORKDIR.value or default_workdir(
+      _TASK.value, os.path.normpath(_POLICIES.value or _GRID.value))
   print(f'ohs-sweep: the report will be at '
         f'{os.path.join(workdir, "report", "index.html")}; open it any time '
         'once training has started: it is rewritten about every minute as '
@@ -482,6 +502,7 @@ def main(argv):
       num_actors=_NUM_ACTORS.value, threads_per_worker=_THREADS.value,
       gt_episodes=_GT_EPISODES.value, lease_seconds=_LEASE.value,
       fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value,
+      policies_dir=_POLICIES.value,
       evaluation_niceness=(_EVALUATION_NICENESS.value
                            if launch_type == 'local_mp' else 0))
   if not 0 <= _EVALUATION_NICENESS.value <= 19:
