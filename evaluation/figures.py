@@ -7,8 +7,10 @@ Each function takes the report's data and returns a `matplotlib.figure.Figure`
 (or None when there is nothing to draw). Figures are built with the object
 API on the Agg canvas, so importing this module never changes the user's
 pyplot backend. Algorithms are coloured as in the paper: BC red, CRR green,
-D4PG blue; algorithms the paper does not name take colours from a fallback
-palette in the order they appear; "all" is grey.
+D4PG blue; policies trained elsewhere (`report_data.EXTERNAL`) cyan;
+algorithms the paper does not name take colours from a fallback palette in
+the order they appear; "all" is grey. A figure with a row per critic draws
+only the critics its data has (no ORL row for policies trained elsewhere).
 """
 
 import math
@@ -24,6 +26,9 @@ from evaluation import report_data
 from evaluation import report_selection
 
 ALGORITHM_COLOURS = {'bc': '#e53935', 'crr': '#44a047', 'd4pg': '#1e88e5'}
+# Its own colour (none of the fallback palette's), so that it does not change
+# with the other algorithms of the sweep.
+EXTERNAL_COLOUR = '#00acc1'
 FALLBACK_PALETTE = ('#8e24aa', '#fb8c00', '#00897b', '#6d4c41', '#d81b60',
                     '#3949ab', '#c0ca33', '#546e7a')
 ALL_COLOUR = '#757575'
@@ -48,6 +53,8 @@ def algorithm_colours(names: Sequence[str]) -> Dict[str, str]:
     if name in colours:
       continue
     colours[name] = ALGORITHM_COLOURS.get(name.lower())
+    if name == report_data.EXTERNAL:
+      colours[name] = EXTERNAL_COLOUR
     if colours[name] is None:
       colours[name] = FALLBACK_PALETTE[unknown % len(FALLBACK_PALETTE)]
       unknown += 1
@@ -57,6 +64,8 @@ def algorithm_colours(names: Sequence[str]) -> Dict[str, str]:
 def display_name(algorithm: str) -> str:
   if algorithm == report_data.ALL:
     return 'All'
+  if algorithm == report_data.EXTERNAL:
+    return 'External'
   return algorithm.upper() if algorithm.lower() in ALGORITHM_COLOURS else (
       algorithm)
 
@@ -98,15 +107,19 @@ def _gt_points(policies, critic, key='v_s0'):
 
 def estimates_vs_actual(policies, task: str = '') -> Optional[
     mpl_figure.Figure]:
-  """Fig. 4: V(s0) estimate against actual value, ORL top row, OPE bottom."""
+  """Fig. 4: V(s0) estimate against actual value, ORL top row, OPE bottom.
+
+  A critic no policy has (ORL of policies trained elsewhere) has no row.
+  """
   names = report_data.algorithms(policies)
   colours = algorithm_colours(names)
-  points = {c: _gt_points(policies, c) for c in report_data.CRITICS}
+  shown = report_data.critics(policies)
+  points = {c: _gt_points(policies, c) for c in shown}
   if not any(points.values()):
     return None
   with matplotlib.rc_context(_RC):
-    fig, axes = _new_figure(2, 1, 4.6, 8.0)
-    for ax, critic in zip(axes[:, 0], report_data.CRITICS):
+    fig, axes = _new_figure(len(shown), 1, 4.6, 4.0 * len(shown))
+    for ax, critic in zip(axes[:, 0], shown):
       pts = points[critic]
       for name in names:
         mine = [p for p in pts if p[3] == name]
@@ -133,16 +146,22 @@ def estimates_vs_actual(policies, task: str = '') -> Optional[
 
 
 def overestimation(policies) -> Optional[mpl_figure.Figure]:
-  """Fig. 5: distribution of V(s0) - actual value per algorithm."""
+  """Fig. 5: distribution of V(s0) - actual value per algorithm.
+
+  One row per critic some policy has; an algorithm without the critic
+  (policies trained elsewhere, in the ORL row) keeps its empty slot, so the
+  rows' columns line up.
+  """
   names = report_data.algorithms(policies)
   colours = algorithm_colours(names)
-  points = {c: _gt_points(policies, c) for c in report_data.CRITICS}
+  shown = report_data.critics(policies)
+  points = {c: _gt_points(policies, c) for c in shown}
   if not any(points.values()):
     return None
   rng = np.random.default_rng(0)
   with matplotlib.rc_context(_RC):
-    fig, axes = _new_figure(2, 1, 4.6, 6.4)
-    for ax, critic in zip(axes[:, 0], report_data.CRITICS):
+    fig, axes = _new_figure(len(shown), 1, 4.6, 3.2 * len(shown))
+    for ax, critic in zip(axes[:, 0], shown):
       data = [[p[1] - p[0] for p in points[critic] if p[3] == n]
               for n in names]
       positions = [i for i, d in enumerate(data) if d]
@@ -203,19 +222,41 @@ def _column_title(key):
   return statistic_label(key)
 
 
+def _metric_groups(metric_rows):
+  """The rows' algorithm groups in their order, "all" last.
+
+  A group may lack the first critic's rows (policies trained elsewhere have
+  no ORL), so first appearance alone would put it after "all".
+  """
+  found = list(dict.fromkeys(m['algorithm'] for m in metric_rows))
+  return ([g for g in found if g != report_data.ALL] +
+          [g for g in found if g == report_data.ALL])
+
+
+def _shown_critics(metric_rows):
+  """The critics of CRITICS the metric rows have, in that order."""
+  found = {m['critic'] for m in metric_rows}
+  return [c for c in report_data.CRITICS if c in found]
+
+
 def _metric_bars(metric_rows, value, interval, best_soft_opc, ylabel,
                  ylim=None, baseline=None):
-  """Rows ORL/OPE, one column per statistic, one bar per algorithm group."""
+  """Rows ORL/OPE, one column per statistic, one bar per algorithm group.
+
+  Only the critics the rows have: a report without ORL has the OPE row only.
+  """
   if not metric_rows:
     return None
-  groups = list(dict.fromkeys(m['algorithm'] for m in metric_rows))
+  groups = _metric_groups(metric_rows)
   colours = algorithm_colours(groups)
   index = {(m['critic'], m['statistic'], m['algorithm']): m
            for m in metric_rows}
-  cols = max(len(_panel_keys(best_soft_opc, c)) for c in report_data.CRITICS)
+  shown = _shown_critics(metric_rows)
+  cols = max(len(_panel_keys(best_soft_opc, c)) for c in shown)
   with matplotlib.rc_context(_RC):
-    fig, axes = _new_figure(2, cols, 2.35 * cols + 0.6, 5.4, sharey=True)
-    for r, critic in enumerate(report_data.CRITICS):
+    fig, axes = _new_figure(len(shown), cols, 2.35 * cols + 0.6,
+                            2.7 * len(shown), sharey=True)
+    for r, critic in enumerate(shown):
       keys = _panel_keys(best_soft_opc, critic)
       for c in range(cols):
         ax = axes[r, c]
@@ -289,11 +330,13 @@ def abs_error(metric_rows) -> Optional[mpl_figure.Figure]:
           if m['statistic'] == 'v_s0' and m['abs_error'] is not None]
   if not rows:
     return None
-  groups = list(dict.fromkeys(m['algorithm'] for m in metric_rows))
+  groups = _metric_groups(metric_rows)
   colours = algorithm_colours(groups)
+  shown = _shown_critics(rows)
   with matplotlib.rc_context(_RC):
-    fig, axes = _new_figure(1, 2, 6.4, 2.8, sharey=True)
-    for ax, critic in zip(axes[0], report_data.CRITICS):
+    fig, axes = _new_figure(1, len(shown), 3.2 * len(shown), 2.8,
+                            sharey=True)
+    for ax, critic in zip(axes[0], shown):
       for i, group in enumerate(groups):
         m = [r for r in rows if r['critic'] == critic
              and r['algorithm'] == group]

@@ -1,7 +1,9 @@
 """policies.csv, metrics.csv, strategies.csv: report.json's content as tables.
 
 One row per policy (its hyperparameters as `hparams.<name>` columns, every
-statistic of both critics as `<critic>_<statistic>`, OPE V(s0)'s bootstrap
+statistic of each critic the report shows as `<critic>_<statistic>` (no ORL
+columns when no policy has ORL: policies trained elsewhere have no critic of
+their own, nor learner steps: empty cells), OPE V(s0)'s bootstrap
 std and interval, FQE's steps and convergence, and each selection strategy's
 score as `score_<strategy>`), one row per metric object (per-k values as
 `regret_at_<k>` and so on) and one row per (strategy, algorithm group) with
@@ -76,9 +78,11 @@ def _policy_rows(report) -> List[Dict[str, Any]]:
     row = {k: p.get(k) for k in (
         'policy_id', 'algorithm', 'cell_id', 'learner_steps', 'actual_value',
         'actual_value_stderr', 'gt_episodes', 'data_distance')}
+    if report_data.is_external(p):
+      row['learner_steps'] = None  # Trained elsewhere: its 0 counts nothing.
     for h in hparams:
       row[f'hparams.{h}'] = (p.get('hparams') or {}).get(h)
-    for critic in report_data.CRITICS:
+    for critic in report.get('critics', report_data.CRITICS):
       for key in keys:
         row[f'{critic}_{key}'] = report_data.statistic_value(p, critic, key)
         if report_data.base_statistic(key) == report_data.SOFT_OPC:

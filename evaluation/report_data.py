@@ -4,8 +4,12 @@ Works on the `report.json` policy objects (see docs/contracts.md). Statistic
 keys are flat: `v_s0`, `soft_opc_p50` (one per Soft OPC threshold found in the
 data), `avg_q`, `td_err`. A policy without a statistic (FQE not finished yet)
 or without ground truth is left out of the metrics that need it, so a report
-rendered mid-sweep is correct for what is finished. The recommendation and
-the strategies compared for it are `evaluation.report_selection`'s.
+rendered mid-sweep is correct for what is finished. A critic source no
+policy has (ORL of a sweep of policies trained elsewhere, which have no
+critic of their own) is left out of every table (`critics`), so the report
+shows no columns, rows or panels that could only be empty. The
+recommendation and the strategies compared for it are
+`evaluation.report_selection`'s.
 """
 
 import math
@@ -18,10 +22,20 @@ from evaluation import metrics
 from agents import statistics
 
 CRITICS = ('orl', 'ope')
+ORL = 'orl'
 ALL = 'all'
 SOFT_OPC = 'soft_opc'
 # Paper order for the algorithms it names; others follow, sorted.
 KNOWN_ALGORITHMS = ('bc', 'crr', 'd4pg')
+# The algorithm of a policy trained elsewhere and only evaluated here
+# (`ohs-sweep --policies`; the same string as agents.external.EXTERNAL, not
+# imported, so the report needs no TensorFlow). Such a policy has OPE
+# statistics only, no hyperparameters and no learner steps of ours; its group
+# comes after the algorithms trained here.
+EXTERNAL = 'external'
+NO_ORL_NOTE = ('ORL statistics do not exist for policies trained elsewhere '
+               '(they have no critic of their own), so only OPE (FQE) '
+               'statistics are shown.')
 
 
 def is_number(x) -> bool:
@@ -34,11 +48,51 @@ def has_ground_truth(policy: Mapping[str, Any]) -> bool:
   return is_number(policy.get('actual_value'))
 
 
+def is_external(policy: Mapping[str, Any]) -> bool:
+  """Whether the policy was trained elsewhere (no learner, no ORL critic)."""
+  return policy.get('algorithm') == EXTERNAL
+
+
 def algorithms(policies: Sequence[Mapping[str, Any]]) -> List[str]:
-  """Algorithm names found in the data, the paper's first."""
+  """Algorithm names found in the data, the paper's first, external last."""
   names = {p['algorithm'] for p in policies}
   known = [a for a in KNOWN_ALGORITHMS if a in names]
-  return known + sorted(names - set(known))
+  last = [EXTERNAL] if EXTERNAL in names else []
+  return known + sorted(names - set(known) - set(last)) + last
+
+
+def has_critic(policy: Mapping[str, Any], critic: str) -> bool:
+  return bool((policy.get('statistics') or {}).get(critic))
+
+
+def critics(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+  """The critic sources of CRITICS that at least one policy has.
+
+  The others would be columns, metric rows and figure panels with nothing
+  in them: ORL when every policy was trained elsewhere, either source
+  before FQE has reported for any policy (ORL arrives with OPE).
+  """
+  return [c for c in CRITICS if any(has_critic(p, c) for p in policies)]
+
+
+def notes(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+  """Sentences the report states about its content, shown near its top.
+
+  Policies trained elsewhere lack ORL statistics by nature, not because
+  their evaluation has not finished; the report says so, so that a reader
+  does not wait for them. With no ORL at all it is NO_ORL_NOTE; in a mixed
+  sweep, which policies the ORL metrics are over.
+  """
+  external = [p for p in policies if is_external(p) and not has_critic(p, ORL)]
+  if not external:
+    return []
+  with_orl = sum(has_critic(p, ORL) for p in policies)
+  if not with_orl:
+    return [NO_ORL_NOTE]
+  return [f'ORL statistics do not exist for the {len(external)} policies '
+          'trained elsewhere (they have no critic of their own), so their '
+          'ORL cells are empty and every ORL metric is over the '
+          f'{with_orl} policies trained here that have them.']
 
 
 def soft_opc_keys(policies: Sequence[Mapping[str, Any]]) -> List[str]:
@@ -166,13 +220,21 @@ def metrics_table(policies, ks: Sequence[int] = metrics.DEFAULT_K,
                   num_resamples: int = metrics.BOOTSTRAP_RESAMPLES,
                   confidence: float = metrics.CONFIDENCE,
                   seed: int = 0) -> List[Dict[str, Any]]:
-  """Metrics of every (critic, statistic, algorithm); [] without any truth."""
+  """Metrics of every (critic, statistic, algorithm); [] without any truth.
+
+  Only the critics some policy has (`critics`), and per algorithm only the
+  critics some policy of it has: policies trained elsewhere have no ORL, so
+  a mixed sweep has no ORL rows for their group (rows that could only be
+  empty), and its ORL rows over all policies rank those trained here.
+  """
   if not any(has_ground_truth(p) for p in policies):
     return []
   return [metric_entry(policies, critic, key, group, ks, num_resamples,
                        confidence, seed)
-          for critic in CRITICS for key in statistic_keys(policies)
-          for group in groups(policies)]
+          for critic in critics(policies) for key in statistic_keys(policies)
+          for group in groups(policies)
+          if group == ALL or any(in_group(p, group) and has_critic(p, critic)
+                                 for p in policies)]
 
 
 def best_soft_opc(metric_rows, policies) -> Dict[str, Optional[str]]:
@@ -181,10 +243,11 @@ def best_soft_opc(metric_rows, policies) -> Dict[str, Optional[str]]:
   This is how the paper reports Soft OPC ("we try different values for this
   threshold and pick the best one"); it uses ground truth, so the figures
   label it. Without ground truth (or all NaN) the first threshold is used.
+  Only the critics some policy has.
   """
   keys = [f'{SOFT_OPC}_{k}' for k in soft_opc_keys(policies)]
   out = {}
-  for critic in CRITICS:
+  for critic in critics(policies):
     scores = {m['statistic']: m['spearman'] for m in metric_rows
               if m['critic'] == critic and m['algorithm'] == ALL
               and m['statistic'] in keys and m['spearman'] is not None}
@@ -230,11 +293,14 @@ def pick_entry(policy, critic: str, key: str,
 
 
 def selection(policies) -> List[Dict[str, Any]]:
-  """For every (critic, statistic), the policy it picks and its actual value."""
+  """For every (critic, statistic), the policy it picks and its actual value.
+
+  Only the critics some policy has.
+  """
   best = best_policy(policies)
   best_value = best['actual_value'] if best else None
   out = []
-  for critic in CRITICS:
+  for critic in critics(policies):
     for key in statistic_keys(policies):
       order = ranking(policies, critic, key)
       entry = {'critic': critic, 'statistic': key}

@@ -38,6 +38,9 @@ class FigureEntry:
     draw: (report, learner_curves) -> Figure, or None without data.
     applies: report -> whether the figure belongs in this report at all
       (an entry that does not apply is neither drawn nor removed).
+    ope_only_caption: the caption of a report without ORL statistics
+      (policies trained elsewhere), for a figure whose caption names the
+      ORL panels it then lacks; None: `caption` fits either.
   """
   name: str
   file: str
@@ -45,14 +48,26 @@ class FigureEntry:
   caption: str
   draw: DrawFn
   applies: Callable[[Mapping[str, Any]], bool] = lambda report: True
+  ope_only_caption: Optional[str] = None
+
+  def caption_for(self, report: Mapping[str, Any]) -> str:
+    """The caption that describes the figure drawn for this report."""
+    if (self.ope_only_caption is not None and
+        report_data.ORL not in report.get('critics', report_data.CRITICS)):
+      return self.ope_only_caption
+    return self.caption
 
 
 @dataclasses.dataclass(frozen=True)
 class RenderedFigure:
-  """A figure saved for one report: its entry, PNG path and pixel width."""
+  """A figure saved for one report: its entry, PNG path, pixel width, caption.
+
+  `caption` is the entry's caption for this report (`caption_for`).
+  """
   entry: FigureEntry
   path: str
   width: int
+  caption: str = ''
 
 
 def _top_policies(report, learner_curves):
@@ -72,13 +87,20 @@ FIGURES = (
         'value); top: the learner\'s own critic (ORL), bottom: the FQE critic '
         '(OPE). Points above the dashed diagonal over-estimate.',
         lambda r, _: figures.estimates_vs_actual(r['policies'],
-                                                 r['task'] or '')),
+                                                 r['task'] or ''),
+        ope_only_caption=(
+            'Each point is a policy (horizontal bar: standard error of its '
+            'actual value) by the FQE critic (OPE). Points above the dashed '
+            'diagonal over-estimate.')),
     FigureEntry(
         'overestimation', 'fig5_overestimation.png',
         'Distribution of over-estimation',
         'V(s0) minus actual value per algorithm, ORL (top) and OPE (bottom); '
         'boxes span the quartiles, dots are policies.',
-        lambda r, _: figures.overestimation(r['policies'])),
+        lambda r, _: figures.overestimation(r['policies']),
+        ope_only_caption=(
+            'OPE V(s0) minus actual value per algorithm; boxes span the '
+            'quartiles, dots are policies.')),
     FigureEntry(
         'rank_correlation', 'fig6_rank_correlation.png',
         'Rank correlation within algorithm and across all algorithms',
@@ -107,7 +129,10 @@ FIGURES = (
         'abs_error', 'figA_abs_error.png', 'Absolute error',
         'Mean |V(s0) - actual value| per algorithm for the ORL and OPE '
         'critics (paper Appendix A).',
-        lambda r, _: figures.abs_error(r['metrics'])),
+        lambda r, _: figures.abs_error(r['metrics']),
+        ope_only_caption=(
+            'Mean |V(s0) - actual value| per algorithm for the OPE critic '
+            '(paper Appendix A).')),
     FigureEntry(
         'calibration', 'calibration.png',
         'Calibration of the OPE intervals',
@@ -187,5 +212,6 @@ def render_figures(report: Mapping[str, Any], learner_curves: LearnerCurves,
       continue
     figures.save(fig, path)
     width = int(round(fig.get_figwidth() * figures.DPI))
-    rendered.append(RenderedFigure(entry, path, width))
+    rendered.append(RenderedFigure(entry, path, width,
+                                   entry.caption_for(report)))
   return rendered

@@ -5,7 +5,9 @@
 as base64 beside its title and caption from the figure catalogue. Numbers are
 shown to 4 significant digits; sortable cells carry their exact value.
 Intervals show as "low to high"; a policy whose FQE stopped before it
-converged is marked wherever it is listed.
+converged is marked wherever it is listed. Policies trained elsewhere have no
+hyperparameters or learner steps of ours: theirs show as '-', and the columns
+are left out when no policy was trained here.
 """
 
 import base64
@@ -32,7 +34,7 @@ def _figure_context(
     with open(figure.path, 'rb') as f:
       out.append({
           'name': entry.name, 'file': entry.file, 'title': entry.title,
-          'caption': entry.caption, 'width': figure.width,
+          'caption': figure.caption or entry.caption, 'width': figure.width,
           'data': base64.b64encode(f.read()).decode('ascii')})
   return out
 
@@ -67,7 +69,15 @@ def render_html(
     return markup(f'<td data-v="{html.escape(v)}">{html.escape(fmt(x))}</td>')
 
   def hp(hparams):
-    return ', '.join(f'{k}={v}' for k, v in sorted((hparams or {}).items()))
+    return ', '.join(f'{k}={v}' for k, v in sorted(
+        (hparams or {}).items())) or '-'
+
+  def steps_cell(policy):
+    """Learner steps; '-' for a policy trained elsewhere (its 0 is no count)."""
+    steps = policy.get('learner_steps')
+    if report_data.is_external(policy) or not report_data.is_number(steps):
+      return markup('<td class="muted" data-v="">-</td>')
+    return num(steps)
 
   def interval_name(confidence):
     return (f'{100 * confidence:.0f}% interval'
@@ -90,8 +100,8 @@ def render_html(
                   '&#9888; not converged</td>')
 
   policies = report['policies']
-  columns = [(c, k) for c in report_data.CRITICS
-             for k in report['statistic_keys']]
+  shown = report.get('critics', list(report_data.CRITICS))
+  columns = [(c, k) for c in shown for k in report['statistic_keys']]
   ranks = {c: {k: {pid: i + 1 for i, pid in enumerate(ids)}
                for k, ids in by_key.items()}
            for c, by_key in report['rankings'].items()}
@@ -120,6 +130,11 @@ def render_html(
             if with_gt else ''))
   return template.render(
       r=context, rec=report['recommendation'], summary=summary,
+      critics=shown, notes=report.get('notes') or [],
+      # Hyperparameter and learner-step columns only when some policy has
+      # them: policies trained elsewhere have neither.
+      trained=any(not report_data.is_external(p) for p in policies),
+      external=report_data.is_external, steps_cell=steps_cell,
       figures=_figure_context(rendered), columns=columns, ranks=ranks,
       actual_ranks=actual_ranks,
       strategy_ks=report_selection.shown_ks(report['k']),

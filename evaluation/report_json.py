@@ -22,7 +22,8 @@ from evaluation import report_selection
 from evaluation import selection
 
 # 2: strategies, calibration, convergence; the recommendation's strategy,
-# why and intervals.
+# why and intervals. Added since, optionally: `critics` (the sources shown;
+# `metrics`, `selection` and `rankings` hold only these) and `notes`.
 SCHEMA_VERSION = 2
 FULL = 'full'
 SELECTION_ONLY = 'selection_only'
@@ -148,6 +149,10 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'bootstrap': {'resamples': num_resamples, 'confidence': confidence,
                     'seed': seed, 'method': 'percentile'},
       'algorithms': report_data.algorithms(policies),
+      # The critic sources shown (ORL is absent from a sweep of policies
+      # trained elsewhere) and the sentences that say why.
+      'critics': report_data.critics(policies),
+      'notes': report_data.notes(policies),
       'statistic_keys': report_data.statistic_keys(policies),
       'soft_opc_best_threshold': report_data.best_soft_opc(table, policies),
       'policies': policies,
@@ -171,7 +176,7 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
           c: {k: [policies[i]['policy_id']
                   for i in report_data.ranking(policies, c, k)]
               for k in report_data.statistic_keys(policies)}
-          for c in report_data.CRITICS},
+          for c in report_data.critics(policies)},
       'fqe_rank_correlation': report_data.fqe_rank_correlation(
           policies, fqe_curves or []),
   }

@@ -7,7 +7,9 @@ the keys listed here must be present with the types given. A policy's
 that is present has all four statistics; the bootstrap keys of an OPE source
 (`v_s0_std`, `v_s0_ci`, `converged`, `fqe_steps`, ...) are optional, and
 typed when present. Schema version 2 added `strategies`, `calibration` and
-`convergence`.
+`convergence`. Optional since: `critics`, the sources the report shows (a
+sweep of policies trained elsewhere has no ORL; its metrics, selection and
+rankings then name none), and `notes`, sentences about the content.
 """
 
 import numbers
@@ -103,11 +105,13 @@ def validate_report(report: Mapping[str, Any]) -> None:
         _statistics(stats, f'{where}.statistics.{critic}')
     _bootstrap(policy['statistics'].get('ope') or {},
                f'{where}.statistics.ope')
+  shown = _critics(report)
   for i, m in enumerate(report['metrics']):
     where = f'metrics[{i}]'
     _need(m, METRIC, where)
-    if m['critic'] not in CRITICS:
-      raise ReportSchemaError(f'{where}.critic is {m["critic"]!r}.')
+    if m['critic'] not in shown:
+      raise ReportSchemaError(f'{where}.critic is {m["critic"]!r}; the '
+                              f'report shows {", ".join(shown) or "none"}.')
     _numbers(m, ('spearman', 'median_regret', 'abs_error', 'overestimation'),
              where)
     if not (isinstance(m['spearman_ci'], list) and len(m['spearman_ci']) == 2
@@ -117,12 +121,31 @@ def validate_report(report: Mapping[str, Any]) -> None:
   for i, s in enumerate(report['selection']):
     _need(s, SELECTION, f'selection[{i}]')
     _numbers(s, ('actual_value',), f'selection[{i}]')
+    if s['critic'] not in shown:
+      raise ReportSchemaError(f'selection[{i}].critic is {s["critic"]!r}; '
+                              f'the report shows {", ".join(shown) or "none"}.')
+  for critic in report.get('rankings') or {}:
+    if critic not in shown:
+      raise ReportSchemaError(f'report.rankings has critic {critic!r}; the '
+                              f'report shows {", ".join(shown) or "none"}.')
+  notes = report.get('notes', [])
+  if not (isinstance(notes, list) and all(isinstance(n, str) for n in notes)):
+    raise ReportSchemaError('report.notes must be a list of sentences.')
   _strategies(report['strategies'])
   _calibration(report['calibration'])
   _need(report['convergence'], CONVERGENCE, 'report.convergence')
   if not isinstance(report['convergence']['not_converged'], list):
     raise ReportSchemaError('report.convergence.not_converged must be a '
                             'list.')
+
+
+def _critics(report):
+  """The critic sources the report shows: its `critics`, else both."""
+  shown = report.get('critics', list(CRITICS))
+  if not (isinstance(shown, list) and all(c in CRITICS for c in shown)):
+    raise ReportSchemaError(f'report.critics must list sources among orl and '
+                            f'ope, got {shown!r}.')
+  return shown
 
 
 def _by_k(obj, where):

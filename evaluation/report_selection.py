@@ -82,6 +82,19 @@ def ope_estimates(policies) -> selection.Estimates:
       data_distance=[p.get('data_distance') for p in policies])
 
 
+def description(name: str, estimates: selection.Estimates) -> str:
+  """The strategy's one-line description, as it ranks these policies.
+
+  rank_consensus averages OPE and ORL ranks; without any ORL V(s0)
+  (policies trained elsewhere have no critic of their own) it ranks by OPE
+  alone, and its description says so rather than name a critic not there.
+  """
+  text = selection.STRATEGIES[name][1]
+  if name == 'rank_consensus' and not np.isfinite(estimates.orl).any():
+    text += ' (here the OPE ranks alone: no policy has ORL V(s0))'
+  return text
+
+
 def shown_ks(ks: Sequence[int]) -> List[int]:
   """The ks of SHOWN_KS the report has, or all of its ks if none."""
   return [k for k in ks if k in SHOWN_KS] or list(ks)
@@ -154,11 +167,11 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
   best_value = _best_value(policies)
   actual = _actual(policies)
   out = []
-  for name, (_, description) in selection.STRATEGIES.items():
+  for name in selection.STRATEGIES:
     score = selection.scores(name, estimates)
     i = selection.pick(score)
     out.append({
-        'name': name, 'description': description,
+        'name': name, 'description': description(name, estimates),
         'recommended': name == recommended,
         'pick': (None if i is None else
                  _entry(policies[i], OPE, score[i], best_value)),
@@ -181,7 +194,7 @@ def _why(strategy, policies, estimates, order) -> str:
             'pick trusts it only on the half of the policies nearest the data'
             if strategy == selection.DEFAULT_STRATEGY else
             'the strategy this report was asked to use')
-  why = f'Ranked by {selection.STRATEGIES[strategy][1]}, {reason}'
+  why = f'Ranked by {description(strategy, estimates)}, {reason}'
   if not np.isfinite(estimates.std).any():
     why += ('; no policy has bootstrap replicates, so a strategy that needs '
             'their spread ranks by the mean')
@@ -289,7 +302,7 @@ def recommendation(policies, k: int = 5,
       'sentence': 'FQE has not finished, so nothing is settled yet.'}
   return {'critic': critic, 'statistic': STATISTIC, 'strategy': strategy,
           'decision': settle,
-          'description': (selection.STRATEGIES[strategy][1] if strategy
+          'description': (description(strategy, estimates) if strategy
                           else 'the highest ORL V(s0)'),
           'fallback': strategy is None,
           'why': _why(strategy, policies, estimates, order),

@@ -17,6 +17,7 @@ h2 { font-size: 18px; margin-top: 34px; border-bottom: 1px solid #e0e0e0;
 .card { border: 1px solid #c8e6c9; background: #f1f8e9; border-radius: 6px;
   padding: 12px 16px; margin: 16px 0; }
 .card.warn { border-color: #ffe0b2; background: #fff8e1; }
+.card.note { border-color: #bbdefb; background: #e3f2fd; }
 .card .pick { font-size: 17px; }
 code { background: #f5f5f5; padding: 1px 4px; border-radius: 3px; }
 table { border-collapse: collapse; margin: 8px 0 4px; font-size: 12.5px; }
@@ -54,13 +55,17 @@ tr.unconverged td { background: #fff3e0; }
 grid <code>{{ r.grid }}</code> &middot; discount {{ r.discount }} &middot;
 dataset <code>{{ r.dataset_path }}</code>{% if summary %} ({{ summary }}){% endif %}
 &middot; created {{ r.created }}<br>
-{{ r.counts.policies }} policies, {{ r.counts.with_orl }} with ORL statistics,
+{{ r.counts.policies }} policies,{% if 'orl' in critics or trained %} {{ r.counts.with_orl }} with ORL statistics,{% endif %}
 {{ r.counts.with_ope }} with OPE (FQE) statistics,
 {{ r.counts.with_ground_truth }} with ground truth.
 {% if r.stages %}<br>Wall time per stage (first start to last finish; stages
 overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) }} min
 ({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.get('peak_rss_mib') %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
 </div>
+
+{% if notes %}
+<div class="card note" id="notes">{% for n in notes %}{{ n }}{{ ' ' if not loop.last }}{% endfor %}</div>
+{% endif %}
 
 {% if r.partial %}
 <div class="card warn" id="partial">
@@ -91,7 +96,7 @@ of them: fix the cause, then start a new run (--new_run).
 <div class="card">
 <div class="pick">Recommended policy: <b><code>{{ rec.policy.policy_id }}</code></b>
 ({{ algo(rec.policy.algorithm) }},
-{{ rec.policy.learner_steps }} learner steps),
+{% if external(rec.policy) %}trained elsewhere{% else %}{{ rec.policy.learner_steps }} learner steps{% endif %}),
 picked by <b>{{ rec.strategy or 'ORL V(s0)' }}</b>:
 {{ critic_name(rec.critic) }} {{ label(rec.statistic) }} = {{ fmt(rec.policy.estimate) }}{% if rec.policy.interval %},
 <span id="pick-interval">{{ interval_text(rec.policy.interval, rec.confidence) }}</span>{% endif %}.
@@ -106,7 +111,7 @@ still move.</div>
 Shortlist: {% for i in rec.decision.shortlist %}<code>{{ i }}</code>{{ ', ' if not loop.last else '.' }}{% endfor %}
 Run <code>{{ rec.decision.command }}</code>{% if r.run.get('workdir') %} (WORKDIR: this report's sweep,
 <code>{{ r.run.get('workdir') }}</code>){% endif %}.{% else %}{{ rec.decision.sentence }}{% endif %}</div>
-<div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>
+{% if not external(rec.policy) %}<div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>{% endif %}
 {% if r.best_policy %}
 <div>With ground truth: its actual value is {{ fmt(rec.policy.actual_value) }};
 the best policy, <code>{{ r.best_policy.policy_id }}</code>, has
@@ -115,7 +120,7 @@ normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 {% endif %}
 <table class="sortable" id="top_k_table">
 <thead><tr><th>rank</th><th class="l">policy</th><th class="l">algorithm</th>
-<th class="l">hyperparameters</th><th>learner steps</th>
+{% if trained %}<th class="l">hyperparameters</th><th>learner steps</th>{% endif %}
 <th>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</th>
 <th class="l">{{ interval_name(rec.confidence) }}</th><th>score</th>
 <th class="l">FQE converged</th>
@@ -124,7 +129,7 @@ normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 {% for t in rec.top_k %}
 <tr{% if t.converged == false %} class="unconverged"{% endif %}><td data-v="{{ t.rank }}">{{ t.rank }}</td><td class="l"><code>{{ t.policy_id }}</code></td>
 <td class="l">{{ algo(t.algorithm) }}</td>
-<td class="l">{{ hp(t.hparams) }}</td><td>{{ t.learner_steps }}</td>
+{% if trained %}<td class="l">{{ hp(t.hparams) }}</td>{{ steps_cell(t) }}{% endif %}
 {{ num(t.estimate) }}<td class="l">{{ interval_text(t.interval) }}</td>{{ num(t.score) }}
 {{ converged_cell(t) }}
 {% if r.best_policy %}{{ num(t.actual_value) }}{{ num(t.regret) }}{% endif %}</tr>
@@ -156,8 +161,8 @@ tables mark them <span class="unconv">not converged</span>.
 
 <h2>Selection strategies compared</h2>
 <p class="caption">Each strategy scores every policy from its FQE estimates
-(mean V(s0) over the bootstrap replicates, their spread, the learner's own
-V(s0)) and picks the highest score; the bold row is the one the
+(mean V(s0) over the bootstrap replicates, their spread{% if 'orl' in critics %}, the learner's own
+V(s0){% endif %}) and picks the highest score; the bold row is the one the
 recommendation uses. {% if r.mode != 'selection_only' %}Normalised regret@k
 is the best actual value minus the best among the strategy's top k, over the
 best value, over all policies and within each algorithm. Over all policies,
@@ -258,8 +263,8 @@ Click a column to sort.</p>
 {% endif %}
 
 <h2>Policies</h2>
-<p class="caption">Every policy found so far, with its statistics from both
-critics and, where run, its actual value (mean discounted return over
+<p class="caption">Every policy found so far, with its statistics {% if 'orl' in critics %}from both
+critics{% else %}from the FQE critic (OPE){% endif %} and, where run, its actual value (mean discounted return over
 ground-truth episodes, &plusmn; standard error). OPE V(s0) is the mean over
 FQE's bootstrap replicates, with their interval; FQE steps are the updates its
 critics took, and a policy whose FQE stopped at the cap before converging is
@@ -269,7 +274,7 @@ dataset states (the default strategy trusts FQE only on the nearer half). Also i
 policies.csv.</p>
 <div class="scroll"><table class="sortable" id="policies_table">
 <thead><tr><th class="l">policy</th><th class="l">algorithm</th>
-<th class="l">hyperparameters</th><th>learner steps</th><th>actual value</th>
+{% if trained %}<th class="l">hyperparameters</th><th>learner steps</th>{% endif %}<th>actual value</th>
 <th>&plusmn;</th><th>episodes</th><th>OPE V(s0)</th>
 <th class="l">{{ interval_name(r.calibration.confidence) }}</th><th>FQE steps</th>
 <th class="l">FQE converged</th><th>distance from the data</th>
@@ -278,7 +283,7 @@ policies.csv.</p>
 {% for p in r.policies %}{% set f = fqe(p) %}
 <tr{% if f.converged == false %} class="unconverged"{% endif %}><td class="l"><code>{{ p.policy_id }}</code></td>
 <td class="l">{{ algo(p.algorithm) }}</td>
-<td class="l">{{ hp(p.hparams) }}</td><td>{{ p.learner_steps }}</td>
+{% if trained %}<td class="l">{{ hp(p.hparams) }}</td>{{ steps_cell(p) }}{% endif %}
 {{ num(p.actual_value) }}{{ num(p.actual_value_stderr) }}<td>{{ p.gt_episodes or 0 }}</td>
 {{ num(value(p, 'ope', 'v_s0')) }}<td class="l">{{ interval_text(interval(p)) }}</td>
 {{ num(f.fqe_steps) }}{{ converged_cell(f) }}{{ num(p.get('data_distance')) }}

@@ -139,8 +139,11 @@ def rank_consensus(estimates: Estimates) -> np.ndarray:
   during training) rarely over-estimate the same policy most, so a policy
   both rank high is less likely to be one critic's error. Ranks are over the
   policies with an OPE mean, average ranks for ties; a policy without ORL
-  V(s0) is scored by its OPE rank alone. Scores are ranks over the whole set,
-  so a subset (one algorithm) ranks by the same scores.
+  V(s0) is scored by its OPE rank alone. Policies trained elsewhere have no
+  critic of their own, so a sweep of them only has no ORL V(s0) at all: the
+  scores are then minus the OPE ranks, the same pick as `argmax_mean`. Scores
+  are ranks over the whole set, so a subset (one algorithm) ranks by the
+  same scores.
 
   Args:
     estimates: the policies' estimates.

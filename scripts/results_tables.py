@@ -31,6 +31,15 @@ def _index(report) -> Dict[Any, Dict[str, Any]]:
           for m in report['metrics']}
 
 
+def _critics(report) -> List[str]:
+  """The critic sources the report shows; both for older reports.
+
+  A sweep of policies trained elsewhere has no ORL (they have no critic of
+  their own), so its tables have no ORL rows.
+  """
+  return report.get('critics', ['orl', 'ope'])
+
+
 def ranking_table(report) -> List[str]:
   by = _index(report)
   groups = report['algorithms'] + ['all']
@@ -38,7 +47,7 @@ def ranking_table(report) -> List[str]:
       f'{g} Spearman [CI]' for g in groups) + ' | ' + ' | '.join(
           f'{g} nregret@5 [CI]' for g in groups) + ' |',
            '|' + ' --- |' * (2 + 2 * len(groups))]
-  for critic in ('orl', 'ope'):
+  for critic in _critics(report):
     for statistic in STATISTICS:
       cells = []
       for g in groups:
@@ -64,7 +73,7 @@ def error_table(report) -> List[str]:
   by = _index(report)
   lines = ['| critic | algorithm | mean over-estimation of V(s0) | '
            'mean abs error |', '| --- | --- | --- | --- |']
-  for critic in ('orl', 'ope'):
+  for critic in _critics(report):
     for g in report['algorithms'] + ['all']:
       m = by.get((critic, 'v_s0', g))
       if m:
@@ -159,9 +168,12 @@ def claims(report) -> List[str]:
       f'{_f(ope_v)}, ORL V(s0) {_f(orl_v)}, best ORL Soft OPC ({soft[1]}) '
       f'{_f(soft[0])} |')
   per = {a: value('ope', 'v_s0', a) for a in ('bc', 'crr', 'd4pg')}
-  best_cell = max((m['spearman'], m['critic'], m['statistic'], m['algorithm'])
-                  for m in report['metrics']
-                  if m['algorithm'] != 'all' and m['spearman'] is not None)
+  cells = [(m['spearman'], m['critic'], m['statistic'], m['algorithm'])
+           for m in report['metrics']
+           if m['algorithm'] != 'all' and m['spearman'] is not None]
+  # None when no group ranks two policies (an external sweep of one policy,
+  # no ground truth yet): the verdict is then n/a, not a crash.
+  best_cell = max(cells, default=(None, '-', '-', '-'))
   held = (None if None in per.values() else
           min(per['bc'], per['crr']) > per['d4pg'] and
           best_cell[1:] == ('ope', 'v_s0', 'crr'))
@@ -200,7 +212,8 @@ def strategies_table(report) -> List[str]:
   rows = report.get('strategies') or []
   if not rows:
     return ['(no strategies in this report)']
-  groups = [g for g in ('all', 'bc', 'crr', 'd4pg')
+  groups = [g for g in ['all'] + list(report.get('algorithms') or
+                                      ('bc', 'crr', 'd4pg'))
             if g in (rows[0].get('regret') or {})]
   lines = ['| strategy | pick | pick nregret | ' +
            ' | '.join(f'{g} nregret@1 / @5' for g in groups) +
