@@ -73,6 +73,41 @@ def test_sampler_weights_rows_by_their_episodes_counts():
   np.testing.assert_array_equal(weights.numpy(), want)
 
 
+def test_replicates_with_their_own_batches_draw_their_own_rows():
+  dataset = synthetic.constant_reward_dataset(1.0, num_episodes=6, length=5,
+                                              terminal=False)
+  counts = bootstrap.episode_counts(6, 3, seed=0)
+  num_policies, n = 2, 30
+  # pi_p(s') of row i is p * 100 + i, so each member's actions name its rows.
+  next_actions = (np.arange(num_policies)[:, None, None] * 100 +
+                  np.arange(n)[None, :, None]).astype(np.float32)
+  make = lambda own: sampler_lib.InGraphSampler(
+      dataset.transitions, next_actions, batch_size=8, seed=0, counts=counts,
+      transition_episode=dataset.episodes.transition_episode,
+      own_batches=own)
+  shared, own = make(False), make(True)
+  assert (shared.batch_groups, own.batch_groups) == (1, 3)
+  batch0, _, _ = shared.sample(tf.constant(4))
+  batch, actions, weights = own.sample(tf.constant(4))
+  rows = np.array([int(np.flatnonzero(np.all(
+      dataset.transitions.observation == o, axis=1))[0])
+                   for o in batch.observation.numpy()]).reshape(3, 8)
+  # Replicate 0 keeps the shared stream; the others draw other rows.
+  np.testing.assert_array_equal(batch.observation.numpy()[:8],
+                                batch0.observation.numpy())
+  assert not np.array_equal(rows[1], rows[0])
+  assert not np.array_equal(rows[2], rows[1])
+  # Member p * R + r: policy p's pi(s') and replicate r's weights, its rows.
+  got = actions.numpy().reshape(num_policies, 3, 8)
+  episode = dataset.episodes.transition_episode
+  for p in range(num_policies):
+    for r in range(3):
+      np.testing.assert_array_equal(got[p, r], p * 100 + rows[r])
+      np.testing.assert_array_equal(
+          weights.numpy().reshape(num_policies, 3, 8)[p, r],
+          counts[r, episode[rows[r]]])
+
+
 def _episode_reward_dataset(num_episodes=40, length=60, seed=0):
   """Episode e has constant reward r_e, and its states carry r_e.
 
@@ -115,3 +150,30 @@ def test_each_replicate_fits_its_own_resample():
   assert stats['v_s0_std'] == pytest.approx(np.std(exact, ddof=1), rel=0.15)
   low, high = stats['v_s0_ci']
   assert low < rewards.mean() / (1 - GAMMA) < high
+
+
+@pytest.mark.heavy
+def test_diverse_replicates_disagree_where_the_policy_leaves_the_data():
+  """Logged actions lie in [-0.1, 0.1] and every episode is alike in
+  distribution, so resampling episodes moves V(s0) little; a policy acting
+  at 1.0 makes FQE extrapolate Q(s', 1.0), which critics of other initial
+  weights and batches extrapolate differently."""
+  rng = np.random.default_rng(0)
+  observations = rng.normal(size=[40, 61, 3])
+  actions = rng.uniform(-0.1, 0.1, size=[40, 60, 1])
+  rewards = 0.5 + 2.0 * actions[..., 0] + 0.1 * observations[:, :-1, 1]
+  dataset = synthetic.from_episodes(observations, actions, rewards,
+                                    terminal=False)
+  far = lambda o: tf.ones([tf.shape(o)[0], 1])
+  near = lambda o: tf.zeros([tf.shape(o)[0], 1])
+  std = {}
+  for diverse in (False, True):
+    config = fqe.FQEConfig(num_replicates=8, num_steps=1500,
+                           diverse_replicates=diverse)
+    results = fqe.vectorized_fitted_q_evaluation([far, near], dataset,
+                                                 config)
+    std[diverse] = [r.statistics['v_s0_std'] for r in results]
+  # The far policy's spread grows with diverse replicates; the near one's,
+  # which the data pins down, stays a small fraction of it.
+  assert std[True][0] > 1.3 * std[False][0]
+  assert std[True][1] < 0.1 * std[True][0]

@@ -53,6 +53,17 @@ class FQEConfig:
       is one critic fitted to its own resample of the dataset's episodes, all
       replicates of all policies in one stacked run; 1 fits the dataset
       itself (no interval).
+    diverse_replicates: with num_replicates > 1, replicate r > 0 also starts
+      from its own initial weights and draws its own batches (replicate 0
+      keeps the seed's, the screen's), so the interval carries the critic's
+      epistemic spread on top of the episodes' sampling spread: where pi_e
+      leaves the data, FQE's Q(s', pi_e(s')) is an extrapolation, and
+      differently initialised critics fed differently ordered batches
+      extrapolate differently, while replicates sharing both agree however
+      far the policy is. Every policy still sees the same batches and
+      initial weights as every other, replicate by replicate. False: the
+      episode bootstrap alone (every replicate shares the seed's weights
+      and batches).
     confidence: coverage of the reported V(s0) interval.
     convergence_tolerance: stop a policy's fit once the mean of its V(s0)
       (mean over replicates) over the last `convergence_window` checks has
@@ -79,6 +90,7 @@ class FQEConfig:
   steps_per_call: int = 500
   jit_compile: bool = True
   num_replicates: int = 1
+  diverse_replicates: bool = True
   confidence: float = 0.9
   convergence_tolerance: Optional[float] = None
   residual_tolerance: float = 0.5

@@ -5,7 +5,7 @@ Every evaluated policy's critic starts from the same weights (seeded by
 is fitted beside.
 """
 
-from typing import Optional
+from typing import List, Optional
 
 import numpy as np
 import tensorflow as tf
@@ -35,6 +35,35 @@ def critic_support(dataset, discount: float) -> networks.ValueSupport:
   else:
     low = min(low, 0.0)
   return networks.value_support((low, high), discount)
+
+
+# Seed offset between bootstrap replicates' initial weights and batches
+# (`FQEConfig.diverse_replicates`); a prime, so replicates of nearby seeds
+# do not share streams.
+REPLICATE_SEED_STRIDE = 7919
+
+
+def replicate_seed(seed: int, replicate: int) -> int:
+  """Replicate r's seed: the config's for r = 0 (the screen's fit)."""
+  return int(seed) + REPLICATE_SEED_STRIDE * int(replicate)
+
+
+def make_initial_critics(config: config_lib.FQEConfig,
+                         support: networks.ValueSupport,
+                         observation_size,
+                         action_size: int,
+                         task_spec: Optional[specs.TaskSpec] = None
+                         ) -> List[networks.Critic]:
+  """One initial critic per bootstrap replicate (the same one unless
+  `config.diverse_replicates`), replicate r's seeded by `replicate_seed`."""
+  first = make_initial_critic(config, support, observation_size, action_size,
+                              task_spec)
+  if config.num_replicates == 1 or not config.diverse_replicates:
+    return [first] * config.num_replicates
+  return [first] + [
+      make_initial_critic(config.replace(seed=replicate_seed(config.seed, r)),
+                          support, observation_size, action_size, task_spec)
+      for r in range(1, config.num_replicates)]
 
 
 def make_initial_critic(config: config_lib.FQEConfig,

@@ -119,11 +119,11 @@ class FQELearner(compiled_learner.CompiledLearner):
         self.num_replicates, config.seed)
     support = initial_critic.critic_support(dataset, config.discount)
     self.value_floor = 0.01 * float(support.vmax - support.vmin)
-    template = initial_critic.make_initial_critic(
+    templates = initial_critic.make_initial_critics(
         config, support, fits, self.action_size,
         initial_critic.dataset_task_spec(dataset))
     self.critic = stacked.make_stacked_critic(
-        template, num_members, config.hidden_size, config.num_blocks)
+        templates, num_members, config.hidden_size, config.num_blocks)
     self._target_critic = critic_lib.make_target(self.critic)
     self._update_critics = stacked.StackedCriticUpdate(
         self.critic, self._target_critic,
@@ -134,6 +134,7 @@ class FQELearner(compiled_learner.CompiledLearner):
                                     trainable=False)
     self._active = tf.Variable(tf.ones([num_members], tf.bool),
                                trainable=False)
+    self._batch_groups = 1  # batches per update (`_update`)
     if iterator is None:
       next_obs = transitions.next_observation
       if self.flat:
@@ -143,7 +144,9 @@ class FQELearner(compiled_learner.CompiledLearner):
                                for p in self._policies])
       self._sampler = sampler_lib.InGraphSampler(
           transitions, next_actions, config.batch_size, config.seed,
-          self.counts, dataset.episodes.transition_episode)
+          self.counts, dataset.episodes.transition_episode,
+          own_batches=config.diverse_replicates)
+      self._batch_groups = self._sampler.batch_groups
       # The statistics read pi_p(s') from the sampler's variable: the numpy
       # copy goes when __init__ ends (768 MB for 16 policies at 2M
       # transitions; BENCHMARKS.md, dataset scale).
@@ -175,15 +178,17 @@ class FQELearner(compiled_learner.CompiledLearner):
     Frozen members (`freeze`) keep their weights.
 
     Args:
-      inputs: (batch [B, ...], next_actions [K * B, A], weights [K * B]): one
-        batch for all members, every member's pi_k(s') on it and its rows'
+      inputs: (batch [G * B, ...], next_actions [K * B, A], weights [K * B]):
+        one batch per group of members (G = 1, or each of the G replicates'
+        own, `InGraphSampler`), every member's pi_k(s') on its rows and their
         bootstrap weights.
 
     Returns:
       {'critic_loss': [K], 'q_mean': [K]}.
     """
     batch, next_actions, weights = inputs
-    tiled = sampler_lib.tile_members(batch, self.num_members)
+    tiled = sampler_lib.tile_members(batch,
+                                     self.num_members // self._batch_groups)
     variables = self.critic.trainable_variables
     if self._config.converges:
       before = [tf.identity(v) for v in variables]

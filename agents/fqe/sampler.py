@@ -4,11 +4,14 @@ pi_e is frozen and deterministic, so FQE computes pi_k(s') once for every
 transition and member; `InGraphSampler` keeps the transitions and those
 actions in variables and draws the batch of update t from (seed, t) alone,
 so `steps_per_call` updates are one XLA call with no Python in between and
-every member sees the same batches, vectorised or not.
+every policy sees the same batches, vectorised or not.
 
 Members are P policies times R bootstrap replicates (member p * R + r); the
 sampler holds pi_p(s') once per policy and each replicate's episode counts
 (`bootstrap.episode_counts`), and gives every member its rows' weights.
+With `own_batches` each replicate also draws its own batches (replicate 0
+the seed's stream, replicate r > 0 its own: `FQEConfig.diverse_replicates`),
+shared by every policy's replicate r.
 
 Observations may be nests (pixel tasks); an `offline.frames.IndexedFrames`
 leaf is held as its frames (one variable per frames array, so observation
@@ -22,6 +25,7 @@ import tensorflow as tf
 import tree
 
 from agents import compiled_learner
+from agents.fqe import initial_critic
 from offline import frames as frames_lib
 from offline import specs
 
@@ -50,7 +54,7 @@ class InGraphSampler:
 
   def __init__(self, transitions: types.Transition, next_actions: np.ndarray,
                batch_size: int, seed: int, counts: np.ndarray,
-               transition_episode: np.ndarray):
+               transition_episode: np.ndarray, own_batches: bool = False):
     """Holds the data in variables.
 
     Args:
@@ -60,6 +64,7 @@ class InGraphSampler:
       seed: sampling seed; the batch of update t depends on (seed, t) only.
       counts: [R, E] episode counts of the R replicates.
       transition_episode: [N] the episode of every transition.
+      own_batches: each of the R replicates draws its own batches.
     """
     def variable(x, dtype=np.float32):
       return tf.Variable(np.asarray(x, dtype), trainable=False)
@@ -81,6 +86,13 @@ class InGraphSampler:
     self._size = int(np.asarray(transitions.reward).shape[0])
     self._batch_size = batch_size
     self._seed = seed
+    self._seeds = [initial_critic.replicate_seed(seed, r) for r in range(
+        self._num_replicates if own_batches else 1)]
+
+  @property
+  def batch_groups(self) -> int:
+    """Batches per update: R with `own_batches` (R > 1), else 1."""
+    return len(self._seeds)
 
   @property
   def next_actions(self) -> tf.Variable:
@@ -90,26 +102,35 @@ class InGraphSampler:
   def sample(self, step: tf.Tensor):
     """(transitions, next_actions, weights) for update `step`.
 
-    The batch [B, ...] is the members' common one (`tile_members` gives each
-    its rows); next_actions [K * B, A] are every member's pi(s') and weights
-    [K * B] its rows' bootstrap weights, member k's in rows k*B .. k*B+B-1.
+    The batch is [G * B, ...], G = `batch_groups`: the members' common one
+    (G = 1), or each replicate's own, replicate r's in rows r*B .. r*B+B-1
+    (`tile_members` gives every member its rows); next_actions [K * B, A]
+    are every member's pi(s') and weights [K * B] its rows' bootstrap
+    weights, member k's in rows k*B .. k*B+B-1.
     """
-    seed = tf.stack([tf.constant(self._seed, tf.int64),
-                     tf.cast(step, tf.int64)])
-    index = tf.random.stateless_uniform([self._batch_size], seed, 0,
-                                        self._size, dtype=tf.int64)
+    step = tf.cast(step, tf.int64)
+    # [G, B]: group g's rows, drawn from (its seed, step) alone.
+    index = tf.stack([
+        tf.random.stateless_uniform(
+            [self._batch_size], tf.stack([tf.constant(seed, tf.int64), step]),
+            0, self._size, dtype=tf.int64) for seed in self._seeds])
+    flat_index = tf.reshape(index, [-1])
     def gather(stored):
       if isinstance(stored, _StoredFrames):  # IndexedFrames: index, frames.
-        return tf.gather(stored.frames, tf.gather(stored.index, index))
-      return tf.gather(stored, index)
+        return tf.gather(stored.frames, tf.gather(stored.index, flat_index))
+      return tf.gather(stored, flat_index)
     obs, act, rew, disc, next_obs = [tree.map_structure(gather, f)
                                      for f in self._fields]
     batch = types.Transition(obs, act, rew, disc, next_obs, ())
     replicates = self._num_replicates
-    next_actions = tf.repeat(tf.gather(self._next_actions, index, axis=1),
-                             replicates, axis=0)
     num_policies = self._next_actions.shape[0]
-    weights = tf.tile(tf.gather(self._weights, index, axis=1),
-                      [num_policies, 1])
+    if len(self._seeds) == 1:  # every replicate on the one batch
+      next_actions = tf.repeat(
+          tf.gather(self._next_actions, index[0], axis=1), replicates, axis=0)
+      weights = tf.gather(self._weights, index[0], axis=1)
+    else:  # replicate r on its own rows: [P, R, B, A] and [R, B]
+      next_actions = tf.gather(self._next_actions, index, axis=1)
+      weights = tf.gather(self._weights, index, axis=1, batch_dims=1)
+    weights = tf.tile(weights, [num_policies, 1])
     return (batch, tf.reshape(next_actions, [-1, next_actions.shape[-1]]),
             tf.reshape(weights, [-1]))

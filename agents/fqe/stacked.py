@@ -311,11 +311,18 @@ class StackedCritic(snt.Module):
     return critic
 
 
-def make_stacked_critic(template: networks.Critic, num_members: int,
-                        hidden_size: int, num_blocks: int) -> StackedCritic:
-  """K members that all start from the template critic's weights."""
-  return StackedCritic.from_critics([template] * num_members, hidden_size,
-                                    num_blocks)
+def make_stacked_critic(templates: Sequence[networks.Critic],
+                        num_members: int, hidden_size: int,
+                        num_blocks: int) -> StackedCritic:
+  """K members, member k starting from templates[k % R]'s weights.
+
+  R templates (one per bootstrap replicate) for K = P * R members: member
+  p * R + r, replicate r of policy p, starts from template r.
+  """
+  templates = list(templates)
+  return StackedCritic.from_critics(
+      [templates[k % len(templates)] for k in range(num_members)],
+      hidden_size, num_blocks)
 
 
 def member_weights(transitions: types.Transition):
