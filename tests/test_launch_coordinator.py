@@ -290,6 +290,18 @@ def _screen(c, values, distances=None):
       done += 1
 
 
+# What a candidate's bootstrap FQE reports in these tests.
+_BOOTSTRAP_STATS = {'v_s0': 8.5, 'v_s0_std': 0.5, 'confidence': 0.9,
+                    'v_s0_replicates': [8.0, 8.5, 9.0], 'num_replicates': 3,
+                    'fqe_steps': 40, 'converged': True}
+
+
+def _bootstrap_all(c, tasks):
+  for t in tasks:
+    c.report_bootstrap('f', t['task_id'], t['payload']['policy_id'],
+                       _BOOTSTRAP_STATS)
+
+
 def test_the_screens_best_policies_get_bootstrap_fqe(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=2))
   _train_all(c)
@@ -301,11 +313,7 @@ def test_the_screens_best_policies_get_bootstrap_fqe(tmp_path):
   assert {t['kind'] for t in tasks} == {'fqe_bootstrap'}
   assert tasks[0]['payload']['num_replicates'] == 3
   assert not c.is_finished()
-  stats = {'v_s0': 8.5, 'v_s0_std': 0.5, 'confidence': 0.9,
-           'v_s0_replicates': [8.0, 8.5, 9.0], 'num_replicates': 3,
-           'fqe_steps': 40, 'converged': True}
-  for t in tasks:
-    c.report_bootstrap('f', t['task_id'], t['payload']['policy_id'], stats)
+  _bootstrap_all(c, tasks)
   assert c.is_finished()
   by_id = {p['policy_id']: p['statistics']['ope']
            for p in c._store.report_policies()}
@@ -382,11 +390,7 @@ def test_a_sweep_an_older_rule_bootstrapped_adds_the_near_candidates(
   ids = sorted(p['policy_id'] for p in c._store.report_policies())
   tasks = _screen(c, dict(zip(ids, [3.0, 9.0, 1.0, 7.0])),
                   dict(zip(ids, [0.2, 0.9, 0.1, 0.8])))
-  stats = {'v_s0': 8.5, 'v_s0_std': 0.5, 'confidence': 0.9,
-           'v_s0_replicates': [8.0, 8.5, 9.0], 'num_replicates': 3,
-           'fqe_steps': 40, 'converged': True}
-  for t in tasks:
-    c.report_bootstrap('f', t['task_id'], t['payload']['policy_id'], stats)
+  _bootstrap_all(c, tasks)
   assert c.is_finished()
   # As an older sweep left it: the two best overall, no rule recorded.
   store = c._store
