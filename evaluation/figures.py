@@ -22,6 +22,7 @@ from matplotlib import figure as mpl_figure
 from matplotlib.backends import backend_agg
 import numpy as np
 
+from common import critics
 from evaluation import report_data
 from evaluation import report_selection
 
@@ -42,7 +43,7 @@ _RC = {
     'axes.grid': True, 'grid.alpha': 0.3, 'grid.linewidth': 0.6,
     'axes.axisbelow': True, 'legend.frameon': False,
 }
-_CRITIC_NAMES = {'orl': 'ORL', 'ope': 'OPE'}
+_CRITIC_NAMES = {critics.ORL: 'ORL', critics.OPE: 'OPE'}
 _BASE_STATISTICS = ('v_s0', report_data.SOFT_OPC, 'avg_q', 'td_err')
 
 
@@ -434,8 +435,8 @@ def orl_vs_ope(policies) -> Optional[mpl_figure.Figure]:
   """ORL against OPE V(s0) for every policy (useful without ground truth)."""
   names = report_data.algorithms(policies)
   colours = algorithm_colours(names)
-  pts = [(report_data.statistic_value(p, 'orl', 'v_s0'),
-          report_data.statistic_value(p, 'ope', 'v_s0'), p['algorithm'])
+  pts = [(report_data.statistic_value(p, critics.ORL, 'v_s0'),
+          report_data.statistic_value(p, critics.OPE, 'v_s0'), p['algorithm'])
          for p in policies]
   pts = [p for p in pts if not (math.isnan(p[0]) or math.isnan(p[1]))]
   if not pts:
@@ -505,7 +506,7 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
   rows = [(p, report_selection.v_s0_interval(p)) for p in policies
           if report_data.has_ground_truth(p)]
   rows = [(p, ci) for p, ci in rows if ci and not math.isnan(
-      report_data.statistic_value(p, 'ope', 'v_s0'))]
+      report_data.statistic_value(p, critics.OPE, 'v_s0'))]
   if not rows:
     return None
   names = report_data.algorithms(policies)
@@ -523,7 +524,7 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
         if not mine:
           continue
         x = [p['actual_value'] for p, _ in mine]
-        y = [report_data.statistic_value(p, 'ope', 'v_s0') for p, _ in mine]
+        y = [report_data.statistic_value(p, critics.OPE, 'v_s0') for p, _ in mine]
         err = [[max(v - ci[0], 0.0) for v, (_, ci) in zip(y, mine)],
                [max(ci[1] - v, 0.0) for v, (_, ci) in zip(y, mine)]]
         ax.errorbar(x, y, yerr=err, fmt='o', ms=4.5, color=colours[name],

@@ -16,6 +16,7 @@ import json
 import math
 from typing import Any, Dict, List, Mapping
 
+from common import critics
 from evaluation import report_data
 from evaluation import report_selection
 
@@ -88,7 +89,7 @@ def _policy_rows(report) -> List[Dict[str, Any]]:
         if report_data.base_statistic(key) == report_data.SOFT_OPC:
           row[f'{critic}_{key}_threshold'] = report_data.soft_opc_threshold(
               [p], critic, key)
-    ope = p['statistics'].get('ope') or {}
+    ope = p['statistics'].get(critics.OPE) or {}
     low, high = report_selection.v_s0_interval(p) or (None, None)
     row.update({'ope_v_s0_std': report_selection.v_s0_std(p),
                 'ope_v_s0_ci_low': low, 'ope_v_s0_ci_high': high,

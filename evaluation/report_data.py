@@ -18,11 +18,13 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from evaluation import metrics
 from agents import statistics
+from common import critics
+from evaluation import metrics
 
-CRITICS = ('orl', 'ope')
-ORL = 'orl'
+CRITICS = critics.CRITICS
+ORL = critics.ORL
+OPE = critics.OPE
 ALL = 'all'
 SOFT_OPC = 'soft_opc'
 # Paper order for the algorithms it names; others follow, sorted.

@@ -16,6 +16,7 @@ import math
 import numbers
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
+from common import critics
 from evaluation import metrics
 from evaluation import report_data
 from evaluation import report_selection
@@ -142,8 +143,8 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
           'policies': len(policies),
           'with_ground_truth': sum(
               report_data.has_ground_truth(p) for p in policies),
-          'with_orl': sum(bool(p['statistics'].get('orl')) for p in policies),
-          'with_ope': sum(bool(p['statistics'].get('ope')) for p in policies),
+          'with_orl': sum(bool(p['statistics'].get(critics.ORL)) for p in policies),
+          'with_ope': sum(bool(p['statistics'].get(critics.OPE)) for p in policies),
       },
       'k': list(ks),
       'bootstrap': {'resamples': num_resamples, 'confidence': confidence,

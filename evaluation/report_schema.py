@@ -15,6 +15,8 @@ rankings then name none), and `notes`, sentences about the content.
 import numbers
 from typing import Any, Mapping
 
+from common import critics
+
 TOP_LEVEL = ('task', 'grid', 'discount', 'dataset', 'created', 'policies',
              'metrics', 'selection', 'strategies', 'calibration',
              'convergence')
@@ -32,7 +34,7 @@ PICK = ('policy_id', 'algorithm', 'estimate', 'score', 'interval',
 SHARE = ('n_policies', 'n_inside', 'share_inside')
 CONVERGENCE = ('n_fqe', 'n_reported', 'n_converged', 'n_not_converged',
                'not_converged')
-CRITICS = ('orl', 'ope')
+CRITICS = critics.CRITICS
 
 
 class ReportSchemaError(ValueError):
@@ -103,7 +105,7 @@ def validate_report(report: Mapping[str, Any]) -> None:
                                 'sources are orl and ope.')
       if stats:
         _statistics(stats, f'{where}.statistics.{critic}')
-    _bootstrap(policy['statistics'].get('ope') or {},
+    _bootstrap(policy['statistics'].get(critics.OPE) or {},
                f'{where}.statistics.ope')
   shown = _critics(report)
   for i, m in enumerate(report['metrics']):

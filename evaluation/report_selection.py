@@ -19,12 +19,13 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from common import critics
 from evaluation import metrics
 from evaluation import report_data
 from evaluation import selection
 
-OPE = 'ope'
-ORL = 'orl'
+OPE = critics.OPE
+ORL = critics.ORL
 STATISTIC = 'v_s0'
 # The regret@k the page and the figure compare strategies by.
 SHOWN_KS = (1, 5)

@@ -18,6 +18,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from absl import logging
 
+from common import critics
 from launch import grids
 from launch import results_store
 
@@ -231,12 +232,12 @@ class Coordinator:
     are chosen by.
     """
     if orl:  # a policy trained elsewhere has no critic, so no ORL
-      self._store.add_statistics(policy_id, 'orl', 0, orl)
+      self._store.add_statistics(policy_id, critics.ORL, 0, orl)
     if data_distance is not None:
       self._store.add_statistics(policy_id, results_store.DATA_SOURCE, 0,
                                  {'distance': float(data_distance)})
     for point in ope_curve:
-      self._store.add_statistics(policy_id, 'ope', int(point['fqe_steps']),
+      self._store.add_statistics(policy_id, critics.OPE, int(point['fqe_steps']),
                                  point['statistics'])
     if error is None:
       self.complete(worker, task_id)
@@ -382,7 +383,7 @@ def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
       fqe.get(results_store.LEASED, 0)):
     return 0
   policies = [p for p in store.report_policies()
-              if (p['statistics'].get('ope') or {}).get('v_s0') is not None]
+              if (p['statistics'].get(critics.OPE) or {}).get('v_s0') is not None]
   # The screen measured every distance; an older sweep's come from the
   # policy kernel's cache (or its snapshots, once).
   select_data.attach_data_distances(workdir, policies,
@@ -422,7 +423,7 @@ def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
   from evaluation import selection  # pylint: disable=g-import-not-at-top
   scored = []
   for policy in policies:
-    value = (policy['statistics'].get('ope') or {}).get('v_s0')
+    value = (policy['statistics'].get(critics.OPE) or {}).get('v_s0')
     if value is not None and value == value:  # not NaN
       scored.append((-float(value), policy['policy_id'], policy))
   ranked = [policy for _, _, policy in sorted(scored, key=lambda t: t[:2])]

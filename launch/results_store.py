@@ -15,6 +15,8 @@ import time
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional
 from typing import Sequence
 
+from common import critics
+
 PENDING, LEASED, DONE, FAILED = 'pending', 'leased', 'done', 'failed'
 
 RESULTS_FILE = 'results.sqlite'
@@ -447,8 +449,8 @@ class ResultsStore:
       distances[policy_id] = (sources.pop(DATA_SOURCE, None) or {}).get(
           'distance')
       boot = sources.pop(BOOTSTRAP_SOURCE, None)
-      if boot is not None and sources.get('ope'):
-        sources['ope'] = with_bootstrap(sources['ope'], boot)
+      if boot is not None and sources.get(critics.OPE):
+        sources[critics.OPE] = with_bootstrap(sources[critics.OPE], boot)
     truth = {r['policy_id']: r for r in self._query(
         'SELECT * FROM ground_truth')}
     out = []
@@ -474,5 +476,5 @@ class ResultsStore:
     return [{'policy_id': r['policy_id'], 'fqe_steps': r['fqe_steps'],
              'statistics': json.loads(r['stats'])}
             for r in self._query(
-                "SELECT * FROM statistics WHERE source='ope' "
-                'ORDER BY policy_id, fqe_steps')]
+                "SELECT * FROM statistics WHERE source=? "
+                'ORDER BY policy_id, fqe_steps', (critics.OPE,))]

@@ -15,6 +15,7 @@ from typing import Dict, List, Optional
 from absl import logging
 import numpy as np
 
+from common import critics
 from evaluation import policy_kernel
 from evaluation import selection_replay
 from launch import results_store
@@ -76,14 +77,14 @@ def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
   if not config:
     raise ValueError('The workdir holds no sweep yet; run ohs-sweep first.')
   chosen = [p for p in store.report_policies()
-            if (p['statistics'].get('ope') or {}).get('v_s0') is not None]
+            if (p['statistics'].get(critics.OPE) or {}).get('v_s0') is not None]
   if not chosen:
     raise ValueError('No policy of the workdir has an OPE estimate yet; wait '
                      'for its FQE tasks to finish.')
   return WorkdirPolicies(
       policy_ids=[p['policy_id'] for p in chosen],
       paths=[p['path'] for p in chosen],
-      ope=np.array([p['statistics']['ope']['v_s0'] for p in chosen],
+      ope=np.array([p['statistics'][critics.OPE]['v_s0'] for p in chosen],
                    np.float64),
       returns=store.ground_truth_returns(),
       task=config['task'], discount=float(config['discount']),
