@@ -340,7 +340,9 @@ class Coordinator:
     if self._finished.is_set() or not self._store.all_finished():
       return
     with self._finish_lock:
-      if self._finished.is_set():
+      # Again under the lock: the screen's last result may have queued the
+      # bootstrap (`_queue_bootstrap`, same lock) since the check above.
+      if self._finished.is_set() or not self._store.all_finished():
         return
       if self._write_report:
         try:

@@ -13,6 +13,16 @@ are not changed.
   python scripts/fqe_study.py --workdir=WD \
       --fqe='{"convergence_tolerance": 0.01, "num_steps": 16000}' \
       --candidates=8 --replicates=8 [--out=FILE.json]
+
+With --stored_screen the sweep's own screen is kept (its stored OPE
+statistics, and its data distances) and only the bootstrap stage is fitted
+again, on the candidates the sweep recorded: for comparing interval settings
+on the same candidates, for example the replicates' own initial weights and
+batches against the episode bootstrap alone:
+
+  python scripts/fqe_study.py --workdir=WD --stored_screen \
+      --fqe='{"convergence_tolerance": 0.01, "num_steps": 16000, \
+              "diverse_replicates": false}'
 """
 
 import argparse
@@ -32,11 +42,13 @@ from agents import snapshots
 from evaluation import report_json
 from launch import coordinator
 from launch import results_store
+from launch import select_data
 from offline import dataset as dataset_lib
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 
-def study(workdir, fqe_settings, max_policies, candidates, replicates):
+def study(workdir, fqe_settings, max_policies, candidates, replicates,
+          stored_screen=False):
   store = results_store.ResultsStore(results_store.results_path(workdir),
                                      readonly=True)
   run = store.run_config()
@@ -45,20 +57,31 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates):
   config = fqe.FQEConfig(**{'discount': run['discount'], **fqe_settings})
   loaded = [snapshots.load_snapshot(p['path']) for p in policies]
   start = time.time()
-  results = fqe.vectorized_fitted_q_evaluation(loaded, dataset, config,
-                                               max_policies=max_policies)
+  if stored_screen:
+    results = None
+    curves = store.fqe_curves()
+    select_data.attach_data_distances(workdir, policies,
+                                      run['dataset']['path'], run['task'])
+  else:
+    results = fqe.vectorized_fitted_q_evaluation(loaded, dataset, config,
+                                                 max_policies=max_policies)
+    curves = []
+    for policy, result in zip(policies, results):
+      policy['statistics'] = dict(policy['statistics'],
+                                  ope=result.statistics or {})
+      curves += [{'policy_id': policy['policy_id'],
+                  'fqe_steps': p['fqe_steps'],
+                  'statistics': p['statistics']} for p in result.curve]
   seconds = time.time() - start
-  curves = []
-  for policy, result in zip(policies, results):
-    policy['statistics'] = dict(policy['statistics'],
-                                ope=result.statistics or {})
-    curves += [{'policy_id': policy['policy_id'], 'fqe_steps': p['fqe_steps'],
-                'statistics': p['statistics']} for p in result.curve]
   boot_seconds = 0.0
   if candidates:
     index = {p['policy_id']: i for i, p in enumerate(policies)}
-    chosen = [index[p['policy_id']] for p in
-              coordinator.bootstrap_candidates(policies, candidates)]
+    recorded = store.run_value('bootstrap_candidates') if stored_screen else None
+    if recorded:
+      chosen = [index[p] for p in recorded if p in index]
+    else:
+      chosen = [index[p['policy_id']] for p in
+                coordinator.bootstrap_candidates(policies, candidates)]
     start = time.time()
     boot = fqe.vectorized_fitted_q_evaluation(
         [loaded[i] for i in chosen], dataset,
@@ -80,14 +103,28 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates):
               r['normalized_regret_at_k'].get('5')]
       for group, r in s['regret'].items()}
                 for s in report['strategies']}
-  steps = [r.fqe_steps for r in results]
+  steps = [r.fqe_steps for r in results] if results else [
+      (p['statistics'].get('ope') or {}).get('fqe_steps') or 0
+      for p in policies]
   return {'fqe': fqe_settings, 'policies': len(policies),
-          'candidates': candidates, 'replicates': replicates,
+          'stored_screen': stored_screen,
+          'candidates': len(chosen) if candidates else 0,
+          'replicates': replicates,
+          'intervals': [
+              {'policy_id': policies[i]['policy_id'],
+               'algorithm': policies[i]['algorithm'],
+               'data_distance': policies[i].get('data_distance'),
+               'v_s0': policies[i]['statistics']['ope'].get('v_s0'),
+               'v_s0_std': policies[i]['statistics']['ope'].get('v_s0_std'),
+               'v_s0_ci': policies[i]['statistics']['ope'].get('v_s0_ci'),
+               'actual_value': policies[i]['actual_value']}
+              for i in (chosen if candidates else [])],
           'seconds': round(seconds, 1),
           'bootstrap_seconds': round(boot_seconds, 1),
           'fqe_steps': {'min': min(steps), 'max': max(steps),
                         'mean': sum(steps) / len(steps)},
-          'converged': sum(bool(r.converged) for r in results),
+          'converged': (sum(bool(r.converged) for r in results) if results
+                        else None),
           'spearman_ope_v_s0': spearman, 'strategies': strategies,
           'calibration': report['calibration'],
           'fqe_rank_correlation': [
@@ -102,10 +139,13 @@ def main():
   parser.add_argument('--max_policies', type=int, default=16)
   parser.add_argument('--candidates', type=int, default=8)
   parser.add_argument('--replicates', type=int, default=8)
+  parser.add_argument('--stored_screen', action='store_true',
+                      help='Keep the sweep\'s screen; refit the bootstrap of '
+                      'its recorded candidates only.')
   parser.add_argument('--out')
   args = parser.parse_args()
   out = study(args.workdir, json.loads(args.fqe), args.max_policies,
-              args.candidates, args.replicates)
+              args.candidates, args.replicates, args.stored_screen)
   text = json.dumps(out, indent=1)
   print(text)
   if args.out:

@@ -19,9 +19,11 @@ import tensorflow as tf
 
 from agents import external
 from agents import snapshots
+from evaluation import policy_kernel
 from launch import grids
 from launch import program as program_lib
 from launch import results_store
+from launch import select_data
 from offline import dataset as dataset_lib
 from offline import specs
 from tests.test_launch_program import run_until_finished
@@ -206,6 +208,16 @@ class ExternalSweepTest(absltest.TestCase):
                      {external.EXTERNAL, 'all'})
     # A resumed run finds the same policies and the same run.
     self.assertTrue(store.check_run(config.run_config(dataset.summary())))
+    # Active selection reads the imported snapshots as any others: their
+    # actions on the sweep's states, whose distance from the logged actions
+    # is the one the FQE nodes measured.
+    chosen = select_data.workdir_policies(store)
+    replay = select_data.replay_policy_set(config.workdir, chosen)
+    self.assertEqual(replay.actions.shape[1:], (3, 1))
+    cached = policy_kernel.cached_data_distances(config.workdir)
+    for p in policies_out:
+      self.assertAlmostEqual(cached[p['policy_id']], p['data_distance'],
+                             places=6)
 
 
 @pytest.mark.heavy

@@ -3,6 +3,7 @@ failures, resume and the end-of-sweep report."""
 
 
 import json
+import threading
 import time
 
 import pytest
@@ -381,6 +382,33 @@ def test_the_screen_s_distances_choose_near_candidates(tmp_path):
   by_id = {p['policy_id']: p for p in c._store.report_policies()}
   assert [by_id[i]['data_distance'] for i in ids] == [0.2, 0.9, 0.1, 0.8]
   assert 'data' not in by_id[ids[0]]['statistics']
+
+
+def test_a_sweep_does_not_finish_while_its_bootstrap_is_being_queued(
+    tmp_path, monkeypatch):
+  """A worker that finds nothing to do while the screen's last result is
+  queueing the bootstrap must not end the sweep before the bootstrap."""
+  c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=1))
+  _train_all(c)
+  choose = coordinator_lib.bootstrap_candidates
+  idle = []
+
+  def slow_choice(policies, wanted):
+    # Another worker asks for work now: every screen task is done and the
+    # bootstrap is not queued yet, so it sees no task pending or leased.
+    idle.append(threading.Thread(target=c.request, args=('actor', ['gt'])))
+    idle[0].start()
+    time.sleep(0.5)  # it is waiting for the lock this call holds
+    return choose(policies, wanted)
+
+  monkeypatch.setattr(coordinator_lib, 'bootstrap_candidates', slow_choice)
+  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  tasks = _screen(c, dict(zip(ids, [1.0, 2.0, 3.0, 4.0])))
+  idle[0].join()
+  assert [t['payload']['policy_id'] for t in tasks] == [ids[3]]
+  assert not c.is_finished()
+  _bootstrap_all(c, tasks)
+  assert c.is_finished()
 
 
 def test_a_sweep_an_older_rule_bootstrapped_adds_the_near_candidates(
