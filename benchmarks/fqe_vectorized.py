@@ -13,7 +13,8 @@ pi_e(s') precomputation, the updates and the statistics at every curve point.
 ratio = sequential time / vectorised time, at 2x64 (hidden 64, one residual
 block: the CPU default) and 2x256. Also reported: steady-state updates/s of
 single-policy FQE and of the vectorised learner (critic updates/s = K times
-its updates/s), an Acme-style reference (critic.CriticUpdate, one update
+its updates/s; `per_critic_ratio` = critic updates/s over the single
+policy's, what each member of an ensemble of critics costs), an Acme-style reference (critic.CriticUpdate, one update
 per tf.function call fed by
 offline.tf_dataset.make_iterator, no XLA), and V(s0) on constant reward 1
 with time-limit ends (true value 100) after the default num_steps for target
@@ -304,6 +305,10 @@ def main():
                        seconds)
     entry['vectorised_updates_per_s'] = round(rate, 1)
     entry['vectorised_critic_updates_per_s'] = round(rate * len(policies), 1)
+    # Each stacked critic's update rate against a lone critic's: what an
+    # ensemble of critics costs per member (above 1, stacking saves).
+    entry['per_critic_ratio'] = round(
+        rate * len(policies) / entry['single_updates_per_s'], 2)
     if size == '2x64' or not args.quick:
       entry['acme_style_single_updates_per_s'] = round(
           acme_style_rate(dataset, hidden, seconds), 1)
@@ -320,6 +325,7 @@ def main():
       'ours': main_entry['vectorised_s'],
       'baseline': main_entry['sequential_s'],
       'ratio': main_entry['ratio'],
+      'per_critic_ratio': main_entry['per_critic_ratio'],
       'unit': 's (ratio = sequential / vectorised)',
       'command': command,
       'note': (
