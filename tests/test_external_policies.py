@@ -93,8 +93,10 @@ class ImportTest(absltest.TestCase):
     # The task's keys, sorted (position 3, velocity 2), as the data flattens.
     as_dict = {'position': tf.constant(flat[:, :3]),
                'velocity': tf.constant(flat[:, 3:])}
+    # Float32 noise only: the two graphs may fuse the layer norm differently.
     np.testing.assert_allclose(snapshot.policy_fn(flat),
-                               network(as_dict).numpy(), rtol=1e-6)
+                               network(as_dict).numpy(), rtol=1e-5,
+                               atol=1e-7)
 
   def test_a_flat_policy_imports_as_it_is(self):
     source = _save_flat(os.path.join(self.tmp, 'src', 'flat'))
@@ -105,7 +107,7 @@ class ImportTest(absltest.TestCase):
     flat = _observations(7)
     np.testing.assert_allclose(
         snapshots.load_snapshot(dest).policy_fn(flat),
-        restored(tf.constant(flat)).numpy(), rtol=1e-6)
+        restored(tf.constant(flat)).numpy(), rtol=1e-5, atol=1e-7)
 
   def test_a_second_import_of_the_same_source_rewrites_nothing(self):
     source = _save_flat(os.path.join(self.tmp, 'src', 'flat'))
