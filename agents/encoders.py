@@ -12,7 +12,7 @@ order, the order of `offline.specs.flatten_observation` (and of
 `tree.flatten`). The data path carries observations already flattened,
 [B, O] float32, on which `FlatEncoder` adds no op at all.
 
-A pixel task (`TaskSpec.image_keys`, issue 18) is encoded by `ImageEncoder`:
+A pixel task (`TaskSpec.image_keys`) is encoded by `ImageEncoder`:
 each uint8 image [B, H, W, C] goes through its own `ConvTorso` (scaled to
 [0, 1] inside the graph; float images are refused) and the features are
 concatenated with the flat float32 'state' vector when the task has one.
@@ -253,7 +253,7 @@ def make_encoder(task_spec: Optional[Any] = None) -> ObservationEncoder:
   if task_spec is None:
     return FlatEncoder()
   if getattr(task_spec, 'has_images', None) is False:
-    return FlatEncoder()  # A state task: exactly as before issue 18.
+    return FlatEncoder()  # A state task: a flat vector.
   spec = observation_spec_of(task_spec)
   images = image_shapes(spec)
   if not images:

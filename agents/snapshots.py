@@ -13,7 +13,7 @@ Layout of a snapshot directory (docs/contracts.md), `WORKDIR/policies/<id>/`:
                   (`spec_to_json`: {'shape', 'dtype'} per leaf),
                   observation_size (state tasks only), action_size,
                   discount, cell_id (+ critic_distributional,
-                  critic_support); snapshots from before issue 18 have
+                  critic_support); snapshots older than pixel tasks have
                   observation_size only (`observation_spec_from_meta`)
 
 `save_snapshot` writes everything into a temporary sibling directory and
@@ -77,8 +77,8 @@ def spec_from_json(value) -> Any:
 
 
 def observation_spec_from_meta(meta: Dict[str, Any]) -> Any:
-  """The policy's input spec from snapshot.json: `observation_spec` (issue
-  18 on), else the flat [None, observation_size] float32 of older snapshots
+  """The policy's input spec from snapshot.json: `observation_spec` (every
+  snapshot since pixel tasks), else the flat [None, observation_size] float32 of older snapshots
   (state tasks)."""
   if 'observation_spec' in meta:
     return spec_from_json(meta['observation_spec'])

@@ -152,7 +152,7 @@ def train_cell(task: str,
           'cell_id': cell_id,
           'seed': int(seed),
       }
-      if not spec.has_images:  # The flat size, as before issue 18.
+      if not spec.has_images:  # The flat size, as older snapshots had.
         meta['observation_size'] = spec.observation_size
       snapshots.save_snapshot(path, learner.policy_network,
                               learner.critic_network, meta)

@@ -1,4 +1,4 @@
-"""FQE and the statistics at the paper's dataset sizes (issue 20): time and memory.
+"""FQE and the statistics at the paper's dataset sizes: time and memory.
 
 cheetah_run and finger_turn_hard datasets in the paper hold 2000 episodes of
 1000 steps, 2M transitions, 20x the 100-episode datasets this project has run

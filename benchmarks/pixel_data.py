@@ -1,4 +1,4 @@
-"""Pixel data (issue 18): memory of a loaded pixel dataset, streaming speed.
+"""Pixel data: memory of a loaded pixel dataset, streaming speed.
 
 A synthetic cartpole_swingup_pixels dataset (64x64x3 uint8 frames, 1000-step
 episodes, 10 shards, written by offline.rlu_format as RL Unplugged bytes

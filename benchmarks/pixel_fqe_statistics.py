@@ -12,7 +12,7 @@ uint8 64x64 frames. In the same process it times, for the same learner:
   Bellman residual on a fixed sample), `FQELearner.check`.
 
 A fit without a convergence rule records `NUM_POINTS` curve points. Before
-issue 18's change every point ran the full statistics (the baseline,
+check points, every point ran the full statistics (the baseline,
 fit + 4 statistics); now the points before the last are checks and only the
 last runs the statistics (ours, fit + 3 checks + 1 statistics). ratio =
 baseline / ours wall time, both built from the same measured parts.

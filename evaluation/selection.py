@@ -234,7 +234,7 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
 # report the lower confidence bound's pick was a policy FQE over-estimated
 # far from the data (normalised regret 0.53-0.87), so the default trusts FQE
 # only on the half of the grid nearest the data. The lower confidence bound
-# alone (issue 16's default: mean regret 0.48 against the argmax's 0.78 on
+# alone (the previous default: mean regret 0.48 against the argmax's 0.78 on
 # three cartpole datasets) stays in the table.
 DEFAULT_STRATEGY = 'near_data_lcb'
 

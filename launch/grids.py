@@ -238,7 +238,7 @@ def tiny_grid() -> Grid:
 
 
 def pixels_grid() -> Grid:
-  """cartpole_swingup_pixels at CPU size (issue 18): 16 policies.
+  """cartpole_swingup_pixels at CPU size: 16 policies.
 
   8 cells (2 BC, 4 CRR, 2 D4PG: learning rates 1e-3/1e-4, CRR betas
   0.1/10), hidden 64 with one block, snapshotted at the `cpu` grid's 1k and

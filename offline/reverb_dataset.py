@@ -118,8 +118,7 @@ def make_tables(num_transitions: int, observation_size,
 
   Args:
     num_transitions: N, the dataset's transitions.
-    observation_size: the flat observation size of a state task (as before
-      issue 18), or a pixel task's `specs.TaskSpec` (or name).
+    observation_size: the flat observation size of a state task, or a pixel task's `specs.TaskSpec` (or name).
     action_size: A.
     num_frames: a pixel dataset's frames per image key (None: any).
   """

@@ -3,7 +3,7 @@
 One table holds what the dataset format and the environment must agree on: the
 observation keys and shapes, which of them are uint8 camera images, and the
 action size. The nine DM Control Suite state tasks of RL Unplugged come first;
-the pixel tasks (issue 18) follow.
+the pixel tasks follow.
 
 What networks see, the *network observation*, is decided here and only here:
 

@@ -1,6 +1,6 @@
 """Re-fits FQE on a finished sweep's policies with other settings, and scores it.
 
-For research on FQE itself (issue 16's measurements): loads every policy
+For research on FQE itself (RESULTS.md's FQE measurements): loads every policy
 snapshot of a sweep's workdir, its dataset and its ground truth, runs the
 sweep's two FQE stages with the given settings (the screen: every policy,
 `--fqe`; then the `--candidates` of highest V(s0) again with `--replicates`

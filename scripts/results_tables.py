@@ -6,7 +6,7 @@
 Prints, in Markdown: Spearman and normalised regret@5 with their bootstrap
 intervals per critic, statistic and algorithm; V(s0) over-estimation and
 absolute error; the spread of actual values; the wall time per stage; and the
-numbers behind each of the paper's claims (issue 9), each with a held / not
+numbers behind each of the paper's claims, each with a held / not
 held verdict computed from the same numbers.
 """
 
@@ -128,7 +128,7 @@ def _yes(held: Optional[bool]) -> str:
 
 
 def claims(report) -> List[str]:
-  """The paper's claims (issue 9) with this run's numbers and verdicts."""
+  """The paper's claims with this run's numbers and verdicts."""
   by = _index(report)
 
   def value(critic, statistic, group, key='spearman'):
