@@ -1,8 +1,9 @@
-"""How long a sweep's learners wait for the Reverb-served dataset .
+"""How long a sweep's learners wait for the Reverb-served dataset.
 
 A sweep's dataset loader node fills the Reverb server before any learner can
 sample. Its learners sample locally (`reverb_dataset.make_iterator(...,
-mode='local')`): they fetch the single WHOLE_TABLE item once. Before, the loader also inserted every transition as an item of TABLE (what 'stream'
+mode='local')`): they fetch the single WHOLE_TABLE item once. Before, the
+loader also inserted every transition as an item of TABLE (what 'stream'
 mode samples) and the learners waited for all of them; at the paper's 2M
 transitions that is minutes of a core with every learner idle. This times,
 on a synthetic cheetah-sized dataset (observation 17, action 6) served by a
