@@ -31,6 +31,7 @@ import numpy as np
 import tensorflow as tf
 
 from agents import snapshots
+from common import errors
 from offline import specs
 
 EXTERNAL = 'external'
@@ -40,7 +41,7 @@ _ID = re.compile(r'^[A-Za-z0-9][A-Za-z0-9._-]*$')
 _ACTION_SLACK = 1e-4
 
 
-class ExternalPolicyError(ValueError):
+class ExternalPolicyError(errors.PolicySpecError):
   """A policy directory that does not fit the task or the data."""
 
 

@@ -24,6 +24,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 import numpy as np
 import tree
 
+from common import errors
 from evaluation import batched_env
 from offline import specs
 
@@ -41,8 +42,9 @@ class GroundTruthError(ValueError):
   """Bad arguments to a ground-truth run."""
 
 
-class PolicySpecError(GroundTruthError):
-  """A policy whose observation or action size does not fit the task."""
+# The policy fails on, or returns the wrong shape for, the task (one class
+# for every package that evaluates policies).
+PolicySpecError = errors.PolicySpecError
 
 
 class NonFiniteActionError(GroundTruthError):

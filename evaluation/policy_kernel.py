@@ -180,7 +180,7 @@ def data_distances(actions: np.ndarray, data_actions: np.ndarray
   return np.sqrt((diff ** 2).sum(axis=-1)).mean(axis=0)
 
 
-def policy_actions(paths: Sequence[str], states) -> np.ndarray:
+def snapshot_actions(paths: Sequence[str], states) -> np.ndarray:
   """[S, P, A] pi_e actions of the snapshots at `paths` on `states`.
 
   One batched call per policy on all S states (snapshots load one at a time,
@@ -239,7 +239,7 @@ def workdir_actions(workdir: str, policy_ids: Sequence[str],
     from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
     dataset = dataset_lib.load_dataset(dataset_path, task)
     states, data_actions = data_sample(dataset.transitions, num_states, seed)
-    new = policy_actions([paths[i] for i in missing], states)
+    new = snapshot_actions([paths[i] for i in missing], states)
     new_ids = [policy_ids[i] for i in missing]
     if cached_actions is None:
       cached_ids, cached_actions = new_ids, new

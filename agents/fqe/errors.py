@@ -2,6 +2,8 @@
 
 from typing import Optional
 
+from common import errors
+
 
 class FQEDivergedError(ValueError):
   """The FQE loss of a policy became NaN or infinite.
@@ -22,5 +24,6 @@ class FQEDivergedError(ValueError):
         'rewards.')
 
 
-class PolicySpecError(ValueError):
-  """A policy whose observation or action size does not fit the dataset."""
+# A policy whose observation or action size does not fit the dataset (one
+# class for every package that evaluates policies).
+PolicySpecError = errors.PolicySpecError
