@@ -32,7 +32,7 @@ batched call, and the [S, P, A] actions are cached in
 WORKDIR/selection/actions.npz with the logged actions [S, A], so each policy's
 are computed once per sweep (a new policy adds its column).
 
-Depends on numpy; `policy_actions` lazily loads snapshots (agents) and the
+Depends on numpy; `snapshot_actions` lazily loads snapshots (agents) and the
 dataset (offline).
 """
 
