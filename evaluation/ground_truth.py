@@ -25,6 +25,7 @@ import numpy as np
 import tree
 
 from common import errors
+from common import numbers
 from evaluation import batched_env
 from offline import specs
 
@@ -108,10 +109,10 @@ class GroundTruth:
         'task': self.task,
         'discount': float(self.discount),
         'num_episodes': self.num_episodes,
-        'mean': _finite_or_none(self.mean),
-        'stderr': _finite_or_none(self.stderr),
-        'undiscounted_mean': _finite_or_none(self.undiscounted_mean),
-        'undiscounted_stderr': _finite_or_none(self.undiscounted_stderr),
+        'mean': numbers.finite_or_none(self.mean),
+        'stderr': numbers.finite_or_none(self.stderr),
+        'undiscounted_mean': numbers.finite_or_none(self.undiscounted_mean),
+        'undiscounted_stderr': numbers.finite_or_none(self.undiscounted_stderr),
         'discounted_returns': [float(x) for x in self.discounted_returns],
         'undiscounted_returns': [float(x) for x in self.undiscounted_returns],
         'episode_lengths': [int(x) for x in self.episode_lengths],
@@ -427,5 +428,3 @@ def _stderr(x: np.ndarray) -> float:
   return float(np.std(x, ddof=1) / math.sqrt(len(x)))
 
 
-def _finite_or_none(x: float) -> Optional[float]:
-  return float(x) if math.isfinite(x) else None

@@ -13,13 +13,13 @@ recommendation and the strategies compared for it are
 """
 
 import math
-import numbers
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
 from agents import statistics
 from common import critics
+from common import numbers as numbers_lib
 from evaluation import metrics
 
 CRITICS = critics.CRITICS
@@ -40,10 +40,8 @@ NO_ORL_NOTE = ('ORL statistics do not exist for policies trained elsewhere '
                'statistics are shown.')
 
 
-def is_number(x) -> bool:
-  """A finite real number (not a bool): a value the report can use."""
-  return (isinstance(x, numbers.Real) and not isinstance(x, bool) and
-          math.isfinite(x))
+# A finite real number (not a bool): a value the report can use.
+is_number = numbers_lib.is_number
 
 
 def has_ground_truth(policy: Mapping[str, Any]) -> bool:
@@ -156,11 +154,8 @@ def in_group(policy, group: str) -> bool:
   return group == ALL or policy['algorithm'] == group
 
 
-def nan_to_none(x):
-  """x (or each of a list) as a float, None where it is not a finite number."""
-  if isinstance(x, (list, tuple)):
-    return [nan_to_none(v) for v in x]
-  return float(x) if is_number(x) else None
+# x (or each of a list) as a float, None where it is not a finite number.
+nan_to_none = numbers_lib.finite_or_none
 
 
 def regrets(stat, actual, ks: Sequence[int],
