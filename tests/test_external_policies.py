@@ -26,8 +26,8 @@ from launch import results_store
 from launch import select_data
 from offline import dataset as dataset_lib
 from offline import specs
-from tests.test_launch_program import run_until_finished
-from tests.test_launch_program import tiny_dataset
+from tests.sweep_fixtures import run_until_finished
+from tests.sweep_fixtures import tiny_dataset
 
 TASK = 'cartpole_swingup'
 SIZE = specs.task_spec(TASK).observation_size  # 5: position (3), velocity (2)

@@ -4,10 +4,8 @@ import json
 import os
 import shutil
 import tempfile
-import time
 
 from absl.testing import absltest
-import launchpad as lp
 import numpy as np
 import pytest
 
@@ -16,37 +14,8 @@ from launch import grids
 from launch import program as program_lib
 from launch import results_store
 from offline import dataset as dataset_lib
-from offline import make_dataset
-
-_TIMEOUT = 420
-
-
-def tiny_dataset(directory: str) -> str:
-  """Random-behaviour cartpole episodes, 50 steps each."""
-  path = os.path.join(directory, 'dataset')
-  make_dataset.make_dataset(
-      make_dataset.GenerationConfig(task='cartpole_swingup', episodes=4,
-                                    runs=1, behaviour='random',
-                                    time_limit=0.5, num_shards=2),
-      path, progress=False)
-  return path
-
-
-def run_until_finished(test_case, config, dataset, timeout=_TIMEOUT):
-  program = program_lib.make_program(config, dataset, stop_program=False)
-  (coordinator_node,) = program.groups['coordinator']
-  coordinator_node.disable_run()
-  lp.launch(program, launch_type='test_mt', test_case=test_case,
-            serialize_py_nodes=False)
-  coordinator = coordinator_node.create_handle().dereference()
-  deadline = time.time() + timeout
-  while not coordinator.is_finished():
-    test_case.assertLess(time.time(), deadline, coordinator.counts())
-    time.sleep(1.0)
-  # Let idle workers receive `done` and return before the test's cleanup
-  # stops the coordinator's server.
-  time.sleep(3.0)
-  return coordinator
+from tests.sweep_fixtures import run_until_finished
+from tests.sweep_fixtures import tiny_dataset
 
 
 _RENICE_CHILD = '''

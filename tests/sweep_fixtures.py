@@ -1,0 +1,45 @@
+"""What the tests that run a whole sweep share: a tiny dataset, a test_mt run."""
+
+import os
+import time
+
+import launchpad as lp
+
+from launch import program as program_lib
+from offline import make_dataset
+
+# Seconds a test_mt sweep may take before the test fails with its counts.
+TIMEOUT = 420
+
+
+def tiny_dataset(directory: str) -> str:
+  """Random-behaviour cartpole episodes, 50 steps each, in DIRECTORY/dataset."""
+  path = os.path.join(directory, 'dataset')
+  make_dataset.make_dataset(
+      make_dataset.GenerationConfig(task='cartpole_swingup', episodes=4,
+                                    runs=1, behaviour='random',
+                                    time_limit=0.5, num_shards=2),
+      path, progress=False)
+  return path
+
+
+def run_until_finished(test_case, config, dataset, timeout=TIMEOUT):
+  """Launches the sweep under test_mt and waits for its coordinator's end.
+
+  Returns:
+    The coordinator (its handle dereferenced: counts(), report_paths()).
+  """
+  program = program_lib.make_program(config, dataset, stop_program=False)
+  (coordinator_node,) = program.groups['coordinator']
+  coordinator_node.disable_run()
+  lp.launch(program, launch_type='test_mt', test_case=test_case,
+            serialize_py_nodes=False)
+  coordinator = coordinator_node.create_handle().dereference()
+  deadline = time.time() + timeout
+  while not coordinator.is_finished():
+    test_case.assertLess(time.time(), deadline, coordinator.counts())
+    time.sleep(1.0)
+  # Let idle workers receive `done` and return before the test's cleanup
+  # stops the coordinator's server.
+  time.sleep(3.0)
+  return coordinator
