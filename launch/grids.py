@@ -199,7 +199,8 @@ def long_grid() -> Grid:
   100k-transition default dataset (RESULTS.md): on the AMD EPYC 2-vCPU
   machine of 2026-12-21, 64 minutes end to end (training 33 minutes at
   280-385 updates/s per learner, then FQE, its bootstrap and 24 x 100
-  ground-truth episodes); on a slower one of the same kind the learners ran
+  ground-truth episodes); walker_walk's 800-episode dataset 53 minutes
+  (training 30); on a slower one of the same kind the learners ran
   at 85-190 updates/s, about 1.7 hours of training. Datasets of 2M
   transitions cost more in FQE and ground truth, not in training. A sweep
   this long will be interrupted: run the same command again and it
