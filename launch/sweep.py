@@ -485,8 +485,8 @@ def main(argv):
       _TASK.value, os.path.normpath(_POLICIES.value or _GRID.value))
   print(f'ohs-sweep: the report will be at '
         f'{os.path.join(workdir, "report", "index.html")}; open it any time '
-        'once training has started: it is rewritten about every minute as '
-        'results arrive.')
+        'once the first results are in: it is rewritten about every minute as '
+        'more arrive.')
   dataset = _DATASET.value
   if dataset is None:
     from offline import make_dataset  # pylint: disable=g-import-not-at-top
