@@ -394,9 +394,16 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
     store = results_store.ResultsStore(results)
     try:
       same = store.check_run(run_config, config.new_run)
+      added = 0
       if (same and store.run_value('finished') is not None and
-          store.all_finished() and
-          not coordinator_lib.queue_bootstrap(store, workdir, run_config)):
+          store.all_finished()):
+        added = coordinator_lib.queue_bootstrap(store, workdir, run_config)
+        if added:
+          print(f'ohs-sweep: finished before, but its bootstrap candidates '
+                f'were chosen by an older rule; {added} near the data added '
+                '(their bootstrap FQE runs now).')
+      if (same and store.run_value('finished') is not None and
+          store.all_finished() and not added):
         # Nothing left to do: no program to start, only the report to
         # render again (from this code: a newer version's report).
         coordinator_lib.write_workdir_report(workdir, store)
