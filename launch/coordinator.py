@@ -428,9 +428,10 @@ def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
     value = (policy['statistics'].get(critics.OPE) or {}).get('v_s0')
     if value is not None and value == value:  # not NaN
       scored.append((-float(value), policy['policy_id'], policy))
-  ranked = [policy for _, _, policy in sorted(scored, key=lambda t: t[:2])]
+  scored.sort(key=lambda t: t[:2])
+  ranked = [policy for _, _, policy in scored]
   near = selection.near_data(selection.Estimates.of(
-      [-value for value, _, _ in sorted(scored, key=lambda t: t[:2])],
+      [-value for value, _, _ in scored],
       data_distance=[p.get('data_distance') for p in ranked]))
   if near.all():  # no distance known: every policy counts as near
     return ranked[:wanted]

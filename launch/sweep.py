@@ -394,7 +394,6 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
     store = results_store.ResultsStore(results)
     try:
       same = store.check_run(run_config, config.new_run)
-      added = 0
       if (same and store.run_value('finished') is not None and
           store.all_finished()):
         added = coordinator_lib.queue_bootstrap(store, workdir, run_config)
@@ -402,18 +401,17 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
           print(f'ohs-sweep: finished before, but its bootstrap candidates '
                 f'were chosen by an older rule; {added} near the data added '
                 '(their bootstrap FQE runs now).')
-      if (same and store.run_value('finished') is not None and
-          store.all_finished() and not added):
-        # Nothing left to do: no program to start, only the report to
-        # render again (from this code: a newer version's report).
-        coordinator_lib.write_workdir_report(workdir, store)
-        failed = _failed_tasks_summary(store, workdir)
-        print(f'ohs-sweep: finished before (every task done; nothing to run); '
-              f'report rendered again: {report}')
-        if failed:
-          print(f'ohs-sweep: {len(failed)} task(s) failed for good:\n' +
-                '\n'.join(failed), file=sys.stderr)
-        return SweepOutcome(report=report, failed=failed)
+        else:
+          # Nothing left to do: no program to start, only the report to
+          # render again (from this code: a newer version's report).
+          coordinator_lib.write_workdir_report(workdir, store)
+          failed = _failed_tasks_summary(store, workdir)
+          print(f'ohs-sweep: finished before (every task done; nothing to '
+                f'run); report rendered again: {report}')
+          if failed:
+            print(f'ohs-sweep: {len(failed)} task(s) failed for good:\n' +
+                  '\n'.join(failed), file=sys.stderr)
+          return SweepOutcome(report=report, failed=failed)
       # Candidates an older rule chose stay beside the current rule's.
       candidates = len(store.run_value('bootstrap_candidates') or ())
     finally:

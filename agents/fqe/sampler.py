@@ -122,15 +122,10 @@ class InGraphSampler:
     obs, act, rew, disc, next_obs = [tree.map_structure(gather, f)
                                      for f in self._fields]
     batch = types.Transition(obs, act, rew, disc, next_obs, ())
-    replicates = self._num_replicates
-    num_policies = self._next_actions.shape[0]
-    if len(self._seeds) == 1:  # every replicate on the one batch
-      next_actions = tf.repeat(
-          tf.gather(self._next_actions, index[0], axis=1), replicates, axis=0)
-      weights = tf.gather(self._weights, index[0], axis=1)
-    else:  # replicate r on its own rows: [P, R, B, A] and [R, B]
-      next_actions = tf.gather(self._next_actions, index, axis=1)
-      weights = tf.gather(self._weights, index, axis=1, batch_dims=1)
-    weights = tf.tile(weights, [num_policies, 1])
+    # [R, B]: each replicate's rows (the one batch's, when G = 1).
+    rows = tf.broadcast_to(index, [self._num_replicates, self._batch_size])
+    next_actions = tf.gather(self._next_actions, rows, axis=1)  # [P, R, B, A]
+    weights = tf.gather(self._weights, rows, axis=1, batch_dims=1)  # [R, B]
+    weights = tf.tile(weights, [self._next_actions.shape[0], 1])
     return (batch, tf.reshape(next_actions, [-1, next_actions.shape[-1]]),
             tf.reshape(weights, [-1]))
