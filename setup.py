@@ -53,6 +53,7 @@ setuptools.setup(
             'ohs-make-dataset=offline.make_dataset:run',
             'ohs-dataset-info=offline.dataset_info:run',
             'ohs-fqe=agents.fqe.cli:run',
+            'ohs-model-ope=agents.dynamics.cli:run',
             'ohs-sweep=launch.sweep:run',
             'ohs-report=launch.report_cli:run',
             'ohs-select=launch.select_cli:run',

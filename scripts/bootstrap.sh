@@ -29,17 +29,8 @@ if [[ -f $stamp && $(cat "$stamp") == "$hash" ]]; then
 fi
 
 py=$(find_python310)
-cache=${OHS_CACHE_DIR:-$HOME/.cache/ohs}
-deps=$cache/deps-$hash
-if [[ ! -f $deps/.complete ]]; then
-  echo "bootstrap: installing the pinned stack into $deps (a few minutes, about 2 GiB, once per machine)"
-  start=$(date +%s)
-  rm -rf "$deps.partial"
-  mkdir -p "$cache"
-  "$py" -m venv "$deps.partial"
-  "$deps.partial/bin/pip" install -qq --upgrade 'pip==23.3.2' 'setuptools==69.0.3' wheel
-  # Install the dependencies of the project (not the project itself) under the pins.
-  "$deps.partial/bin/python" - <<'PY' > "$deps.partial/requirements.txt"
+# The project's requirements (not the project itself) under the pins.
+requirements=$("$py" - <<'PY'
 import ast, pathlib
 tree = ast.parse(pathlib.Path('setup.py').read_text())
 reqs = []
@@ -49,6 +40,20 @@ for node in ast.walk(tree):
     reqs += ast.literal_eval(node.value)
 print('\n'.join(reqs))
 PY
+)
+# The stack's cache is keyed on what it holds (the requirements and their
+# pins), so a new console script in setup.py does not reinstall it.
+deps_hash=$( (echo "$requirements"; cat constraints.txt) | sha256sum | cut -c1-16)
+cache=${OHS_CACHE_DIR:-$HOME/.cache/ohs}
+deps=$cache/deps-$deps_hash
+if [[ ! -f $deps/.complete ]]; then
+  echo "bootstrap: installing the pinned stack into $deps (a few minutes, about 2 GiB, once per machine)"
+  start=$(date +%s)
+  rm -rf "$deps.partial"
+  mkdir -p "$cache"
+  "$py" -m venv "$deps.partial"
+  "$deps.partial/bin/pip" install -qq --upgrade 'pip==23.3.2' 'setuptools==69.0.3' wheel
+  echo "$requirements" > "$deps.partial/requirements.txt"
   "$deps.partial/bin/pip" install -qq -r "$deps.partial/requirements.txt" -c constraints.txt
   touch "$deps.partial/.complete"
   rm -rf "$deps"
