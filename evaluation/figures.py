@@ -43,7 +43,7 @@ _RC = {
     'axes.grid': True, 'grid.alpha': 0.3, 'grid.linewidth': 0.6,
     'axes.axisbelow': True, 'legend.frameon': False,
 }
-_CRITIC_NAMES = {critics.ORL: 'ORL', critics.OPE: 'OPE'}
+_CRITIC_NAMES = {c: critics.display_name(c) for c in critics.CRITICS}
 _BASE_STATISTICS = ('v_s0', report_data.SOFT_OPC, 'avg_q', 'td_err')
 
 
@@ -253,12 +253,15 @@ def _metric_bars(metric_rows, value, interval, best_soft_opc, ylabel,
   index = {(m['critic'], m['statistic'], m['algorithm']): m
            for m in metric_rows}
   shown = _shown_critics(metric_rows)
-  cols = max(len(_panel_keys(best_soft_opc, c)) for c in shown)
+  # Each critic's panels: the statistics it has rows for (the model: V(s0)).
+  panels = {c: [k for k in _panel_keys(best_soft_opc, c)
+                if any((c, k, g) in index for g in groups)] for c in shown}
+  cols = max(len(keys) for keys in panels.values())
   with matplotlib.rc_context(_RC):
     fig, axes = _new_figure(len(shown), cols, 2.35 * cols + 0.6,
                             2.7 * len(shown), sharey=True)
     for r, critic in enumerate(shown):
-      keys = _panel_keys(best_soft_opc, critic)
+      keys = panels[critic]
       for c in range(cols):
         ax = axes[r, c]
         if c >= len(keys):

@@ -18,13 +18,14 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from agents import statistics
-from common import critics
+from common import critics as critics_lib
 from common import numbers as numbers_lib
 from evaluation import metrics
 
-CRITICS = critics.CRITICS
-ORL = critics.ORL
-OPE = critics.OPE
+CRITICS = critics_lib.CRITICS
+ORL = critics_lib.ORL
+OPE = critics_lib.OPE
+MODEL = critics_lib.MODEL
 ALL = 'all'
 SOFT_OPC = 'soft_opc'
 # Paper order for the algorithms it names; others follow, sorted.
@@ -115,6 +116,15 @@ def statistic_keys(policies: Sequence[Mapping[str, Any]]) -> List[str]:
   """Flat statistic keys in the paper's order."""
   return (['v_s0'] + [f'{SOFT_OPC}_{k}' for k in soft_opc_keys(policies)] +
           ['avg_q', 'td_err'])
+
+
+def critic_keys(policies: Sequence[Mapping[str, Any]],
+                critic: str) -> List[str]:
+  """The flat statistic keys `critic` gives (`critics.STATISTICS`): all of
+  `statistic_keys` for ORL and OPE, V(s0) alone for the model."""
+  only = critics_lib.STATISTICS.get(critic)
+  return [k for k in statistic_keys(policies)
+          if only is None or base_statistic(k) in only]
 
 
 def base_statistic(key: str) -> str:
@@ -228,7 +238,8 @@ def metrics_table(policies, ks: Sequence[int] = metrics.DEFAULT_K,
     return []
   return [metric_entry(policies, critic, key, group, ks, num_resamples,
                        confidence, seed)
-          for critic in critics(policies) for key in statistic_keys(policies)
+          for critic in critics(policies) for key in critic_keys(policies,
+                                                                  critic)
           for group in groups(policies)
           if group == ALL or any(in_group(p, group) and has_critic(p, critic)
                                  for p in policies)]
@@ -245,6 +256,9 @@ def best_soft_opc(metric_rows, policies) -> Dict[str, Optional[str]]:
   keys = [f'{SOFT_OPC}_{k}' for k in soft_opc_keys(policies)]
   out = {}
   for critic in critics(policies):
+    if not any(k in keys for k in critic_keys(policies, critic)):
+      out[critic] = None  # the model gives no Soft OPC
+      continue
     scores = {m['statistic']: m['spearman'] for m in metric_rows
               if m['critic'] == critic and m['algorithm'] == ALL
               and m['statistic'] in keys and m['spearman'] is not None}
@@ -298,7 +312,7 @@ def selection(policies) -> List[Dict[str, Any]]:
   best_value = best['actual_value'] if best else None
   out = []
   for critic in critics(policies):
-    for key in statistic_keys(policies):
+    for key in critic_keys(policies, critic):
       order = ranking(policies, critic, key)
       entry = {'critic': critic, 'statistic': key}
       if order:

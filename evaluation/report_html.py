@@ -18,6 +18,7 @@ from typing import Any, Dict, List, Mapping, Sequence
 
 import jinja2
 
+from common import critics
 from evaluation import figures
 from evaluation import report_data
 from evaluation import report_figures
@@ -101,7 +102,8 @@ def render_html(
 
   policies = report['policies']
   shown = report.get('critics', list(report_data.CRITICS))
-  columns = [(c, k) for c in shown for k in report['statistic_keys']]
+  columns = [(c, k) for c in shown for k in report.get(
+      'critic_statistic_keys', {}).get(c, report['statistic_keys'])]
   ranks = {c: {k: {pid: i + 1 for i, pid in enumerate(ids)}
                for k, ids in by_key.items()}
            for c, by_key in report['rankings'].items()}
@@ -147,6 +149,6 @@ def render_html(
       colours=figures.algorithm_colours(report['algorithms']),
       name=figures.display_name,
       label=lambda k: figures.statistic_label(k, math_text=False),
-      critic_name=lambda c: c.upper(), fmt=fmt, num=num, hp=hp,
+      critic_name=critics.display_name, fmt=fmt, num=num, hp=hp,
       value=report_data.statistic_value)
 

@@ -145,6 +145,8 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
               report_data.has_ground_truth(p) for p in policies),
           'with_orl': sum(bool(p['statistics'].get(critics.ORL)) for p in policies),
           'with_ope': sum(bool(p['statistics'].get(critics.OPE)) for p in policies),
+          'with_model': sum(bool(p['statistics'].get(critics.MODEL))
+                            for p in policies),
       },
       'k': list(ks),
       'bootstrap': {'resamples': num_resamples, 'confidence': confidence,
@@ -155,6 +157,10 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'critics': report_data.critics(policies),
       'notes': report_data.notes(policies),
       'statistic_keys': report_data.statistic_keys(policies),
+      # Per critic shown, the statistics it gives (the model: V(s0) alone).
+      'critic_statistic_keys': {
+          c: report_data.critic_keys(policies, c)
+          for c in report_data.critics(policies)},
       'soft_opc_best_threshold': report_data.best_soft_opc(table, policies),
       'policies': policies,
       'metrics': table,
@@ -176,7 +182,7 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'rankings': {
           c: {k: [policies[i]['policy_id']
                   for i in report_data.ranking(policies, c, k)]
-              for k in report_data.statistic_keys(policies)}
+              for k in report_data.critic_keys(policies, c)}
           for c in report_data.critics(policies)},
       'fqe_rank_correlation': report_data.fqe_rank_correlation(
           policies, fqe_curves or []),

@@ -9,7 +9,9 @@ that is present has all four statistics; the bootstrap keys of an OPE source
 typed when present. Schema version 2 added `strategies`, `calibration` and
 `convergence`. Optional since: `critics`, the sources the report shows (a
 sweep of policies trained elsewhere has no ORL; its metrics, selection and
-rankings then name none), and `notes`, sentences about the content.
+rankings then name none), `notes`, sentences about the content, and the
+`model` source (the model-based estimator: `v_s0`, `v_s0_std`, `member_v_s0`
+only; `critic_statistic_keys` says which statistics each critic gives).
 """
 
 import numbers
@@ -73,6 +75,15 @@ def _statistics(stats, where):
     _numbers(entry, ('threshold', 'value'), f'{where}.soft_opc.{key}')
 
 
+def _model_statistics(stats, where):
+  """The model source: V(s0), the members' spread and their values."""
+  _need(stats, ('v_s0', 'v_s0_std', 'member_v_s0'), where)
+  _numbers(stats, ('v_s0', 'v_s0_std'), where)
+  if not (isinstance(stats['member_v_s0'], list) and all(
+      _number_or_none(x) for x in stats['member_v_s0'])):
+    raise ReportSchemaError(f'{where}.member_v_s0 must be a list of numbers.')
+
+
 def _bootstrap(stats, where):
   """The optional bootstrap and convergence keys of an OPE source."""
   _numbers({k: stats.get(k) for k in ('v_s0_std', 'confidence', 'fqe_steps')},
@@ -102,8 +113,10 @@ def validate_report(report: Mapping[str, Any]) -> None:
     for critic, stats in policy['statistics'].items():
       if critic not in CRITICS:
         raise ReportSchemaError(f'{where}.statistics has source {critic!r}; '
-                                'sources are orl and ope.')
-      if stats:
+                                'sources are orl, ope and model.')
+      if stats and critic == critics.MODEL:
+        _model_statistics(stats, f'{where}.statistics.{critic}')
+      elif stats:
         _statistics(stats, f'{where}.statistics.{critic}')
     _bootstrap(policy['statistics'].get(critics.OPE) or {},
                f'{where}.statistics.ope')

@@ -26,6 +26,7 @@ from evaluation import selection
 
 OPE = critics.OPE
 ORL = critics.ORL
+MODEL = critics.MODEL
 STATISTIC = 'v_s0'
 # The regret@k the page and the figure compare strategies by.
 SHOWN_KS = (1, 5)
@@ -80,7 +81,11 @@ def ope_estimates(policies) -> selection.Estimates:
       std=[np.nan if v_s0_std(p) is None else v_s0_std(p) for p in policies],
       replicates=padded,
       orl=[report_data.statistic_value(p, ORL, STATISTIC) for p in policies],
-      data_distance=[p.get('data_distance') for p in policies])
+      data_distance=[p.get('data_distance') for p in policies],
+      model=[report_data.statistic_value(p, MODEL, STATISTIC)
+             for p in policies],
+      model_std=[report_data.statistic_value(p, MODEL, 'v_s0_std')
+                 for p in policies])
 
 
 def description(name: str, estimates: selection.Estimates) -> str:
@@ -112,6 +117,10 @@ def _entry(policy, critic, score, best_value) -> Dict[str, Any]:
               score=report_data.nan_to_none(score),
               interval=v_s0_interval(policy, critic),
               v_s0_std=v_s0_std(policy) if critic == OPE else None,
+              model_v_s0=report_data.nan_to_none(report_data.statistic_value(
+                  policy, MODEL, STATISTIC)),
+              model_v_s0_std=report_data.nan_to_none(
+                  report_data.statistic_value(policy, MODEL, 'v_s0_std')),
               **fqe_status(policy))
 
 
@@ -157,7 +166,8 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
       SharpeRatio@k (None: not computed).
 
   Returns:
-    One entry per strategy in `selection.STRATEGIES` order: `name`,
+    One entry per strategy in `selection.STRATEGIES` order (those that rank
+    by the model-based estimate only when some policy has one): `name`,
     `description`, `recommended`, `pick` (None when no policy has OPE V(s0)),
     `regret` {group: {n_policies, n_ranked, regret_at_k,
     normalized_regret_at_k, worst_at_k, sharpe_ratio_at_k}} over the
@@ -169,6 +179,8 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
   actual = _actual(policies)
   out = []
   for name in selection.STRATEGIES:
+    if not selection.available(name, estimates):
+      continue  # a model strategy without model estimates
     score = selection.scores(name, estimates)
     i = selection.pick(score)
     out.append({
@@ -190,17 +202,29 @@ def _why(strategy, policies, estimates, order) -> str:
     return ('FQE has not finished for any policy yet, so this is the highest '
             'ORL V(s0), from the learners\' own critics; every strategy '
             'needs FQE\'s estimates.')
-  reason = ('the default strategy, by the rule the README gives: FQE '
-            'over-estimates the policies that act far from the data, so the '
-            'pick trusts it only on the half of the policies nearest the data'
-            if strategy == selection.DEFAULT_STRATEGY else
-            'the strategy this report was asked to use')
+  has_model = np.isfinite(estimates.model).any()
+  if strategy == selection.DEFAULT_STRATEGY and has_model:
+    reason = ('the default strategy, by the rule the README gives: FQE '
+              'over-estimates the policies that act far from the data and '
+              'the dynamics model errs otherwise, so a policy counts by the '
+              'lower of its two estimates')
+  elif strategy in (selection.DEFAULT_STRATEGY, 'near_data_lcb'):
+    reason = ('the default strategy, by the rule the README gives: FQE '
+              'over-estimates the policies that act far from the data, so the '
+              'pick trusts it only on the half of the policies nearest the '
+              'data' + ('' if has_model else
+                        ' (no policy has a model-based estimate)'))
+  else:
+    reason = 'the strategy this report was asked to use'
+  near_rule = strategy == 'near_data_lcb' or (
+      strategy == 'pessimistic_min' and not has_model)
   why = f'Ranked by {description(strategy, estimates)}, {reason}'
-  if not np.isfinite(estimates.std).any():
+  needs_spread = near_rule or strategy in ('lower_confidence_bound',
+                                           'replicate_quantile')
+  if needs_spread and not np.isfinite(estimates.std).any():
     why += ('; no policy has bootstrap replicates, so a strategy that needs '
             'their spread ranks by the mean')
-  elif (strategy == 'near_data_lcb' and
-        np.isfinite(estimates.data_distance).any() and
+  elif (near_rule and np.isfinite(estimates.data_distance).any() and
         not (selection.near_data(estimates) &
              np.isfinite(estimates.std)).any()):
     why += ('; none of the policies near the data is a bootstrap candidate '
@@ -210,7 +234,10 @@ def _why(strategy, policies, estimates, order) -> str:
   if highest is not None and highest != order[0]:
     if highest in order:
       ranked = f'this strategy ranks at {order.index(highest) + 1}'
-    elif not selection.near_data(estimates)[highest]:
+      if strategy == 'pessimistic_min' and has_model:
+        ranked += (f' (its model-based V(s0) is '
+                   f'{estimates.model[highest]:.4g})')
+    elif near_rule and not selection.near_data(estimates)[highest]:
       ranked = (f'acts farther from the data (distance '
                 f'{estimates.data_distance[highest]:.3g}) than half the '
                 'policies, so this strategy does not rank it')

@@ -99,7 +99,8 @@ of them: fix the cause, then start a new run (--new_run).
 {% if external(rec.policy) %}trained elsewhere{% else %}{{ rec.policy.learner_steps }} learner steps{% endif %}),
 picked by <b>{{ rec.strategy or 'ORL V(s0)' }}</b>:
 {{ critic_name(rec.critic) }} {{ label(rec.statistic) }} = {{ fmt(rec.policy.estimate) }}{% if rec.policy.interval %},
-<span id="pick-interval">{{ interval_text(rec.policy.interval, rec.confidence) }}</span>{% endif %}.
+<span id="pick-interval">{{ interval_text(rec.policy.interval, rec.confidence) }}</span>{% endif %}{% if rec.policy.model_v_s0 is not none %};
+<span id="pick-model">model-based {{ label(rec.statistic) }} = {{ fmt(rec.policy.model_v_s0) }} (members' spread {{ fmt(rec.policy.model_v_s0_std) }})</span>{% endif %}.
 </div>
 <div class="why" id="why">{{ rec.why }}</div>
 {% if rec.policy.converged == false %}
@@ -122,7 +123,7 @@ normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 <thead><tr><th>rank</th><th class="l">policy</th><th class="l">algorithm</th>
 {% if trained %}<th class="l">hyperparameters</th><th>learner steps</th>{% endif %}
 <th>{{ critic_name(rec.critic) }} {{ label(rec.statistic) }}</th>
-<th class="l">{{ interval_name(rec.confidence) }}</th><th>score</th>
+<th class="l">{{ interval_name(rec.confidence) }}</th>{% if rec.top_k[0].model_v_s0 is not none %}<th>model {{ label(rec.statistic) }}</th><th>members' spread</th>{% endif %}<th>score</th>
 <th class="l">FQE converged</th>
 {% if r.best_policy %}<th>actual value</th><th>regret</th>{% endif %}</tr></thead>
 <tbody>
@@ -130,7 +131,7 @@ normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 <tr{% if t.converged == false %} class="unconverged"{% endif %}><td data-v="{{ t.rank }}">{{ t.rank }}</td><td class="l"><code>{{ t.policy_id }}</code></td>
 <td class="l">{{ algo(t.algorithm) }}</td>
 {% if trained %}<td class="l">{{ hp(t.hparams) }}</td>{{ steps_cell(t) }}{% endif %}
-{{ num(t.estimate) }}<td class="l">{{ interval_text(t.interval) }}</td>{{ num(t.score) }}
+{{ num(t.estimate) }}<td class="l">{{ interval_text(t.interval) }}</td>{% if rec.top_k[0].model_v_s0 is not none %}{{ num(t.model_v_s0) }}{{ num(t.model_v_s0_std) }}{% endif %}{{ num(t.score) }}
 {{ converged_cell(t) }}
 {% if r.best_policy %}{{ num(t.actual_value) }}{{ num(t.regret) }}{% endif %}</tr>
 {% endfor %}

@@ -50,19 +50,32 @@ class Estimates:
     orl: [N] ORL V(s0), the learner's own critic; NaN where missing.
     data_distance: [N] how far each policy acts from the data
       (`evaluation.policy_kernel.data_distances`); NaN where unknown.
+    model: [N] the model-based V(s0) (agents/dynamics), the second
+      estimator; NaN where there is none (pixel tasks, --nomodel_ope).
+    model_std: [N] the spread of its ensemble members' V(s0).
   """
   mean: np.ndarray
   std: np.ndarray
   replicates: np.ndarray
   orl: np.ndarray
   data_distance: np.ndarray
+  model: np.ndarray = None
+  model_std: np.ndarray = None
+
+  def __post_init__(self):
+    nan = np.full(self.mean.shape, np.nan)
+    for name in ('model', 'model_std'):
+      if getattr(self, name) is None:
+        object.__setattr__(self, name, nan)
 
   @classmethod
   def of(cls, mean, std=None, replicates=None, orl=None,
-         data_distance=None) -> 'Estimates':
+         data_distance=None, model=None, model_std=None) -> 'Estimates':
     """Estimates from sequences; a missing field is all NaN (or [N, 0])."""
     mean = np.asarray(mean, dtype=np.float64).reshape(-1)
     nan = np.full(mean.shape, np.nan)
+    as_array = lambda x: (nan if x is None else np.asarray(
+        [np.nan if v is None else v for v in x], np.float64))
     replicates = (np.zeros([mean.size, 0])
                   if replicates is None or not mean.size else
                   np.asarray(replicates, dtype=np.float64).reshape(
@@ -71,9 +84,8 @@ class Estimates:
                std=nan if std is None else np.asarray(std, np.float64),
                replicates=replicates,
                orl=nan if orl is None else np.asarray(orl, np.float64),
-               data_distance=(nan if data_distance is None else np.asarray(
-                   [np.nan if d is None else d for d in data_distance],
-                   np.float64)))
+               data_distance=as_array(data_distance),
+               model=as_array(model), model_std=as_array(model_std))
 
 
 def argmax_mean(estimates: Estimates) -> np.ndarray:
@@ -206,6 +218,40 @@ def near_data_lcb(estimates: Estimates,
   return np.where(near, estimates.mean, np.nan)
 
 
+def model_mean(estimates: Estimates) -> np.ndarray:
+  """The model-based V(s0) (NaN where FQE has not finished, so that every
+  strategy ranks the same policies)."""
+  return np.where(np.isfinite(estimates.mean), estimates.model, np.nan)
+
+
+def model_lcb(estimates: Estimates, z: float = Z_ONE_SIDED_95) -> np.ndarray:
+  """The model-based V(s0) minus z times its members' spread.
+
+  Members that differ in initial weights and batches agree where the data
+  pins the dynamics down and drift apart where the policy leads them away
+  from it, so the spread is the model's own epistemic uncertainty.
+  """
+  return model_mean(estimates) - z * estimates.model_std
+
+
+def pessimistic_min(estimates: Estimates) -> np.ndarray:
+  """The lower of the two estimators: min(OPE V(s0), model V(s0)).
+
+  FQE and the dynamics model fail differently: FQE over-estimates the
+  policies whose actions leave the data (its target extrapolates Q there),
+  while the model's rollouts stay within the data's range and shrink toward
+  its values. A policy ranks high only if neither estimator doubts it. Where
+  no policy has a model-based V(s0) (pixel tasks, a sweep run with
+  --nomodel_ope) it is `near_data_lcb`, FQE's safeguard on its own; a
+  policy that lacks only its own model estimate scores NaN.
+  """
+  has_model = np.isfinite(estimates.model)
+  if not has_model.any():
+    return near_data_lcb(estimates)
+  return np.where(has_model & np.isfinite(estimates.mean),
+                  np.minimum(estimates.mean, estimates.model), np.nan)
+
+
 Strategy = Callable[[Estimates], np.ndarray]
 
 STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
@@ -227,16 +273,37 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
         f'the highest OPE V(s0) minus {Z_ONE_SIDED_95} bootstrap standard '
         'deviations among the half of the policies that act nearest the '
         'data'),
+    'model_mean': (
+        model_mean, 'the highest model-based V(s0) (rollouts in the '
+        'dynamics ensemble)'),
+    'model_lcb': (
+        model_lcb, f'the highest model-based V(s0) minus {Z_ONE_SIDED_95} '
+        'standard deviations of its ensemble members\' values'),
+    'pessimistic_min': (
+        pessimistic_min, 'the highest of each policy\'s lower estimate, '
+        'min(OPE V(s0), model-based V(s0)) (without the model: '
+        'near_data_lcb)'),
 }
 
 # The strategy the report recommends by. Chosen by a rule written down before
-# it was scored (README, "The recommendation"): on every paper-size `cpu`
-# report the lower confidence bound's pick was a policy FQE over-estimated
-# far from the data (normalised regret 0.53-0.87), so the default trusts FQE
-# only on the half of the grid nearest the data. The lower confidence bound
-# alone (the previous default: mean regret 0.48 against the argmax's 0.78 on
-# three cartpole datasets) stays in the table.
-DEFAULT_STRATEGY = 'near_data_lcb'
+# it was scored on the reports it is judged by (README, "The
+# recommendation"): with two estimators that fail differently, a policy is
+# only as good as the lower of its two estimates. Without the model it is
+# near_data_lcb (the previous default: FQE trusted only on the half of the
+# grid nearest the data, since every paper-size `cpu` report's lower
+# confidence bound picked a policy FQE over-estimated far from the data).
+DEFAULT_STRATEGY = 'pessimistic_min'
+
+
+# Strategies that rank by the model-based estimate alone: left out of a
+# report without it (pixel tasks, --nomodel_ope), where they rank nothing.
+MODEL_STRATEGIES = ('model_mean', 'model_lcb')
+
+
+def available(name: str, estimates: Estimates) -> bool:
+  """Whether strategy `name` can rank these policies at all."""
+  return name not in MODEL_STRATEGIES or bool(
+      np.isfinite(estimates.model).any())
 
 
 def check_strategy(name: str) -> str:

@@ -2,12 +2,15 @@
 
 It is the only writer of WORKDIR/results.sqlite. Workers call it by Courier RPC:
 `request` leases tasks, `heartbeat` keeps leases alive, `report_*` deliver results.
-Tasks: `train` (one grid cell), `fqe` (one policy: ORL and OPE statistics) and
-`gt` (one policy: ground-truth returns). A snapshot's `fqe` and `gt` tasks are added
-the moment its learner reports it, so evaluation runs beside training. When the grid
-asks for it, the `fqe` stage is a screen: once every policy has its OPE V(s0), the
-grid's `bootstrap_candidates` best get a `fqe_bootstrap` task each (FQE again, as
-bootstrap replicates, for the interval of each candidate's V(s0)).
+Tasks: `train` (one grid cell), `fqe` (one policy: ORL and OPE statistics),
+`gt` (one policy: ground-truth returns), and on state tasks `model` (one per
+sweep: fit the dynamics ensemble of the dataset) and `model_ope` (one policy:
+its model-based V(s0), leased only once the model is fitted). A snapshot's
+evaluation tasks are added the moment its learner reports it, so evaluation runs
+beside training. When the grid asks for it, the `fqe` stage is a screen: once
+every policy has its OPE V(s0), the grid's `bootstrap_candidates` best get a
+`fqe_bootstrap` task each (FQE again, as bootstrap replicates, for the interval
+of each candidate's V(s0)).
 """
 
 import os
@@ -23,12 +26,15 @@ from launch import grids
 from launch import results_store
 
 TRAIN, FQE, GT, BOOTSTRAP = 'train', 'fqe', 'gt', 'fqe_bootstrap'
+MODEL, MODEL_OPE = 'model', 'model_ope'
+# The one model task of a sweep.
+MODEL_TASK_ID = 'model/fit'
 # The algorithm of policies trained elsewhere (agents.external.EXTERNAL; this
 # node does not import TensorFlow).
 EXTERNAL = 'external'
 # The run-table key of the data's own values (Coordinator's dataset_values).
 DATASET_VALUES = 'dataset_values'
-KINDS = (TRAIN, FQE, GT, BOOTSTRAP)
+KINDS = (TRAIN, FQE, GT, BOOTSTRAP, MODEL, MODEL_OPE)
 
 DEFAULT_FQE_BATCH_SIZE = 16
 # Pixel tasks: stacking pixel critics saves nothing (each member runs its own
@@ -67,7 +73,9 @@ class Coordinator:
                write_report: bool = True,
                report_writer: Optional[Callable[..., Dict[str, str]]] = None,
                clock: Callable[[], float] = time.time,
-               dataset_values: Optional[Mapping[str, float]] = None):
+               dataset_values: Optional[Mapping[str, float]] = None,
+               model_config: Optional[Mapping[str, Any]] = None,
+               model_batch_size: int = DEFAULT_FQE_BATCH_SIZE):
     """Opens (or resumes) the sweep in `workdir`.
 
     Args:
@@ -88,6 +96,11 @@ class Coordinator:
       dataset_values: values of the data the report shows beside the
       policies' (`mean_discounted_return`), kept in results.sqlite's run
       table (not in the config, so older workdirs still resume).
+      model_config: the `agents.dynamics.DynamicsConfig` JSON of the
+        model-based estimator, None for none (pixel tasks). Kept in the run
+        table, not the config, so a workdir from before the estimator
+        resumes and gets its model tasks.
+      model_batch_size: policies per `model_ope` batch.
     """
     os.makedirs(workdir, exist_ok=True)
     self._workdir = workdir
@@ -95,6 +108,8 @@ class Coordinator:
     self._lease_seconds = lease_seconds
     self._fqe_batch_size = fqe_batch_size
     self._fqe_workers = max(1, fqe_workers)
+    self._model_config = model_config
+    self._model_batch_size = model_batch_size
     self._stop_program = stop_program
     self._write_report = write_report
     self._report_writer = report_writer
@@ -126,6 +141,8 @@ class Coordinator:
     self._finished = threading.Event()
     self._finish_lock = threading.Lock()
     self._report_paths: Optional[Dict[str, str]] = None
+    # A resumed sweep from before the estimator gets its model tasks.
+    queue_model(self._store, workdir, model_config)
     self._queue_bootstrap()  # a resumed sweep whose screen was over
     self._check_finished()
 
@@ -177,6 +194,10 @@ class Coordinator:
           return {'tasks': [], 'done': False}
       else:
         limit = min(limit, _even_share(counts, kinds, self._fqe_workers))
+    if MODEL_OPE in kinds:
+      kinds = self._model_kinds(kinds, limit)
+      if not kinds:
+        return {'tasks': [], 'done': False}
     tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit,
                               max_runs=MAX_TASK_RUNS,
                               why_failed=self._why_failed)
@@ -218,6 +239,8 @@ class Coordinator:
     self._store.add_task(f'fqe/{policy_id}', FQE, evaluation)
     if self._config.get('gt_episodes', 0) > 0:
       self._store.add_task(f'gt/{policy_id}', GT, evaluation)
+    if self._model_config is not None:
+      self._store.add_task(f'{MODEL_OPE}/{policy_id}', MODEL_OPE, evaluation)
 
   def report_statistics(self, worker: str, task_id: str, policy_id: str,
                         orl: Dict[str, Any],
@@ -243,6 +266,18 @@ class Coordinator:
       self.complete(worker, task_id)
     else:
       self.fail(worker, task_id, error)
+
+  def report_model_fit(self, worker: str, task_id: str,
+                       summary: Dict[str, Any]) -> None:
+    """The model node fitted (or loaded) the dataset's dynamics ensemble."""
+    self._store.set_run_value('model_fit', dict(summary))
+    self.complete(worker, task_id)
+
+  def report_model_values(self, worker: str, task_id: str, policy_id: str,
+                          statistics: Dict[str, Any]) -> None:
+    """A policy's model-based V(s0), its members' values and their spread."""
+    self._store.add_statistics(policy_id, critics.MODEL, 0, statistics)
+    self.complete(worker, task_id)
 
   def report_ground_truth(self, worker: str, task_id: str, policy_id: str,
                           result: Dict[str, Any]) -> None:
@@ -309,6 +344,32 @@ class Coordinator:
 
   # Internals.
 
+  def _model_kinds(self, kinds: List[str], limit: int) -> List[str]:
+    """The kinds a model worker may lease now.
+
+    Rollouts wait for the fit: until it is done only `model` is leased. A
+    fit that failed for good fails every rollout with its cause (they could
+    never run). While training still produces snapshots, rollouts are leased
+    only in full batches (one graph rolls a batch out), like FQE's.
+    """
+    fit = self._store.task(MODEL_TASK_ID)
+    if fit is None:
+      return [k for k in kinds if k != MODEL_OPE]
+    if fit['status'] == results_store.FAILED:
+      for task in self._store.tasks(MODEL_OPE):
+        if task['status'] == results_store.PENDING:
+          self._store.fail(task['task_id'],
+                           f'the dynamics model was not fitted: {fit["error"]}')
+      return [k for k in kinds if k != MODEL_OPE]
+    if fit['status'] != results_store.DONE:
+      return [k for k in kinds if k != MODEL_OPE]
+    counts = self._store.counts()
+    if (not _training_finished(counts) and
+        counts.get(MODEL_OPE, {}).get(results_store.PENDING, 0) < min(
+            limit, self._model_batch_size)):
+      return [k for k in kinds if k != MODEL_OPE]
+    return kinds
+
   def _why_failed(self, task: Mapping[str, Any]) -> str:
     log = node_log(self._workdir, task.get('worker'))
     return (f'its worker died each of the {task["runs"]} times it ran the '
@@ -354,6 +415,30 @@ class Coordinator:
                         traceback.format_exc())
       self._store.set_run_value('finished', time.time())
       self._finished.set()
+
+
+def queue_model(store: results_store.ResultsStore, workdir: str,
+                model_config: Optional[Mapping[str, Any]]) -> int:
+  """Queues the model fit and a rollout of every policy that lacks one.
+
+  A workdir from before the model-based estimator (or one whose sweep ran
+  without it) gets them when it resumes; a finished one then has work again.
+  Nothing to do without `model_config`.
+
+  Returns:
+    How many tasks were added.
+  """
+  if model_config is None:
+    return 0
+  store.set_run_value('model_config', dict(model_config))
+  added = int(store.add_task(MODEL_TASK_ID, MODEL, {
+      'dir': os.path.join(workdir, 'model'), 'config': dict(model_config)}))
+  for policy in store.report_policies():
+    added += store.add_task(f'{MODEL_OPE}/{policy["policy_id"]}', MODEL_OPE, {
+        'policy_id': policy['policy_id'], 'path': policy['path']})
+  if added and store.run_value('finished') is not None:
+    store.set_run_value('finished', None)  # it has work again
+  return added
 
 
 # The rule `bootstrap_candidates` follows, recorded in the run when the
@@ -458,11 +543,13 @@ def _even_share(counts: Dict[str, Dict[str, int]], kinds: Sequence[str],
 
 
 STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth',
-               BOOTSTRAP: 'bootstrap FQE'}
+               BOOTSTRAP: 'bootstrap FQE', MODEL: 'model fit',
+               MODEL_OPE: 'model rollouts'}
 
 
 # The worker role (`nodes.*Worker.ROLE`) that runs each kind of task.
-STAGE_ROLES = {TRAIN: 'learner', FQE: 'fqe', GT: 'actor', BOOTSTRAP: 'fqe'}
+STAGE_ROLES = {TRAIN: 'learner', FQE: 'fqe', GT: 'actor', BOOTSTRAP: 'fqe',
+               MODEL: 'model', MODEL_OPE: 'model'}
 
 
 def stage_times(tasks: Sequence[Mapping[str, Any]],

@@ -79,6 +79,9 @@ class Grid:
       `bootstrap_replicates` bootstrap replicates each, for the intervals the
       selection strategies use (0: no second stage).
     bootstrap_replicates: replicates per candidate.
+    model: settings of the model-based estimator that differ from its
+      defaults (keyword arguments of agents.dynamics.DynamicsConfig; the
+      grid's discount and the sweep's seed are added).
   """
   name: str
   cells: Tuple[Cell, ...]
@@ -88,6 +91,7 @@ class Grid:
   time_limit: Optional[float] = None
   bootstrap_candidates: int = 0
   bootstrap_replicates: int = 8
+  model: Tuple[Tuple[str, Any], ...] = ()
 
   @property
   def num_policies(self) -> int:
@@ -97,8 +101,14 @@ class Grid:
   def fqe_dict(self) -> Dict[str, Any]:
     return dict(self.fqe)
 
+  @property
+  def model_dict(self) -> Dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in self.model}
+
   def to_json(self) -> Dict[str, Any]:
-    return {
+    # `model` only when set, so a workdir of a grid from before it resumes.
+    extra = {'model': self.model_dict} if self.model else {}
+    return {**extra, 
         'name': self.name,
         'discount': self.discount,
         'gt_episodes': self.gt_episodes,
@@ -235,7 +245,9 @@ def tiny_grid() -> Grid:
       gt_episodes=2,
       time_limit=0.5,
       bootstrap_candidates=2,
-      bootstrap_replicates=2)
+      bootstrap_replicates=2,
+      model=(('num_members', 2), ('trunk_sizes', (16,)), ('head_size', 8),
+             ('max_steps', 100), ('eval_every', 50), ('num_starts', 4)))
 
 
 def pixels_grid() -> Grid:
@@ -336,7 +348,9 @@ def grid_from_json(spec: Mapping[str, Any], name: str,
       discount=float(spec.get('discount', 0.99)),
       time_limit=spec.get('time_limit'),
       bootstrap_candidates=spec.get('bootstrap_candidates', 0),
-      bootstrap_replicates=spec.get('bootstrap_replicates', 8))
+      bootstrap_replicates=spec.get('bootstrap_replicates', 8),
+      model=tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
+                         for k, v in spec.get('model', {}).items())))
 
 
 def _type_error(value: Any, default: Any) -> Optional[str]:
@@ -405,6 +419,17 @@ def check_grid(grid: Grid) -> Grid:
     defaults.replace(**grid.fqe_dict)
   except (ValueError, TypeError) as e:
     raise GridError(f'Grid {grid.name!r}: {e}') from None
+  from agents.dynamics import config as dynamics_config  # pylint: disable=g-import-not-at-top
+  known = {f.name for f in dataclasses.fields(dynamics_config.DynamicsConfig)}
+  for key, _ in grid.model:
+    if key not in known:
+      raise GridError(
+          f'Grid {grid.name!r}: unknown model setting {key!r}; known ones '
+          f'are {", ".join(sorted(known))}.')
+  try:
+    dynamics_config.DynamicsConfig(**grid.model_dict)
+  except (ValueError, TypeError) as e:
+    raise GridError(f'Grid {grid.name!r}: model settings: {e}') from None
   for key, least in (('bootstrap_candidates', 0), ('bootstrap_replicates', 2)):
     value = getattr(grid, key)
     if not isinstance(value, int) or isinstance(value, bool) or value < least:

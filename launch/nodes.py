@@ -1,4 +1,4 @@
-"""Worker nodes: learners, FQE evaluators and ground-truth actors.
+"""Worker nodes: learners, FQE evaluators, ground-truth actors and the model.
 
 Each is a Courier node with a `run()` that asks the coordinator for work, does it,
 reports back and asks again, until the coordinator says the sweep is done. A
@@ -359,6 +359,79 @@ class FQEWorker(_Worker):
       self._coordinator.report_bootstrap(
           self._name, task['task_id'], task['payload']['policy_id'],
           result.statistics, error=error)
+
+
+class ModelWorker(_Worker):
+  """Fits the dataset's dynamics ensemble once, then rolls out each policy.
+
+  The `model` task fits the ensemble while the learners train (or loads the
+  one kept in WORKDIR/model by an earlier run of the same settings); each
+  `model_ope` task batch rolls its snapshots out in every member
+  (`agents.dynamics`).
+  """
+
+  KINDS = (coordinator_lib.MODEL, coordinator_lib.MODEL_OPE)
+  ROLE = 'model'
+
+  def __init__(self, coordinator, dataset_files: DatasetFiles,
+               settings: WorkerSettings, index: int = 0, threads: int = 1,
+               heartbeat_seconds: float = _HEARTBEAT_SECONDS,
+               batch_size: int = 1, niceness: int = 0):
+    super().__init__(coordinator, settings, index, threads, heartbeat_seconds,
+                     batch_size, niceness)
+    self._dataset_files = dataset_files
+    self._dataset = None
+    self._model = None
+
+  def setup(self):
+    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
+    self._dataset = dataset_lib.load_dataset(self._dataset_files.path,
+                                             self._dataset_files.task)
+
+  def _config(self, payload):
+    from agents.dynamics import config as config_lib  # pylint: disable=g-import-not-at-top
+    return config_lib.DynamicsConfig.from_json(payload)
+
+  def _model_dir(self) -> str:
+    return os.path.join(self._settings.workdir, 'model')
+
+  def work(self, tasks):
+    # pylint: disable=g-import-not-at-top
+    from agents import snapshots
+    from agents.dynamics import evaluate
+    from agents.dynamics import saving
+    # pylint: enable=g-import-not-at-top
+    fits = [t for t in tasks if t['kind'] == coordinator_lib.MODEL]
+    rollouts = [t for t in tasks if t['kind'] == coordinator_lib.MODEL_OPE]
+    for task in fits:
+      config = self._config(task['payload']['config'])
+      self._model = evaluate.fit_or_load(self._dataset, config,
+                                         self._model_dir(),
+                                         on_progress=self._report_progress)
+      self._coordinator.report_model_fit(
+          self._name, task['task_id'],
+          saving.load_meta(self._model_dir())['fit'])
+    if not rollouts:
+      return
+    meta = saving.load_meta(self._model_dir())
+    if meta is None:
+      raise FileNotFoundError(
+          f'{self._model_dir()} holds no fitted model; run the sweep again '
+          'to fit it.')
+    config = self._config(meta['config'])
+    if self._model is None:
+      self._model = saving.load_model(self._model_dir())
+    settings = self._settings
+    horizon = config.horizon or evaluate.episode_steps(settings.task,
+                                                       settings.time_limit)
+    loaded = [snapshots.load_snapshot(t['payload']['path']) for t in rollouts]
+    values = evaluate.evaluate_snapshots(
+        self._model, loaded, self._dataset, config, horizon,
+        batch_size=len(loaded), on_progress=self._report_progress)
+    for task, value in zip(rollouts, values):
+      self._coordinator.report_model_values(
+          self._name, task['task_id'], task['payload']['policy_id'],
+          value.statistics())
 
 
 class ActorWorker(_Worker):

@@ -7,9 +7,14 @@
         |                  WORKDIR/policies/<id>/ <--------------+
         |                     |                 |
         +--transitions--> [fqe] x F         [actor] x A --> dm_control
-                              \                /
-                               v              v
+        |                     \                /
+        +--transitions--> [model] --------+   /
+                                   \      v  v
                        [coordinator] --> results.sqlite --> report/
+
+The model node (state tasks) fits one ensemble of dynamics models to the
+dataset while the learners train, keeps it in WORKDIR/model, and rolls out
+each snapshot in it: the model-based V(s0), a second estimator beside FQE.
 
 With --policies (policies trained elsewhere, `agents.external`) there is
 nothing to train: the program has no learners, no Reverb server and no loader,
@@ -55,6 +60,9 @@ class SweepConfig:
     policies_dir: policies trained elsewhere (`agents.external`), one
       SavedModel per subdirectory, evaluated instead of training the grid's
       cells (the grid then gives FQE, ground truth and the bootstrap only).
+    model_ope: fit the dataset's dynamics ensemble and roll every policy
+      out in it (`agents.dynamics`); state tasks only, so off on pixel tasks
+      whatever it says.
     evaluation_niceness: how much lower the FQE and actor processes' CPU
       priority is than the learners' (Linux niceness; 0: the same). The
       learners then train at their own speed while evaluation takes the
@@ -77,6 +85,7 @@ class SweepConfig:
   seed: int = 0
   evaluation_niceness: int = 0
   policies_dir: Optional[str] = None
+  model_ope: bool = True
 
   def __post_init__(self):
     if self.fqe_batch_size is None:
@@ -92,6 +101,19 @@ class SweepConfig:
     from agents import external  # pylint: disable=g-import-not-at-top
     return (self.grid.num_policies +
             len(external.policy_names(self.policies_dir)))
+
+  @property
+  def model_config(self) -> Optional[Dict[str, Any]]:
+    """The DynamicsConfig JSON of the model node, None without one."""
+    # pylint: disable=g-import-not-at-top
+    from agents.dynamics import config as dynamics_config
+    from offline import specs
+    # pylint: enable=g-import-not-at-top
+    if not self.model_ope or specs.task_spec(self.task).has_images:
+      return None
+    return dynamics_config.DynamicsConfig(**{
+        **self.grid.model_dict, 'discount': self.grid.discount,
+        'seed': self.seed}).to_json()
 
   def run_config(self, dataset_summary: Dict[str, Any]) -> Dict[str, Any]:
     """The JSON config stored in results.sqlite; a restart must match it."""
@@ -178,6 +200,8 @@ def make_program(config: SweepConfig, dataset,
         fqe_batch_size=config.fqe_batch_size, fqe_workers=config.num_fqe,
         new_run=config.new_run,
         stop_program=stop_program,
+        model_config=config.model_config,
+        model_batch_size=config.fqe_batch_size,
         dataset_values={'mean_discounted_return': float(
             dataset.discounted_returns(config.grid.discount).mean())}))
 
@@ -193,6 +217,15 @@ def make_program(config: SweepConfig, dataset,
     for i in range(config.num_fqe):
       program.add_node(lp.CourierNode(
           nodes.FQEWorker, coordinator, files, settings, index=i,
+          threads=config.threads_per_worker,
+          heartbeat_seconds=heartbeat_seconds,
+          batch_size=config.fqe_batch_size,
+          niceness=config.evaluation_niceness))
+
+  if config.model_config is not None:
+    with program.group('model'):
+      program.add_node(lp.CourierNode(
+          nodes.ModelWorker, coordinator, files, settings,
           threads=config.threads_per_worker,
           heartbeat_seconds=heartbeat_seconds,
           batch_size=config.fqe_batch_size,

@@ -214,13 +214,17 @@ class ResultsStore:
 
   # Tasks and leases.
 
-  def add_task(self, task_id: str, kind: str, payload: Mapping[str, Any]) -> None:
-    """Adds a pending task unless one with this id exists (done ones stay done)."""
+  def add_task(self, task_id: str, kind: str, payload: Mapping[str, Any]) -> bool:
+    """Adds a pending task unless one with this id exists (done ones stay done).
+
+    Returns whether it was added (False: it existed).
+    """
     with self._transaction() as db:
-      db.execute(
+      return db.execute(
           'INSERT OR IGNORE INTO tasks (task_id, kind, payload, status, created)'
           ' VALUES (?, ?, ?, ?, ?)',
-          (task_id, kind, json.dumps(payload), PENDING, self._clock()))
+          (task_id, kind, json.dumps(payload), PENDING,
+           self._clock())).rowcount == 1
 
   def release_all_leases(self) -> int:
     """At a restart every old worker is gone: their tasks become pending."""

@@ -81,6 +81,13 @@ _POLICIES = flags.DEFINE_string(
     'tasks only.')
 _NEW_RUN = flags.DEFINE_bool(
     'new_run', False, 'Discard a different run found in the workdir.')
+_MODEL_OPE = flags.DEFINE_bool(
+    'model_ope', True,
+    'Also estimate every policy\'s V(s0) by rolling it out in an ensemble of '
+    'autoregressive dynamics models fitted to the dataset (a second '
+    'estimator beside FQE, the report\'s "model" critic; one extra node). '
+    'State tasks only; --nomodel_ope leaves it out. A finished sweep run '
+    'again with it adds the model and its rollouts.')
 
 FLAGS = flags.FLAGS
 
@@ -92,7 +99,7 @@ def default_workdir(task: str, grid: str) -> str:
 
 # Stages whose workers send how far they are into a task (FQE updates): a
 # task runs for minutes, so its bar shows the tasks in hand between counts.
-_REPORTS_PROGRESS = ('fqe', 'fqe_bootstrap')
+_REPORTS_PROGRESS = ('fqe', 'fqe_bootstrap', 'model')
 
 
 def running_postfix(running: List[Dict[str, Any]]) -> str:
@@ -116,7 +123,8 @@ def _progress_loop(results: str, totals: Dict[str, int],
   """tqdm bars per stage on the launcher's terminal, read from results.sqlite."""
   import tqdm  # pylint: disable=g-import-not-at-top
   labels = {'train': 'train cells', 'fqe': 'FQE policies',
-            'fqe_bootstrap': 'FQE bootstrap', 'gt': 'ground truth'}
+            'fqe_bootstrap': 'FQE bootstrap', 'gt': 'ground truth',
+            'model': 'model fit', 'model_ope': 'model rollouts'}
   bars = {kind: tqdm.tqdm(total=n, desc=f'{labels[kind]:>13}', position=i,
                           unit='task', dynamic_ncols=True)
           for i, (kind, n) in enumerate(totals.items())}
@@ -397,11 +405,17 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
       if (same and store.run_value('finished') is not None and
           store.all_finished()):
         added = coordinator_lib.queue_bootstrap(store, workdir, run_config)
+        modelled = coordinator_lib.queue_model(store, workdir,
+                                               config.model_config)
         if added:
           print(f'ohs-sweep: finished before, but its bootstrap candidates '
                 f'were chosen by an older rule; {added} near the data added '
                 '(their bootstrap FQE runs now).')
-        else:
+        if modelled:
+          print('ohs-sweep: finished before without the model-based '
+                'estimator; its dynamics model and the policies\' rollouts '
+                'run now (--nomodel_ope leaves them out).')
+        if not (added or modelled):
           # Nothing left to do: no program to start, only the report to
           # render again (from this code: a newer version's report).
           coordinator_lib.write_workdir_report(workdir, store)
@@ -429,6 +443,8 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
         config.grid.bootstrap_candidates, num_policies))
   if gt:
     totals['gt'] = num_policies
+  if config.model_config is not None:
+    totals.update(model=1, model_ope=num_policies)
   what = (f'{num_policies} policies from {config.policies_dir}, grid '
           f'{config.grid.name}\'s evaluation' if config.policies_dir else
           f'grid {config.grid.name} ({len(config.grid.cells)} cells, '
@@ -507,7 +523,7 @@ def main(argv):
       num_actors=_NUM_ACTORS.value, threads_per_worker=_THREADS.value,
       gt_episodes=_GT_EPISODES.value, lease_seconds=_LEASE.value,
       fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value,
-      policies_dir=_POLICIES.value,
+      policies_dir=_POLICIES.value, model_ope=_MODEL_OPE.value,
       evaluation_niceness=(_EVALUATION_NICENESS.value
                            if launch_type == 'local_mp' else 0))
   if not 0 <= _EVALUATION_NICENESS.value <= 19:

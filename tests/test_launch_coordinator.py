@@ -543,3 +543,81 @@ def test_pixel_tasks_hand_out_fqe_in_small_batches():
   assert program.SweepConfig(task='cartpole_swingup_pixels', dataset_path='d',
                              grid=grids.tiny_grid(), workdir='w',
                              fqe_batch_size=16).fqe_batch_size == 16
+
+
+MODEL_CONFIG = {'num_members': 2, 'discount': 0.99}
+
+
+def _finish_non_model_work(c):
+  """Every train, FQE and ground-truth task done."""
+  _train_all(c)
+  for kinds in (['fqe'], ['gt']):
+    while True:
+      tasks = c.request('w', kinds, limit=8)['tasks']
+      if not tasks:
+        break
+      for t in tasks:
+        c.complete('w', t['task_id'])
+
+
+def test_rollouts_wait_for_the_model_fit(tmp_path):
+  c, _, _ = _coordinator(tmp_path, model_config=MODEL_CONFIG,
+                         model_batch_size=2)
+  _finish_non_model_work(c)
+  assert not c.is_finished()
+  kinds = ['model', 'model_ope']
+  (fit,) = c.request('m', kinds, limit=8)['tasks']
+  assert fit['task_id'] == 'model/fit'
+  assert fit['payload']['config'] == MODEL_CONFIG
+  # While the fit runs, no rollout is handed out.
+  assert c.request('m2', kinds, limit=8)['tasks'] == []
+  c.report_model_fit('m', fit['task_id'], {'steps': 10})
+  rollouts = c.request('m', kinds, limit=8)['tasks']
+  assert len(rollouts) == 4  # 2 cells x 2 snapshots
+  for t in rollouts:
+    c.report_model_values('m', t['task_id'], t['payload']['policy_id'],
+                          {'v_s0': 2.0, 'v_s0_std': 0.5,
+                           'member_v_s0': [1.5, 2.5]})
+  assert c.is_finished()
+  from launch import results_store  # pylint: disable=g-import-not-at-top
+  store = results_store.ResultsStore(results_store.results_path(
+      str(tmp_path)), readonly=True)
+  policies = store.report_policies()
+  assert [p['statistics']['model']['v_s0'] for p in policies] == [2.0] * 4
+  assert store.run_value('model_fit') == {'steps': 10}
+
+
+def test_a_failed_fit_fails_every_rollout_so_the_sweep_ends(tmp_path):
+  c, _, _ = _coordinator(tmp_path, model_config=MODEL_CONFIG)
+  _finish_non_model_work(c)
+  (fit,) = c.request('m', ['model', 'model_ope'], limit=8)['tasks']
+  c.fail('m', fit['task_id'], 'DynamicsDataError: too few episodes')
+  assert c.request('m', ['model', 'model_ope'], limit=8)['tasks'] == []
+  assert c.is_finished()
+  errors = {t['task_id']: t['error'] for t in c._store.tasks('model_ope')}
+  assert len(errors) == 4
+  assert all('not fitted: DynamicsDataError' in e for e in errors.values())
+
+
+def test_a_finished_sweep_from_before_the_model_gets_its_model_tasks(tmp_path):
+  c, _, _ = _coordinator(tmp_path)
+  _finish_non_model_work(c)
+  assert c.is_finished()
+  c._store.set_run_value('finished', time.time())
+  # The same workdir resumed with the estimator on: a fit and 4 rollouts.
+  c2, _, _ = _coordinator(tmp_path, model_config=MODEL_CONFIG)
+  assert not c2.is_finished()
+  counts = c2.counts()
+  assert counts['model'] == {'pending': 1}
+  assert counts['model_ope'] == {'pending': 4}
+  assert c2._store.run_value('finished') is None
+  # Once everything is done, a third start adds nothing.
+  (fit,) = c2.request('m', ['model', 'model_ope'], limit=8)['tasks']
+  c2.report_model_fit('m', fit['task_id'], {})
+  for t in c2.request('m', ['model', 'model_ope'], limit=8)['tasks']:
+    c2.report_model_values('m', t['task_id'], t['payload']['policy_id'],
+                           {'v_s0': 1.0, 'v_s0_std': 0.0,
+                            'member_v_s0': [1.0]})
+  assert c2.is_finished()
+  assert coordinator_lib.queue_model(c2._store, str(tmp_path),
+                                     MODEL_CONFIG) == 0

@@ -214,7 +214,8 @@ class MidRunTest(absltest.TestCase):
     rep = report_json.build_report(RUN, policies, num_resamples=10)
     report_schema.validate_report(rep)
     self.assertEqual(rep['counts'], {'policies': 4, 'with_ground_truth': 3,
-                                     'with_orl': 4, 'with_ope': 3})
+                                     'with_orl': 4, 'with_ope': 3,
+                                     'with_model': 0})
     self.assertEqual(_metric(rep, 'ope', 'v_s0', 'all')['n_policies'], 2)
     self.assertEqual(_metric(rep, 'orl', 'v_s0', 'all')['n_policies'], 3)
     self.assertEqual(rep['rankings']['ope']['v_s0'], ['d', 'c', 'b'])
@@ -413,7 +414,10 @@ class StrategiesReportTest(absltest.TestCase):
             'replicate_quantile': ('e', 0.3, {'bc': 0.0, 'crr': 0.0}),
             'rank_consensus': ('e', 0.3, {'bc': 0.0, 'crr': 0.625}),
             # No distance from the data is known here: the LCB's pick.
-            'near_data_lcb': ('c', 0.2, {'bc': 0.0, 'crr': 0.0})}
+            'near_data_lcb': ('c', 0.2, {'bc': 0.0, 'crr': 0.0}),
+            # No model-based estimate: near_data_lcb's pick (and the model's
+            # own strategies are left out).
+            'pessimistic_min': ('c', 0.2, {'bc': 0.0, 'crr': 0.0})}
     self.assertEqual([s['name'] for s in self.rep['strategies']], list(want))
     for name, (pick, regret1, within) in want.items():
       s = _strategy(self.rep, name)
@@ -484,7 +488,7 @@ class StrategiesReportTest(absltest.TestCase):
   def test_recommendation_uses_the_default_strategy_with_its_interval(self):
     rec = self.rep['recommendation']
     self.assertEqual((rec['strategy'], rec['fallback'], rec['confidence']),
-                     ('near_data_lcb', False, 0.9))
+                     ('pessimistic_min', False, 0.9))  # no model: near_data_lcb
     self.assertEqual(rec['policy']['policy_id'], 'c')
     self.assertEqual(rec['policy']['interval'], [7.5, 9.0])
     self.assertEqual(rec['policy']['v_s0_std'], 0.5)
@@ -549,11 +553,12 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertIn('strategies', paths)
     with open(paths['strategies_csv']) as f:
       rows = {(r['strategy'], r['algorithm']): r for r in csv.DictReader(f)}
-    self.assertLen(rows, 5 * 4)  # Strategies x (bc, crr, d4pg, all).
+    self.assertLen(rows, 6 * 4)  # Strategies x (bc, crr, d4pg, all).
     row = rows[('lower_confidence_bound', 'all')]
     self.assertEqual((row['recommended'], row['pick_policy_id']),
                      ('False', 'c'))
-    self.assertEqual(rows[('near_data_lcb', 'all')]['recommended'], 'True')
+    self.assertEqual(rows[('near_data_lcb', 'all')]['recommended'], 'False')
+    self.assertEqual(rows[('pessimistic_min', 'all')]['recommended'], 'True')
     self.assertAlmostEqual(float(row['normalized_regret_at_1']), 0.2)
     self.assertEqual(float(row['pick_interval_low']), 7.5)
     with open(paths['policies_csv']) as f:

@@ -24,7 +24,9 @@ class DynamicsConfig:
       the batches they see, so where a policy leaves the data they disagree.
     trunk_sizes: hidden layers of the trunk on (s, a) shared by the heads.
     head_size: hidden units of each dimension's head.
-    learning_rate: Adam learning rate.
+    learning_rate: Adam's initial learning rate; it decays along a cosine
+      to `final_learning_rate_fraction` of itself at `max_steps`.
+    final_learning_rate_fraction: where the decay ends.
     batch_size: transitions per member per update.
     max_steps: most updates (every member).
     eval_every: updates between validation log-likelihood checks.
@@ -46,9 +48,10 @@ class DynamicsConfig:
   num_members: int = 5
   trunk_sizes: Tuple[int, ...] = (128, 128)
   head_size: int = 32
-  learning_rate: float = 1e-3
+  learning_rate: float = 3e-3
+  final_learning_rate_fraction: float = 0.1
   batch_size: int = 256
-  max_steps: int = 6000
+  max_steps: int = 15000
   eval_every: int = 250
   patience: int = 4
   validation_fraction: float = 0.1
@@ -68,6 +71,8 @@ class DynamicsConfig:
          'trunk_sizes must be one or more positive widths'),
         (self.head_size >= 1, 'head_size must be positive'),
         (self.learning_rate > 0, 'learning_rate must be positive'),
+        (0 < self.final_learning_rate_fraction <= 1,
+         'final_learning_rate_fraction must lie in (0, 1]'),
         (self.batch_size >= 1, 'batch_size must be positive'),
         (self.max_steps >= 1, 'max_steps must be positive'),
         (self.eval_every >= 1, 'eval_every must be positive'),
@@ -96,7 +101,8 @@ class DynamicsConfig:
 
   # The settings that change the trained model (not the rollouts).
   TRAINING_FIELDS = ('num_members', 'trunk_sizes', 'head_size',
-                     'learning_rate', 'batch_size', 'max_steps', 'eval_every',
+                     'learning_rate', 'final_learning_rate_fraction',
+                     'batch_size', 'max_steps', 'eval_every',
                      'patience', 'validation_fraction', 'seed')
 
   def training_json(self):

@@ -145,7 +145,9 @@ def train_ensemble(dataset, config: config_lib.DynamicsConfig,
         val_rows, _MAX_VALIDATION, replace=False))
   val = [observation[val_rows], action[val_rows], normalised(val_rows),
          terminal[val_rows]]
-  optimizer = tf.optimizers.Adam(config.learning_rate)
+  optimizer = tf.optimizers.Adam(tf.keras.optimizers.schedules.CosineDecay(
+      config.learning_rate, config.max_steps,
+      alpha=config.final_learning_rate_fraction))
   weights = model.weights
   e, b = config.num_members, config.batch_size
 
