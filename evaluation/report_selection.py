@@ -264,14 +264,16 @@ def decision(top: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
   the pick's favour. Without the pick's interval there is no shortlist.
 
   Args:
-    top: the recommendation's top k, pick first (`interval` [low, high] or
-      None).
+    top: the recommendation's top k, pick first (`score_interval`, else
+      `interval`: [low, high] or None).
 
   Returns:
     `shortlist` (policy ids, or None), `settled` (True when the shortlist
     is the pick alone), `sentence`, and `command` (the `ohs-select` run that
     settles a near-tie with real episodes, or None).
   """
+  top = [dict(t, interval=t.get('score_interval') or t.get('interval'))
+         for t in top]
   pick = top[0] if top else None
   if not pick or not pick.get('interval'):
     return {'shortlist': None, 'settled': None, 'command': None,
@@ -290,6 +292,26 @@ def decision(top: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
                        'offline: their intervals reach the pick\'s lower end. '
                        f'{ONLINE_EPISODES} real episodes spent by active '
                        'selection settle it.')}
+
+
+def score_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
+  """The interval of `pessimistic_min`'s score min(OPE, model) of a policy.
+
+  From the OPE bootstrap interval (or the OPE V(s0) itself when the policy
+  was not a bootstrap candidate) and the model's members (V(s0) plus or
+  minus 1.645 of their standard deviations): the minimum of two quantities
+  lies between the minimum of their lower ends and that of their upper ends.
+  None without both estimates.
+  """
+  ope = report_data.statistic_value(policy, OPE, STATISTIC)
+  model = report_data.statistic_value(policy, MODEL, STATISTIC)
+  spread = report_data.statistic_value(policy, MODEL, 'v_s0_std')
+  if not (np.isfinite(ope) and np.isfinite(model)):
+    return None
+  ope_low, ope_high = v_s0_interval(policy) or (ope, ope)
+  half = selection.Z_ONE_SIDED_95 * (spread if np.isfinite(spread) else 0.0)
+  return [float(min(ope_low, model - half)),
+          float(min(ope_high, model + half))]
 
 
 def recommendation(policies, k: int = 5,
@@ -325,6 +347,9 @@ def recommendation(policies, k: int = 5,
               hparams=policies[i].get('hparams'),
               learner_steps=policies[i].get('learner_steps'))
          for r, i in enumerate(order[:k])]
+  if strategy == 'pessimistic_min' and np.isfinite(estimates.model).any():
+    for entry, i in zip(top, order):  # the decision compares these
+      entry['score_interval'] = score_interval(policies[i])
   settle = decision(top) if strategy else {
       'shortlist': None, 'settled': None, 'command': None,
       'sentence': 'FQE has not finished, so nothing is settled yet.'}

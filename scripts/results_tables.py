@@ -49,6 +49,8 @@ def ranking_table(report) -> List[str]:
            '|' + ' --- |' * (2 + 2 * len(groups))]
   for critic in _critics(report):
     for statistic in STATISTICS:
+      if not any((critic, statistic, g) in by for g in groups):
+        continue  # a statistic this critic does not give (the model's)
       cells = []
       for g in groups:
         m = by.get((critic, statistic, g))
@@ -79,6 +81,28 @@ def error_table(report) -> List[str]:
       if m:
         lines.append(f"| {critic.upper()} | {g} | {_f(m['overestimation'])} "
                      f"| {_f(m['abs_error'])} |")
+  return lines
+
+
+def top_five(report, top: int = 5) -> List[str]:
+  """Per critic: the V(s0) of the `top` policies it ranks highest, summed,
+  over their actual values summed (1: unbiased on the policies it would
+  pick; the model-based estimator's target is at most 1.5)."""
+  lines = ['| critic | top-5 policies by its V(s0) | estimates / actual values '
+           '(sums) |', '| --- | --- | --- |']
+  for critic in _critics(report):
+    rows = [(p['statistics'][critic]['v_s0'], p['actual_value'], p['policy_id'])
+            for p in report['policies']
+            if (p['statistics'].get(critic) or {}).get('v_s0') is not None
+            and p['actual_value'] is not None]
+    rows.sort(key=lambda r: -r[0])
+    chosen = rows[:top]
+    if not chosen:
+      continue
+    actual = sum(r[1] for r in chosen)
+    ratio = sum(r[0] for r in chosen) / actual if actual else None
+    lines.append(f'| {critic.upper()} | ' + ', '.join(
+        f'{r[0]:.1f} ({r[1]:.1f})' for r in chosen) + f' | {_f(ratio)}x |')
   return lines
 
 
@@ -306,6 +330,7 @@ def main(argv=None) -> int:
     parser.error(f'{args.report!r} is not JSON ({e.msg}, line {e.lineno}); '
                  'pass the report.json ohs-sweep or ohs-report wrote.')
   sections = [('Ranking', ranking_table), ('Errors', error_table),
+              ('Top five by each critic', top_five),
               ('Actual values', spread), ('Wall time', stages),
               ('Claims', claims), ('Selection strategies', strategies_table),
               ('Distance from the data', distance_table),

@@ -69,8 +69,9 @@ def test_program_lowers_evaluation_and_not_learners():
     program = program_lib.make_program(config, dataset, stop_program=False)
     niceness = {group: [node._kwargs.get('niceness', 0)  # pylint: disable=protected-access
                         for node in program.groups[group]]
-                for group in ('learner', 'fqe', 'actor')}
-    assert niceness == {'learner': [0, 0], 'fqe': [7, 7], 'actor': [7]}
+                for group in ('learner', 'fqe', 'actor', 'model')}
+    assert niceness == {'learner': [0, 0], 'fqe': [7, 7], 'actor': [7],
+                        'model': [7]}
   finally:
     shutil.rmtree(tmp, ignore_errors=True)
 
@@ -110,6 +111,18 @@ class SweepProgramTest(absltest.TestCase):
                                  'fqe_steps', 'converged'],
                                 p['statistics']['ope'])
       self.assertTrue(os.path.isdir(os.path.join(p['path'], 'fqe_critic')))
+    # The model node fitted one ensemble and rolled out every policy.
+    self.assertEqual(counts['model'], {'done': 1})
+    self.assertEqual(counts['model_ope'], {'done': grid.num_policies})
+    self.assertTrue(os.path.exists(os.path.join(config.workdir, 'model',
+                                                'model.json')))
+    for p in policies:
+      model = p['statistics']['model']
+      self.assertLen(model['member_v_s0'], dict(grid.model)['num_members'])
+      self.assertAlmostEqual(model['v_s0'], np.mean(model['member_v_s0']),
+                             places=4)
+      self.assertEqual(model['horizon'], 50)  # 0.5 s of 0.01 s steps
+      self.assertBetween(model['v_s0'], 0.0, 50.0)
     # Every task ran exactly once.
     self.assertEqual({t['runs'] for t in store.tasks()}, {1})
     # The coordinator wrote the report at the end.

@@ -113,3 +113,15 @@ def test_the_default_counts_each_policy_by_its_lower_estimate(rep):
   assert 'lower of its two estimates' in rec['why']
   assert strategies['pessimistic_min']['regret']['all'][
       'normalized_regret_at_k']['1'] == 0.0
+
+
+def test_the_decision_compares_intervals_of_the_lower_estimate(rep):
+  rec = rep['recommendation']
+  top = {t['policy_id']: t for t in rec['top_k']}
+  # p0: OPE 9 (no bootstrap: the point), model 9.5 +- 1.645 * 0.5.
+  assert top['p0']['score_interval'] == pytest.approx([8.6775, 9.0])
+  # p2: OPE 8.5, model 8 +- 0.8225; its upper end 8.5 is below p0's lower
+  # end 8.6775, so p0 stands out.
+  assert top['p2']['score_interval'] == pytest.approx([7.1775, 8.5])
+  assert rec['decision']['shortlist'] == ['p0']
+  assert rec['decision']['settled'] is True
