@@ -49,8 +49,8 @@ def ranking_table(report) -> List[str]:
            '|' + ' --- |' * (2 + 2 * len(groups))]
   for critic in _critics(report):
     for statistic in STATISTICS:
-      if not any((critic, statistic, g) in by for g in groups):
-        continue  # a statistic this critic does not give (the model's)
+      if critic == 'model' and statistic != 'v_s0':
+        continue  # the model-based estimator gives V(s0) alone
       cells = []
       for g in groups:
         m = by.get((critic, statistic, g))
