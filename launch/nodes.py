@@ -270,7 +270,25 @@ class LearnerWorker(_Worker):
     self._coordinator.complete(self._name, task['task_id'])
 
 
-class FQEWorker(_Worker):
+class _DatasetWorker(_Worker):
+  """A worker that holds the whole dataset in memory, read from its files."""
+
+  def __init__(self, coordinator, dataset_files: DatasetFiles,
+               settings: WorkerSettings, index: int = 0, threads: int = 1,
+               heartbeat_seconds: float = _HEARTBEAT_SECONDS,
+               batch_size: int = 1, niceness: int = 0):
+    super().__init__(coordinator, settings, index, threads, heartbeat_seconds,
+                     batch_size, niceness)
+    self._dataset_files = dataset_files
+    self._dataset = None
+
+  def setup(self):
+    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
+    self._dataset = dataset_lib.load_dataset(self._dataset_files.path,
+                                             self._dataset_files.task)
+
+
+class FQEWorker(_DatasetWorker):
   """Re-fits a critic per policy (vectorised over a batch) and computes statistics.
 
   `fqe` tasks: ORL statistics of the snapshot's own critic, then FQE of the
@@ -281,23 +299,9 @@ class FQEWorker(_Worker):
   KINDS = (coordinator_lib.FQE, coordinator_lib.BOOTSTRAP)
   ROLE = 'fqe'
 
-  def __init__(self, coordinator, dataset_files: DatasetFiles,
-               settings: WorkerSettings, index: int = 0, threads: int = 1,
-               heartbeat_seconds: float = _HEARTBEAT_SECONDS,
-               batch_size: int = 1, niceness: int = 0):
-    super().__init__(coordinator, settings, index, threads, heartbeat_seconds,
-                     batch_size, niceness)
-    self._dataset_files = dataset_files
-    self._dataset = None
-    self._data_sample = None
-
   def setup(self):
-    # pylint: disable=g-import-not-at-top
-    from evaluation import policy_kernel
-    from offline import dataset as dataset_lib
-    # pylint: enable=g-import-not-at-top
-    self._dataset = dataset_lib.load_dataset(self._dataset_files.path,
-                                             self._dataset_files.task)
+    from evaluation import policy_kernel  # pylint: disable=g-import-not-at-top
+    super().setup()
     # The fixed states each snapshot's distance from the data is measured on.
     self._data_sample = policy_kernel.data_sample(self._dataset.transitions)
 
@@ -361,7 +365,7 @@ class FQEWorker(_Worker):
           result.statistics, error=error)
 
 
-class ModelWorker(_Worker):
+class ModelWorker(_DatasetWorker):
   """Fits the dataset's dynamics ensemble once, then rolls out each policy.
 
   The `model` task fits the ensemble while the learners train (or loads the
@@ -372,21 +376,7 @@ class ModelWorker(_Worker):
 
   KINDS = (coordinator_lib.MODEL, coordinator_lib.MODEL_OPE)
   ROLE = 'model'
-
-  def __init__(self, coordinator, dataset_files: DatasetFiles,
-               settings: WorkerSettings, index: int = 0, threads: int = 1,
-               heartbeat_seconds: float = _HEARTBEAT_SECONDS,
-               batch_size: int = 1, niceness: int = 0):
-    super().__init__(coordinator, settings, index, threads, heartbeat_seconds,
-                     batch_size, niceness)
-    self._dataset_files = dataset_files
-    self._dataset = None
-    self._model = None
-
-  def setup(self):
-    from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
-    self._dataset = dataset_lib.load_dataset(self._dataset_files.path,
-                                             self._dataset_files.task)
+  _model = None  # the ensemble, once fitted or loaded
 
   def _config(self, payload):
     from agents.dynamics import config as config_lib  # pylint: disable=g-import-not-at-top
