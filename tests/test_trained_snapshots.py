@@ -92,6 +92,45 @@ def test_ohs_fqe_on_a_trained_snapshot(trained, algorithm):
   assert q.shape == (50,) and np.all(np.isfinite(q))
 
 
+def test_ohs_model_ope_on_every_trained_snapshot(trained):
+  # One ensemble for all four algorithms' snapshots, kept and then reused.
+  model_dir = trained['root'] / 'model'
+  paths = ','.join(trained['paths'][a] for a in ALGORITHMS)
+  args = [f'--task={TASK}', f'--dataset={trained["data"]}',
+          f'--policy={paths}', f'--model_dir={model_dir}', '--max_steps=60',
+          '--eval_every=30', '--num_members=2', '--num_starts=3',
+          '--horizon=40']
+  script = os.path.join(os.path.dirname(sys.executable), 'ohs-model-ope')
+  env = dict(os.environ, PYTHONPATH=os.getcwd())
+  env.pop('TF_CPP_MIN_LOG_LEVEL', None)
+  proc = subprocess.run([script, *args], capture_output=True, text=True,
+                        env=env, timeout=300, check=False)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  decoder = json.JSONDecoder()
+  text, reports = proc.stdout.strip(), []
+  while text:
+    report, end = decoder.raw_decode(text)
+    reports.append(report)
+    text = text[end:].strip()
+  assert [r['policy'] for r in reports] == [trained['paths'][a]
+                                            for a in ALGORITHMS]
+  for report in reports:
+    # Rewards in [0, 1] for 40 steps: the value lies in [0, 40) (the data's
+    # reward range widened by 10% allows a little below 0).
+    assert -4.0 < report['v_s0'] < 44.0, report
+    assert len(report['member_v_s0']) == 2
+    assert report['horizon'] == 40 and report['num_starts'] == 3
+    assert report['model']['steps'] == 60
+  saved = json.loads((model_dir / 'model.json').read_text())
+  assert saved['fit']['steps'] == 60
+  # Run again: the kept model is loaded (same settings and data), and the
+  # values are the same to the last digit.
+  again = subprocess.run([script, *args], capture_output=True, text=True,
+                         env=env, timeout=300, check=False)
+  assert again.returncode == 0, again.stderr[-3000:]
+  assert again.stdout == proc.stdout
+
+
 def test_every_consumer_loads_the_trained_snapshots(trained):
   # pylint: disable=g-import-not-at-top
   import tensorflow as tf
