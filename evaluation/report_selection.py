@@ -98,6 +98,9 @@ def description(name: str, estimates: selection.Estimates) -> str:
   text = selection.STRATEGIES[name][1]
   if name == 'rank_consensus' and not np.isfinite(estimates.orl).any():
     text += ' (here the OPE ranks alone: no policy has ORL V(s0))'
+  if name == 'pessimistic_min' and not np.isfinite(estimates.model).any():
+    text = (f'{selection.STRATEGIES["near_data_lcb"][1]} (pessimistic_min '
+            'without a model-based estimate: no policy has one)')
   return text
 
 

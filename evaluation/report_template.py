@@ -178,7 +178,7 @@ value inside their {{ interval_name(r.calibration.confidence) }}{% for g in r.al
 <div class="scroll"><table class="sortable" id="strategies_table">
 <thead><tr><th class="l">strategy</th><th class="l">scores by</th>
 <th class="l">pick</th><th class="l">algorithm</th><th>OPE V(s0)</th>
-<th class="l">{{ interval_name(r.calibration.confidence) }}</th><th>score</th>
+<th class="l">{{ interval_name(r.calibration.confidence) }}</th>{% if 'model' in critics %}<th>model V(s0)</th>{% endif %}<th>score</th>
 {% if r.mode != 'selection_only' %}<th>actual value</th>
 {% for g in strategy_groups %}{% for k in strategy_ks %}<th>{{ name(g) }}<br>norm. regret@{{ k }}</th>{% endfor %}{% endfor %}
 <th>worst@{{ r.k|max }}</th><th>SharpeRatio@{{ r.k|max }}</th>{% endif %}</tr></thead>
@@ -190,7 +190,7 @@ value inside their {{ interval_name(r.calibration.confidence) }}{% for g in r.al
 <td class="l">{% if s.pick %}{{ algo(s.pick.algorithm) }}{% endif %}</td>
 {{ num(s.pick.estimate if s.pick else None) }}
 <td class="l">{{ interval_text(s.pick.interval if s.pick else None) }}</td>
-{{ num(s.pick.score if s.pick else None) }}
+{% if 'model' in critics %}{{ num(s.pick.model_v_s0 if s.pick else None) }}{% endif %}{{ num(s.pick.score if s.pick else None) }}
 {% if r.mode != 'selection_only' %}{{ num(s.pick.actual_value if s.pick else None) }}
 {% for g in strategy_groups %}{% for k in strategy_ks %}{{ num(s.regret[g].normalized_regret_at_k[k|string]) }}{% endfor %}{% endfor %}
 {{ num(s.regret['all'].get('worst_at_k', {}).get((r.k|max)|string)) }}{{ num(s.regret['all'].get('sharpe_ratio_at_k', {}).get((r.k|max)|string)) }}{% endif %}</tr>

@@ -281,8 +281,7 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
         'standard deviations of its ensemble members\' values'),
     'pessimistic_min': (
         pessimistic_min, 'the highest of each policy\'s lower estimate, '
-        'min(OPE V(s0), model-based V(s0)) (without the model: '
-        'near_data_lcb)'),
+        'min(OPE V(s0), model-based V(s0))'),
 }
 
 # The strategy the report recommends by. Chosen by a rule written down before
