@@ -193,6 +193,8 @@ class ExternalSweepTest(absltest.TestCase):
     self.assertEqual(counts['fqe'], {'done': 3})
     self.assertEqual(counts['gt'], {'done': 3})
     self.assertEqual(counts['fqe_bootstrap'], {'done': 2})
+    # The dynamics model rolls out policies trained elsewhere as any others.
+    self.assertEqual(counts['model_ope'], {'done': 3})
     policies_out = store.report_policies()
     self.assertEqual([p['policy_id'] for p in policies_out],
                      ['acme0', 'acme1', 'flat'])
@@ -200,12 +202,14 @@ class ExternalSweepTest(absltest.TestCase):
       self.assertEqual(p['algorithm'], external.EXTERNAL)
       self.assertNotIn('orl', p['statistics'])
       self.assertIn('v_s0', p['statistics']['ope'])
+      self.assertLen(p['statistics']['model']['member_v_s0'], 2)
       self.assertBetween(p['actual_value'], 0.0, 50.0)
       self.assertGreater(p['data_distance'], 0.0)
     with open(os.path.join(config.workdir, 'report', 'report.json')) as f:
       report = json.load(f)
     self.assertLen(report['policies'], 3)
-    self.assertEqual({m['critic'] for m in report['metrics']}, {'ope'})
+    self.assertEqual({m['critic'] for m in report['metrics']},
+                     {'ope', 'model'})
     self.assertEqual({m['algorithm'] for m in report['metrics']},
                      {external.EXTERNAL, 'all'})
     # A resumed run finds the same policies and the same run.
