@@ -10,6 +10,10 @@ from offline import make_dataset
 
 # Seconds a test_mt sweep may take before the test fails with its counts.
 TIMEOUT = 420
+# The model-based estimator's settings in a test grid: the tiny grid's (two
+# small members, 100 updates), so a test sweep spends seconds on its model.
+TINY_MODEL = {'num_members': 2, 'trunk_sizes': [16], 'head_size': 8,
+              'max_steps': 100, 'eval_every': 50, 'num_starts': 4}
 
 
 def tiny_dataset(directory: str) -> str:

@@ -11,6 +11,7 @@ import time
 import pytest
 
 from offline import make_dataset
+from tests import sweep_fixtures
 
 _TASK = 'cartpole_swingup'
 
@@ -92,7 +93,7 @@ _LONG_GRID = {
     'snapshot_steps': [20, 1500],
     'fqe': {'hidden_size': 16, 'num_blocks': 1, 'num_steps': 3000,
             'batch_size': 32},
-    'gt_episodes': 3, 'time_limit': 4.0,
+    'gt_episodes': 3, 'time_limit': 4.0, 'model': sweep_fixtures.TINY_MODEL,
 }
 
 
@@ -151,6 +152,7 @@ _RESUME_GRID = {
     'fqe': {'hidden_size': 16, 'num_blocks': 1, 'num_steps': 100,
             'batch_size': 32},
     'gt_episodes': 1, 'time_limit': 0.5, 'bootstrap_candidates': 0,
+    'model': sweep_fixtures.TINY_MODEL,
 }
 
 
@@ -368,7 +370,7 @@ def test_a_failed_task_is_named_at_the_end_and_the_exit_code_says_so(
       'shared': {'hidden_size': [16], 'batch_size': [32]},
       # FQE with this step size turns the loss into NaN within a few updates.
       'fqe': {'hidden_size': 16, 'num_steps': 200, 'learning_rate': 1e12},
-      'gt_episodes': 0}))
+      'gt_episodes': 0, 'model': sweep_fixtures.TINY_MODEL}))
   workdir = str(tmp_path / 'work')
   proc = subprocess.run(_sweep_command(dataset, workdir, f'--grid={grid}'),
                         capture_output=True, text=True, timeout=400)
