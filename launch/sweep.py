@@ -280,6 +280,11 @@ def _supervise(manager, log_dir: str) -> bool:
           print(f'ohs-sweep: the {node} node {how}; its log is {log}; '
                 'stopping. Run the same command again to resume (finished '
                 'tasks are kept).', file=sys.stderr)
+          # Launchpad's stop: SIGTERM to every node each second, then after
+          # 10 s SIGKILL to the nodes still running (one busy in a long task,
+          # a model fit or rollout) and, by default, to this process too,
+          # which would then die before saying why. Spare it.
+          manager._kill_main_thread = False  # pylint: disable=protected-access
           manager.stop_and_wait()
           return False
         restarts[node] += 1
@@ -305,12 +310,15 @@ def _let_nodes_exit(manager, grace: float = 60.0) -> None:
   workers = getattr(manager, '_active_workers', {})
   deadline = time.time() + grace
   while True:
-    alive = [p for procs in list(workers.values()) for p in list(procs)
-             if hasattr(p, 'poll') and p.poll() is None]
+    alive = [(label, p) for label, procs in list(workers.items())
+             for p in list(procs) if hasattr(p, 'poll') and p.poll() is None]
     if not alive:
       return
     if time.time() > deadline:
-      for proc in alive:
+      print('ohs-sweep: ' + ', '.join(sorted({label for label, _ in alive})) +
+            f' did not stop within {grace:.0f} s of the stop; killed.',
+            file=sys.stderr)
+      for _, proc in alive:
         manager._kill_process_tree(proc.pid)
       return
     time.sleep(0.2)

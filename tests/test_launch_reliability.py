@@ -218,7 +218,7 @@ def test_a_node_that_keeps_dying_ends_the_run_with_a_sentence(dataset,
     killed.add(task['worker'])
   start = time.time()
   out = _finish(proc, timeout=120)
-  assert time.time() - start < 60
+  assert time.time() - start < 60, out[-3000:]
   assert proc.returncode == 1, out[-3000:]
   assert (f'the learner/0 node died {sweep.MAX_RESTARTS_PER_NODE + 1} times '
           '(the last was killed by SIGKILL') in out, out[-3000:]
