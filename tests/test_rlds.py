@@ -21,6 +21,7 @@ import tensorflow_datasets as tfds
 from offline import dataset as dataset_lib
 from offline import errors
 from offline import rlu_format
+from tests import sweep_fixtures
 import fake_episodes  # tests/fake_episodes.py
 
 TASK = 'cartpole_swingup'
@@ -163,7 +164,8 @@ def test_the_sweep_and_ohs_select_run_on_an_rlds_dataset(tmp_path):
                                          'batch_size': [16]},
       'fqe': {'hidden_size': 16, 'num_steps': 40, 'batch_size': 16},
       'gt_episodes': 2, 'time_limit': 0.2,
-      'bootstrap_candidates': 1, 'bootstrap_replicates': 2}))
+      'bootstrap_candidates': 1, 'bootstrap_replicates': 2,
+      'model': sweep_fixtures.TINY_MODEL}))
   bin_dir = os.path.dirname(sys.executable)
 
   def cli(name, *args):

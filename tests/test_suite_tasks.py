@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from offline import specs
+from tests import sweep_fixtures
 
 pytestmark = pytest.mark.slow
 
@@ -28,6 +29,7 @@ _GRID = {
     'fqe': {'hidden_size': 16, 'num_steps': 40, 'batch_size': 16},
     'gt_episodes': 2, 'time_limit': 0.2,
     'bootstrap_candidates': 1, 'bootstrap_replicates': 2,
+    'model': sweep_fixtures.TINY_MODEL,
 }
 
 
