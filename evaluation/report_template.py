@@ -56,8 +56,11 @@ grid <code>{{ r.grid }}</code> &middot; discount {{ r.discount }} &middot;
 dataset <code>{{ r.dataset_path }}</code>{% if summary %} ({{ summary }}){% endif %}
 &middot; created {{ r.created }}<br>
 {{ r.counts.policies }} policies,{% if 'orl' in critics or trained %} {{ r.counts.with_orl }} with ORL statistics,{% endif %}
-{{ r.counts.with_ope }} with OPE (FQE) statistics,
-{{ r.counts.with_ground_truth }} with ground truth.
+{{ r.counts.with_ope }} with OPE (FQE) statistics,{% if r.counts.get('with_model') %} {{ r.counts.with_model }} with a model-based V(s0),{% endif %}
+{{ r.counts.with_ground_truth }} with ground truth.{% set fit = r.run.get('model_fit') %}{% if fit %}
+The dynamics model: {{ fit.steps }} updates, mean validation log-likelihood
+{{ '%.2f'|format(fit.mean_validation_log_likelihood) }} nats per held-out transition
+({{ fit.validation_episodes }} of {{ fit.train_episodes + fit.validation_episodes }} episodes held out).{% endif %}
 {% if r.stages %}<br>Wall time per stage (first start to last finish; stages
 overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) }} min
 ({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.get('peak_rss_mib') %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}

@@ -651,6 +651,9 @@ def write_workdir_report(
           for t in tasks if t['status'] == results_store.FAILED],
       'stages': stage_times(tasks, store.node_memory()),
   }
+  fit = store.run_value('model_fit')
+  if fit:  # the dynamics model's fit, without its curve (model.json has it)
+    run['model_fit'] = {k: v for k, v in dict(fit).items() if k != 'curve'}
   if partial:
     run['partial'] = {
         'tasks': len(tasks),
