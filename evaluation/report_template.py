@@ -166,7 +166,8 @@ tables mark them <span class="unconv">not converged</span>.
 <h2>Selection strategies compared</h2>
 <p class="caption">Each strategy scores every policy from its FQE estimates
 (mean V(s0) over the bootstrap replicates, their spread{% if 'orl' in critics %}, the learner's own
-V(s0){% endif %}) and picks the highest score; the bold row is the one the
+V(s0){% endif %}){% if 'model' in critics %} or its model-based V(s0) (rollouts in the dynamics
+ensemble, and its members' spread){% endif %} and picks the highest score; the bold row is the one the
 recommendation uses. {% if r.mode != 'selection_only' %}Normalised regret@k
 is the best actual value minus the best among the strategy's top k, over the
 best value, over all policies and within each algorithm. Over all policies,
