@@ -25,9 +25,9 @@ The names below load on first use, so `ohs-model-ope --help` imports no
 TensorFlow.
 """
 
-import importlib
+from common import lazy
 
-_EXPORTS = {
+__getattr__, __dir__, __all__ = lazy.exports(__name__, {
     'DynamicsConfig': 'agents.dynamics.config',
     'DynamicsConfigError': 'agents.dynamics.config',
     'DynamicsDataError': 'agents.dynamics.training',
@@ -39,16 +39,4 @@ _EXPORTS = {
     'save_model': 'agents.dynamics.saving',
     'start_states': 'agents.dynamics.rollout',
     'train_ensemble': 'agents.dynamics.training',
-}
-
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name):
-  if name in _EXPORTS:
-    return getattr(importlib.import_module(_EXPORTS[name]), name)
-  raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-
-
-def __dir__():
-  return __all__
+})

@@ -33,9 +33,9 @@ The names below load on first use, so `ohs-fqe --help` imports no
 TensorFlow.
 """
 
-import importlib
+from common import lazy
 
-_EXPORTS = {
+__getattr__, __dir__, __all__ = lazy.exports(__name__, {
     'FQEConfig': 'agents.fqe.config',
     'FQEConfigError': 'agents.fqe.config',
     'FQEDivergedError': 'agents.fqe.errors',
@@ -45,16 +45,4 @@ _EXPORTS = {
     'fitted_q_evaluation': 'agents.fqe.run',
     'save_fqe_critic': 'agents.fqe.saving',
     'vectorized_fitted_q_evaluation': 'agents.fqe.vectorized',
-}
-
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name):
-  if name in _EXPORTS:
-    return getattr(importlib.import_module(_EXPORTS[name]), name)
-  raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-
-
-def __dir__():
-  return __all__
+})
