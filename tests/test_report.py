@@ -537,7 +537,8 @@ class StrategiesReportTest(absltest.TestCase):
     paths, _, page = _written(self, _bootstrapped_policies())
     table = page[page.index('id="strategies_table"'):]
     table = table[:table.index('</table>')]
-    self.assertEqual(table.count('<tr'), 1 + 5)  # Header and 5 strategies.
+    # Header and 6 strategies (the model's own two need model estimates).
+    self.assertEqual(table.count('<tr'), 1 + 6)
     self.assertIn('<td class="l">lower_confidence_bound</td>', table)
     self.assertIn('id="pick-interval">90% interval 7.5 to 9</span>', page)
     self.assertIn(self.rep['recommendation']['why'].replace("'", '&#39;'),
