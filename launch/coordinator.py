@@ -97,9 +97,9 @@ class Coordinator:
       policies' (`mean_discounted_return`), kept in results.sqlite's run
       table (not in the config, so older workdirs still resume).
       model_config: the `agents.dynamics.DynamicsConfig` JSON of the
-        model-based estimator, None for none (pixel tasks). Kept in the run
-        table, not the config, so a workdir from before the estimator
-        resumes and gets its model tasks.
+        model-based estimator, None for none (pixel tasks). In the fit
+        task's payload, not the run config, so a workdir from before the
+        estimator resumes and gets its model tasks.
       model_batch_size: policies per `model_ope` batch.
     """
     os.makedirs(workdir, exist_ok=True)
@@ -189,8 +189,7 @@ class Coordinator:
     if FQE in kinds and limit > 1:
       counts = self._store.counts()
       if not _training_finished(counts):
-        if counts.get(FQE, {}).get(results_store.PENDING, 0) < min(
-            limit, self._fqe_batch_size):
+        if _short_of_batch(counts, FQE, limit, self._fqe_batch_size):
           return {'tasks': [], 'done': False}
       else:
         limit = min(limit, _even_share(counts, kinds, self._fqe_workers))
@@ -353,22 +352,17 @@ class Coordinator:
     only in full batches (one graph rolls a batch out), like FQE's.
     """
     fit = self._store.task(MODEL_TASK_ID)
-    if fit is None:
-      return [k for k in kinds if k != MODEL_OPE]
-    if fit['status'] == results_store.FAILED:
+    if fit is not None and fit['status'] == results_store.FAILED:
       for task in self._store.tasks(MODEL_OPE):
         if task['status'] == results_store.PENDING:
           self._store.fail(task['task_id'],
                            f'the dynamics model was not fitted: {fit["error"]}')
-      return [k for k in kinds if k != MODEL_OPE]
-    if fit['status'] != results_store.DONE:
-      return [k for k in kinds if k != MODEL_OPE]
-    counts = self._store.counts()
-    if (not _training_finished(counts) and
-        counts.get(MODEL_OPE, {}).get(results_store.PENDING, 0) < min(
-            limit, self._model_batch_size)):
-      return [k for k in kinds if k != MODEL_OPE]
-    return kinds
+    ready = fit is not None and fit['status'] == results_store.DONE
+    if ready:
+      counts = self._store.counts()
+      ready = _training_finished(counts) or not _short_of_batch(
+          counts, MODEL_OPE, limit, self._model_batch_size)
+    return kinds if ready else [k for k in kinds if k != MODEL_OPE]
 
   def _why_failed(self, task: Mapping[str, Any]) -> str:
     log = node_log(self._workdir, task.get('worker'))
@@ -430,7 +424,6 @@ def queue_model(store: results_store.ResultsStore, workdir: str,
   """
   if model_config is None:
     return 0
-  store.set_run_value('model_config', dict(model_config))
   added = int(store.add_task(MODEL_TASK_ID, MODEL, {
       'dir': os.path.join(workdir, 'model'), 'config': dict(model_config)}))
   for policy in store.report_policies():
@@ -532,6 +525,14 @@ def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
   train = counts.get(TRAIN, {})
   return not (train.get(results_store.PENDING, 0) or
               train.get(results_store.LEASED, 0))
+
+
+def _short_of_batch(counts: Dict[str, Dict[str, int]], kind: str, limit: int,
+                    batch_size: int) -> bool:
+  """Fewer `kind` tasks are pending than a full batch (while training still
+  produces snapshots, a vectorised node waits for one)."""
+  return counts.get(kind, {}).get(results_store.PENDING, 0) < min(limit,
+                                                                  batch_size)
 
 
 def _even_share(counts: Dict[str, Dict[str, int]], kinds: Sequence[str],

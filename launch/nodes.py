@@ -377,6 +377,7 @@ class ModelWorker(_DatasetWorker):
   KINDS = (coordinator_lib.MODEL, coordinator_lib.MODEL_OPE)
   ROLE = 'model'
   _model = None  # the ensemble, once fitted or loaded
+  _rollout = None  # (its DynamicsConfig, the horizon), read once
 
   def _config(self, payload):
     from agents.dynamics import config as config_lib  # pylint: disable=g-import-not-at-top
@@ -403,17 +404,18 @@ class ModelWorker(_DatasetWorker):
           saving.load_meta(self._model_dir())['fit'])
     if not rollouts:
       return
-    meta = saving.load_meta(self._model_dir())
-    if meta is None:
-      raise FileNotFoundError(
-          f'{self._model_dir()} holds no fitted model; run the sweep again '
-          'to fit it.')
-    config = self._config(meta['config'])
+    if self._rollout is None:  # the saved model's settings, the task's length
+      meta = saving.load_meta(self._model_dir())
+      if meta is None:
+        raise FileNotFoundError(
+            f'{self._model_dir()} holds no fitted model; run the sweep again '
+            'to fit it.')
+      config = self._config(meta['config'])
+      self._rollout = (config, config.horizon or evaluate.episode_steps(
+          self._settings.task, self._settings.time_limit))
+    config, horizon = self._rollout
     if self._model is None:
       self._model = saving.load_model(self._model_dir())
-    settings = self._settings
-    horizon = config.horizon or evaluate.episode_steps(settings.task,
-                                                       settings.time_limit)
     loaded = [snapshots.load_snapshot(t['payload']['path']) for t in rollouts]
     values = evaluate.evaluate_snapshots(
         self._model, loaded, self._dataset, config, horizon,
