@@ -50,7 +50,7 @@ setuptools.setup(
     extras_require={'test': TEST_REQUIRES},
     entry_points={
         'console_scripts': [
-            'ohs-make-dataset=offline.make_dataset:run',
+            'ohs-make-dataset=offline.generation.cli:run',
             'ohs-dataset-info=offline.dataset_info:run',
             'ohs-fqe=agents.fqe.cli:run',
             'ohs-model-ope=agents.dynamics.cli:run',

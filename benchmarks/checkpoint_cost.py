@@ -4,7 +4,7 @@ A cheetah_run D4PG agent (samples per insert 64, cheetah_run's default: 250
 learner updates an episode) whose replay holds N transitions and whose run
 has played the episodes that made them (1000 steps, 1004 transitions each),
 checkpointed as `ohs-make-dataset --task=cheetah_run`'s run processes do
-(`offline.run_checkpoint.save`, here in this process):
+(`offline.generation.run_checkpoint.save`, here in this process):
 
   ours      seconds per `run_checkpoint.save` (median of 3) of that run, and
             of its `restore` into a freshly built agent
@@ -45,13 +45,13 @@ def _fake_run(transitions: int, seed: int = 0):
   """An agent, environment and episodes as after `transitions` of a run."""
   # pylint: disable=g-import-not-at-top
   import numpy as np
-  from offline import generation
+  from offline.generation import play
   from offline import rlu_format
   from offline import specs
   # pylint: enable=g-import-not-at-top
   rng = np.random.default_rng(seed)
   environment = specs.make_environment(TASK, seed=seed)
-  agent = generation.make_d4pg_agent(environment, seed, SAMPLES_PER_INSERT)
+  agent = play.make_d4pg_agent(environment, seed, SAMPLES_PER_INSERT)
   state = agent.get_state()
   observation_size = state['replay/observation'].shape[1]
   action_size = state['replay/action'].shape[1]
@@ -78,8 +78,8 @@ def _fake_run(transitions: int, seed: int = 0):
 
 def _measure(transitions: int, repeats: int):
   # pylint: disable=g-import-not-at-top
-  from offline import generation
-  from offline import run_checkpoint
+  from offline.generation import play
+  from offline.generation import run_checkpoint
   from offline import specs
   # pylint: enable=g-import-not-at-top
   agent, environment, episodes = _fake_run(transitions)
@@ -93,13 +93,13 @@ def _measure(transitions: int, repeats: int):
     size = sum(os.path.getsize(os.path.join(directory, name))
                for name in os.listdir(directory))
     fresh_env = specs.make_environment(TASK, seed=0)
-    fresh = generation.make_d4pg_agent(fresh_env, 0, SAMPLES_PER_INSERT)
+    fresh = play.make_d4pg_agent(fresh_env, 0, SAMPLES_PER_INSERT)
     start = time.perf_counter()
     run_checkpoint.restore(run_dir, fresh, fresh_env)
     restore = time.perf_counter() - start
-    generation.play_episode(environment, agent)  # Compiles the learner step.
+    play.play_episode(environment, agent)  # Compiles the learner step.
     start = time.perf_counter()
-    generation.play_episode(environment, agent)
+    play.play_episode(environment, agent)
     episode = time.perf_counter() - start
   finally:
     shutil.rmtree(run_dir, ignore_errors=True)
@@ -114,7 +114,7 @@ def main():
   parser.add_argument('--quick', action='store_true',
                       help='300k transitions only.')
   args = parser.parse_args()
-  from offline import synchronous_d4pg  # pylint: disable=g-import-not-at-top
+  from offline.generation import synchronous_d4pg  # pylint: disable=g-import-not-at-top
   synchronous_d4pg.configure_tensorflow(threads=1)  # As a run process.
   sizes = (300_000,) if args.quick else (300_000, 670_000)
   rows = [_measure(n, repeats=3) for n in sizes]

@@ -36,10 +36,10 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
 # pylint: disable=g-import-not-at-top,wrong-import-position
-from offline import assembly
+from offline.generation import assembly
 from offline import dataset as dataset_lib
-from offline import dataset_cache
-from offline import generation_config
+from offline.generation import dataset_cache
+from offline.generation import config as generation_config
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 TASK = 'cartpole_swingup'

@@ -54,7 +54,7 @@ def _timed(timers, name, fn):
   return wrapper
 
 
-def _instrument(generation, specs, timers):
+def _instrument(play, specs, timers):
   """Wraps the agents' and environment's calls with timers."""
   make_env = specs.make_environment
 
@@ -63,8 +63,8 @@ def _instrument(generation, specs, timers):
     env.step = _timed(timers, 'environment', env.step)
     return env
 
-  generation.specs.make_environment = environment
-  make_new, make_old = generation.make_d4pg_agent, generation.make_acme_d4pg_agent
+  play.specs.make_environment = environment
+  make_new, make_old = play.make_d4pg_agent, play.make_acme_d4pg_agent
 
   def new_agent(*args, **kwargs):
     agent = make_new(*args, **kwargs)
@@ -88,21 +88,21 @@ def _instrument(generation, specs, timers):
                                            agent._actor._adder.add_first)
     return agent
 
-  generation.make_d4pg_agent = new_agent
-  generation.make_acme_d4pg_agent = old_agent
+  play.make_d4pg_agent = new_agent
+  play.make_acme_d4pg_agent = old_agent
 
 
 def _play(behaviour, episodes, connection):
   """A child process: plays one run, one episode per 'go' from the parent."""
   # pylint: disable=g-import-not-at-top
-  from offline import generation
+  from offline.generation import play
   from offline import specs
-  from offline import synchronous_d4pg
+  from offline.generation import synchronous_d4pg
   # pylint: enable=g-import-not-at-top
   if behaviour == 'd4pg':
     synchronous_d4pg.configure_tensorflow(threads=1)
   timers = collections.defaultdict(float)
-  _instrument(generation, specs, timers)
+  _instrument(play, specs, timers)
 
   def on_episode(index, episode_return, length, seconds):
     parts = {k: round(timers[k], 4) for k in PARTS}
@@ -113,7 +113,7 @@ def _play(behaviour, episodes, connection):
     connection.recv()  # Wait for our turn.
 
   connection.recv()
-  generation.run_episodes(TASK, behaviour, episodes, seed=SEED,
+  play.run_episodes(TASK, behaviour, episodes, seed=SEED,
                           on_episode=on_episode)
   connection.close()
 

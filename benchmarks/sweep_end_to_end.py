@@ -25,7 +25,7 @@ from launch import grids
 from launch import program as program_lib
 from launch import results_store
 from launch import sweep
-from offline import make_dataset
+from offline.generation import cli as make_dataset
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 

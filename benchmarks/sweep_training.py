@@ -44,7 +44,7 @@ from launch import program as program_lib
 from launch import results_store
 from launch import sweep
 from offline import dataset as dataset_lib
-from offline import make_dataset
+from offline.generation import cli as make_dataset
 from offline import tf_dataset
 # pylint: enable=g-import-not-at-top,wrong-import-position
 

@@ -1,6 +1,6 @@
 """How alike two policies act: action distances on shared states, and their kernel.
 
-Active selection (evaluation/active_selection.py) shares what one policy's
+Active selection (evaluation/active/aops.py) shares what one policy's
 online episodes say with the policies that act like it. Following A-OPS
 (Konyushkova et al., 2021), the distance between policies i and j is the mean,
 over S fixed dataset states, of the Euclidean distance between their pi_e

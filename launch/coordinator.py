@@ -597,7 +597,7 @@ def dataset_display_path(path: Optional[str], workdir: str) -> Optional[str]:
   """
   if not path:
     return path
-  from offline import dataset_cache  # pylint: disable=g-import-not-at-top
+  from offline.generation import dataset_cache  # pylint: disable=g-import-not-at-top
   path = os.path.abspath(path)
   cache = os.path.abspath(dataset_cache.cache_root())
   if os.path.commonpath([path, cache]) == cache:

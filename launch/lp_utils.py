@@ -2,7 +2,6 @@
 
 import contextlib
 import os
-import sys
 from typing import Iterator
 
 from common import quiet

@@ -80,12 +80,12 @@ def _check_flags():
 
 
 def _gp_config():
-  from evaluation import active_selection  # pylint: disable=g-import-not-at-top
+  from evaluation.active import aops as active_selection  # pylint: disable=g-import-not-at-top
   return active_selection.GPConfig(ucb_beta=_UCB_BETA.value)
 
 
 def _replay(policy_set):
-  from evaluation import selection_replay  # pylint: disable=g-import-not-at-top
+  from evaluation.active import replay as selection_replay  # pylint: disable=g-import-not-at-top
   regrets = selection_replay.replay(
       policy_set, budget=_BUDGET.value, repetitions=_REPETITIONS.value,
       subset=_SUBSET.value or None, seed=_SEED.value,
@@ -136,7 +136,7 @@ def main(argv):
   del argv
   _check_flags()
   # pylint: disable=g-import-not-at-top
-  from evaluation import selection_replay
+  from evaluation.active import replay as selection_replay
   from launch import select_data
   # pylint: enable=g-import-not-at-top
   if _REPLAY.value:

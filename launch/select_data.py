@@ -17,7 +17,7 @@ import numpy as np
 
 from common import critics
 from evaluation import policy_kernel
-from evaluation import selection_replay
+from evaluation.active import replay as selection_replay
 from launch import results_store
 
 

@@ -4,7 +4,7 @@
         ^                                  |  <---- discounted return --+
         +------ online_episodes (step, policy_id, seed, return) -------+
 
-The selector (A-OPS: the GP of evaluation/active_selection.py over the
+The selector (A-OPS: the GP of evaluation/active/aops.py over the
 sweep's policies, the kernel from their actions) chooses a policy, the actor
 runs one real dm_control episode of its snapshot (evaluation/ground_truth.py's
 batched environment code with one slot) and returns the discounted return,
@@ -29,7 +29,7 @@ from absl import logging
 import launchpad as lp
 import numpy as np
 
-from evaluation import active_selection
+from evaluation.active import aops as active_selection
 from launch import select_data
 from offline import specs
 

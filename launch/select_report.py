@@ -1,7 +1,7 @@
 """The report's active-selection section, from a sweep's workdir.
 
 `write_workdir_report` puts it under report.json's `run.active_selection`
-and evaluation/selection_figures.py draws it:
+and evaluation/active/figures.py draws it:
   replay  regret against 0..200 online episodes for each strategy, replayed
           on the stored ground-truth returns (100 repetitions of 50 policies;
           skipped, with the reason, below REPORT_MIN_RETURNS returns per
@@ -19,7 +19,7 @@ import json
 import os
 from typing import Any, Dict
 
-from evaluation import selection_replay
+from evaluation.active import replay as selection_replay
 from launch import select_data
 from launch import select_program
 

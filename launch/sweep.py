@@ -518,7 +518,7 @@ def main(argv):
         'more arrive.')
   dataset = _DATASET.value
   if dataset is None:
-    from offline import make_dataset  # pylint: disable=g-import-not-at-top
+    from offline.generation import cli as make_dataset  # pylint: disable=g-import-not-at-top
     print(f'ohs-sweep: no --dataset given; using the default {_TASK.value} '
           f'dataset at {make_dataset.default_dataset_path(_TASK.value)} (made '
           'now if missing).')

@@ -41,7 +41,7 @@ def build(config: Any,
   """The metadata of a generated dataset.
 
   Args:
-    config: the `offline.generation_config.GenerationConfig` that generated
+    config: the `offline.generation.config.GenerationConfig` that generated
       it (not imported here, so readers of the file need no generation code).
     episodes: the dataset's episodes, in the order stored.
     run_infos: each run's info (`run.json`, with its `kept_episodes`).

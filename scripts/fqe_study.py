@@ -39,7 +39,7 @@ from common import quiet
 quiet.configure()
 from agents import fqe
 from agents import snapshots
-from evaluation import report_json
+from evaluation.report import json_file as report_json
 from launch import coordinator
 from launch import results_store
 from launch import select_data

@@ -6,7 +6,7 @@ import time
 import launchpad as lp
 
 from launch import program as program_lib
-from offline import make_dataset
+from offline.generation import cli as make_dataset
 
 # Seconds a test_mt sweep may take before the test fails with its counts.
 TIMEOUT = 420

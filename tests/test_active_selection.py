@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from evaluation import active_selection as sel
+from evaluation.active import aops as sel
 from evaluation import policy_kernel
-from evaluation import selection_replay
-from evaluation import selection_synthetic
+from evaluation.active import replay as selection_replay
+from evaluation.active import synthetic as selection_synthetic
 
 
 def test_one_policy_posterior_is_the_conjugate_normal_update():
@@ -178,7 +178,7 @@ def test_bad_policy_sets_are_refused_in_one_sentence():
 
 
 def test_the_report_figures_draw_one_line_per_strategy_or_nothing():
-  from evaluation import selection_figures  # pylint: disable=g-import-not-at-top
+  from evaluation.active import figures as selection_figures  # pylint: disable=g-import-not-at-top
   summary = selection_replay.summarise(selection_replay.replay(
       _small_set(), budget=5, repetitions=3, subset=6, seed=0))
   fig = selection_figures.regret_vs_budget(summary)

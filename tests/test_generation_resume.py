@@ -19,15 +19,15 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from offline import assembly
+from offline.generation import assembly
 from offline import errors
-from offline import generation
-from offline import generation_config
-from offline import generation_runs
-from offline import run_cache
-from offline import run_checkpoint
+from offline.generation import play
+from offline.generation import config as generation_config
+from offline.generation import runs as generation_runs
+from offline.generation import run_cache
+from offline.generation import run_checkpoint
 from offline import specs
-from offline import synchronous_d4pg
+from offline.generation import synchronous_d4pg
 
 pytestmark = pytest.mark.heavy  # its fixture generates and interrupts a D4PG run
 
@@ -95,13 +95,13 @@ class GenerationResumeTest(absltest.TestCase):
     super().setUpClass()
     synchronous_d4pg.configure_tensorflow(threads=1)  # As a run process.
     cls.tmp = tempfile.mkdtemp(prefix='ohs_gen_resume_')
-    cls.reference = generation.run_episodes(
+    cls.reference = play.run_episodes(
         TASK, 'd4pg', CONFIG.run_episodes(), seed=CONFIG.run_seed(0),
         time_limit=CONFIG.time_limit, min_replay_size=CONFIG.min_replay_size)
     # The interrupted generation; what the agent and environment were at each
     # save, to compare a restored agent with.
     cls.saved = []
-    real_save, real_run = run_checkpoint.save, generation.run_episodes
+    real_save, real_run = run_checkpoint.save, play.run_episodes
 
     def recording_save(run_dir, episodes, agent, environment):
       cls.saved.append((len(episodes), copy.deepcopy(agent.get_state()),
@@ -118,7 +118,7 @@ class GenerationResumeTest(absltest.TestCase):
 
     output = os.path.join(cls.tmp, 'interrupted')
     with mock.patch.object(run_checkpoint, 'save', recording_save), \
-        mock.patch.object(generation, 'run_episodes', interrupted), \
+        mock.patch.object(play, 'run_episodes', interrupted), \
         mock.patch.object(generation_runs, 'play_runs_in_processes',
                           _in_this_process):
       try:
@@ -147,7 +147,7 @@ class GenerationResumeTest(absltest.TestCase):
   def _fresh_agent(self):
     environment = specs.make_environment(TASK, seed=CONFIG.run_seed(0),
                                          time_limit=CONFIG.time_limit)
-    agent = generation.make_d4pg_agent(
+    agent = play.make_d4pg_agent(
         environment, CONFIG.run_seed(0),
         min_replay_size=CONFIG.min_replay_size)
     return agent, environment
@@ -171,7 +171,7 @@ class GenerationResumeTest(absltest.TestCase):
       self.assertLen(f.read().splitlines(), 1 + STOP_AFTER)
 
   def test_resumed_generation_plays_the_uninterrupted_episodes(self):
-    bar, played, real_run = _Bar(), [], generation.run_episodes
+    bar, played, real_run = _Bar(), [], play.run_episodes
 
     def recording(*args, on_episode, **kwargs):
       return real_run(*args, on_episode=lambda i, *rest: played.append(i) or
@@ -179,7 +179,7 @@ class GenerationResumeTest(absltest.TestCase):
 
     with mock.patch.object(generation_runs, 'progress_bar',
                            lambda *a: bar), \
-        mock.patch.object(generation, 'run_episodes', recording), \
+        mock.patch.object(play, 'run_episodes', recording), \
         mock.patch.object(generation_runs, 'play_runs_in_processes',
                           _in_this_process):
       metadata = assembly.make_dataset(CONFIG, self.output,
@@ -273,7 +273,7 @@ class GenerationResumeTest(absltest.TestCase):
     np.testing.assert_array_equal(episodes[2].actions,
                                   self.reference[2].actions)
     # The next save keeps only itself.
-    episodes.append(generation.play_episode(environment, agent))
+    episodes.append(play.play_episode(environment, agent))
     run_checkpoint.save(self.run_dir, episodes, agent, environment)
     self.assertEqual(sorted(os.listdir(self.run_dir)),
                      ['checkpoint-000004', 'checkpoint.json', 'episodes.csv'])

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from launch import netns
-from offline import make_dataset
+from offline.generation import cli as make_dataset
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _PORT = re.compile(r'(?:Courier server on port|Started replay server on port)'

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from offline import make_dataset
+from offline.generation import cli as make_dataset
 from tests import sweep_fixtures
 
 _TASK = 'cartpole_swingup'

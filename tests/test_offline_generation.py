@@ -17,19 +17,19 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from offline import assembly
+from offline.generation import assembly
 from offline import dataset as dataset_lib
-from offline import dataset_cache
+from offline.generation import dataset_cache
 from offline import errors
-from offline import generation
-from offline import generation_config
-from offline import generation_runs
-from offline import make_dataset
+from offline.generation import play
+from offline.generation import config as generation_config
+from offline.generation import runs as generation_runs
+from offline.generation import cli as make_dataset
 from offline import rlu_format
-from offline import run_cache
-from offline import run_checkpoint
+from offline.generation import run_cache
+from offline.generation import run_checkpoint
 from offline import specs
-from offline import synchronous_d4pg
+from offline.generation import synchronous_d4pg
 
 TASK = 'cartpole_swingup'
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -134,21 +134,21 @@ class GenerationTest(absltest.TestCase):
       _tiny(samples_per_insert=0.0).validate()
     with self.assertRaisesRegex(ValueError, 'min_replay_size'):
       _tiny(min_replay_size=0).validate()
-    seen, real = [], generation.run_episodes
+    seen, real = [], play.run_episodes
 
     def random_instead(task, behaviour, num_episodes, samples_per_insert,
                        min_replay_size, **kwargs):
       seen.append((behaviour, samples_per_insert, min_replay_size))
       return real(task, 'random', num_episodes, **kwargs)
 
-    with mock.patch.object(generation, 'run_episodes', random_instead), \
+    with mock.patch.object(play, 'run_episodes', random_instead), \
         mock.patch.object(generation_runs, 'play_runs_in_processes',
                           _in_this_process):
       assembly.make_dataset(config, self.out, progress=False)
     self.assertEqual(seen, [('d4pg', 64.0, 300)] * 2)
 
   def test_finished_runs_are_reused_after_a_crash(self):
-    real = generation.run_episodes
+    real = play.run_episodes
     calls = []
 
     def crash_on_second_run(*args, **kwargs):
@@ -157,7 +157,7 @@ class GenerationTest(absltest.TestCase):
         raise KeyboardInterrupt
       return real(*args, **kwargs)
 
-    with mock.patch.object(generation, 'run_episodes', crash_on_second_run):
+    with mock.patch.object(play, 'run_episodes', crash_on_second_run):
       with self.assertRaises(KeyboardInterrupt):
         assembly.make_dataset(_tiny(), self.out, progress=False, jobs=1)
     self.assertFalse(os.path.exists(self.out))  # no half dataset
@@ -172,7 +172,7 @@ class GenerationTest(absltest.TestCase):
                      ['episodes.csv'])
 
     calls.clear()
-    with mock.patch.object(generation, 'run_episodes',
+    with mock.patch.object(play, 'run_episodes',
                            lambda *a, **k: calls.append(k['seed']) or real(
                                *a, **k)):
       assembly.make_dataset(_tiny(), self.out, progress=False, jobs=1)
@@ -232,7 +232,7 @@ class GenerationTest(absltest.TestCase):
     holder = subprocess.Popen(
         [sys.executable, '-c',
          'import sys, time\n'
-         'from offline import run_cache\n'
+         'from offline.generation import run_cache\n'
          'with run_cache.locked(sys.argv[1]):\n'
          '  print("held", flush=True)\n'
          '  time.sleep(60)\n', self.out],
@@ -279,7 +279,7 @@ class GenerationTest(absltest.TestCase):
       json.dump(metadata, f)
     self.assertFalse(dataset_cache.is_current(path))
     for run in metadata['runs']:
-      run['generator'] = generation.D4PG_GENERATOR
+      run['generator'] = play.D4PG_GENERATOR
     with open(os.path.join(path, 'metadata.json'), 'w') as f:
       json.dump(metadata, f)
     self.assertTrue(dataset_cache.is_current(path))
@@ -309,11 +309,11 @@ class GenerationTest(absltest.TestCase):
     # (under TF 2.8 that step fails unless the Adam slots exist beforehand),
     # on Acme's schedule: at step 1000 and every 8 steps after, to 1800.
     seen, agents = [], []
-    make = generation.make_d4pg_agent
-    with mock.patch.object(generation, 'make_d4pg_agent',
+    make = play.make_d4pg_agent
+    with mock.patch.object(play, 'make_d4pg_agent',
                            lambda *a, **k: agents.append(make(*a, **k)) or
                            agents[-1]):
-      episodes = generation.run_episodes(
+      episodes = play.run_episodes(
           TASK, 'd4pg', 3, seed=3, time_limit=6.,
           on_episode=lambda i, r, n, s: seen.append(n))
     self.assertEqual(seen, [600, 600, 600])
@@ -414,7 +414,7 @@ class GenerationTest(absltest.TestCase):
 
   def test_cli_writes_dataset_and_refuses_bad_flags(self):
     env = dict(os.environ, OHS_CACHE=self.tmp)
-    cmd = [sys.executable, '-m', 'offline.make_dataset', f'--output={self.out}',
+    cmd = [sys.executable, '-m', 'offline.generation.cli', f'--output={self.out}',
            '--behaviour=random', '--episodes=2', '--runs=1',
            '--time_limit=0.05', '--noprogress']
     result = subprocess.run(cmd, capture_output=True, text=True, env=env,
@@ -461,7 +461,7 @@ def _cli(output, *flags, **popen_kwargs):
   Two runs of 4 episodes of 100 steps, 2 kept from each; learner steps from
   step 256 on (min_replay_size), every 8 steps: 19 updates a run.
   """
-  cmd = [sys.executable, '-m', 'offline.make_dataset', f'--output={output}',
+  cmd = [sys.executable, '-m', 'offline.generation.cli', f'--output={output}',
          '--behaviour=d4pg', '--runs=2', '--episodes=4', '--episodes_per_run=4',
          '--time_limit=1', '--min_replay_size=256', '--shards=2',
          '--noprogress'] + list(flags)
@@ -524,7 +524,7 @@ class DeterministicD4PGTest(absltest.TestCase):
     self.assertEqual(again['episode_returns'], first['episode_returns'])
     for a, b in zip(first['runs'], again['runs']):
       self.assertEqual(a['episode_returns'], b['episode_returns'])
-      self.assertEqual(a['generator'], generation.D4PG_GENERATOR)
+      self.assertEqual(a['generator'], play.D4PG_GENERATOR)
     self.assertEqual(_shard_bytes(self.dirs['again']),
                      _shard_bytes(self.dirs['jobs1']))
     # Each run's last episode (kept) follows learner steps (from step 256).
@@ -582,7 +582,7 @@ class DeterministicD4PGTest(absltest.TestCase):
     # ended in Pool.terminate, and the generation hung after its last run.
     script = textwrap.dedent("""
         import time
-        from offline import generation_runs
+        from offline.generation import runs as generation_runs
         with generation_runs.run_pool(2) as pool:
           pending = [pool.apply_async(time.sleep, (4,)) for _ in range(3)]
           while not all(p.ready() for p in pending):

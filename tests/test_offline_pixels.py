@@ -389,7 +389,7 @@ class PixelEnvironmentTest(_TempDirTest):
 
   @pytest.mark.heavy
   def test_rendered_states_equal_the_live_environment_frames(self):
-    from offline import rendering  # pylint: disable=g-import-not-at-top
+    from offline.generation import rendering  # pylint: disable=g-import-not-at-top
     rng = np.random.default_rng(9)
     actions = rng.uniform(-1, 1, (100, 1)).astype(np.float32)
     position, velocity, live = rendering.live_frames(3, actions,
@@ -418,8 +418,8 @@ class PixelEnvironmentTest(_TempDirTest):
 class PixelGenerationTest(_TempDirTest):
 
   def _make(self, task, time_limit, episodes=2):
-    from offline import assembly  # pylint: disable=g-import-not-at-top
-    from offline import generation_config  # pylint: disable=g-import-not-at-top
+    from offline.generation import assembly  # pylint: disable=g-import-not-at-top
+    from offline.generation import config as generation_config  # pylint: disable=g-import-not-at-top
     out = os.path.join(self.tmpdir(), task)
     config = generation_config.GenerationConfig(
         task=task, episodes=episodes, runs=1, behaviour='random',
@@ -483,15 +483,15 @@ class PixelGenerationTest(_TempDirTest):
                   refused.stderr.strip().splitlines()[-1])
 
   def test_d4pg_on_pixels_is_refused_in_one_sentence(self):
-    from offline import generation_config  # pylint: disable=g-import-not-at-top
+    from offline.generation import config as generation_config  # pylint: disable=g-import-not-at-top
     with self.assertRaisesRegex(ValueError, '--behaviour=d4pg cannot play'):
       generation_config.GenerationConfig(task=CARTPOLE).validate()
 
   @pytest.mark.heavy
   def test_rendered_from_a_state_dataset_has_its_transitions(self):
-    from offline import assembly  # pylint: disable=g-import-not-at-top
-    from offline import generation_config  # pylint: disable=g-import-not-at-top
-    from offline import rendering  # pylint: disable=g-import-not-at-top
+    from offline.generation import assembly  # pylint: disable=g-import-not-at-top
+    from offline.generation import config as generation_config  # pylint: disable=g-import-not-at-top
+    from offline.generation import rendering  # pylint: disable=g-import-not-at-top
     state_path = os.path.join(self.tmpdir(), 'state')
     assembly.make_dataset(generation_config.GenerationConfig(
         task='cartpole_swingup', episodes=2, runs=1, behaviour='random',

@@ -8,10 +8,10 @@ import launchpad as lp
 import numpy as np
 import reverb
 
-from offline import assembly
+from offline.generation import assembly
 from offline import dataset as dataset_lib
 from offline import errors
-from offline import generation_config
+from offline.generation import config as generation_config
 from offline import reverb_dataset
 from offline import tf_dataset
 

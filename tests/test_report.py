@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 from scipy import stats as scipy_stats
 
-from evaluation import figures
+from evaluation.report import figures
 from evaluation import report
-from evaluation import report_data
-from evaluation import report_demo
-from evaluation import report_figures
-from evaluation import report_json
-from evaluation import report_schema
-from evaluation import report_selection
+from evaluation.report import data as report_data
+from evaluation.report import demo as report_demo
+from evaluation.report import catalogue
+from evaluation.report import json_file as report_json
+from evaluation.report import schema as report_schema
+from evaluation.report import recommendation
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
        'dataset': {'path': '/data/cartpole', 'summary': {'episodes': 3}}}
@@ -303,7 +303,7 @@ class WrittenReportTest(absltest.TestCase):
     self.assertIn('training 12.2 min\n(6 tasks, 40 s each).', page)
     # One catalogue names the files, report.json and the page's figures
     # (all but those of sections this report has none of).
-    drawn = [f for f in report_figures.FIGURES if f.applies(rep)]
+    drawn = [f for f in catalogue.FIGURES if f.applies(rep)]
     self.assertEqual(rep['figures'], {f.name: f.file for f in drawn})
     for entry in drawn:
       self.assertEqual(paths[entry.name], os.path.join(out, entry.file))
@@ -742,12 +742,12 @@ def test_decision_settles_only_when_no_interval_reaches_the_pick():
   top = [{'policy_id': 'p', 'interval': [5.0, 7.0]},
          {'policy_id': 'q', 'interval': [1.0, 4.9]},
          {'policy_id': 'r', 'interval': None}]
-  got = report_selection.decision(top)
+  got = recommendation.decision(top)
   assert (got['shortlist'], got['settled'], got['command']) == (['p'], True,
                                                                 None)
   top[1]['interval'] = [1.0, 5.0]  # reaches the pick's lower end exactly
-  got = report_selection.decision(top)
+  got = recommendation.decision(top)
   assert got['shortlist'] == ['p', 'q'] and got['settled'] is False
   assert got['sentence'].startswith('The top 2 cannot be told apart')
-  got = report_selection.decision([{'policy_id': 'p', 'interval': None}])
+  got = recommendation.decision([{'policy_id': 'p', 'interval': None}])
   assert got['shortlist'] is None and 'No interval' in got['sentence']

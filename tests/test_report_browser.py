@@ -24,9 +24,9 @@ import numpy as np
 from PIL import Image
 import pytest
 
-from evaluation import figures
+from evaluation.report import figures
 from evaluation import report
-from evaluation import report_demo
+from evaluation.report import demo as report_demo
 
 CHROMIUM = shutil.which('chromium') or '/usr/bin/chromium'
 _FLAGS = ('--headless', '--no-sandbox', '--disable-gpu', '--disable-quic',

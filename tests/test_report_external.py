@@ -19,12 +19,12 @@ from absl.testing import absltest
 from PIL import Image
 from scipy import stats as scipy_stats
 
-from evaluation import figures
+from evaluation.report import figures
 from evaluation import report
-from evaluation import report_data
-from evaluation import report_figures
-from evaluation import report_json
-from evaluation import report_schema
+from evaluation.report import data as report_data
+from evaluation.report import catalogue
+from evaluation.report import json_file as report_json
+from evaluation.report import schema as report_schema
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
        'dataset': {'path': '/data/cartpole', 'summary': {'episodes': 3}}}
@@ -207,7 +207,7 @@ class AllExternalTest(absltest.TestCase):
         'rank_correlation': round(2.7 * figures.DPI)})
     self.assertEqual(Image.open(self.paths['abs_error']).size[0],
                      round(3.2 * figures.DPI))  # One panel wide.
-    by_name = {f.name: f for f in report_figures.FIGURES}
+    by_name = {f.name: f for f in catalogue.FIGURES}
     for name in ('estimates_vs_actual', 'overestimation', 'abs_error'):
       caption = by_name[name].caption_for(self.rep)
       self.assertNotIn('ORL', caption)

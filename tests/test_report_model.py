@@ -7,8 +7,8 @@ import pytest
 from scipy import stats as scipy_stats
 
 from evaluation import report
-from evaluation import report_json
-from evaluation import report_schema
+from evaluation.report import json_file as report_json
+from evaluation.report import schema as report_schema
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
        'dataset': {'path': 'data', 'summary': {'episodes': 3}}}

@@ -3,10 +3,10 @@
 `build_report(run, policies, fqe_curves)` checks the policy objects and
 assembles everything report.json holds (see docs/contracts.md): the metrics
 table, each statistic's pick, rankings and the FQE-step curve from
-`evaluation.report_data`; the selection strategies compared, the
+`evaluation.report.data`; the selection strategies compared, the
 recommendation, the intervals' calibration and FQE's convergence from
-`evaluation.report_selection`. Values are plain JSON types, NaN and
-infinities null; `evaluation.report_schema` is the file's contract. Every
+`evaluation.report.recommendation`. Values are plain JSON types, NaN and
+infinities null; `evaluation.report.schema` is the file's contract. Every
 other format of the report is drawn from this content.
 """
 
@@ -18,8 +18,8 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 from common import critics
 from evaluation import metrics
-from evaluation import report_data
-from evaluation import report_selection
+from evaluation.report import data as report_data
+from evaluation.report import recommendation
 from evaluation import selection
 
 # 2: strategies, calibration, convergence; the recommendation's strategy,
@@ -165,14 +165,14 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'policies': policies,
       'metrics': table,
       'selection': chosen,
-      'strategies': report_selection.strategies(
+      'strategies': recommendation.strategies(
           policies, ks, strategy,
           behaviour_value=(dataset.get('mean_discounted_return')
                            if isinstance(dataset, Mapping) else None)),
-      'recommendation': report_selection.recommendation(
+      'recommendation': recommendation.recommendation(
           policies, k=max(ks), strategy=strategy),
-      'calibration': report_selection.calibration(policies),
-      'convergence': report_selection.convergence(policies),
+      'calibration': recommendation.calibration(policies),
+      'convergence': recommendation.convergence(policies),
       'ground_truth_reliability': report_data.ground_truth_reliability(
           policies),
       'best_policy': ({'policy_id': best['policy_id'],

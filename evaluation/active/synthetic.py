@@ -12,7 +12,7 @@ hold.
 
 import numpy as np
 
-from evaluation import selection_replay
+from evaluation.active import replay as selection_replay
 
 
 def synthetic_policy_set(num_policies: int = 64, num_returns: int = 100,

@@ -21,7 +21,7 @@ import numpy as np
 
 from common import critics
 from evaluation import metrics
-from evaluation import report_data
+from evaluation.report import data as report_data
 from evaluation import selection
 
 OPE = critics.OPE

@@ -9,18 +9,18 @@ the recommended pick (by a selection strategy over OPE V(s0) and its
 bootstrap interval, `evaluation.selection`), with no metrics.
 
 This module only orchestrates; one module makes each part:
-`report_json` the content and report.json, `report_figures` the figure
-catalogue and PNGs (drawn by `figures`), `report_csv` the CSVs and
-`report_html` index.html.
+`json_file` the content and report.json, `catalogue` the figure catalogue
+and PNGs (drawn by `figures`), `csv_files` the CSVs and `html_page`
+index.html.
 """
 
 import os
 from typing import Any, Dict, Mapping, Optional, Sequence
 
 from evaluation import metrics
-from evaluation import report_csv
-from evaluation import report_json
-from evaluation import report_schema
+from evaluation.report import csv_files as report_csv
+from evaluation.report import json_file as report_json
+from evaluation.report import schema as report_schema
 from evaluation import selection
 
 
@@ -58,14 +58,14 @@ def write_report(out_dir: str, run: Mapping[str, Any],
   """
   # Imported here: matplotlib and jinja2 are only needed to write the files.
   # pylint: disable=g-import-not-at-top
-  from evaluation import report_figures
-  from evaluation import report_html
+  from evaluation.report import catalogue
+  from evaluation.report import html_page as report_html
   # pylint: enable=g-import-not-at-top
   report = report_json.build_report(run, policies, fqe_curves, ks,
                                     num_resamples, seed=seed,
                                     strategy=strategy)
   os.makedirs(out_dir, exist_ok=True)
-  rendered = report_figures.render_figures(report, learner_curves, out_dir)
+  rendered = catalogue.render_figures(report, learner_curves, out_dir)
   paths = {figure.entry.name: figure.path for figure in rendered}
   report['figures'] = {figure.entry.name: figure.entry.file
                        for figure in rendered}

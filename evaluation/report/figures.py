@@ -23,8 +23,8 @@ from matplotlib.backends import backend_agg
 import numpy as np
 
 from common import critics
-from evaluation import report_data
-from evaluation import report_selection
+from evaluation.report import data as report_data
+from evaluation.report import recommendation
 
 ALGORITHM_COLOURS = {'bc': '#e53935', 'crr': '#44a047', 'd4pg': '#1e88e5'}
 # Its own colour (none of the fallback palette's), so that it does not change
@@ -506,7 +506,7 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
     The figure, None when no policy has both ground truth and an interval.
     Policies whose FQE did not converge are drawn hollow.
   """
-  rows = [(p, report_selection.v_s0_interval(p)) for p in policies
+  rows = [(p, recommendation.v_s0_interval(p)) for p in policies
           if report_data.has_ground_truth(p)]
   rows = [(p, ci) for p, ci in rows if ci and not math.isnan(
       report_data.statistic_value(p, critics.OPE, 'v_s0'))]
@@ -522,7 +522,7 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
     for name in names:
       for hollow in (False, True):
         mine = [(p, ci) for p, ci in rows if p['algorithm'] == name and
-                (report_selection.fqe_status(p)['converged'] is False) ==
+                (recommendation.fqe_status(p)['converged'] is False) ==
                 hollow]
         if not mine:
           continue

@@ -1,10 +1,10 @@
 """Making a dataset from its runs: resume, subsample, write (paper App. F).
 
 Several independent behaviour runs, each long enough to learn; every episode
-of every run is kept in the run cache (`offline.run_cache`), and the dataset
+of every run is kept in the run cache (`offline.generation.run_cache`), and the dataset
 takes an even subsample of each run (for example every third episode) so it
 spans poor to good behaviour. Finished runs are reused and an unfinished
-D4PG run continues from its latest checkpoint (`offline.run_checkpoint`), so
+D4PG run continues from its latest checkpoint (`offline.generation.run_checkpoint`), so
 an interrupted generation resumes within the run it was playing, and makes
 the same dataset as an uninterrupted one. The shards and `metadata.json` are
 written to `<output>.writing` and renamed into place, all under the dataset's
@@ -18,11 +18,11 @@ import numpy as np
 
 from offline import dataset_metadata
 from offline import errors
-from offline import generation_config
-from offline import generation_runs
+from offline.generation import config as generation_config
+from offline.generation import runs as generation_runs
 from offline import rlu_format
-from offline import run_cache
-from offline import run_checkpoint
+from offline.generation import run_cache
+from offline.generation import run_checkpoint
 
 
 def make_dataset(config: generation_config.GenerationConfig,

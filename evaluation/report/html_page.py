@@ -19,15 +19,15 @@ from typing import Any, Dict, List, Mapping, Sequence
 import jinja2
 
 from common import critics
-from evaluation import figures
-from evaluation import report_data
-from evaluation import report_figures
-from evaluation import report_selection
-from evaluation import report_template
+from evaluation.report import figures
+from evaluation.report import data as report_data
+from evaluation.report import catalogue
+from evaluation.report import recommendation
+from evaluation.report import template as report_template
 
 
 def _figure_context(
-    rendered: Sequence[report_figures.RenderedFigure]) -> List[Dict[str, Any]]:
+    rendered: Sequence[catalogue.RenderedFigure]) -> List[Dict[str, Any]]:
   """What the template shows of each figure, its PNG read back and encoded."""
   out = []
   for figure in rendered:
@@ -42,12 +42,12 @@ def _figure_context(
 
 def render_html(
     report: Mapping[str, Any],
-    rendered: Sequence[report_figures.RenderedFigure]) -> str:
+    rendered: Sequence[catalogue.RenderedFigure]) -> str:
   """The text of index.html.
 
   Args:
     report: report.json's content (with its `figures`).
-    rendered: the saved figures (`report_figures.render_figures`), in page
+    rendered: the saved figures (`catalogue.render_figures`), in page
       order.
 
   Returns:
@@ -139,13 +139,13 @@ def render_html(
       external=report_data.is_external, steps_cell=steps_cell,
       figures=_figure_context(rendered), columns=columns, ranks=ranks,
       actual_ranks=actual_ranks,
-      strategy_ks=report_selection.shown_ks(report['k']),
+      strategy_ks=recommendation.shown_ks(report['k']),
       strategy_groups=[report_data.ALL] + report['algorithms'],
       calibration_all=report['calibration']['by_algorithm'].get(
           report_data.ALL, {}),
       interval_name=interval_name, interval_text=interval_text,
-      converged_cell=converged_cell, fqe=report_selection.fqe_status,
-      interval=report_selection.v_s0_interval,
+      converged_cell=converged_cell, fqe=recommendation.fqe_status,
+      interval=recommendation.v_s0_interval,
       colours=figures.algorithm_colours(report['algorithms']),
       name=figures.display_name,
       label=lambda k: figures.statistic_label(k, math_text=False),

@@ -26,7 +26,7 @@ from typing import Dict, Mapping, Optional, Sequence
 
 import numpy as np
 
-from evaluation import active_selection
+from evaluation.active import aops as active_selection
 from evaluation import policy_kernel
 
 DEFAULT_BUDGET = 200

@@ -34,7 +34,7 @@ learner's networks, target networks, Adam states and step counter, for a
 position, size and sampler, the noise generator, the schedule's and the
 learner's counters) return: the n-step accumulator is empty then, and no
 TensorFlow op draws random numbers after the initialisers. An agent built
-with the same seed and given both back (`offline.run_checkpoint`) acts and
+with the same seed and given both back (`offline.generation.run_checkpoint`) acts and
 learns bitwise as the one that saved them, so a resumed run is still a
 function of its seed.
 """

@@ -1,4 +1,4 @@
-"""A synthetic sweep to preview the report: `python -m evaluation.report_demo`.
+"""A synthetic sweep to preview the report: `python -m evaluation.report.demo`.
 
 Makes report inputs shaped like a real sweep (BC, CRR, D4PG cells with
 snapshots, ORL and OPE statistics, ground truth, FQE and learner curves) with

@@ -4,7 +4,7 @@ where live episodes went.
 Both draw from report.json's `run.active_selection` (launch/select_report.py
 computes it: replay curves from the sweep's stored ground-truth returns, and
 the live run's episodes from results.sqlite), in the style of
-evaluation/figures.py. Each returns None when its part is missing, so the
+evaluation/report/figures.py. Each returns None when its part is missing, so the
 report simply leaves the figure out.
 """
 
@@ -14,8 +14,8 @@ import matplotlib
 from matplotlib import figure as mpl_figure
 import numpy as np
 
-from evaluation import active_selection
-from evaluation import figures
+from evaluation.active import aops as active_selection
+from evaluation.report import figures
 
 # pylint: disable=protected-access
 _RC = figures._RC

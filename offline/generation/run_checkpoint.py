@@ -2,7 +2,7 @@
 
 `generation.run_episodes` saves one at an episode boundary, at most every
 `DEFAULT_SECONDS` of play, inside the unfinished run's directory
-(`offline.run_cache`), and a run started on a directory that has one
+(`offline.generation.run_cache`), and a run started on a directory that has one
 continues from the episode after it:
 
   checkpoint.json            the latest checkpoint's directory and episodes
@@ -46,7 +46,7 @@ import numpy as np
 
 from offline import errors
 from offline import rlu_format
-from offline import run_cache
+from offline.generation import run_cache
 
 # Seconds of play between checkpoints: an interruption loses at most this
 # and one episode. A save of a 300k-transition cheetah_run run (79 MiB) takes

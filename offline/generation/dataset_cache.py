@@ -10,10 +10,10 @@ machine's default dataset comes from the current one.
 import os
 from typing import Optional
 
-from offline import assembly
+from offline.generation import assembly
 from offline import dataset_metadata
-from offline import generation
-from offline import generation_config
+from offline.generation import play
+from offline.generation import config as generation_config
 from offline import rlu_format
 from offline import specs
 
@@ -44,7 +44,7 @@ def is_current(directory: str) -> bool:
     return False
   runs = dataset_metadata.read(directory).get('runs', [])
   return all(r.get('behaviour') != 'd4pg' or
-             r.get('generator') == generation.D4PG_GENERATOR for r in runs)
+             r.get('generator') == play.D4PG_GENERATOR for r in runs)
 
 
 def ensure_default_dataset(task: str,

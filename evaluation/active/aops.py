@@ -5,7 +5,7 @@ estimates, models the policies' values with a Gaussian process whose kernel
 says how alike two policies act (evaluation/policy_kernel.py), spends each
 online episode on the policy a UCB rule picks, and at the end picks the policy
 of highest posterior mean. This module is that model and its baselines as
-small pure functions on arrays; replay (evaluation/selection_replay.py) and the
+small pure functions on arrays; replay (evaluation/active/replay.py) and the
 live selector node (launch/select_program.py) drive the same `Strategy`
 objects, so both make the same choices from the same returns.
 

@@ -17,8 +17,8 @@ import math
 from typing import Any, Dict, List, Mapping
 
 from common import critics
-from evaluation import report_data
-from evaluation import report_selection
+from evaluation.report import data as report_data
+from evaluation.report import recommendation
 
 
 def write_policies_csv(path: str, report: Mapping[str, Any]) -> str:
@@ -90,12 +90,12 @@ def _policy_rows(report) -> List[Dict[str, Any]]:
           row[f'{critic}_{key}_threshold'] = report_data.soft_opc_threshold(
               [p], critic, key)
     ope = p['statistics'].get(critics.OPE) or {}
-    low, high = report_selection.v_s0_interval(p) or (None, None)
-    row.update({'ope_v_s0_std': report_selection.v_s0_std(p),
+    low, high = recommendation.v_s0_interval(p) or (None, None)
+    row.update({'ope_v_s0_std': recommendation.v_s0_std(p),
                 'ope_v_s0_ci_low': low, 'ope_v_s0_ci_high': high,
                 'ope_confidence': ope.get('confidence'),
                 'ope_num_replicates': ope.get('num_replicates')})
-    row.update(report_selection.fqe_status(p))
+    row.update(recommendation.fqe_status(p))
     for s in report['strategies']:
       row[f'score_{s["name"]}'] = s['scores'].get(p['policy_id'])
     rows.append(row)

@@ -2,7 +2,7 @@
 
 `FIGURES` is the one list of the report's figures, in page order: each entry
 names the figure, its PNG file, the title and caption the page shows, and how
-to draw it from report.json's content (with `evaluation.figures`). A figure
+to draw it from report.json's content (with `evaluation.report.figures`). A figure
 is drawn when its data exists; `render_figures` saves those, removes stale
 PNGs of the others, and returns what report.json and index.html need.
 """
@@ -13,10 +13,10 @@ from typing import Any, Callable, List, Mapping, Optional, Sequence
 
 from matplotlib import figure as mpl_figure
 
-from evaluation import figures
-from evaluation import report_data
-from evaluation import report_selection
-from evaluation import selection_figures
+from evaluation.report import figures
+from evaluation.report import data as report_data
+from evaluation.report import recommendation
+from evaluation.active import figures as selection_figures
 
 # {cell_id: [{"step", "critic_loss", ...}]}, as write_report takes them.
 LearnerCurves = Optional[Mapping[str, Sequence[Mapping[str, float]]]]
@@ -148,7 +148,7 @@ FIGURES = (
         'strategy the recommendation uses.',
         lambda r, _: figures.strategies(
             r['strategies'], [report_data.ALL] + r['algorithms'],
-            report_selection.shown_ks(r['k']))),
+            recommendation.shown_ks(r['k']))),
     FigureEntry(
         'top_policies', 'top_policies.png',
         'Top policies by the recommended statistic',

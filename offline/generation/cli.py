@@ -7,7 +7,7 @@ played and cached under `<output>.runs/`, and a D4PG run checkpoints itself
 there every --checkpoint_seconds (two minutes; a save takes about 0.3 s on a
 cheetah_run run of 300k transitions), so an interrupted generation (Ctrl-C,
 kill, end of session) resumes within the run it was playing, from that run's
-latest checkpoint, with finished runs kept (`offline.assembly`). The same
+latest checkpoint, with finished runs kept (`offline.generation.assembly`). The same
 flags make the same bytes on one machine and software stack, whatever --jobs
 (runs side by side, one process each; default one per core) and wherever it
 was interrupted. One generation at a time writes an output: a second one
@@ -22,7 +22,7 @@ MUJOCO_GL=egl or osmesa):
 
   cartpole_swingup_pixels: --from_state_dataset=<a cartpole_swingup dataset>
       renders that dataset's very episodes (same actions, rewards and
-      transitions; offline/rendering.py), so pixel and state learners compare
+      transitions; offline/generation/rendering.py), so pixel and state learners compare
       on the same data:
         ohs-make-dataset --task=cartpole_swingup_pixels \\
             --from_state_dataset=/tmp/cartpole --output=/tmp/cartpole_pixels
@@ -44,10 +44,10 @@ from typing import Sequence
 from absl import flags
 
 from common import cli
-from offline import assembly
-from offline import dataset_cache
-from offline import generation_config
-from offline import run_checkpoint
+from offline.generation import assembly
+from offline.generation import dataset_cache
+from offline.generation import config as generation_config
+from offline.generation import run_checkpoint
 
 # The names other packages import from here, kept for them.
 GenerationConfig = generation_config.GenerationConfig
@@ -141,7 +141,7 @@ def main(argv: Sequence[str]) -> int:
 
 def _render(f) -> int:
   """--from_state_dataset: a pixel dataset of a state dataset's episodes."""
-  from offline import rendering  # pylint: disable=g-import-not-at-top
+  from offline.generation import rendering  # pylint: disable=g-import-not-at-top
   output = f.output or dataset_cache.default_dataset_path(f.task)
   metadata = rendering.render_state_dataset(
       f.from_state_dataset, output, task=f.task, num_shards=f.shards,

@@ -3,15 +3,15 @@
 The paper's protocol (Appendix F): independent online D4PG runs on the task,
 every episode of every whole run saved, so the data mixes poor and good
 behaviour. One run here is one `run_episodes` call; it returns every episode
-it played. D4PG runs use `offline.synchronous_d4pg`: Acme's D4PG learner and
+it played. D4PG runs use `offline.generation.synchronous_d4pg`: Acme's D4PG learner and
 behaviour policy with a synchronous, seeded replay, so a run is a function of
 its seed. Given its run directory, a D4PG run checkpoints itself between
-episodes and resumes from its latest checkpoint (`offline.run_checkpoint`),
+episodes and resumes from its latest checkpoint (`offline.generation.run_checkpoint`),
 bitwise the run played uninterrupted; random runs replay from their start.
 Pixel tasks (camera frames kept uint8) play 'random' only: no online learner
 runs on their pixels on 2 cores, so their generated datasets exercise the
 pipeline and are not for results (cartpole_swingup_pixels can instead render
-a state dataset's episodes, `offline.rendering`).
+a state dataset's episodes, `offline.generation.rendering`).
 `ACME_REFERENCE` ('d4pg_acme', not a dataset behaviour) is Acme's
 own single-process agent with Reverb, as generation used before; it is kept
 for the benchmark that compares the two (benchmarks/generation_speed.py) and
@@ -24,9 +24,9 @@ from typing import Callable, List, Optional
 import numpy as np
 
 from offline import rlu_format
-from offline import run_checkpoint
+from offline.generation import run_checkpoint
 from offline import specs
-from offline import synchronous_d4pg
+from offline.generation import synchronous_d4pg
 
 BEHAVIOURS = ('d4pg', 'random')
 ACME_REFERENCE = 'd4pg_acme'

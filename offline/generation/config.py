@@ -8,7 +8,7 @@ run is reused only by a config that would play it the same way.
 import dataclasses
 from typing import Optional
 
-from offline import generation
+from offline.generation import play
 from offline import specs
 
 MAX_SEED = specs.DATASET_SEED_LIMIT  # Ground truth's seeds are far above.
@@ -60,7 +60,7 @@ class GenerationConfig:
     if self.samples_per_insert is None:
       object.__setattr__(self, 'samples_per_insert', float(
           TASK_D4PG_DEFAULTS.get(self.task, {}).get(
-              'samples_per_insert', generation.D4PG_SAMPLES_PER_INSERT)))
+              'samples_per_insert', play.D4PG_SAMPLES_PER_INSERT)))
 
   def run_episodes(self) -> int:
     """Episodes each run plays (the default when `episodes_per_run` is None)."""
@@ -80,16 +80,16 @@ class GenerationConfig:
     """The cache directory name of run `run`: all that decides its episodes."""
     behaviour = self.behaviour
     if behaviour == 'd4pg':
-      behaviour += '-' + generation.D4PG_GENERATOR
+      behaviour += '-' + play.D4PG_GENERATOR
     name = (f'run{run:02d}-{behaviour}-seed{self.run_seed(run)}-'
             f'{self.run_episodes()}ep')
     if self.time_limit is not None:
       name += f'-tl{self.time_limit:g}'
     if (self.behaviour == 'd4pg' and
-        self.samples_per_insert != generation.D4PG_SAMPLES_PER_INSERT):
+        self.samples_per_insert != play.D4PG_SAMPLES_PER_INSERT):
       name += f'-spi{self.samples_per_insert:g}'
     if (self.behaviour == 'd4pg' and self.min_replay_size is not None and
-        self.min_replay_size != generation.D4PG_MIN_REPLAY):
+        self.min_replay_size != play.D4PG_MIN_REPLAY):
       name += f'-mr{self.min_replay_size}'
     return name
 
@@ -103,9 +103,9 @@ class GenerationConfig:
           '--behaviour=random (a dataset for function, not results), or for '
           'cartpole_swingup_pixels --from_state_dataset=<a cartpole_swingup '
           'dataset>.')
-    if self.behaviour not in generation.BEHAVIOURS:
+    if self.behaviour not in play.BEHAVIOURS:
       raise ValueError(f'--behaviour={self.behaviour!r} is unknown; use one '
-                       f'of {", ".join(generation.BEHAVIOURS)}.')
+                       f'of {", ".join(play.BEHAVIOURS)}.')
     if self.runs < 1 or self.episodes < self.runs:
       raise ValueError(f'--episodes={self.episodes} and --runs={self.runs}: '
                        'need at least one run and one episode per run.')

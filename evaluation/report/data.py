@@ -9,7 +9,7 @@ policy has (ORL of a sweep of policies trained elsewhere, which have no
 critic of their own) is left out of every table (`critics`), so the report
 shows no columns, rows or panels that could only be empty. The
 recommendation and the strategies compared for it are
-`evaluation.report_selection`'s.
+`evaluation.report.recommendation`'s.
 """
 
 import math

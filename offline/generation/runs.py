@@ -1,9 +1,9 @@
 """Playing a dataset's behaviour runs into the run cache, one or many at once.
 
-Each run is played by `offline.generation.run_episodes` in its run directory
-(`offline.run_cache`), logged episode by episode to `episodes.csv`; a D4PG
+Each run is played by `offline.generation.play.run_episodes` in its run directory
+(`offline.generation.run_cache`), logged episode by episode to `episodes.csv`; a D4PG
 run checkpoints itself there every `checkpoint_seconds` (at an episode
-boundary, `offline.run_checkpoint`), so a run interrupted by Ctrl-C, a kill
+boundary, `offline.generation.run_checkpoint`), so a run interrupted by Ctrl-C, a kill
 or the end of a session continues, when played again, from the episode after
 its latest checkpoint, with the same episodes as if it had never stopped. Its
 log is cut back to the checkpoint's episodes first. The run's episodes and
@@ -27,10 +27,10 @@ import threading
 import time
 from typing import Optional, Sequence
 
-from offline import generation
-from offline import generation_config
-from offline import run_cache
-from offline import run_checkpoint
+from offline.generation import play
+from offline.generation import config as generation_config
+from offline.generation import run_cache
+from offline.generation import run_checkpoint
 
 LOG_FILE = 'episodes.csv'
 LOG_HEADER = 'episode,return,length,seconds\n'
@@ -109,7 +109,7 @@ def play_run(config: generation_config.GenerationConfig, run: int,
       _show(bar, run, episode_return)
 
   with log:
-    episodes = generation.run_episodes(
+    episodes = play.run_episodes(
         config.task, config.behaviour, config.run_episodes(),
         seed=config.run_seed(run), time_limit=config.time_limit,
         on_episode=on_episode, samples_per_insert=config.samples_per_insert,
@@ -121,7 +121,7 @@ def play_run(config: generation_config.GenerationConfig, run: int,
       'episode_returns': [e.episode_return for e in episodes],
   }
   if config.behaviour == 'd4pg':
-    info['generator'] = generation.D4PG_GENERATOR
+    info['generator'] = play.D4PG_GENERATOR
   run_cache.save_run(run_dir, episodes, info)
   run_checkpoint.remove(run_dir)
 
@@ -136,7 +136,7 @@ def _init_process(parent: int) -> None:
   parent, no longer keeps out).
   """
   _die_with_parent(parent)
-  from offline import synchronous_d4pg  # pylint: disable=g-import-not-at-top
+  from offline.generation import synchronous_d4pg  # pylint: disable=g-import-not-at-top
   synchronous_d4pg.configure_tensorflow(threads=1)
 
 

@@ -3,7 +3,7 @@
 The runs of a dataset at `<output>` live in `<output>.runs/<run name>/`. A run
 plays in its directory: while unfinished it holds the run's log
 (`episodes.csv`) and, for D4PG, its latest checkpoint
-(`offline.run_checkpoint`), from which an interrupted run resumes. Once the
+(`offline.generation.run_checkpoint`), from which an interrupted run resumes. Once the
 run is over, `episodes.npz` (all its episodes, concatenated) and then
 `run.json` (its info) are written, each under a temporary name and renamed
 into place, and the checkpoint is removed: a run directory that has
