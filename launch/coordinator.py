@@ -1,16 +1,18 @@
 """The coordinator node: hands out tasks, collects results, writes the report.
 
+The report is `launch.workdir_report`'s, written once every task is done.
+
 It is the only writer of WORKDIR/results.sqlite. Workers call it by Courier RPC:
-`request` leases tasks, `heartbeat` keeps leases alive, `report_*` deliver results.
-Tasks: `train` (one grid cell), `fqe` (one policy: ORL and OPE statistics),
-`gt` (one policy: ground-truth returns), and on state tasks `model` (one per
-sweep: fit the dynamics ensemble of the dataset) and `model_ope` (one policy:
-its model-based V(s0), leased only once the model is fitted). A snapshot's
-evaluation tasks are added the moment its learner reports it, so evaluation runs
-beside training. When the grid asks for it, the `fqe` stage is a screen: once
-every policy has its OPE V(s0), the grid's `bootstrap_candidates` best get a
-`fqe_bootstrap` task each (FQE again, as bootstrap replicates, for the interval
-of each candidate's V(s0)).
+`request` leases tasks, `heartbeat` keeps leases alive, `report_*` deliver
+results. Tasks (`launch.task_kinds`): `train` (one grid cell), `fqe` (one
+policy: ORL and OPE statistics), `gt` (one policy: ground-truth returns), and on
+state tasks `model` (one per sweep: fit the dynamics ensemble of the dataset)
+and `model_ope` (one policy: its model-based V(s0), leased only once the model
+is fitted). A snapshot's evaluation tasks are added the moment its learner
+reports it, so evaluation runs beside training. When the grid asks for it, the
+`fqe` stage is a screen: once every policy has its OPE V(s0), the grid's
+`bootstrap_candidates` best get a `fqe_bootstrap` task each (FQE again, as
+bootstrap replicates, for the interval of each candidate's V(s0)).
 """
 
 import os
@@ -24,17 +26,14 @@ from absl import logging
 from common import critics
 from launch import grids
 from launch import results_store
+from launch import task_kinds
+from launch import workdir_report
 
-TRAIN, FQE, GT, BOOTSTRAP = 'train', 'fqe', 'gt', 'fqe_bootstrap'
-MODEL, MODEL_OPE = 'model', 'model_ope'
 # The one model task of a sweep.
 MODEL_TASK_ID = 'model/fit'
 # The algorithm of policies trained elsewhere (agents.external.EXTERNAL; this
 # node does not import TensorFlow).
 EXTERNAL = 'external'
-# The run-table key of the data's own values (Coordinator's dataset_values).
-DATASET_VALUES = 'dataset_values'
-KINDS = (TRAIN, FQE, GT, BOOTSTRAP, MODEL, MODEL_OPE)
 
 DEFAULT_FQE_BATCH_SIZE = 16
 # Pixel tasks: stacking pixel critics saves nothing (each member runs its own
@@ -117,7 +116,8 @@ class Coordinator:
                                              clock=clock)
     resumed = self._store.init_run(config, new_run=new_run)
     if dataset_values:
-      self._store.set_run_value(DATASET_VALUES, dict(dataset_values))
+      self._store.set_run_value(results_store.DATASET_VALUES,
+                                dict(dataset_values))
     released = self._store.release_all_leases()
     if resumed:
       logging.info('Resuming %s: %d interrupted tasks handed out again.',
@@ -126,7 +126,7 @@ class Coordinator:
     grid = grids.grid_from_json(config['grid'], config['grid']['name'],
                                 allow_empty=bool(external))
     for cell in grid.cells:
-      self._store.add_task(f'train/{cell.cell_id}', TRAIN, {
+      self._store.add_task(f'train/{cell.cell_id}', task_kinds.TRAIN, {
           'cell_id': cell.cell_id, 'algorithm': cell.algorithm,
           'hparams': cell.hparams_dict,
           'snapshot_steps': list(cell.snapshot_steps)})
@@ -186,14 +186,14 @@ class Coordinator:
       self._released.add(worker)
       return {'tasks': [], 'done': True}
     kinds = list(kinds)
-    if FQE in kinds and limit > 1:
+    if task_kinds.FQE in kinds and limit > 1:
       counts = self._store.counts()
       if not _training_finished(counts):
-        if _short_of_batch(counts, FQE, limit, self._fqe_batch_size):
+        if _short_of_batch(counts, task_kinds.FQE, limit, self._fqe_batch_size):
           return {'tasks': [], 'done': False}
       else:
         limit = min(limit, _even_share(counts, kinds, self._fqe_workers))
-    if MODEL_OPE in kinds:
+    if task_kinds.MODEL_OPE in kinds:
       kinds = self._model_kinds(kinds, limit)
       if not kinds:
         return {'tasks': [], 'done': False}
@@ -235,11 +235,12 @@ class Coordinator:
     self._store.add_policy(policy_id, cell_id, algorithm, hparams,
                            learner_steps, path)
     evaluation = {'policy_id': policy_id, 'path': path}
-    self._store.add_task(f'fqe/{policy_id}', FQE, evaluation)
+    self._store.add_task(f'fqe/{policy_id}', task_kinds.FQE, evaluation)
     if self._config.get('gt_episodes', 0) > 0:
-      self._store.add_task(f'gt/{policy_id}', GT, evaluation)
+      self._store.add_task(f'gt/{policy_id}', task_kinds.GT, evaluation)
     if self._model_config is not None:
-      self._store.add_task(f'{MODEL_OPE}/{policy_id}', MODEL_OPE, evaluation)
+      self._store.add_task(f'{task_kinds.MODEL_OPE}/{policy_id}',
+                           task_kinds.MODEL_OPE, evaluation)
 
   def report_statistics(self, worker: str, task_id: str, policy_id: str,
                         orl: Dict[str, Any],
@@ -353,7 +354,7 @@ class Coordinator:
     """
     fit = self._store.task(MODEL_TASK_ID)
     if fit is not None and fit['status'] == results_store.FAILED:
-      for task in self._store.tasks(MODEL_OPE):
+      for task in self._store.tasks(task_kinds.MODEL_OPE):
         if task['status'] == results_store.PENDING:
           self._store.fail(task['task_id'],
                            f'the dynamics model was not fitted: {fit["error"]}')
@@ -361,8 +362,8 @@ class Coordinator:
     if ready:
       counts = self._store.counts()
       ready = _training_finished(counts) or not _short_of_batch(
-          counts, MODEL_OPE, limit, self._model_batch_size)
-    return kinds if ready else [k for k in kinds if k != MODEL_OPE]
+          counts, task_kinds.MODEL_OPE, limit, self._model_batch_size)
+    return kinds if ready else [k for k in kinds if k != task_kinds.MODEL_OPE]
 
   def _why_failed(self, task: Mapping[str, Any]) -> str:
     log = node_log(self._workdir, task.get('worker'))
@@ -401,7 +402,7 @@ class Coordinator:
         return
       if self._write_report:
         try:
-          self._report_paths = write_workdir_report(
+          self._report_paths = workdir_report.write_workdir_report(
               self._workdir, self._store, writer=self._report_writer)
         except Exception:  # pylint: disable=broad-except
           # The results are safe in the database; `ohs-report` can retry.
@@ -424,10 +425,11 @@ def queue_model(store: results_store.ResultsStore, workdir: str,
   """
   if model_config is None:
     return 0
-  added = int(store.add_task(MODEL_TASK_ID, MODEL, {
+  added = int(store.add_task(MODEL_TASK_ID, task_kinds.MODEL, {
       'dir': os.path.join(workdir, 'model'), 'config': dict(model_config)}))
   for policy in store.report_policies():
-    added += store.add_task(f'{MODEL_OPE}/{policy["policy_id"]}', MODEL_OPE, {
+    added += store.add_task(
+        f'{task_kinds.MODEL_OPE}/{policy["policy_id"]}', task_kinds.MODEL_OPE, {
         'policy_id': policy['policy_id'], 'path': policy['path']})
   if added and store.run_value('finished') is not None:
     store.set_run_value('finished', None)  # it has work again
@@ -458,7 +460,7 @@ def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
   if not wanted or store.run_value('bootstrap_rule') == BOOTSTRAP_RULE:
     return 0
   counts = store.counts()
-  fqe = counts.get(FQE, {})
+  fqe = counts.get(task_kinds.FQE, {})
   if (not _training_finished(counts) or fqe.get(results_store.PENDING, 0) or
       fqe.get(results_store.LEASED, 0)):
     return 0
@@ -475,9 +477,10 @@ def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
   by_id = {p['policy_id']: p for p in policies}
   for policy_id in earlier + [p['policy_id'] for p in chosen]:
     policy = by_id[policy_id]
-    store.add_task(f'{BOOTSTRAP}/{policy_id}', BOOTSTRAP, {
-        'policy_id': policy_id, 'path': policy['path'],
-        'num_replicates': int(config['grid'].get('bootstrap_replicates', 8))})
+    store.add_task(f'{task_kinds.BOOTSTRAP}/{policy_id}', task_kinds.BOOTSTRAP,
+                   {'policy_id': policy_id, 'path': policy['path'],
+                    'num_replicates': int(
+                        config['grid'].get('bootstrap_replicates', 8))})
   store.set_run_value('bootstrap_candidates',
                       earlier + [p['policy_id'] for p in chosen])
   store.set_run_value('bootstrap_rule', BOOTSTRAP_RULE)
@@ -522,7 +525,7 @@ def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
 
 def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
   """No train task is pending or leased, given the store's counts()."""
-  train = counts.get(TRAIN, {})
+  train = counts.get(task_kinds.TRAIN, {})
   return not (train.get(results_store.PENDING, 0) or
               train.get(results_store.LEASED, 0))
 
@@ -539,141 +542,6 @@ def _even_share(counts: Dict[str, Dict[str, int]], kinds: Sequence[str],
                 workers: int) -> int:
   """One worker's share of the pending FQE-node tasks of `kinds`."""
   pending = sum(counts.get(kind, {}).get(results_store.PENDING, 0)
-                for kind in kinds if kind in (FQE, BOOTSTRAP))
+                for kind in kinds
+                if kind in (task_kinds.FQE, task_kinds.BOOTSTRAP))
   return max(1, -(-pending // workers))
-
-
-STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth',
-               BOOTSTRAP: 'bootstrap FQE', MODEL: 'model fit',
-               MODEL_OPE: 'model rollouts'}
-
-
-# The worker role (`nodes.*Worker.ROLE`) that runs each kind of task.
-STAGE_ROLES = {TRAIN: 'learner', FQE: 'fqe', GT: 'actor', BOOTSTRAP: 'fqe',
-               MODEL: 'model', MODEL_OPE: 'model'}
-
-
-def stage_times(tasks: Sequence[Mapping[str, Any]],
-                node_memory: Sequence[Mapping[str, Any]] = ()
-                ) -> List[Dict[str, Any]]:
-  """Per task kind: how many finished, the span, the mean task time, memory.
-
-  The span runs from the kind's first start to its last finish (stages
-  overlap: FQE and ground truth of a snapshot start as soon as it exists).
-  Times are those of each task's last run, so a resumed run counts the
-  finished tasks of earlier runs with their own times. `peak_rss_mib` is the
-  largest peak resident memory of one process of the stage's role (the
-  stage's workers report theirs; None when none did, and under test_mt,
-  where every node is a thread of one process, it is that process's).
-  """
-  peaks = {}
-  for node in node_memory:
-    role = results_store.node_of(node['worker']).split('/')[0]
-    peaks[role] = max(peaks.get(role, 0.0), float(node['peak_rss_mib']))
-  out = []
-  for kind in KINDS:
-    done = [t for t in tasks if t['kind'] == kind and t['started'] is not None
-            and t['finished'] is not None]
-    if not done:
-      continue
-    first = min(t['started'] for t in done)
-    last = max(t['finished'] for t in done)
-    out.append({
-        'kind': kind, 'stage': STAGE_NAMES[kind], 'tasks': len(done),
-        'span_minutes': round((last - first) / 60, 2),
-        'mean_task_seconds': round(
-            sum(t['finished'] - t['started'] for t in done) / len(done), 1),
-        'first_start': first, 'last_finish': last,
-        'peak_rss_mib': (round(peaks[STAGE_ROLES[kind]], 1)
-                         if STAGE_ROLES[kind] in peaks else None)})
-  return out
-
-
-def dataset_display_path(path: Optional[str], workdir: str) -> Optional[str]:
-  """How a report names the dataset: never an absolute path of this machine.
-
-  The task's cached default dataset reads `$OHS_CACHE/datasets/<task>`; any
-  other dataset, its path relative to the workdir.
-  """
-  if not path:
-    return path
-  from offline.generation import dataset_cache  # pylint: disable=g-import-not-at-top
-  path = os.path.abspath(path)
-  cache = os.path.abspath(dataset_cache.cache_root())
-  if os.path.commonpath([path, cache]) == cache:
-    return os.path.join('$OHS_CACHE', os.path.relpath(path, cache))
-  return os.path.relpath(path, os.path.abspath(workdir))
-
-
-def write_workdir_report(
-    workdir: str,
-    store: Optional[results_store.ResultsStore] = None,
-    writer: Optional[Callable[..., Dict[str, str]]] = None,
-    partial: bool = False,
-    strategy: Optional[str] = None) -> Dict[str, str]:
-  """Renders WORKDIR/report from results.sqlite (what `ohs-report` does).
-
-  Args:
-    workdir: the sweep's directory.
-    store: its results store (opened read-only if None).
-    writer: the report writer (evaluation.report.write_report if None).
-    partial: the sweep is still running: the page says so, with its progress.
-    strategy: the selection strategy the recommendation uses (None: the
-      default, `evaluation.selection.DEFAULT_STRATEGY`).
-  """
-  # pylint: disable=g-import-not-at-top
-  from launch import learner_logs
-  from launch import select_data
-  from launch import select_report
-  # pylint: enable=g-import-not-at-top
-  if writer is None:
-    from evaluation import report  # pylint: disable=g-import-not-at-top
-    writer = report.write_report
-  if store is None:
-    store = results_store.ResultsStore(results_store.results_path(workdir),
-                                       readonly=True)
-  config = store.run_config() or {}
-  tasks = store.tasks()
-  dataset = dict(config.get('dataset') or {})
-  if dataset:
-    dataset['path'] = dataset_display_path(dataset.get('path'), workdir)
-    if isinstance(dataset.get('summary'), Mapping) and 'path' in dataset[
-        'summary']:  # ohs-dataset-info's summary names it too
-      dataset['summary'] = dict(dataset['summary'], path=dataset['path'])
-    dataset.update(store.run_value(DATASET_VALUES) or {})
-  run = {
-      'task': config.get('task'),
-      'grid': config.get('grid', {}).get('name'),
-      'discount': config.get('discount'),
-      'dataset': dataset or None,
-      'workdir': os.path.basename(os.path.abspath(workdir)),
-      'failed_tasks': [
-          {'task_id': t['task_id'], 'error': t['error']}
-          for t in tasks if t['status'] == results_store.FAILED],
-      'stages': stage_times(tasks, store.node_memory()),
-  }
-  fit = store.run_value('model_fit')
-  if fit:  # the dynamics model's fit, without its curve (model.json has it)
-    run['model_fit'] = {k: v for k, v in dict(fit).items() if k != 'curve'}
-  if partial:
-    run['partial'] = {
-        'tasks': len(tasks),
-        'finished': sum(t['status'] in (results_store.DONE,
-                                        results_store.FAILED) for t in tasks)}
-  run['active_selection'] = select_report.selection_section(workdir, store,
-                                                           partial)
-  extra = {} if strategy is None else {'strategy': strategy}
-  policies = store.report_policies()
-  problem = select_data.attach_data_distances(
-      workdir, policies, config.get('dataset', {}).get('path'),
-      config.get('task'), compute=not partial)
-  if problem:
-    run['data_distance_skipped'] = problem
-  for policy in policies:  # a report is shared: paths inside the workdir
-    if policy.get('path'):
-      policy['path'] = os.path.relpath(os.path.abspath(policy['path']),
-                                       os.path.abspath(workdir))
-  return writer(os.path.join(workdir, 'report'), run, policies,
-                fqe_curves=store.fqe_curves(),
-                learner_curves=learner_logs.read_learner_curves(workdir),
-                **extra)

@@ -17,7 +17,7 @@ from typing import Sequence, Tuple
 
 from absl import logging
 
-from launch import coordinator as coordinator_lib
+from launch import task_kinds
 
 _IDLE_SECONDS = 1.0
 _HEARTBEAT_SECONDS = 10.0
@@ -218,7 +218,7 @@ def _is_permanent(error: Exception) -> bool:
 class LearnerWorker(_Worker):
   """Trains grid cells from the Reverb dataset, snapshotting each as it goes."""
 
-  KINDS = (coordinator_lib.TRAIN,)
+  KINDS = (task_kinds.TRAIN,)
   ROLE = 'learner'
 
   def __init__(self, coordinator, dataset_server, settings: WorkerSettings,
@@ -296,7 +296,7 @@ class FQEWorker(_DatasetWorker):
   FQE again with bootstrap replicates, for the interval of V(s0).
   """
 
-  KINDS = (coordinator_lib.FQE, coordinator_lib.BOOTSTRAP)
+  KINDS = (task_kinds.FQE, task_kinds.BOOTSTRAP)
   ROLE = 'fqe'
 
   def setup(self):
@@ -311,8 +311,8 @@ class FQEWorker(_DatasetWorker):
                             **self._settings.fqe, **changes})
 
   def work(self, tasks):
-    screen = [t for t in tasks if t['kind'] == coordinator_lib.FQE]
-    bootstrap = [t for t in tasks if t['kind'] == coordinator_lib.BOOTSTRAP]
+    screen = [t for t in tasks if t['kind'] == task_kinds.FQE]
+    bootstrap = [t for t in tasks if t['kind'] == task_kinds.BOOTSTRAP]
     if screen:
       self._screen(screen)
     if bootstrap:
@@ -374,7 +374,7 @@ class ModelWorker(_DatasetWorker):
   (`agents.dynamics`).
   """
 
-  KINDS = (coordinator_lib.MODEL, coordinator_lib.MODEL_OPE)
+  KINDS = (task_kinds.MODEL, task_kinds.MODEL_OPE)
   ROLE = 'model'
   _model = None  # the ensemble, once fitted or loaded
   _rollout = None  # (its DynamicsConfig, the horizon), read once
@@ -392,8 +392,8 @@ class ModelWorker(_DatasetWorker):
     from agents.dynamics import evaluate
     from agents.dynamics import saving
     # pylint: enable=g-import-not-at-top
-    fits = [t for t in tasks if t['kind'] == coordinator_lib.MODEL]
-    rollouts = [t for t in tasks if t['kind'] == coordinator_lib.MODEL_OPE]
+    fits = [t for t in tasks if t['kind'] == task_kinds.MODEL]
+    rollouts = [t for t in tasks if t['kind'] == task_kinds.MODEL_OPE]
     for task in fits:
       config = self._config(task['payload']['config'])
       self._model = evaluate.fit_or_load(self._dataset, config,
@@ -429,7 +429,7 @@ class ModelWorker(_DatasetWorker):
 class ActorWorker(_Worker):
   """Runs each policy in dm_control for its ground-truth discounted return."""
 
-  KINDS = (coordinator_lib.GT,)
+  KINDS = (task_kinds.GT,)
   ROLE = 'actor'
 
   def work(self, tasks):

@@ -24,8 +24,8 @@ def main(argv):
   del argv
   # pylint: disable=g-import-not-at-top
   from evaluation import selection
-  from launch import coordinator
   from launch import results_store
+  from launch import workdir_report
   # pylint: enable=g-import-not-at-top
   if _STRATEGY.value is not None:
     selection.check_strategy(_STRATEGY.value)
@@ -34,7 +34,7 @@ def main(argv):
     raise FileNotFoundError(
         f'{path} does not exist; give the --workdir of a sweep (ohs-sweep '
         'writes results.sqlite there).')
-  paths = coordinator.write_workdir_report(_WORKDIR.value,
+  paths = workdir_report.write_workdir_report(_WORKDIR.value,
                                            strategy=_STRATEGY.value)
   print(paths.get('html', os.path.join(_WORKDIR.value, 'report',
                                        'index.html')))

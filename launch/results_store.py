@@ -20,6 +20,9 @@ from common import critics
 PENDING, LEASED, DONE, FAILED = 'pending', 'leased', 'done', 'failed'
 
 RESULTS_FILE = 'results.sqlite'
+# The run-table key of the data's own values (the coordinator's
+# dataset_values; the report shows them beside the policies').
+DATASET_VALUES = 'dataset_values'
 
 
 # The statistics source of the candidates' bootstrap FQE (launch.coordinator).

@@ -22,6 +22,7 @@ from absl import flags
 from common import cli
 from launch import coordinator as coordinator_lib
 from launch import results_store
+from launch import workdir_report
 
 _TASK = flags.DEFINE_string('task', 'cartpole_swingup', 'RL Unplugged task name.')
 _DATASET = flags.DEFINE_string(
@@ -179,7 +180,7 @@ def _live_report_loop(workdir: str, finished: threading.Event,
       if counts == last_counts or not any(
           c.get(results_store.DONE) for c in counts.values()):
         continue
-      coordinator_lib.write_workdir_report(workdir, store, partial=True)
+      workdir_report.write_workdir_report(workdir, store, partial=True)
       last_counts, last_time = counts, time.time()
     except Exception:  # pylint: disable=broad-except
       logging.warning('The live report could not be written; the final one '
@@ -426,7 +427,7 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
         if not (added or modelled):
           # Nothing left to do: no program to start, only the report to
           # render again (from this code: a newer version's report).
-          coordinator_lib.write_workdir_report(workdir, store)
+          workdir_report.write_workdir_report(workdir, store)
           failed = _failed_tasks_summary(store, workdir)
           print(f'ohs-sweep: finished before (every task done; nothing to '
                 f'run); report rendered again: {report}')
@@ -487,7 +488,7 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
   failed = _failed_tasks_summary(store, workdir)
   if done and _final_report_is_partial(workdir):
     # A live render raced the coordinator's final one: render the final again.
-    coordinator_lib.write_workdir_report(workdir, store)
+    workdir_report.write_workdir_report(workdir, store)
   minutes = (time.time() - start) / 60
   if not done:
     print(f'ohs-sweep: stopped before the end after {minutes:.1f} min; run the '

@@ -1,6 +1,9 @@
 """What the tests that run a whole sweep share: a tiny dataset, a test_mt run."""
 
+import atexit
 import os
+import shutil
+import tempfile
 import time
 
 import launchpad as lp
@@ -25,6 +28,22 @@ def tiny_dataset(directory: str) -> str:
                                     time_limit=0.5, num_shards=2),
       path, progress=False)
   return path
+
+
+_SHARED = {}
+
+
+def shared_tiny_dataset() -> str:
+  """`tiny_dataset`, built once per test process and removed at its exit.
+
+  Tests read it (a sweep's workdir goes elsewhere); none may write into it.
+  conftest.py's `tiny_dataset` fixture is this same dataset.
+  """
+  if 'path' not in _SHARED:
+    directory = tempfile.mkdtemp(prefix='ohs-test-tiny-dataset-')
+    atexit.register(shutil.rmtree, directory, ignore_errors=True)
+    _SHARED['path'] = tiny_dataset(directory)
+  return _SHARED['path']
 
 
 def run_until_finished(test_case, config, dataset, timeout=TIMEOUT):

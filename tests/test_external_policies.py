@@ -27,7 +27,7 @@ from launch import select_data
 from offline import dataset as dataset_lib
 from offline import specs
 from tests.sweep_fixtures import run_until_finished
-from tests.sweep_fixtures import tiny_dataset
+from tests.sweep_fixtures import shared_tiny_dataset
 
 TASK = 'cartpole_swingup'
 SIZE = specs.task_spec(TASK).observation_size  # 5: position (3), velocity (2)
@@ -170,7 +170,7 @@ class ExternalSweepTest(absltest.TestCase):
     policies, no training, no ORL; a second run imports and redoes nothing."""
     tmp = tempfile.mkdtemp(prefix='ohs-test-external-')
     self.addCleanup(shutil.rmtree, tmp, ignore_errors=True)
-    dataset = dataset_lib.load_dataset(tiny_dataset(tmp), TASK)
+    dataset = dataset_lib.load_dataset(shared_tiny_dataset(), TASK)
     policies = os.path.join(tmp, 'mine')
     for seed in range(2):
       _save_acme(_acme_policy(seed=seed), os.path.join(policies, f'acme{seed}'))
@@ -229,7 +229,7 @@ class ExternalSweepTest(absltest.TestCase):
 @pytest.mark.heavy
 def test_ohs_sweep_refuses_a_misfit_policy_before_launch(tmp_path):
   """Exit code 2 and one sentence naming the policy; nothing launched."""
-  dataset = tiny_dataset(str(tmp_path))
+  dataset = shared_tiny_dataset()
   policies = tmp_path / 'mine'
   bad = _save_flat(str(policies / 'seven'), size=7)
   result = subprocess.run(

@@ -9,6 +9,7 @@ import time
 import pytest
 
 from launch import coordinator as coordinator_lib
+from launch import workdir_report
 from launch import grids
 from launch import nodes
 from launch import sweep
@@ -161,7 +162,7 @@ def test_stage_times_span_first_start_to_last_finish():
       {'kind': 'gt', 'started': 181.0, 'finished': None},  # still running
       {'kind': 'fqe', 'started': None, 'finished': None},  # pending
   ]
-  stages = coordinator_lib.stage_times(tasks)
+  stages = workdir_report.stage_times(tasks)
   assert [s['kind'] for s in stages] == ['train', 'gt']
   train, gt = stages
   assert train['span_minutes'] == 5.0  # 100 s .. 400 s
@@ -230,7 +231,7 @@ def test_the_live_report_renders_at_every_stage_of_a_sweep(tmp_path):
   finished = []
 
   def render():
-    coordinator_lib.write_workdir_report(str(tmp_path), partial=True)
+    workdir_report.write_workdir_report(str(tmp_path), partial=True)
     with open(tmp_path / 'report' / 'report.json') as f:
       run = json.load(f)['run']
     with open(tmp_path / 'report' / 'index.html') as f:
@@ -261,10 +262,10 @@ def test_reports_name_the_dataset_without_this_machines_paths(tmp_path,
   cache = tmp_path / 'cache'
   monkeypatch.setenv('OHS_CACHE', str(cache))
   workdir = tmp_path / 'runs' / 'w'
-  assert coordinator_lib.dataset_display_path(
+  assert workdir_report.dataset_display_path(
       str(cache / 'datasets' / 'cartpole_swingup'), str(workdir)) == (
           '$OHS_CACHE/datasets/cartpole_swingup')
-  assert coordinator_lib.dataset_display_path(
+  assert workdir_report.dataset_display_path(
       str(tmp_path / 'runs' / 'data'), str(workdir)) == '../data'
 
 
@@ -497,7 +498,7 @@ def test_stage_memory_is_the_largest_peak_of_the_stage_s_workers(tmp_path):
                     'fqe-0@h:3': 2500.0}
   tasks = [{'kind': k, 'started': 0.0, 'finished': 60.0}
            for k in ('train', 'fqe', 'gt', 'fqe_bootstrap')]
-  stages = coordinator_lib.stage_times(tasks, list(
+  stages = workdir_report.stage_times(tasks, list(
       c._store.node_memory()))  # pylint: disable=protected-access
   peaks = {s['kind']: s['peak_rss_mib'] for s in stages}
   assert peaks == {'train': 1200.5, 'fqe': 2500.0, 'gt': None,

@@ -10,7 +10,6 @@ import time
 import pytest
 
 from launch import netns
-from offline.generation import cli as make_dataset
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _PORT = re.compile(r'(?:Courier server on port|Started replay server on port)'
@@ -18,13 +17,8 @@ _PORT = re.compile(r'(?:Courier server on port|Started replay server on port)'
 
 
 @pytest.fixture(scope='module')
-def dataset(tmp_path_factory):
-  path = str(tmp_path_factory.mktemp('data') / 'dataset')
-  make_dataset.make_dataset(
-      make_dataset.GenerationConfig(task='cartpole_swingup', episodes=4, runs=1,
-                                    behaviour='random', time_limit=0.5),
-      path, progress=False)
-  return path
+def dataset(tiny_dataset):
+  return tiny_dataset
 
 
 def _sweep(dataset, workdir, *extra, **kwargs):

@@ -15,7 +15,7 @@ from launch import program as program_lib
 from launch import results_store
 from offline import dataset as dataset_lib
 from tests.sweep_fixtures import run_until_finished
-from tests.sweep_fixtures import tiny_dataset
+from tests.sweep_fixtures import shared_tiny_dataset
 
 
 _RENICE_CHILD = '''
@@ -61,7 +61,7 @@ def test_program_lowers_evaluation_and_not_learners():
   # Which nodes get the niceness: FQE and actors, never learners.
   tmp = tempfile.mkdtemp(prefix='ohs-test-nice-')
   try:
-    dataset = dataset_lib.load_dataset(tiny_dataset(tmp), 'cartpole_swingup')
+    dataset = dataset_lib.load_dataset(shared_tiny_dataset(), 'cartpole_swingup')
     config = program_lib.SweepConfig(
         task='cartpole_swingup', dataset_path=dataset.path,
         grid=grids.tiny_grid(), workdir=os.path.join(tmp, 'work'),
@@ -82,7 +82,7 @@ class SweepProgramTest(absltest.TestCase):
   def test_tiny_sweep_end_to_end(self):
     tmp = tempfile.mkdtemp(prefix='ohs-test-sweep-')
     self.addCleanup(shutil.rmtree, tmp, ignore_errors=True)
-    dataset = dataset_lib.load_dataset(tiny_dataset(tmp), 'cartpole_swingup')
+    dataset = dataset_lib.load_dataset(shared_tiny_dataset(), 'cartpole_swingup')
     grid = grids.tiny_grid()
     config = program_lib.SweepConfig(
         task='cartpole_swingup', dataset_path=dataset.path, grid=grid,

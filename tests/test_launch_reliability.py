@@ -10,21 +10,14 @@ import time
 
 import pytest
 
-from offline.generation import cli as make_dataset
 from tests import sweep_fixtures
 
 _TASK = 'cartpole_swingup'
 
 
 @pytest.fixture(scope='module')
-def dataset(tmp_path_factory):
-  path = str(tmp_path_factory.mktemp('data') / 'dataset')
-  make_dataset.make_dataset(
-      make_dataset.GenerationConfig(task=_TASK, episodes=4, runs=1,
-                                    behaviour='random', time_limit=0.5,
-                                    num_shards=2),
-      path, progress=False)
-  return path
+def dataset(tiny_dataset):
+  return tiny_dataset
 
 
 def _sweep_command(dataset, workdir, *extra):

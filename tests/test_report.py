@@ -671,7 +671,7 @@ class ResultsDatabaseTest(absltest.TestCase):
 
   @pytest.mark.heavy
   def test_workdir_report_with_and_without_ground_truth(self):
-    from launch import coordinator  # pylint: disable=g-import-not-at-top
+    from launch import workdir_report  # pylint: disable=g-import-not-at-top
     from launch import results_store  # pylint: disable=g-import-not-at-top
     run, policies, fqe_curves, _ = report_demo.synthetic_sweep(
         cells_per_algorithm=1)
@@ -690,7 +690,7 @@ class ResultsDatabaseTest(absltest.TestCase):
     for point in fqe_curves:
       store.add_statistics(point['policy_id'], 'ope', point['fqe_steps'],
                            point['statistics'])
-    paths = coordinator.write_workdir_report(workdir, store)
+    paths = workdir_report.write_workdir_report(workdir, store)
     with open(paths['report_json']) as f:
       rep = json.load(f)
     self.assertEqual(rep['mode'], 'selection_only')
@@ -699,7 +699,7 @@ class ResultsDatabaseTest(absltest.TestCase):
       store.add_ground_truth(p['policy_id'], {
           'mean': p['actual_value'], 'stderr': 1.0,
           'discounted_returns': [p['actual_value']] * 4})
-    paths = coordinator.write_workdir_report(workdir, store)
+    paths = workdir_report.write_workdir_report(workdir, store)
     with open(paths['report_json']) as f:
       rep = json.load(f)
     report_schema.validate_report(rep)
@@ -720,9 +720,9 @@ class ResultsDatabaseTest(absltest.TestCase):
     with open(paths['index_html']) as f:
       self.assertNotIn(workdir, f.read())
     # The data's value, as the coordinator stores it, beside the best policy.
-    store.set_run_value(coordinator.DATASET_VALUES,
+    store.set_run_value(results_store.DATASET_VALUES,
                         {'mean_discounted_return': 12.5})
-    paths = coordinator.write_workdir_report(workdir, store)
+    paths = workdir_report.write_workdir_report(workdir, store)
     with open(paths['report_json']) as f:
       rep = json.load(f)
     self.assertEqual(rep['dataset']['mean_discounted_return'], 12.5)

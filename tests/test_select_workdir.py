@@ -21,8 +21,8 @@ import pytest
 from agents import snapshots
 from agents import training
 from evaluation import policy_kernel
-from launch import coordinator
 from launch import results_store
+from launch import workdir_report
 from launch import select_data
 from launch import select_program
 from launch import select_report
@@ -251,7 +251,7 @@ def test_the_report_shows_replay_curves_and_the_live_episodes(workdir,
   assert section['live']['episodes'] == len(store.online_episodes())
   monkeypatch.setattr(select_report, 'REPORT_MIN_RETURNS', 2)
   monkeypatch.setattr(select_report, 'REPORT_REPETITIONS', 3)
-  paths = coordinator.write_workdir_report(workdir, store)
+  paths = workdir_report.write_workdir_report(workdir, store)
   with open(paths['report_json']) as f:
     report = json.load(f)
   replay = report['run']['active_selection']['replay']

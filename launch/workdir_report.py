@@ -1,0 +1,137 @@
+"""WORKDIR/report from results.sqlite (the coordinator's and `ohs-report`'s).
+
+`write_workdir_report` reads a sweep's run config, tasks, policies and curves
+from its store, makes them shareable (paths relative to the workdir, the
+cached dataset as `$OHS_CACHE/...`), adds the stages' times and the active
+selection section, and hands them to `evaluation.report.write_report`.
+"""
+
+import os
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
+
+from evaluation import report
+from launch import learner_logs
+from launch import results_store
+from launch import select_data
+from launch import select_report
+from launch import task_kinds
+from offline.generation import dataset_cache
+
+
+def stage_times(tasks: Sequence[Mapping[str, Any]],
+                node_memory: Sequence[Mapping[str, Any]] = ()
+                ) -> List[Dict[str, Any]]:
+  """Per task kind: how many finished, the span, the mean task time, memory.
+
+  The span runs from the kind's first start to its last finish (stages
+  overlap: FQE and ground truth of a snapshot start as soon as it exists).
+  Times are those of each task's last run, so a resumed run counts the
+  finished tasks of earlier runs with their own times. `peak_rss_mib` is the
+  largest peak resident memory of one process of the stage's role (the
+  stage's workers report theirs; None when none did, and under test_mt,
+  where every node is a thread of one process, it is that process's).
+  """
+  peaks = {}
+  for node in node_memory:
+    role = results_store.node_of(node['worker']).split('/')[0]
+    peaks[role] = max(peaks.get(role, 0.0), float(node['peak_rss_mib']))
+  out = []
+  for kind in task_kinds.KINDS:
+    done = [t for t in tasks if t['kind'] == kind and t['started'] is not None
+            and t['finished'] is not None]
+    if not done:
+      continue
+    first = min(t['started'] for t in done)
+    last = max(t['finished'] for t in done)
+    out.append({
+        'kind': kind, 'stage': task_kinds.STAGE_NAMES[kind], 'tasks': len(done),
+        'span_minutes': round((last - first) / 60, 2),
+        'mean_task_seconds': round(
+            sum(t['finished'] - t['started'] for t in done) / len(done), 1),
+        'first_start': first, 'last_finish': last,
+        'peak_rss_mib': (round(peaks[task_kinds.STAGE_ROLES[kind]], 1)
+                         if task_kinds.STAGE_ROLES[kind] in peaks else None)})
+  return out
+
+
+def dataset_display_path(path: Optional[str], workdir: str) -> Optional[str]:
+  """How a report names the dataset: never an absolute path of this machine.
+
+  The task's cached default dataset reads `$OHS_CACHE/datasets/<task>`; any
+  other dataset, its path relative to the workdir.
+  """
+  if not path:
+    return path
+  path = os.path.abspath(path)
+  cache = os.path.abspath(dataset_cache.cache_root())
+  if os.path.commonpath([path, cache]) == cache:
+    return os.path.join('$OHS_CACHE', os.path.relpath(path, cache))
+  return os.path.relpath(path, os.path.abspath(workdir))
+
+
+def write_workdir_report(
+    workdir: str,
+    store: Optional[results_store.ResultsStore] = None,
+    writer: Optional[Callable[..., Dict[str, str]]] = None,
+    partial: bool = False,
+    strategy: Optional[str] = None) -> Dict[str, str]:
+  """Renders WORKDIR/report from results.sqlite (what `ohs-report` does).
+
+  Args:
+    workdir: the sweep's directory.
+    store: its results store (opened read-only if None).
+    writer: the report writer (evaluation.report.write_report if None).
+    partial: the sweep is still running: the page says so, with its progress.
+    strategy: the selection strategy the recommendation uses (None: the
+      default, `evaluation.selection.DEFAULT_STRATEGY`).
+  """
+  if writer is None:
+    writer = report.write_report
+  if store is None:
+    store = results_store.ResultsStore(results_store.results_path(workdir),
+                                       readonly=True)
+  config = store.run_config() or {}
+  tasks = store.tasks()
+  dataset = dict(config.get('dataset') or {})
+  if dataset:
+    dataset['path'] = dataset_display_path(dataset.get('path'), workdir)
+    if isinstance(dataset.get('summary'), Mapping) and 'path' in dataset[
+        'summary']:  # ohs-dataset-info's summary names it too
+      dataset['summary'] = dict(dataset['summary'], path=dataset['path'])
+    dataset.update(store.run_value(results_store.DATASET_VALUES) or {})
+  run = {
+      'task': config.get('task'),
+      'grid': config.get('grid', {}).get('name'),
+      'discount': config.get('discount'),
+      'dataset': dataset or None,
+      'workdir': os.path.basename(os.path.abspath(workdir)),
+      'failed_tasks': [
+          {'task_id': t['task_id'], 'error': t['error']}
+          for t in tasks if t['status'] == results_store.FAILED],
+      'stages': stage_times(tasks, store.node_memory()),
+  }
+  fit = store.run_value('model_fit')
+  if fit:  # the dynamics model's fit, without its curve (model.json has it)
+    run['model_fit'] = {k: v for k, v in dict(fit).items() if k != 'curve'}
+  if partial:
+    run['partial'] = {
+        'tasks': len(tasks),
+        'finished': sum(t['status'] in (results_store.DONE,
+                                        results_store.FAILED) for t in tasks)}
+  run['active_selection'] = select_report.selection_section(workdir, store,
+                                                           partial)
+  extra = {} if strategy is None else {'strategy': strategy}
+  policies = store.report_policies()
+  problem = select_data.attach_data_distances(
+      workdir, policies, config.get('dataset', {}).get('path'),
+      config.get('task'), compute=not partial)
+  if problem:
+    run['data_distance_skipped'] = problem
+  for policy in policies:  # a report is shared: paths inside the workdir
+    if policy.get('path'):
+      policy['path'] = os.path.relpath(os.path.abspath(policy['path']),
+                                       os.path.abspath(workdir))
+  return writer(os.path.join(workdir, 'report'), run, policies,
+                fqe_curves=store.fqe_curves(),
+                learner_curves=learner_logs.read_learner_curves(workdir),
+                **extra)
