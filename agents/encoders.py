@@ -52,7 +52,6 @@ import tensorflow as tf
 from offline import specs
 
 # The key of the flat proprioceptive vector, the contract's own.
-STATE_KEY = specs.STATE_KEY
 # ConvTorso defaults: channels per strided 3x3 convolution, features out.
 CONV_CHANNELS = (32, 32, 32)
 FEATURE_SIZE = 64
@@ -225,7 +224,7 @@ class ImageEncoder(ObservationEncoder):
     parts = [torso(check_image(observation[k], k))
              for k, torso in zip(self.image_keys, self.torsos)]
     if self.has_state:
-      state = tf.cast(observation[STATE_KEY], tf.float32)
+      state = tf.cast(observation[specs.STATE_KEY], tf.float32)
       parts.append(tf.reshape(state, [tf.shape(state)[0], -1]))
     return parts[0] if len(parts) == 1 else tf.concat(parts, -1)
 
@@ -258,7 +257,7 @@ def make_encoder(task_spec: Optional[Any] = None) -> ObservationEncoder:
   images = image_shapes(spec)
   if not images:
     return FlatEncoder()
-  return ImageEncoder(images, has_state=STATE_KEY in spec)
+  return ImageEncoder(images, has_state=specs.STATE_KEY in spec)
 
 
 def example_observation(task_spec_or_observation_spec, batch: int = 1):

@@ -125,7 +125,7 @@ def main(argv=None):
   ours_returns, loop_returns, steps = [], [], 0
   for start in range(0, episodes, chunk):
     n = min(chunk, episodes - start)
-    seed = ground_truth.GT_SEED_BASE + start
+    seed = specs.GROUND_TRUTH_SEED_BASE + start
     t, k = time_bare_physics(n, seed, bare=False)
     bare_s += t
     steps += k

@@ -4,8 +4,9 @@ The actual value of a policy (paper section 2.2) is its expected discounted
 return from the environment's initial-state distribution, estimated here from
 N episodes (the paper uses 100). Episode i runs in the environment of
 `offline.specs.make_environment(task, seed + i, time_limit)`, so results are
-reproducible, seeds are recorded, and ground-truth seeds (from `GT_SEED_BASE`
-up) never meet the dataset's (below 1_000_000).
+reproducible, seeds are recorded, and ground-truth seeds (from
+`offline.specs.GROUND_TRUTH_SEED_BASE` up) never meet the dataset's (below
+1_000_000).
 
 Episodes run batched: M environments (`evaluation.batched_env`) step in
 lockstep with one batched policy call per step, and an environment that
@@ -29,8 +30,6 @@ from common import numbers
 from evaluation import batched_env
 from offline import specs
 
-GT_SEED_BASE = specs.GROUND_TRUTH_SEED_BASE
-DATASET_SEED_LIMIT = specs.DATASET_SEED_LIMIT
 DEFAULT_NUM_ENVS = 20  # Each holds 12 to 14 MiB of MuJoCo data (its arena).
 DEFAULT_DISCOUNT = 0.99
 _MAX_SEED = 2**32 - 1  # numpy.random.RandomState accepts seeds below 2**32.
@@ -142,7 +141,7 @@ def ground_truth_return(
     task: str,
     num_episodes: int = 100,
     discount: float = DEFAULT_DISCOUNT,
-    seed: int = GT_SEED_BASE,
+    seed: int = specs.GROUND_TRUTH_SEED_BASE,
     num_envs: Optional[int] = None,
     time_limit: Optional[float] = None,
     environment_factory: Optional[EnvironmentFactory] = None,
@@ -166,7 +165,7 @@ def ground_truth_return(
     num_episodes: N, how many episodes (paper: 100).
     discount: gamma, the same one the critics use.
     seed: environment seed of the first episode; at least 1_000_000 so it
-      never meets the dataset's seeds (default `GT_SEED_BASE`).
+      never meets the dataset's seeds (default `offline.specs.GROUND_TRUTH_SEED_BASE`).
     num_envs: environments stepped in lockstep; default
       min(num_episodes, DEFAULT_NUM_ENVS).
     time_limit: episode length in seconds; None for the task's own.
@@ -214,7 +213,7 @@ def ground_truth_of_snapshot(
     task: Optional[str] = None,
     num_episodes: int = 100,
     discount: Optional[float] = None,
-    seed: int = GT_SEED_BASE,
+    seed: int = specs.GROUND_TRUTH_SEED_BASE,
     num_envs: Optional[int] = None,
     time_limit: Optional[float] = None,
     progress: Optional[Callable[[int, int], None]] = None,
@@ -304,11 +303,11 @@ def _check_arguments(num_episodes, discount, seed, num_envs) -> List[int]:
     raise GroundTruthError(
         f'discount={discount!r} is outside [0, 1]; pass the gamma the '
         f'critics use (for example 0.99).')
-  if int(seed) != seed or seed < DATASET_SEED_LIMIT:
+  if int(seed) != seed or seed < specs.DATASET_SEED_LIMIT:
     raise GroundTruthError(
-        f'seed={seed!r} is not an integer of at least {DATASET_SEED_LIMIT:,} '
-        f'and could repeat the dataset\'s episodes; use seeds from '
-        f'GT_SEED_BASE = {GT_SEED_BASE:,} upward.')
+        f'seed={seed!r} is not an integer of at least '
+        f'{specs.DATASET_SEED_LIMIT:,} and could repeat the dataset\'s '
+        f'episodes; use seeds from {specs.GROUND_TRUTH_SEED_BASE:,} upward.')
   if seed + num_episodes - 1 > _MAX_SEED:
     raise GroundTruthError(
         f'seed={seed!r} plus {num_episodes} episodes passes the largest '

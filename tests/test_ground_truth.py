@@ -15,7 +15,7 @@ from evaluation import ground_truth
 from offline import specs
 
 CARTPOLE = 'cartpole_swingup'
-SEED = ground_truth.GT_SEED_BASE
+SEED = specs.GROUND_TRUTH_SEED_BASE
 
 
 class _FakeEnvironment(dm_env.Environment):

@@ -28,7 +28,6 @@ from agents import statistics as statistics_lib
 from agents.fqe import policies as policies_lib
 from agents.fqe import stacked
 
-CHUNK_SIZE = statistics_lib.CHUNK_SIZE
 # Half the rows per member of one call on pixel data: K members' first
 # convolutions on 2 * 256 frames are K * 67 MB of activations (64x64 frames).
 PIXEL_CHUNK_SIZE = 256
@@ -46,7 +45,7 @@ class MemberStatistics:
 
   def __init__(self, critic: stacked.StackedCritic, policies: Sequence[object],
                dataset, next_actions, discount: float,
-               num_replicates: int = 1, chunk_size: int = CHUNK_SIZE,
+               num_replicates: int = 1, chunk_size: int = statistics_lib.CHUNK_SIZE,
                jit_compile: bool = True):
     """Prepares every policy's pi_p at the states the statistics need.
 

@@ -13,6 +13,7 @@ from typing import Any, Callable, List, Mapping, Optional, Sequence
 
 from matplotlib import figure as mpl_figure
 
+from common import critics
 from evaluation.report import figures
 from evaluation.report import data as report_data
 from evaluation.report import recommendation
@@ -53,7 +54,7 @@ class FigureEntry:
   def caption_for(self, report: Mapping[str, Any]) -> str:
     """The caption that describes the figure drawn for this report."""
     if (self.ope_only_caption is not None and
-        report_data.ORL not in report.get('critics', report_data.CRITICS)):
+        critics.ORL not in report.get('critics', critics.CRITICS)):
       return self.ope_only_caption
     return self.caption
 

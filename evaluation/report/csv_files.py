@@ -83,7 +83,7 @@ def _policy_rows(report) -> List[Dict[str, Any]]:
       row['learner_steps'] = None  # Trained elsewhere: its 0 counts nothing.
     for h in hparams:
       row[f'hparams.{h}'] = (p.get('hparams') or {}).get(h)
-    for critic in report.get('critics', report_data.CRITICS):
+    for critic in report.get('critics', critics.CRITICS):
       for key in report.get('critic_statistic_keys', {}).get(critic, keys):
         row[f'{critic}_{key}'] = report_data.statistic_value(p, critic, key)
         if report_data.base_statistic(key) == report_data.SOFT_OPC:

@@ -22,10 +22,6 @@ from common import critics as critics_lib
 from common import numbers as numbers_lib
 from evaluation import metrics
 
-CRITICS = critics_lib.CRITICS
-ORL = critics_lib.ORL
-OPE = critics_lib.OPE
-MODEL = critics_lib.MODEL
 ALL = 'all'
 SOFT_OPC = 'soft_opc'
 # Paper order for the algorithms it names; others follow, sorted.
@@ -73,7 +69,7 @@ def critics(policies: Sequence[Mapping[str, Any]]) -> List[str]:
   in them: ORL when every policy was trained elsewhere, either source
   before FQE has reported for any policy (ORL arrives with OPE).
   """
-  return [c for c in CRITICS if any(has_critic(p, c) for p in policies)]
+  return [c for c in critics_lib.CRITICS if any(has_critic(p, c) for p in policies)]
 
 
 def notes(policies: Sequence[Mapping[str, Any]]) -> List[str]:
@@ -84,10 +80,10 @@ def notes(policies: Sequence[Mapping[str, Any]]) -> List[str]:
   does not wait for them. With no ORL at all it is NO_ORL_NOTE; in a mixed
   sweep, which policies the ORL metrics are over.
   """
-  external = [p for p in policies if is_external(p) and not has_critic(p, ORL)]
+  external = [p for p in policies if is_external(p) and not has_critic(p, critics_lib.ORL)]
   if not external:
     return []
-  with_orl = sum(has_critic(p, ORL) for p in policies)
+  with_orl = sum(has_critic(p, critics_lib.ORL) for p in policies)
   if not with_orl:
     return [NO_ORL_NOTE]
   return [f'ORL statistics do not exist for the {len(external)} policies '

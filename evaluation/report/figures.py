@@ -237,7 +237,7 @@ def _metric_groups(metric_rows):
 def _shown_critics(metric_rows):
   """The critics of CRITICS the metric rows have, in that order."""
   found = {m['critic'] for m in metric_rows}
-  return [c for c in report_data.CRITICS if c in found]
+  return [c for c in critics.CRITICS if c in found]
 
 
 def _metric_bars(metric_rows, value, interval, best_soft_opc, ylabel,

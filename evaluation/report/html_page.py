@@ -101,7 +101,7 @@ def render_html(
                   '&#9888; not converged</td>')
 
   policies = report['policies']
-  shown = report.get('critics', list(report_data.CRITICS))
+  shown = report.get('critics', list(critics.CRITICS))
   columns = [(c, k) for c in shown for k in report.get(
       'critic_statistic_keys', {}).get(c, report['statistic_keys'])]
   ranks = {c: {k: {pid: i + 1 for i, pid in enumerate(ids)}

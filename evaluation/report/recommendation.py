@@ -24,20 +24,17 @@ from evaluation import metrics
 from evaluation.report import data as report_data
 from evaluation import selection
 
-OPE = critics.OPE
-ORL = critics.ORL
-MODEL = critics.MODEL
 STATISTIC = 'v_s0'
 # The regret@k the page and the figure compare strategies by.
 SHOWN_KS = (1, 5)
 
 
-def _stats(policy: Mapping[str, Any], critic: str = OPE) -> Mapping[str, Any]:
+def _stats(policy: Mapping[str, Any], critic: str = critics.OPE) -> Mapping[str, Any]:
   return (policy.get('statistics') or {}).get(critic) or {}
 
 
 def v_s0_interval(policy: Mapping[str, Any],
-                  critic: str = OPE) -> Optional[List[float]]:
+                  critic: str = critics.OPE) -> Optional[List[float]]:
   """[low, high] of the policy's bootstrap V(s0) interval, None without one."""
   ci = _stats(policy, critic).get('v_s0_ci')
   if (isinstance(ci, (list, tuple)) and len(ci) == 2 and
@@ -77,14 +74,14 @@ def ope_estimates(policies) -> selection.Estimates:
   for row, values in zip(padded, replicates):
     row[:len(values)] = values
   return selection.Estimates.of(
-      mean=[report_data.statistic_value(p, OPE, STATISTIC) for p in policies],
+      mean=[report_data.statistic_value(p, critics.OPE, STATISTIC) for p in policies],
       std=[np.nan if v_s0_std(p) is None else v_s0_std(p) for p in policies],
       replicates=padded,
-      orl=[report_data.statistic_value(p, ORL, STATISTIC) for p in policies],
+      orl=[report_data.statistic_value(p, critics.ORL, STATISTIC) for p in policies],
       data_distance=[p.get('data_distance') for p in policies],
-      model=[report_data.statistic_value(p, MODEL, STATISTIC)
+      model=[report_data.statistic_value(p, critics.MODEL, STATISTIC)
              for p in policies],
-      model_std=[report_data.statistic_value(p, MODEL, 'v_s0_std')
+      model_std=[report_data.statistic_value(p, critics.MODEL, 'v_s0_std')
                  for p in policies])
 
 
@@ -119,11 +116,11 @@ def _entry(policy, critic, score, best_value) -> Dict[str, Any]:
   return dict(report_data.pick_entry(policy, critic, STATISTIC, best_value),
               score=report_data.nan_to_none(score),
               interval=v_s0_interval(policy, critic),
-              v_s0_std=v_s0_std(policy) if critic == OPE else None,
+              v_s0_std=v_s0_std(policy) if critic == critics.OPE else None,
               model_v_s0=report_data.nan_to_none(report_data.statistic_value(
-                  policy, MODEL, STATISTIC)),
+                  policy, critics.MODEL, STATISTIC)),
               model_v_s0_std=report_data.nan_to_none(
-                  report_data.statistic_value(policy, MODEL, 'v_s0_std')),
+                  report_data.statistic_value(policy, critics.MODEL, 'v_s0_std')),
               **fqe_status(policy))
 
 
@@ -190,7 +187,7 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
         'name': name, 'description': description(name, estimates),
         'recommended': name == recommended,
         'pick': (None if i is None else
-                 _entry(policies[i], OPE, score[i], best_value)),
+                 _entry(policies[i], critics.OPE, score[i], best_value)),
         'regret': {g: _group_regrets(policies, score, actual, g, ks,
                                      behaviour_value)
                    for g in report_data.groups(policies)},
@@ -306,9 +303,9 @@ def score_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
   lies between the minimum of their lower ends and that of their upper ends.
   None without both estimates.
   """
-  ope = report_data.statistic_value(policy, OPE, STATISTIC)
-  model = report_data.statistic_value(policy, MODEL, STATISTIC)
-  spread = report_data.statistic_value(policy, MODEL, 'v_s0_std')
+  ope = report_data.statistic_value(policy, critics.OPE, STATISTIC)
+  model = report_data.statistic_value(policy, critics.MODEL, STATISTIC)
+  spread = report_data.statistic_value(policy, critics.MODEL, 'v_s0_std')
   if not (np.isfinite(ope) and np.isfinite(model)):
     return None
   ope_low, ope_high = v_s0_interval(policy) or (ope, ope)
@@ -338,10 +335,10 @@ def recommendation(policies, k: int = 5,
     ValueError: `strategy` is not a known strategy.
   """
   estimates = ope_estimates(policies)
-  critic, score = OPE, selection.scores(strategy, estimates)
+  critic, score = critics.OPE, selection.scores(strategy, estimates)
   order = report_data.ranked(score)
   if not order:
-    critic, score, strategy = ORL, estimates.orl, None
+    critic, score, strategy = critics.ORL, estimates.orl, None
     order = report_data.ranked(score)
   if not order:
     return None

@@ -36,7 +36,6 @@ PICK = ('policy_id', 'algorithm', 'estimate', 'score', 'interval',
 SHARE = ('n_policies', 'n_inside', 'share_inside')
 CONVERGENCE = ('n_fqe', 'n_reported', 'n_converged', 'n_not_converged',
                'not_converged')
-CRITICS = critics.CRITICS
 
 
 class ReportSchemaError(ValueError):
@@ -111,7 +110,7 @@ def validate_report(report: Mapping[str, Any]) -> None:
     if not isinstance(policy['statistics'], Mapping):
       raise ReportSchemaError(f'{where}.statistics must be an object.')
     for critic, stats in policy['statistics'].items():
-      if critic not in CRITICS:
+      if critic not in critics.CRITICS:
         raise ReportSchemaError(f'{where}.statistics has source {critic!r}; '
                                 'sources are orl, ope and model.')
       if stats and critic == critics.MODEL:
@@ -156,8 +155,8 @@ def validate_report(report: Mapping[str, Any]) -> None:
 
 def _critics(report):
   """The critic sources the report shows: its `critics`, else both."""
-  shown = report.get('critics', list(CRITICS))
-  if not (isinstance(shown, list) and all(c in CRITICS for c in shown)):
+  shown = report.get('critics', list(critics.CRITICS))
+  if not (isinstance(shown, list) and all(c in critics.CRITICS for c in shown)):
     raise ReportSchemaError(f'report.critics must list sources among orl and '
                             f'ope, got {shown!r}.')
   return shown
