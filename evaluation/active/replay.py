@@ -26,6 +26,7 @@ from typing import Dict, Mapping, Optional, Sequence
 
 import numpy as np
 
+from common import numbers
 from evaluation.active import aops as active_selection
 from evaluation import policy_kernel
 
@@ -222,15 +223,14 @@ def summarise(regrets: Mapping[str, np.ndarray]) -> Dict[str, object]:
     half = 1.96 * normalised.std(axis=0, ddof=1) / np.sqrt(
         raw.shape[0]) if raw.shape[0] > 1 else np.zeros(budget + 1)
     mean = normalised.mean(axis=0)
-    strategies[name] = {
-        'mean_regret': _floats(raw.mean(axis=0)),
-        'median_regret': _floats(np.median(raw, axis=0)),
-        'mean_normalized_regret': _floats(mean),
-        'median_normalized_regret': _floats(np.median(normalised, axis=0)),
-        'normalized_regret_ci': [_floats(mean - half), _floats(mean + half)],
-    }
+    curves = {'mean_regret': raw.mean(axis=0),
+              'median_regret': np.median(raw, axis=0),
+              'mean_normalized_regret': mean,
+              'median_normalized_regret': np.median(normalised, axis=0)}
+    strategies[name] = {k: numbers.finite_or_none(list(v))
+                        for k, v in curves.items()}
+    strategies[name]['normalized_regret_ci'] = [
+        numbers.finite_or_none(list(mean - half)),
+        numbers.finite_or_none(list(mean + half))]
   return {'budget': list(range(budget + 1)), 'strategies': strategies}
 
-
-def _floats(x):
-  return [float(v) if np.isfinite(v) else None for v in x]
