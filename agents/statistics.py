@@ -162,16 +162,33 @@ def soft_opc(q_sa: np.ndarray, transition_episode: np.ndarray,
     threshold: an episode is successful when its return is strictly above it.
 
   Returns:
-    mean Q(s, a) over successful episodes' transitions minus mean Q(s, a) over
-    all transitions, weighting every transition equally; NaN when no episode
-    is successful (for example when all returns are equal).
+    `soft_opc_from_sums` of these values: NaN when no episode is successful.
   """
   q_sa = np.asarray(q_sa, dtype=np.float64)
   success = np.asarray(episode_returns)[np.asarray(transition_episode)]
   success = success > threshold
-  if not success.any():
+  return soft_opc_from_sums(q_sa[success].sum(), int(success.sum()),
+                            float(q_sa.mean()))
+
+
+def soft_opc_from_sums(success_q_sa_sum: float, success_rows: int,
+                       mean_q_sa: float) -> float:
+  """Soft OPC (Irpan et al., 2019), the one formula every caller uses.
+
+  Args:
+    success_q_sa_sum: the sum of Q(s, a) over the transitions of successful
+      episodes (return strictly above the threshold).
+    success_rows: how many transitions those are.
+    mean_q_sa: mean Q(s, a) over all transitions.
+
+  Returns:
+    mean Q(s, a) over successful episodes' transitions minus mean Q(s, a) over
+    all transitions, weighting every transition equally; NaN when no episode
+    is successful (for example when all returns are equal).
+  """
+  if not success_rows:
     return float('nan')
-  return float(q_sa[success].mean() - q_sa.mean())
+  return float(success_q_sa_sum / success_rows - mean_q_sa)
 
 
 def soft_opc_thresholds(episode_returns: np.ndarray,
@@ -190,9 +207,16 @@ def _percentile_key(p: float) -> str:
 def td_err(q_sa: np.ndarray, q_next: np.ndarray, reward: np.ndarray,
            discount: np.ndarray, gamma: float) -> float:
   """Mean squared TD error of (r + gamma d Q(s', pi_e(s')) - Q(s, a))."""
-  target = (np.asarray(reward, np.float64) +
-            gamma * np.asarray(discount, np.float64) * np.asarray(q_next))
+  target = td_target(reward, gamma * np.asarray(discount, np.float64), q_next)
   return float(np.mean(np.square(target - np.asarray(q_sa))))
+
+
+def td_target(reward: np.ndarray, gamma_discount: np.ndarray,
+              q_next: np.ndarray) -> np.ndarray:
+  """r + gamma d Q(s', pi_e(s')), in float64; gamma_discount is gamma * d."""
+  return (np.asarray(reward, np.float64) +
+          np.asarray(gamma_discount, np.float64) *
+          np.asarray(q_next, np.float64))
 
 
 def continuing(transitions) -> np.ndarray:
@@ -359,8 +383,7 @@ class ValueSums:
     """
     q_sa = np.asarray(q_sa, np.float64)
     rows = slice(start, start + q_sa.shape[1])
-    target = self._reward[rows] + self._discount[rows] * np.asarray(
-        q_next, np.float64)
+    target = td_target(self._reward[rows], self._discount[rows], q_next)
     self._sum_q_sa += q_sa.sum(1)
     self._sum_q_s_pi += np.asarray(q_s_pi, np.float64).sum(1)
     self._sum_td += np.square(target - q_sa).sum(1)
@@ -379,10 +402,9 @@ class ValueSums:
     mean_q_sa = self._sum_q_sa[critic] / self._size
     soft = {}
     for j, (key, threshold) in enumerate(self._thresholds.items()):
-      count = self._success_rows[j]
-      value = (self._sum_success[j, critic] / count - mean_q_sa if count else
-               float('nan'))
-      soft[key] = {'threshold': threshold, 'value': float(value)}
+      value = soft_opc_from_sums(self._sum_success[j, critic],
+                                 int(self._success_rows[j]), mean_q_sa)
+      soft[key] = {'threshold': threshold, 'value': value}
     return {
         'v_s0': float(np.mean(np.asarray(q_s0, np.float64))),
         'avg_q': float(self._sum_q_s_pi[critic] / self._size),

@@ -171,6 +171,25 @@ class StatisticsTest(absltest.TestCase):
                                 np.array([3., 3.]), threshold=3.)
     self.assertTrue(np.isnan(value))
 
+  def test_soft_opc_is_nan_in_production_when_no_episode_succeeds(self):
+    # compute_statistics' streaming path (ValueSums), all returns equal: no
+    # return is strictly above any percentile threshold, so every Soft OPC is
+    # NaN, and the other three statistics are still numbers.
+    toy = _tiny_dataset()
+    flat = toy._replace(episodes=toy.episodes._replace(
+        returns=np.array([2, 2, 2], np.float32)))
+    stats = statistics.compute_statistics(q_fn, policy_fn, flat, 0.9)
+    self.assertEqual(sorted(stats['soft_opc']), ['p50', 'p75', 'p90'])
+    for entry in stats['soft_opc'].values():
+      self.assertEqual(entry['threshold'], 2.0)
+      self.assertTrue(np.isnan(entry['value']))
+    self.assertAlmostEqual(stats['v_s0'], 1.5 * np.mean([0, 3, -1]), places=5)
+
+  def test_soft_opc_from_sums_is_the_hand_formula(self):
+    # Successful rows' Q(s, a) sum 6 over 3 rows, overall mean 1: 6 / 3 - 1.
+    self.assertAlmostEqual(statistics.soft_opc_from_sums(6.0, 3, 1.0), 1.0)
+    self.assertTrue(np.isnan(statistics.soft_opc_from_sums(0.0, 0, 1.0)))
+
   def test_column_critic_output_is_accepted(self):
     stats = statistics.compute_statistics(
         lambda o, a: q_fn(o, a)[:, None], policy_fn, _tiny_dataset(), 0.9)
