@@ -126,10 +126,10 @@ class Coordinator:
     grid = grids.grid_from_json(config['grid'], config['grid']['name'],
                                 allow_empty=bool(external))
     for cell in grid.cells:
-      self._store.add_task(f'train/{cell.cell_id}', task_kinds.TRAIN, {
-          'cell_id': cell.cell_id, 'algorithm': cell.algorithm,
-          'hparams': cell.hparams_dict,
-          'snapshot_steps': list(cell.snapshot_steps)})
+      self._store.add_task(
+          f'train/{cell.cell_id}', task_kinds.TRAIN, task_kinds.CellPayload(
+              cell.cell_id, cell.algorithm, cell.hparams_dict,
+              list(cell.snapshot_steps)).to_json())
     # Policies trained elsewhere (already imported into WORKDIR/policies by
     # ohs-sweep): evaluated from the start, like a snapshot just saved.
     for policy_id in (external or {}).get('ids', ()):
@@ -234,7 +234,7 @@ class Coordinator:
     """Records a policy and queues its FQE and ground truth."""
     self._store.add_policy(policy_id, cell_id, algorithm, hparams,
                            learner_steps, path)
-    evaluation = {'policy_id': policy_id, 'path': path}
+    evaluation = task_kinds.PolicyPayload(policy_id, path).to_json()
     self._store.add_task(f'fqe/{policy_id}', task_kinds.FQE, evaluation)
     if self._config.get('gt_episodes', 0) > 0:
       self._store.add_task(f'gt/{policy_id}', task_kinds.GT, evaluation)
@@ -425,12 +425,14 @@ def queue_model(store: results_store.ResultsStore, workdir: str,
   """
   if model_config is None:
     return 0
-  added = int(store.add_task(MODEL_TASK_ID, task_kinds.MODEL, {
-      'dir': os.path.join(workdir, 'model'), 'config': dict(model_config)}))
+  added = int(store.add_task(MODEL_TASK_ID, task_kinds.MODEL,
+                             task_kinds.ModelPayload(
+                                 os.path.join(workdir, 'model'),
+                                 dict(model_config)).to_json()))
   for policy in store.report_policies():
     added += store.add_task(
-        f'{task_kinds.MODEL_OPE}/{policy["policy_id"]}', task_kinds.MODEL_OPE, {
-        'policy_id': policy['policy_id'], 'path': policy['path']})
+        f'{task_kinds.MODEL_OPE}/{policy["policy_id"]}', task_kinds.MODEL_OPE,
+        task_kinds.PolicyPayload(policy['policy_id'], policy['path']).to_json())
   if added and store.run_value('finished') is not None:
     store.set_run_value('finished', None)  # it has work again
   return added
@@ -478,9 +480,10 @@ def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
   for policy_id in earlier + [p['policy_id'] for p in chosen]:
     policy = by_id[policy_id]
     store.add_task(f'{task_kinds.BOOTSTRAP}/{policy_id}', task_kinds.BOOTSTRAP,
-                   {'policy_id': policy_id, 'path': policy['path'],
-                    'num_replicates': int(
-                        config['grid'].get('bootstrap_replicates', 8))})
+                   task_kinds.PolicyPayload(
+                       policy_id, policy['path'], int(
+                           config['grid'].get('bootstrap_replicates', 8))
+                   ).to_json())
   store.set_run_value('bootstrap_candidates',
                       earlier + [p['policy_id'] for p in chosen])
   store.set_run_value('bootstrap_rule', BOOTSTRAP_RULE)

@@ -12,7 +12,7 @@ import os
 import socket
 import threading
 import traceback
-from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional
+from typing import Any, Callable, Iterator, List, Mapping, Optional
 from typing import Sequence, Tuple
 
 from absl import logging
@@ -181,12 +181,12 @@ class _Worker:
                                         peak_rss_mib=peak_rss_mib())
       if reply['done']:
         return
-      tasks = reply['tasks']
+      tasks = [task_kinds.Task.from_lease(t) for t in reply['tasks']]
       if not tasks:
         if _stopping(_IDLE_SECONDS):
           return
         continue
-      ids = [t['task_id'] for t in tasks]
+      ids = [t.task_id for t in tasks]
       self._progress = None
       with heartbeats(self._coordinator, self._name, ids,
                       self._heartbeat_seconds, lambda: self._progress):
@@ -206,7 +206,7 @@ class _Worker:
     """Sent with the next heartbeat: how far `work` is into its tasks."""
     self._progress = (int(done), int(total))
 
-  def work(self, tasks: List[Dict[str, Any]]) -> None:
+  def work(self, tasks: List[task_kinds.Task]) -> None:
     raise NotImplementedError
 
 
@@ -234,10 +234,10 @@ class LearnerWorker(_Worker):
     import reverb  # pylint: disable=g-import-not-at-top
     from offline import reverb_dataset  # pylint: disable=g-import-not-at-top
     (task,) = tasks
-    cell = task['payload']
+    cell = task.payload
     settings = self._settings
     workdir = settings.workdir
-    batch_size = int(cell['hparams'].get('batch_size', 256))
+    batch_size = int(cell.hparams.get('batch_size', 256))
 
     def iterator(start_step):
       # The first cell waits for the loader node to fill the table, then
@@ -256,18 +256,18 @@ class LearnerWorker(_Worker):
           whole=self._whole)
 
     def on_snapshot(policy_id, path, learner_steps):
-      self._coordinator.report_snapshot(self._name, task['task_id'], policy_id,
+      self._coordinator.report_snapshot(self._name, task.task_id, policy_id,
                                         path, int(learner_steps))
 
     training.train_cell(
-        task=settings.task, algorithm=cell['algorithm'],
-        hparams=cell['hparams'], snapshot_steps=cell['snapshot_steps'],
-        iterator=iterator, cell_id=cell['cell_id'],
-        cell_dir=os.path.join(workdir, 'checkpoints', cell['cell_id']),
+        task=settings.task, algorithm=cell.algorithm,
+        hparams=cell.hparams, snapshot_steps=cell.snapshot_steps,
+        iterator=iterator, cell_id=cell.cell_id,
+        cell_dir=os.path.join(workdir, 'checkpoints', cell.cell_id),
         policies_dir=os.path.join(workdir, 'policies'),
         discount=settings.discount, seed=settings.seed,
         on_snapshot=on_snapshot)
-    self._coordinator.complete(self._name, task['task_id'])
+    self._coordinator.complete(self._name, task.task_id)
 
 
 class _DatasetWorker(_Worker):
@@ -311,8 +311,8 @@ class FQEWorker(_DatasetWorker):
                             **self._settings.fqe, **changes})
 
   def work(self, tasks):
-    screen = [t for t in tasks if t['kind'] == task_kinds.FQE]
-    bootstrap = [t for t in tasks if t['kind'] == task_kinds.BOOTSTRAP]
+    screen = [t for t in tasks if t.kind == task_kinds.FQE]
+    bootstrap = [t for t in tasks if t.kind == task_kinds.BOOTSTRAP]
     if screen:
       self._screen(screen)
     if bootstrap:
@@ -325,7 +325,7 @@ class FQEWorker(_DatasetWorker):
     from agents import statistics
     from evaluation import policy_kernel
     # pylint: enable=g-import-not-at-top
-    loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
+    loaded = [snapshots.load_snapshot(t.payload.path) for t in tasks]
     orl = [None if s.critic_fn is None else  # trained elsewhere: no critic
            statistics.compute_statistics(
                s.critic_fn, s.policy_fn, self._dataset, self._settings.discount)
@@ -340,11 +340,11 @@ class FQEWorker(_DatasetWorker):
                                                       results):
       error = None
       if result.error is None:
-        fqe.save_fqe_critic(result, task['payload']['path'])
+        fqe.save_fqe_critic(result, task.payload.path)
       else:  # the loss became NaN: keep what was recorded before, and why
         error = f'{type(result.error).__name__}: {result.error}'
       self._coordinator.report_statistics(
-          self._name, task['task_id'], task['payload']['policy_id'],
+          self._name, task.task_id, task.payload.policy_id,
           snapshot_stats, result.curve, error=error, data_distance=distance)
 
   def _bootstrap(self, tasks):
@@ -352,8 +352,8 @@ class FQEWorker(_DatasetWorker):
     from agents import fqe
     from agents import snapshots
     # pylint: enable=g-import-not-at-top
-    loaded = [snapshots.load_snapshot(t['payload']['path']) for t in tasks]
-    replicates = int(tasks[0]['payload']['num_replicates'])
+    loaded = [snapshots.load_snapshot(t.payload.path) for t in tasks]
+    replicates = int(tasks[0].payload.num_replicates)
     results = fqe.vectorized_fitted_q_evaluation(
         loaded, self._dataset, self._config(num_replicates=replicates),
         on_progress=self._report_progress)
@@ -361,7 +361,7 @@ class FQEWorker(_DatasetWorker):
       error = (None if result.error is None else
                f'{type(result.error).__name__}: {result.error}')
       self._coordinator.report_bootstrap(
-          self._name, task['task_id'], task['payload']['policy_id'],
+          self._name, task.task_id, task.payload.policy_id,
           result.statistics, error=error)
 
 
@@ -392,15 +392,15 @@ class ModelWorker(_DatasetWorker):
     from agents.dynamics import evaluate
     from agents.dynamics import saving
     # pylint: enable=g-import-not-at-top
-    fits = [t for t in tasks if t['kind'] == task_kinds.MODEL]
-    rollouts = [t for t in tasks if t['kind'] == task_kinds.MODEL_OPE]
+    fits = [t for t in tasks if t.kind == task_kinds.MODEL]
+    rollouts = [t for t in tasks if t.kind == task_kinds.MODEL_OPE]
     for task in fits:
-      config = self._config(task['payload']['config'])
+      config = self._config(task.payload.config)
       self._model = evaluate.fit_or_load(self._dataset, config,
                                          self._model_dir(),
                                          on_progress=self._report_progress)
       self._coordinator.report_model_fit(
-          self._name, task['task_id'],
+          self._name, task.task_id,
           saving.load_meta(self._model_dir())['fit'])
     if not rollouts:
       return
@@ -416,13 +416,13 @@ class ModelWorker(_DatasetWorker):
     config, horizon = self._rollout
     if self._model is None:
       self._model = saving.load_model(self._model_dir())
-    loaded = [snapshots.load_snapshot(t['payload']['path']) for t in rollouts]
+    loaded = [snapshots.load_snapshot(t.payload.path) for t in rollouts]
     values = evaluate.evaluate_snapshots(
         self._model, loaded, self._dataset, config, horizon,
         batch_size=len(loaded), on_progress=self._report_progress)
     for task, value in zip(rollouts, values):
       self._coordinator.report_model_values(
-          self._name, task['task_id'], task['payload']['policy_id'],
+          self._name, task.task_id, task.payload.policy_id,
           value.statistics())
 
 
@@ -437,10 +437,10 @@ class ActorWorker(_Worker):
     (task,) = tasks
     settings = self._settings
     result = ground_truth.ground_truth_of_snapshot(
-        task['payload']['path'], task=settings.task,
+        task.payload.path, task=settings.task,
         num_episodes=settings.gt_episodes, discount=settings.discount,
         time_limit=settings.time_limit)
     self._coordinator.report_ground_truth(
-        self._name, task['task_id'], task['payload']['policy_id'],
+        self._name, task.task_id, task.payload.policy_id,
         result.to_dict())
 

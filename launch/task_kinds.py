@@ -6,6 +6,9 @@ candidate's bootstrap FQE), `model` (the dataset's dynamics ensemble, once per
 sweep) and `model_ope` (one policy's model-based V(s0)).
 """
 
+import dataclasses
+from typing import Any, Dict, List, Mapping, Optional, Union
+
 TRAIN, FQE, GT, BOOTSTRAP = 'train', 'fqe', 'gt', 'fqe_bootstrap'
 MODEL, MODEL_OPE = 'model', 'model_ope'
 KINDS = (TRAIN, FQE, GT, BOOTSTRAP, MODEL, MODEL_OPE)
@@ -18,3 +21,73 @@ STAGE_NAMES = {TRAIN: 'training', FQE: 'FQE', GT: 'ground truth',
 # The worker role (`nodes.*Worker.ROLE`) that runs each kind of task.
 STAGE_ROLES = {TRAIN: 'learner', FQE: 'fqe', GT: 'actor', BOOTSTRAP: 'fqe',
                MODEL: 'model', MODEL_OPE: 'model'}
+
+
+# The payload of each kind, as the store keeps it (JSON) and as a worker holds
+# it (a record). `to_json` is what `ResultsStore.add_task` stores;
+# `Task.from_lease` reads a leased task back.
+
+
+@dataclasses.dataclass(frozen=True)
+class CellPayload:
+  """A `train` task: one grid cell."""
+  cell_id: str
+  algorithm: str
+  hparams: Dict[str, Any]
+  snapshot_steps: List[int]
+
+  def to_json(self) -> Dict[str, Any]:
+    return {'cell_id': self.cell_id, 'algorithm': self.algorithm,
+            'hparams': dict(self.hparams),
+            'snapshot_steps': [int(s) for s in self.snapshot_steps]}
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyPayload:
+  """An `fqe`, `gt`, `model_ope` or `fqe_bootstrap` task: one policy.
+
+  num_replicates: the bootstrap replicates (`fqe_bootstrap` only).
+  """
+  policy_id: str
+  path: str
+  num_replicates: Optional[int] = None
+
+  def to_json(self) -> Dict[str, Any]:
+    out = {'policy_id': self.policy_id, 'path': self.path}
+    if self.num_replicates is not None:
+      out['num_replicates'] = int(self.num_replicates)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelPayload:
+  """The `model` task: where the ensemble goes, its DynamicsConfig JSON."""
+  dir: str
+  config: Dict[str, Any]
+
+  def to_json(self) -> Dict[str, Any]:
+    return {'dir': self.dir, 'config': dict(self.config)}
+
+
+Payload = Union[CellPayload, PolicyPayload, ModelPayload]
+_PAYLOADS = {TRAIN: CellPayload, FQE: PolicyPayload, GT: PolicyPayload,
+             BOOTSTRAP: PolicyPayload, MODEL_OPE: PolicyPayload,
+             MODEL: ModelPayload}
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+  """A leased task as a worker holds it."""
+  task_id: str
+  kind: str
+  payload: Payload
+
+  @classmethod
+  def from_lease(cls, task: Mapping[str, Any]) -> 'Task':
+    """The record of a task as `ResultsStore.lease` hands it out (a dict)."""
+    kind = task['kind']
+    payload = _PAYLOADS[kind]
+    names = {f.name for f in dataclasses.fields(payload)}
+    # Keys a later version no longer uses are left out, so old workdirs resume.
+    return cls(task['task_id'], kind, payload(
+        **{k: v for k, v in task['payload'].items() if k in names}))
