@@ -11,6 +11,7 @@ cartpole_swingup_pixels (README).
 
 import hashlib
 import json
+import math
 import os
 import signal
 import sqlite3
@@ -19,6 +20,7 @@ import sys
 import time
 
 import pytest
+from scipy import stats as scipy_stats
 
 pytestmark = pytest.mark.slow
 
@@ -63,11 +65,25 @@ def _check_sweep(task, dataset, workdir, grid, num_policies, *flags):
   policies = report['policies']
   assert len(policies) == num_policies
   assert {p['algorithm'] for p in policies} == {'bc', 'crr', 'd4pg'}
+  # Rewards lie in [0, 1], so a discounted return lies in [0, 1 / (1 - gamma)].
+  bound = 1.0 / (1.0 - report['discount'])
   for p in policies:
-    assert p['actual_value'] >= 0.0  # rewards in [0, 1]
-    assert set(p['statistics']['orl']) >= {'v_s0', 'soft_opc', 'avg_q',
-                                            'td_err'}
-    assert p['statistics']['ope']['fqe_steps'] > 0
+    assert 0.0 <= p['actual_value'] <= bound, p
+    orl, ope = p['statistics']['orl'], p['statistics']['ope']
+    assert set(orl) >= {'v_s0', 'soft_opc', 'avg_q', 'td_err'}
+    assert ope['fqe_steps'] > 0
+    for value in (orl['v_s0'], orl['td_err'], ope['v_s0'], ope['td_err']):
+      assert math.isfinite(value), p
+    assert orl['td_err'] >= 0.0 and ope['td_err'] >= 0.0  # mean of squares
+  # The report's OPE V(s0) Spearman over all policies is scipy's on the
+  # report's own numbers.
+  [row] = [m for m in report['metrics'] if (m['critic'], m['statistic'],
+                                             m['algorithm']) ==
+           ('ope', 'v_s0', 'all')]
+  expected = scipy_stats.spearmanr(
+      [p['statistics']['ope']['v_s0'] for p in policies],
+      [p['actual_value'] for p in policies]).correlation
+  assert math.isclose(row['spearman'], expected, abs_tol=1e-9)
   assert report['recommendation']['policy']['policy_id'] in {
       p['policy_id'] for p in policies}
   # Every snapshot takes the task's frames, uint8, as the network sees them.
@@ -93,10 +109,13 @@ def test_tiny_sweep_from_the_cli_on_cartpole_from_pixels(tmp_path):
              '--num_steps=20',
              '--batch_size=16', f'--output={tmp_path / "fqe"}')
   result = json.loads(fqe.stdout)
-  assert result['fqe_steps'] == 20 and result['v_s0'] == result['v_s0']
+  assert result['fqe_steps'] == 20
+  assert math.isfinite(result['v_s0']) and result['td_err'] >= 0.0
   info = json.loads(_cli('ohs-dataset-info', f'--dataset={dataset}',
                          f'--task={task}').stdout)
-  assert info['episodes'] == 3 and info['observation_size'] is None
+  # 3 episodes of 0.3 s at cartpole's 0.01 s control step.
+  assert info['episodes'] == 3 and info['transitions'] == 3 * 30
+  assert info['observation_size'] is None
   # The same pixel sweep again, with two learner nodes: byte-identical
   # policy, critic and FQE critic weights, and the same report numbers.
   other = str(tmp_path / 'work2')

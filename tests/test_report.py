@@ -22,6 +22,7 @@ from evaluation.report import catalogue
 from evaluation.report import json_file as report_json
 from evaluation.report import schema as report_schema
 from evaluation.report import recommendation
+from tests import html_text
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
        'dataset': {'path': '/data/cartpole', 'summary': {'episodes': 3}}}
@@ -300,7 +301,8 @@ class WrittenReportTest(absltest.TestCase):
     self.assertIn(rep['recommendation']['policy']['policy_id'], page)
     self.assertIn('Recommended policy', page)
     self.assertNotIn('Selection only', page)
-    self.assertIn('training 12.2 min\n(6 tasks, 40 s each).', page)
+    self.assertIn('training 12.2 min (6 tasks, 40 s each).',
+                  html_text.text_of(page))
     # One catalogue names the files, report.json and the page's figures
     # (all but those of sections this report has none of).
     drawn = [f for f in catalogue.FIGURES if f.applies(rep)]
@@ -543,13 +545,14 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertIn('id="pick-interval">90% interval 7.5 to 9</span>', page)
     self.assertIn(self.rep['recommendation']['why'].replace("'", '&#39;'),
                   page)
-    self.assertIn('FQE did not converge for\n1 of 5 policies', page)
+    text = html_text.text_of(page)
+    self.assertIn('FQE did not converge for 1 of 5 policies', text)
     policies = page[page.index('id="policies_table"'):]
     self.assertEqual(policies.count('<tr class="unconverged">'), 1)
     row = policies[policies.index('<tr class="unconverged">'):]
     self.assertIn('<code>d</code>', row[:row.index('</tr>')])
     self.assertIn('&#9888; not converged', row[:row.index('</tr>')])
-    self.assertIn('Calibration:\n3 of 5 policies\n(60%)', page)
+    self.assertIn('Calibration: 3 of 5 policies (60%)', text)
     self.assertIn('calibration', paths)
     self.assertIn('strategies', paths)
     with open(paths['strategies_csv']) as f:

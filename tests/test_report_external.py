@@ -25,6 +25,7 @@ from evaluation.report import data as report_data
 from evaluation.report import catalogue
 from evaluation.report import json_file as report_json
 from evaluation.report import schema as report_schema
+from tests import html_text
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
        'dataset': {'path': '/data/cartpole', 'summary': {'episodes': 3}}}
@@ -180,14 +181,15 @@ class AllExternalTest(absltest.TestCase):
     self.assertNotIn('<td class="l">ORL</td>', page)
     self.assertNotIn('with ORL statistics', page)
     self.assertNotIn('the learner\'s own', page)
-    self.assertNotIn('from both\ncritics', page)
+    text = html_text.text_of(page)
+    self.assertNotIn('from both critics', text)
     self.assertIn('<th>OPE V(s0)</th>', page)
     # No learner here: no steps or hyperparameter columns, no "0 steps".
     self.assertNotIn('learner steps</th>', page)
     self.assertNotIn('hyperparameters</th>', page)
     self.assertNotIn('0 learner steps', page)
     self.assertNotIn('Hyperparameters:', page)
-    self.assertIn('External,\ntrained elsewhere),', page)
+    self.assertIn('External, trained elsewhere),', text)
     self.assertIn(f'background: {figures.EXTERNAL_COLOUR}', page)
     self.assertIn('<th>External<br>norm. regret@1</th>', page)
     self.assertNotIn('>nan<', page.lower())

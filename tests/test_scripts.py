@@ -31,8 +31,14 @@ def test_peak_memory_counts_every_process_of_the_tree(tmp_path):
   assert result.returncode == 0, result.stderr
   record = json.loads(out.read_text())
   assert record['processes_at_peak'] >= 2
-  assert 300 <= record['rss_sum_at_peak_mib'] < 450
-  assert 200 <= record['largest_process_rss_mib'] < 300
+  # Bounds from what the two allocate, not from the interpreter's own size:
+  # the child holds its 200 MiB, the sum adds the parent's 100 MiB, and a
+  # process counted twice would put the sum at 500 MiB or more.
+  largest, total = (record['largest_process_rss_mib'],
+                    record['rss_sum_at_peak_mib'])
+  assert largest >= 200
+  assert total >= largest + 100
+  assert total < 500
   assert record['returncode'] == 0
 
 
