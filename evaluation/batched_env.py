@@ -27,6 +27,7 @@ from collections import abc as collections_abc
 import copy
 
 import numpy as np
+import tree
 
 from offline import specs
 
@@ -229,7 +230,6 @@ def close_slots(slots) -> None:
 
 def new_buffers(example, num_slots):
   """Zeros [M, ...] for each leaf of one step's network observation."""
-  import tree  # pylint: disable=g-import-not-at-top
   return tree.map_structure(
       lambda x: np.zeros((num_slots,) + np.shape(x), np.asarray(x).dtype),
       example)
@@ -237,7 +237,6 @@ def new_buffers(example, num_slots):
 
 def write_row(buffers, row, observation):
   """Writes one step's network observation into row `row` of the buffers."""
-  import tree  # pylint: disable=g-import-not-at-top
   def write(buffer, value):
     buffer[row] = value
   tree.map_structure(write, buffers, observation)
@@ -245,7 +244,6 @@ def write_row(buffers, row, observation):
 
 def _zeros_like_spec(observation_spec, to_network):
   """One step's network observation of zeros, from an environment's spec."""
-  import tree  # pylint: disable=g-import-not-at-top
   zeros = tree.map_structure(lambda s: np.zeros(s.shape, s.dtype),
                              observation_spec)
   return to_network(zeros)

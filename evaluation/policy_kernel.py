@@ -40,6 +40,7 @@ import os
 from typing import Optional, Sequence
 
 import numpy as np
+import tree
 
 DEFAULT_NUM_STATES = 1000
 DEFAULT_STATE_SEED = 0
@@ -121,7 +122,6 @@ def sample_states(observations, num_states: int = DEFAULT_NUM_STATES,
   by rows; the sample has the same structure with numpy leaves (the rows of
   `sample_index`).
   """
-  import tree  # pylint: disable=g-import-not-at-top
   if isinstance(observations, (list, tuple)):
     observations = np.asarray(observations)
   index = sample_index(len(tree.flatten(observations)[0]), num_states, seed)

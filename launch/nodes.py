@@ -9,6 +9,7 @@ SIGKILL) loses its lease and its task goes to another worker.
 import contextlib
 import dataclasses
 import os
+import resource
 import socket
 import threading
 import traceback
@@ -137,7 +138,6 @@ def lower_priority(niceness: int) -> None:
 
 def peak_rss_mib() -> float:
   """This process's peak resident memory so far, in MiB (Linux: KiB units)."""
-  import resource  # pylint: disable=g-import-not-at-top
   return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

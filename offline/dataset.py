@@ -12,7 +12,9 @@ F frames holds F * H * W * C bytes of frames plus 8 bytes per transition per
 index, never float32 frames and never a second copy for next observations.
 """
 
+import ctypes
 import dataclasses
+import mmap
 import os
 from typing import Any, Dict, List, Optional
 
@@ -362,7 +364,6 @@ def aligned_empty(shape) -> np.ndarray:
   Page-aligned (TensorFlow then shares it instead of copying), returned to
   the system when the array goes, and only the rows written cost memory.
   """
-  import mmap  # pylint: disable=g-import-not-at-top
   shape = tuple(int(d) for d in shape)
   size = int(np.prod(shape))
   if size == 0:
@@ -372,7 +373,6 @@ def aligned_empty(shape) -> np.ndarray:
 
 def _release_free_heap() -> None:
   """Gives the heap the parsing freed back to the system (glibc only)."""
-  import ctypes  # pylint: disable=g-import-not-at-top
   try:
     ctypes.CDLL(None).malloc_trim(0)
   except (OSError, AttributeError):

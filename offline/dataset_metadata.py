@@ -7,6 +7,7 @@ the packages that decide the data.
 
 import dataclasses
 import datetime
+from importlib import metadata
 import json
 import os
 import sys
@@ -25,7 +26,6 @@ VERSIONED_PACKAGES = ('ohs', 'dm-acme', 'tensorflow', 'dm-control', 'mujoco',
 
 def versions() -> Dict[str, str]:
   """Versions of the packages that decide the data."""
-  from importlib import metadata  # pylint: disable=g-import-not-at-top
   out = {'python': sys.version.split()[0]}
   for name in VERSIONED_PACKAGES:
     try:

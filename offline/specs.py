@@ -20,9 +20,14 @@ What networks see, the *network observation*, is decided here and only here:
 builds it from an environment's or a dataset's observation dict.
 """
 
+# Imported before any exit hook of ours: its own hook then runs after ours
+# (threading runs them last-in first-out; `free_rendering_at_exit`).
+import concurrent.futures.thread  # pylint: disable=unused-import
 import dataclasses
 import functools
+import threading
 from typing import Any, Dict, Mapping, Optional, Tuple
+import weakref
 
 import numpy as np
 
@@ -428,8 +433,6 @@ def free_rendering_at_exit(owner) -> None:
       recompiles its physics on reset, so the environment is tracked, not
       one physics) or a `Physics`.
   """
-  import threading  # pylint: disable=g-import-not-at-top
-  import weakref  # pylint: disable=g-import-not-at-top
   if _RENDERING['owners'] is None:
     _RENDERING['owners'] = weakref.WeakSet()
   _RENDERING['owners'].add(owner)
@@ -438,10 +441,7 @@ def free_rendering_at_exit(owner) -> None:
   register = getattr(threading, '_register_atexit', None)
   if register is None:  # Python < 3.9: nothing to do before shutdown.
     return
-  # Imported first so that its own exit hook is registered before ours and
-  # so runs after it (threading runs them last-in first-out).
-  import concurrent.futures.thread  # pylint: disable=g-import-not-at-top,unused-import
-  register(_free_rendering)
+  register(_free_rendering)  # after concurrent.futures' hook (top of file)
   _RENDERING['hooked'] = True
 
 

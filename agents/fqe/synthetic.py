@@ -16,9 +16,10 @@ random frames, for timing.
 
 from typing import Optional
 
-import numpy as np
-
 from acme import types
+import numpy as np
+import tree
+
 from offline import dataset as dataset_lib
 from offline import frames as frames_lib
 
@@ -196,7 +197,6 @@ def materialised(dataset: dataset_lib.OfflineDataset
                  ) -> dataset_lib.OfflineDataset:
   """The same dataset with every IndexedFrames leaf turned into its full
   array (tests compare the two; real datasets should stay indexed)."""
-  import tree  # pylint: disable=g-import-not-at-top
   full = lambda x: np.asarray(x) if frames_lib.is_indexed(x) else x
   transitions = dataset.transitions._replace(
       observation=tree.map_structure(full, dataset.transitions.observation),

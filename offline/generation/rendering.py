@@ -19,6 +19,7 @@ import hashlib
 import json
 import os
 import shutil
+import sys
 from typing import Any, Dict, List, Optional
 
 import numpy as np
@@ -125,7 +126,6 @@ def render_state_dataset(state_path: str, output: str,
   (key,) = specs.task_spec(task).image_keys
   bar = None
   if progress:
-    import sys  # pylint: disable=g-import-not-at-top
     import tqdm  # pylint: disable=g-import-not-at-top
     bar = tqdm.tqdm(total=len(episodes), unit='episode', file=sys.stderr,
                     desc=os.path.basename(output.rstrip(os.sep)))

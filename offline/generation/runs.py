@@ -20,6 +20,7 @@ restored on.
 """
 
 import glob
+import multiprocessing
 import os
 import shutil
 import sys
@@ -165,7 +166,6 @@ def run_pool(jobs: int):
   A process per run (maxtasksperchild=1; TensorFlow does not survive fork),
   each dying with this process (`_init_process`).
   """
-  import multiprocessing  # pylint: disable=g-import-not-at-top
   context = multiprocessing.get_context('spawn')
   return context.Pool(jobs, initializer=_init_process,
                       initargs=(os.getpid(),), maxtasksperchild=1)
