@@ -1,4 +1,4 @@
-"""Pixel observations (issue 18): encoders, networks, learners, snapshots.
+"""Pixel observations: encoders, networks, learners, snapshots.
 
 Small frames (12x12) keep the convolutions cheap; the networks are the ones
 a 64x64 task gets, built from the spec's example observation.

@@ -1,4 +1,4 @@
-"""FQE on pixel observations (issue 18): closed forms, stacked members.
+"""FQE on pixel observations: closed forms, stacked members.
 
 Datasets are `synthetic.pixel_constant_reward_dataset`s (16x16 frames held
 once as IndexedFrames); the critics are the pixel tasks' (`ImageEncoder`),

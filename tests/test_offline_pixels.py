@@ -1,4 +1,4 @@
-"""Pixel datasets (issue 18): uint8 frames on disk, in memory and in batches.
+"""Pixel datasets: uint8 frames on disk, in memory and in batches.
 
 Frames are written as RL Unplugged bytes features and read back bit for bit
 into one uint8 array per key; transitions see them through IndexedFrames
