@@ -142,37 +142,77 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
                for i, p in enumerate(policies)]
   learner = learning.FQELearner(evaluated, dataset, config,
                                 iterator=iterator, logger=logger)
-  num_policies = len(evaluated)
-  rule = None
   if config.converges:
-    rule = convergence.ConvergenceRule(
-        num_policies, config.convergence_tolerance, config.residual_tolerance,
-        config.convergence_window, config.min_steps, learner.value_floor,
-        config.discount, contraction=config.discount ** (
-            config.eval_steps[0] / config.target_update_period))
+    curves, steps_taken, converged = _run_to_convergence(
+        learner, evaluated, dataset, config, on_check)
+  else:
+    curves, steps_taken = _run_fixed_length(learner, evaluated, dataset,
+                                            config, on_check)
+    converged = None
+  return _results(learner, evaluated, config, curves, steps_taken, converged,
+                  first_index)
+
+
+def _train_to(learner: learning.FQELearner, eval_step: int,
+              config: config_lib.FQEConfig,
+              on_check: Optional[Callable[[int, int], None]]) -> None:
+  """Runs the learner's updates up to `eval_step`, then reports progress."""
+  while learner.num_steps < eval_step:
+    learner.step(min(config.steps_per_call, eval_step - learner.num_steps))
+  if on_check is not None:
+    on_check(eval_step, config.eval_steps[-1])
+
+
+def _run_fixed_length(learner, evaluated, dataset, config, on_check):
+  """Every policy to `config.eval_steps[-1]`: ([P] curves, [P] steps taken).
+
+  Points before the last hold the cheap check (V(s0), Bellman residual),
+  the last the full statistics.
+  """
+  num_policies = len(evaluated)
+  curves = [[] for _ in range(num_policies)]
+  steps_taken = np.zeros(num_policies, np.int64)
+  for eval_step in config.eval_steps:
+    _train_to(learner, eval_step, config, on_check)
+    diverged = learner.diverged_at() > 0
+    live = [p for p in range(num_policies) if not diverged[p]]
+    steps_taken[live] = eval_step
+    if eval_step == config.eval_steps[-1]:
+      for p, stats in _full_statistics(learner, evaluated, dataset, config,
+                                       live).items():
+        curves[p].append({'fqe_steps': eval_step, 'statistics': stats})
+    else:  # Fig. 8 needs V(s0) along the way, not the whole dataset's.
+      replicate_v_s0, residual = learner.check()
+      for p in live:
+        curves[p].append({'fqe_steps': eval_step, 'statistics': _check_point(
+            replicate_v_s0[p], residual[p], config)})
+  return curves, steps_taken
+
+
+def _run_to_convergence(learner, evaluated, dataset, config, on_check):
+  """Each policy until `ConvergenceRule` accepts it (or it diverges).
+
+  Returns:
+    ([P] curves, [P] steps taken, [P] bool converged). A policy's points
+    hold the window-mean V(s0) the rule judges and the Bellman residual; its
+    last point also its full statistics, computed once at the end (its
+    critics were frozen at that check).
+  """
+  num_policies = len(evaluated)
+  rule = convergence.ConvergenceRule(
+      num_policies, config.convergence_tolerance, config.residual_tolerance,
+      config.convergence_window, config.min_steps, learner.value_floor,
+      config.discount, contraction=config.discount ** (
+          config.eval_steps[0] / config.target_update_period))
   curves = [[] for _ in range(num_policies)]
   steps_taken = np.zeros(num_policies, np.int64)
   done = np.zeros(num_policies, bool)  # converged or diverged
   history = []  # [P, R] replicate V(s0) at each check
   for eval_step in config.eval_steps:
-    while learner.num_steps < eval_step:
-      learner.step(min(config.steps_per_call, eval_step - learner.num_steps))
-    if on_check is not None:
-      on_check(eval_step, config.eval_steps[-1])
+    _train_to(learner, eval_step, config, on_check)
     diverged = learner.diverged_at() > 0
     live = [p for p in range(num_policies) if not diverged[p] and not done[p]]
     steps_taken[live] = eval_step
-    if rule is None:
-      if eval_step == config.eval_steps[-1]:
-        for p, stats in _full_statistics(learner, evaluated, dataset, config,
-                                         live).items():
-          curves[p].append({'fqe_steps': eval_step, 'statistics': stats})
-      else:  # Fig. 8 needs V(s0) along the way, not the whole dataset's.
-        replicate_v_s0, residual = learner.check()
-        for p in live:
-          curves[p].append({'fqe_steps': eval_step, 'statistics': _check_point(
-              replicate_v_s0[p], residual[p], config)})
-      continue
     replicate_v_s0, residual = learner.check()
     history.append(replicate_v_s0)
     # The estimate at a check: each replicate's mean over the last window.
@@ -187,28 +227,34 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
     if done.all():
       break
   diverged = learner.diverged_at()
-  if rule is not None:  # Full statistics once, at each policy's last point.
-    final = _full_statistics(learner, evaluated, dataset, config,
-                             [p for p in range(num_policies)
-                              if not diverged[p]])
-    for p, stats in final.items():
-      # V(s0) is the window mean at the policy's last check (its critics were
-      # frozen from then on); the final critic's own value is kept beside.
-      last = curves[p][-1]['statistics']
-      curves[p][-1]['statistics'] = dict(
-          stats, v_s0_final_critic=stats['v_s0'],
-          **{k: last[k] for k in bootstrap.ESTIMATE_KEYS},
-          bellman_residual=last.get('bellman_residual'))
+  final = _full_statistics(learner, evaluated, dataset, config,
+                           [p for p in range(num_policies) if not diverged[p]])
+  for p, stats in final.items():
+    # V(s0) is the window mean at the policy's last check; the final
+    # critic's own value is kept beside.
+    last = curves[p][-1]['statistics']
+    curves[p][-1]['statistics'] = dict(
+        stats, v_s0_final_critic=stats['v_s0'],
+        **{k: last[k] for k in bootstrap.ESTIMATE_KEYS},
+        bellman_residual=last.get('bellman_residual'))
+  return curves, steps_taken, rule.converged
+
+
+def _results(learner, evaluated, config, curves, steps_taken, converged,
+             first_index) -> List[FQEResult]:
+  """One FQEResult per policy: its critic, last statistics, curve, error."""
+  diverged = learner.diverged_at()
   results = []
   for k, policy in enumerate(evaluated):
     error = None
     if diverged[k]:
       error = errors.FQEDivergedError(diverged[k], first_index + k, policy.name)
-    converged = None if rule is None else bool(rule.converged[k])
+    policy_converged = None if converged is None else bool(converged[k])
     statistics = None
     if error is None and curves[k]:
       statistics = dict(curves[k][-1]['statistics'],
-                        fqe_steps=int(steps_taken[k]), converged=converged)
+                        fqe_steps=int(steps_taken[k]),
+                        converged=policy_converged)
       curves[k][-1]['statistics'] = statistics
     critic = learner.critic.member(learner.members_of(k)[0])
     results.append(FQEResult(
@@ -218,7 +264,7 @@ def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
         statistics=statistics, curve=curves[k],
         fqe_steps=int(steps_taken[k]), config=config, error=error,
         policy_name=policy.name, observation_size=learner.observation_size,
-        action_size=learner.action_size, converged=converged,
+        action_size=learner.action_size, converged=policy_converged,
         observation_spec=learner.observation_spec))
   return results
 
