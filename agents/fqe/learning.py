@@ -25,6 +25,7 @@ and `freeze()` stops the updates of converged policies' critics.
 """
 
 from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence
+from typing import Tuple
 
 from acme import types
 from acme.utils import counting
@@ -48,6 +49,21 @@ from agents.fqe import stacked
 # (fewer for pixel data: every check encodes them with every member's torso).
 RESIDUAL_SAMPLE_SIZE = 4096
 PIXEL_RESIDUAL_SAMPLE_SIZE = 512
+
+
+def _observation_specs(observation) -> Tuple[int, Any]:
+  """(observation_size, observation_spec) of the dataset's observations.
+
+  Flat float32 [N, O]: (O, a [None, O] float32 spec). A pixel task's nest:
+  (0, its spec with uint8 images kept and every other leaf float32).
+  """
+  if isinstance(observation, np.ndarray):
+    size = int(observation.shape[1])
+    return size, tf.TensorSpec([None, size], tf.float32)
+  return 0, tf.nest.map_structure(
+      lambda x: x if x.dtype == tf.uint8 else tf.TensorSpec(
+          x.shape, tf.float32),
+      encoders.observation_tensor_spec(observation))
 
 
 class FQELearner(compiled_learner.CompiledLearner):
@@ -91,18 +107,9 @@ class FQELearner(compiled_learner.CompiledLearner):
                      counter=counter, logger=logger)
     self._config = config
     self._policies = list(policies)
-    if self.flat:
-      self.observation_size = int(transitions.observation.shape[1])
-      self.observation_spec = tf.TensorSpec([None, self.observation_size],
-                                            tf.float32)
-      fits = self.observation_size
-    else:
-      self.observation_size = 0
-      self.observation_spec = tf.nest.map_structure(
-          lambda x: x if x.dtype == tf.uint8 else tf.TensorSpec(
-              x.shape, tf.float32),
-          encoders.observation_tensor_spec(transitions.observation))
-      fits = self.observation_spec
+    self.observation_size, self.observation_spec = _observation_specs(
+        transitions.observation)
+    fits = self.observation_size if self.flat else self.observation_spec
     self.action_size = int(transitions.action.shape[1])
     for policy in self._policies:
       policies_lib.check_policy_fits(policy, fits, self.action_size)
@@ -136,24 +143,7 @@ class FQELearner(compiled_learner.CompiledLearner):
                                trainable=False)
     self._batch_groups = 1  # batches per update (`_update`)
     if iterator is None:
-      next_obs = transitions.next_observation
-      if self.flat:
-        next_obs = np.asarray(next_obs, np.float32)
-      # In chunks: a pixel dataset's frames are gathered a chunk at a time.
-      next_actions = np.stack([policies_lib.policy_actions(p, next_obs)
-                               for p in self._policies])
-      self._sampler = sampler_lib.InGraphSampler(
-          transitions, next_actions, config.batch_size, config.seed,
-          self.counts, dataset.episodes.transition_episode,
-          own_batches=config.diverse_replicates)
-      self._batch_groups = self._sampler.batch_groups
-      # The statistics read pi_p(s') from the sampler's variable: the numpy
-      # copy goes when __init__ ends (768 MB for 16 policies at 2M
-      # transitions; BENCHMARKS.md, dataset scale).
-      self.member_statistics = member_statistics.MemberStatistics(
-          self.critic, self._policies, dataset, self._sampler.next_actions,
-          config.discount, self.num_replicates,
-          jit_compile=jit_compile or self.flat)
+      next_actions = self._make_sampler(dataset, config, jit_compile)
     else:
       next_actions = None  # pi_p(s') is computed on each batch instead.
       self.member_statistics = None  # Statistics per member (q_fn) instead.
@@ -163,6 +153,30 @@ class FQELearner(compiled_learner.CompiledLearner):
         self.critic.member_mean,
         input_signature=[tf.TensorSpec([], tf.int32), self.observation_spec,
                          tf.TensorSpec([None, self.action_size], tf.float32)])
+
+  def _make_sampler(self, dataset, config, jit_compile) -> np.ndarray:
+    """The in-graph sampler and the statistics reading from it; [K, N, A]
+    every policy's pi_k(s'), as numpy (the caller's copy goes when __init__
+    ends: 768 MB for 16 policies at 2M transitions; BENCHMARKS.md, dataset
+    scale)."""
+    transitions = dataset.transitions
+    next_obs = transitions.next_observation
+    if self.flat:
+      next_obs = np.asarray(next_obs, np.float32)
+    # In chunks: a pixel dataset's frames are gathered a chunk at a time.
+    next_actions = np.stack([policies_lib.policy_actions(p, next_obs)
+                             for p in self._policies])
+    self._sampler = sampler_lib.InGraphSampler(
+        transitions, next_actions, config.batch_size, config.seed,
+        self.counts, dataset.episodes.transition_episode,
+        own_batches=config.diverse_replicates)
+    self._batch_groups = self._sampler.batch_groups
+    # The statistics read pi_p(s') from the sampler's variable.
+    self.member_statistics = member_statistics.MemberStatistics(
+        self.critic, self._policies, dataset, self._sampler.next_actions,
+        config.discount, self.num_replicates,
+        jit_compile=jit_compile or self.flat)
+    return next_actions
 
   @property
   def num_steps(self) -> int:
