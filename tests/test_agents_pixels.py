@@ -118,7 +118,11 @@ def test_bc_imitates_an_action_given_by_brightness():
   data = _dataset()
   learner = _learner('bc', data)
   logs = [learner.step() for _ in range(15)]
-  assert logs[-1]['policy_loss'] < logs[0]['policy_loss'] - 0.5
+  # One batch's Gaussian log-loss is noisy once the scale is small (it spiked
+  # to 0.54 at the 15th call on one CPU, from -1.7 the call before): the
+  # median of the last five calls, not the last alone.
+  recent = np.median([float(log['policy_loss']) for log in logs[-5:]])
+  assert recent < logs[0]['policy_loss'] - 0.5
   # Cross-entropy to a target between two atoms: its floor is above 0.
   assert logs[-1]['critic_loss'] < 0.7 * logs[0]['critic_loss']
   test = _dataset(256, seed=1)
