@@ -83,7 +83,10 @@ def _check_sweep(task, dataset, workdir, grid, num_policies, *flags):
   expected = scipy_stats.spearmanr(
       [p['statistics']['ope']['v_s0'] for p in policies],
       [p['actual_value'] for p in policies]).correlation
-  assert math.isclose(row['spearman'], expected, abs_tol=1e-9)
+  if math.isnan(expected):  # e.g. every actual value 0 (jaco): no ranking
+    assert row['spearman'] is None
+  else:
+    assert math.isclose(row['spearman'], expected, abs_tol=1e-9)
   assert report['recommendation']['policy']['policy_id'] in {
       p['policy_id'] for p in policies}
   # Every snapshot takes the task's frames, uint8, as the network sees them.
