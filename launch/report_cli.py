@@ -35,7 +35,7 @@ def main(argv):
         f'{path} does not exist; give the --workdir of a sweep (ohs-sweep '
         'writes results.sqlite there).')
   paths = workdir_report.write_workdir_report(_WORKDIR.value,
-                                           strategy=_STRATEGY.value)
+                                              strategy=_STRATEGY.value)
   print(paths.get('html', os.path.join(_WORKDIR.value, 'report',
                                        'index.html')))
   return 0

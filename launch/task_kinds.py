@@ -28,22 +28,25 @@ STAGE_ROLES = {TRAIN: 'learner', FQE: 'fqe', GT: 'actor', BOOTSTRAP: 'fqe',
 # `Task.from_lease` reads a leased task back.
 
 
+class _Payload:
+  """What every payload record shares: its JSON form."""
+
+  def to_json(self) -> Dict[str, Any]:
+    """Its fields as the store keeps them; an unset optional field left out."""
+    return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
 @dataclasses.dataclass(frozen=True)
-class CellPayload:
+class CellPayload(_Payload):
   """A `train` task: one grid cell."""
   cell_id: str
   algorithm: str
   hparams: Dict[str, Any]
   snapshot_steps: List[int]
 
-  def to_json(self) -> Dict[str, Any]:
-    return {'cell_id': self.cell_id, 'algorithm': self.algorithm,
-            'hparams': dict(self.hparams),
-            'snapshot_steps': [int(s) for s in self.snapshot_steps]}
-
 
 @dataclasses.dataclass(frozen=True)
-class PolicyPayload:
+class PolicyPayload(_Payload):
   """An `fqe`, `gt`, `model_ope` or `fqe_bootstrap` task: one policy.
 
   num_replicates: the bootstrap replicates (`fqe_bootstrap` only).
@@ -52,21 +55,12 @@ class PolicyPayload:
   path: str
   num_replicates: Optional[int] = None
 
-  def to_json(self) -> Dict[str, Any]:
-    out = {'policy_id': self.policy_id, 'path': self.path}
-    if self.num_replicates is not None:
-      out['num_replicates'] = int(self.num_replicates)
-    return out
-
 
 @dataclasses.dataclass(frozen=True)
-class ModelPayload:
+class ModelPayload(_Payload):
   """The `model` task: where the ensemble goes, its DynamicsConfig JSON."""
   dir: str
   config: Dict[str, Any]
-
-  def to_json(self) -> Dict[str, Any]:
-    return {'dir': self.dir, 'config': dict(self.config)}
 
 
 Payload = Union[CellPayload, PolicyPayload, ModelPayload]

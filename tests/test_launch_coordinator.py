@@ -9,6 +9,7 @@ import time
 import pytest
 
 from launch import coordinator as coordinator_lib
+from launch import task_kinds
 from launch import workdir_report
 from launch import grids
 from launch import nodes
@@ -622,3 +623,24 @@ def test_a_finished_sweep_from_before_the_model_gets_its_model_tasks(tmp_path):
   assert c2.is_finished()
   assert coordinator_lib.queue_model(c2._store, str(tmp_path),
                                      MODEL_CONFIG) == 0
+
+
+def test_a_leased_task_becomes_its_record_and_back():
+  """Task.from_lease reads each kind's payload as the coordinator stored it;
+  a key an earlier version stored and this one no longer knows is left out,
+  so an old workdir's tasks still load."""
+  bootstrap = task_kinds.PolicyPayload('p1', '/p/p1', 8)
+  task = task_kinds.Task.from_lease({
+      'task_id': 'fqe_bootstrap/p1', 'kind': task_kinds.BOOTSTRAP,
+      'payload': dict(bootstrap.to_json(), retired_key='x')})
+  assert task.payload == bootstrap and task.payload.num_replicates == 8
+  assert task_kinds.PolicyPayload('p1', '/p/p1').to_json() == {
+      'policy_id': 'p1', 'path': '/p/p1'}
+  cell = task_kinds.CellPayload('bc-a', 'bc', {'learning_rate': 1e-3},
+                                [1000, 3000])
+  assert task_kinds.Task.from_lease({
+      'task_id': 'train/bc-a', 'kind': task_kinds.TRAIN,
+      'payload': cell.to_json()}).payload == cell
+  with pytest.raises(TypeError):  # a payload missing a field is refused
+    task_kinds.Task.from_lease({'task_id': 'gt/p', 'kind': task_kinds.GT,
+                                'payload': {'policy_id': 'p'}})

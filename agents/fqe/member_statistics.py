@@ -45,7 +45,8 @@ class MemberStatistics:
 
   def __init__(self, critic: stacked.StackedCritic, policies: Sequence[object],
                dataset, next_actions, discount: float,
-               num_replicates: int = 1, chunk_size: int = statistics_lib.CHUNK_SIZE,
+               num_replicates: int = 1,
+               chunk_size: int = statistics_lib.CHUNK_SIZE,
                jit_compile: bool = True):
     """Prepares every policy's pi_p at the states the statistics need.
 
