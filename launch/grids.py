@@ -250,6 +250,12 @@ def tiny_grid() -> Grid:
              ('max_steps', 100), ('eval_every', 50), ('num_starts', 4)))
 
 
+# The pixel critic's ConvTorso learns from scratch, so it needs more updates
+# than the state critic's 2k-9k; 8k updates are 800 backups (0.99^800 is
+# 0.03%), the cap at which an unconverged fit stops.
+PIXEL_FQE_CAP = 8_000
+
+
 def pixels_grid() -> Grid:
   """cartpole_swingup_pixels at CPU size: 16 policies.
 
@@ -261,8 +267,11 @@ def pixels_grid() -> Grid:
   FQE 4 x 10, ground truth 16 x 1.2), more than 2 cores give in 45. A pixel
   learner step costs about 8 ConvTorso passes (agents/encoders.py), so its
   cost is about proportional to the batch.
-  FQE runs a fixed 2,000 updates at batch 32 (200 backups with the target
-  copied every 10), no bootstrap stage; sweeps of pixel tasks hand FQE out
+  FQE fits each policy at batch 32 until the convergence rule accepts it
+  (as the `cpu` grid's), at least 2,000 and at most PIXEL_FQE_CAP updates,
+  no bootstrap stage: a fixed 2,000 updates (200 backups) left the pixel
+  critic still falling (mean V(s0) 22.6 at 1,500, 18.8 at 2,000, against
+  actual values near 7.5; RESULTS.md). Sweeps of pixel tasks hand FQE out
   4 policies at a time (`coordinator.default_fqe_batch_size`), so with
   --num_fqe=2 it runs beside training. Ground truth: 5 episodes per policy
   of 5 s (500 steps) instead of 10 s: each step renders the camera (10-15
@@ -279,7 +288,8 @@ def pixels_grid() -> Grid:
                   'learning_rate': (1e-3, 1e-4),
                   'target_update_period': (10,), 'batch_size': (32,)},
           snapshot_steps=(1_000, 3_000)),
-      fqe=(('batch_size', 32), ('num_steps', 2_000)),
+      fqe=(('batch_size', 32), ('convergence_tolerance', 0.01),
+           ('num_steps', PIXEL_FQE_CAP)),
       gt_episodes=5,
       time_limit=5.0,
       bootstrap_candidates=0)
