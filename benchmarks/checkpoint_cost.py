@@ -46,11 +46,12 @@ def _fake_run(transitions: int, seed: int = 0):
   # pylint: disable=g-import-not-at-top
   import numpy as np
   from offline.generation import play
+  from offline import environments
   from offline import rlu_format
   from offline import specs
   # pylint: enable=g-import-not-at-top
   rng = np.random.default_rng(seed)
-  environment = specs.make_environment(TASK, seed=seed)
+  environment = environments.make_environment(TASK, seed=seed)
   agent = play.make_d4pg_agent(environment, seed, SAMPLES_PER_INSERT)
   state = agent.get_state()
   observation_size = state['replay/observation'].shape[1]
@@ -79,8 +80,8 @@ def _fake_run(transitions: int, seed: int = 0):
 def _measure(transitions: int, repeats: int):
   # pylint: disable=g-import-not-at-top
   from offline.generation import play
+  from offline import environments
   from offline.generation import run_checkpoint
-  from offline import specs
   # pylint: enable=g-import-not-at-top
   agent, environment, episodes = _fake_run(transitions)
   run_dir = tempfile.mkdtemp(prefix='ohs_checkpoint_cost_')
@@ -92,7 +93,7 @@ def _measure(transitions: int, repeats: int):
       saves.append(time.perf_counter() - start)
     size = sum(os.path.getsize(os.path.join(directory, name))
                for name in os.listdir(directory))
-    fresh_env = specs.make_environment(TASK, seed=0)
+    fresh_env = environments.make_environment(TASK, seed=0)
     fresh = play.make_d4pg_agent(fresh_env, 0, SAMPLES_PER_INSERT)
     start = time.perf_counter()
     run_checkpoint.restore(run_dir, fresh, fresh_env)

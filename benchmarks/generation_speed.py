@@ -54,16 +54,16 @@ def _timed(timers, name, fn):
   return wrapper
 
 
-def _instrument(play, specs, timers):
+def _instrument(play, environments, timers):
   """Wraps the agents' and environment's calls with timers."""
-  make_env = specs.make_environment
+  make_env = environments.make_environment
 
   def environment(*args, **kwargs):
     env = make_env(*args, **kwargs)
     env.step = _timed(timers, 'environment', env.step)
     return env
 
-  play.specs.make_environment = environment
+  play.environments.make_environment = environment
   make_new, make_old = play.make_d4pg_agent, play.make_acme_d4pg_agent
 
   def new_agent(*args, **kwargs):
@@ -96,13 +96,13 @@ def _play(behaviour, episodes, connection):
   """A child process: plays one run, one episode per 'go' from the parent."""
   # pylint: disable=g-import-not-at-top
   from offline.generation import play
-  from offline import specs
+  from offline import environments
   from offline.generation import synchronous_d4pg
   # pylint: enable=g-import-not-at-top
   if behaviour == 'd4pg':
     synchronous_d4pg.configure_tensorflow(threads=1)
   timers = collections.defaultdict(float)
-  _instrument(play, specs, timers)
+  _instrument(play, environments, timers)
 
   def on_episode(index, episode_return, length, seconds):
     parts = {k: round(timers[k], 4) for k in PARTS}

@@ -33,6 +33,7 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 
 from evaluation import ground_truth  # pylint: disable=g-import-not-at-top
+from offline import environments  # pylint: disable=g-import-not-at-top
 from offline import specs  # pylint: disable=g-import-not-at-top
 
 TASK = 'cartpole_swingup'
@@ -70,7 +71,7 @@ def time_environment_loop(policy, episodes, seed):
   import sonnet as snt
   # pylint: enable=g-import-not-at-top
   tic = time.perf_counter()
-  env = specs.make_environment(TASK, seed)
+  env = environments.make_environment(TASK, seed)
   network = snt.Sequential([tf2_utils.batch_concat, policy.pi_e])
   actor = actors.FeedForwardActor(network)
   returns = []
@@ -89,7 +90,7 @@ def time_environment_loop(policy, episodes, seed):
 def time_bare_physics(episodes, seed, bare):
   """env.step with a fixed action; `bare` skips the acme wrappers."""
   tic = time.perf_counter()
-  env = specs.make_environment(TASK, seed)
+  env = environments.make_environment(TASK, seed)
   action = np.zeros(env.action_spec().shape, np.float32)
   if bare:
     env = env.environment.environment  # The dm_control environment.

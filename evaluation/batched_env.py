@@ -29,6 +29,7 @@ import copy
 import numpy as np
 import tree
 
+from offline import environments
 from offline import specs
 
 
@@ -138,7 +139,7 @@ def task_slots(task, first_seed, time_limit, num_slots):
     offline.specs.UnknownTaskError: `task` is not a known task.
   """
   spec = specs.task_spec(task)  # Raises UnknownTaskError with the tasks.
-  factory = lambda s: specs.make_environment(task, s, time_limit)
+  factory = lambda s: environments.make_environment(task, s, time_limit)
   environment = factory(first_seed)
   bare = None if spec.has_images else unwrap_dm_control(environment)
   if bare is None:  # Pixels, or make_environment changed: the general path.
@@ -151,10 +152,10 @@ def task_slots(task, first_seed, time_limit, num_slots):
   observation_size = _observation_size(observation_spec)
   action_size = int(np.prod(action_spec.shape))
   # Copies are made before any reset, so each starts as a built one does.
-  environments = [control_env] + [
+  copies = [control_env] + [
       copy.deepcopy(control_env) for _ in range(num_slots - 1)]
   slots = [ControlSlot(e, keys, observation_size, action_size)
-           for e in environments]
+           for e in copies]
   return slots, CanonicalActions(action_spec)
 
 

@@ -25,6 +25,7 @@ from launch import program as program_lib
 from launch import results_store
 from launch import select_data
 from offline import dataset as dataset_lib
+from offline import environments
 from offline import specs
 from tests.sweep_fixtures import run_until_finished
 from tests.sweep_fixtures import shared_tiny_dataset
@@ -36,7 +37,7 @@ SIZE = specs.task_spec(TASK).observation_size  # 5: position (3), velocity (2)
 def _acme_policy(seed=0, scale=None, action_size=1):
   """An Acme D4PG-style policy network on dm_control's observation dict."""
   tf.random.set_seed(seed)
-  env_spec = acme_specs.make_environment_spec(specs.make_environment(TASK))
+  env_spec = acme_specs.make_environment_spec(environments.make_environment(TASK))
   layers = [tf2_utils.batch_concat,
             acme_networks.LayerNormMLP([16, 16], activate_final=True),
             snt.Linear(action_size)]

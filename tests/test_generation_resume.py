@@ -20,13 +20,13 @@ import pytest
 import tensorflow as tf
 
 from offline.generation import assembly
+from offline import environments
 from offline import errors
 from offline.generation import play
 from offline.generation import config as generation_config
 from offline.generation import runs as generation_runs
 from offline.generation import run_cache
 from offline.generation import run_checkpoint
-from offline import specs
 from offline.generation import synchronous_d4pg
 
 pytestmark = pytest.mark.heavy  # its fixture generates and interrupts a D4PG run
@@ -145,7 +145,7 @@ class GenerationResumeTest(absltest.TestCase):
     shutil.copytree(self.interrupted_run, self.run_dir)
 
   def _fresh_agent(self):
-    environment = specs.make_environment(TASK, seed=CONFIG.run_seed(0),
+    environment = environments.make_environment(TASK, seed=CONFIG.run_seed(0),
                                          time_limit=CONFIG.time_limit)
     agent = play.make_d4pg_agent(
         environment, CONFIG.run_seed(0),

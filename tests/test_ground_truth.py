@@ -12,6 +12,7 @@ import pytest
 
 from evaluation import batched_env
 from evaluation import ground_truth
+from offline import environments
 from offline import specs
 
 CARTPOLE = 'cartpole_swingup'
@@ -67,7 +68,7 @@ def _reference_returns(policy_fn, task, seeds, discount, time_limit):
   """The naive loop: one fresh wrapped environment per episode."""
   discounted, undiscounted = [], []
   for seed in seeds:
-    env = specs.make_environment(task, seed, time_limit)
+    env = environments.make_environment(task, seed, time_limit)
     timestep = env.reset()
     g, u, weight = 0.0, 0.0, 1.0
     while not timestep.last():
@@ -161,7 +162,7 @@ def test_policy_sees_flat_sorted_float32_observations():
 
   ground_truth.ground_truth_return(policy, CARTPOLE, num_episodes=1,
                                    time_limit=0.1)
-  env = specs.make_environment(CARTPOLE, SEED, 0.1)
+  env = environments.make_environment(CARTPOLE, SEED, 0.1)
   first = specs.flatten_observation(env.reset().observation)
   assert seen[0].dtype == np.float32 and seen[0].shape == (1, 5)
   np.testing.assert_array_equal(seen[0][0], first)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from evaluation import ground_truth
+from offline import environments
 from offline import specs
 
 
@@ -22,7 +23,7 @@ def test_fast_path_equals_fresh_wrapped_environments(task):
   fast = ground_truth.ground_truth_return(policy, task, **kwargs)
   # One freshly built, acme-wrapped environment per episode (seed + i).
   fresh = ground_truth.ground_truth_return(
-      policy, task, environment_factory=lambda s: specs.make_environment(
+      policy, task, environment_factory=lambda s: environments.make_environment(
           task, s, time_limit), **kwargs)
   np.testing.assert_array_equal(fast.discounted_returns,
                                 fresh.discounted_returns)

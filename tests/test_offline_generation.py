@@ -20,6 +20,7 @@ import tensorflow as tf
 from offline.generation import assembly
 from offline import dataset as dataset_lib
 from offline.generation import dataset_cache
+from offline import environments
 from offline import errors
 from offline.generation import play
 from offline.generation import config as generation_config
@@ -104,7 +105,7 @@ class GenerationTest(absltest.TestCase):
           kept, specs.flatten_observation(
               {k: v[0] for k, v in episode.observations.items()}))
     # Each initial state is the seeded environment's reset state.
-    env = specs.make_environment(TASK, seed=7, time_limit=0.1)
+    env = environments.make_environment(TASK, seed=7, time_limit=0.1)
     np.testing.assert_allclose(
         ev.initial_observations[0],
         specs.flatten_observation(env.reset().observation), rtol=1e-6)

@@ -21,6 +21,7 @@ import tensorflow as tf
 import tree
 
 from offline import dataset as dataset_lib
+from offline import environments
 from offline import errors
 from offline import frames as frames_lib
 from offline import rlu_format
@@ -358,7 +359,7 @@ class PixelEnvironmentTest(_TempDirTest):
 
   def _check_environment(self, task):
     spec = specs.task_spec(task)
-    env = specs.make_environment(task, seed=1, time_limit=0.1)
+    env = environments.make_environment(task, seed=1, time_limit=0.1)
     self.assertEqual(env.action_spec().shape, (spec.action_size,))
     np.testing.assert_array_equal(env.action_spec().minimum, -1.)
     np.testing.assert_array_equal(env.action_spec().maximum, 1.)
@@ -403,8 +404,8 @@ class PixelEnvironmentTest(_TempDirTest):
     self.assertLessEqual(diff.max(), 2)
 
   def test_no_render_clean_up_error_at_exit(self):
-    code = ('from offline import specs\n'
-            'env = specs.make_environment("humanoid_corridor", 0, 0.06)\n'
+    code = ('from offline import environments\n'
+            'env = environments.make_environment("humanoid_corridor", 0, 0.06)\n'
             'env.reset()\n')
     result = subprocess.run([sys.executable, '-c', code], capture_output=True,
                             text=True, check=False, timeout=120,

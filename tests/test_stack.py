@@ -13,6 +13,7 @@ import pytest
 
 from launch import lp_utils
 from launch import smoke
+from offline import environments
 from offline import specs
 
 class StackTest(absltest.TestCase):
@@ -43,7 +44,7 @@ class StackTest(absltest.TestCase):
     self.assertNotIn('libcudart', child_stderr)
 
   def test_cartpole_swingup_steps(self):
-    env = specs.make_environment('cartpole_swingup', seed=0)
+    env = environments.make_environment('cartpole_swingup', seed=0)
     timestep = env.reset()
     flat = specs.flatten_observation(timestep.observation)
     self.assertEqual(flat.shape, (5,))

@@ -22,8 +22,8 @@ DEFAULT_ROLLOUT_BATCH = 16
 
 def episode_steps(task: str, time_limit: Optional[float] = None) -> int:
   """Steps (rewards) of one episode of the task, as ground truth runs it."""
-  from offline import specs  # pylint: disable=g-import-not-at-top
-  env = specs.make_environment(task, seed=0, time_limit=time_limit)
+  from offline import environments  # pylint: disable=g-import-not-at-top
+  env = environments.make_environment(task, seed=0, time_limit=time_limit)
   spec = env.action_spec()
   action = np.zeros(spec.shape, spec.dtype)
   timestep, steps = env.reset(), 0

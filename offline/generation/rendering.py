@@ -25,6 +25,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from offline import dataset_metadata
+from offline import environments
 from offline import errors
 from offline import rlu_format
 from offline import specs
@@ -50,7 +51,7 @@ class CartpoleRenderer:
     (self._key,) = spec.image_keys
     self._height, self._width, _ = spec.observation_shapes[self._key]
     self._physics = suite.load(spec.domain, spec.task).physics
-    specs.free_rendering_at_exit(self._physics)
+    environments.free_rendering_at_exit(self._physics)
 
   def render(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """uint8 [T, H, W, 3] frames of T observations."""
@@ -204,8 +205,8 @@ def live_frames(seed: int, actions: np.ndarray,
                 time_limit: Optional[float] = None):
   """(state observations, live pixel frames) of one episode played twice
   with the same seed and actions: for checking `CartpoleRenderer`."""
-  state_env = specs.make_environment('cartpole_swingup', seed, time_limit)
-  pixel_env = specs.make_environment('cartpole_swingup_pixels', seed,
+  state_env = environments.make_environment('cartpole_swingup', seed, time_limit)
+  pixel_env = environments.make_environment('cartpole_swingup_pixels', seed,
                                      time_limit)
   ts, tp = state_env.reset(), pixel_env.reset()
   position, velocity, frames = [], [], []
