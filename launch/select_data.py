@@ -3,7 +3,7 @@
 `ohs-select`, the live selector and the report all need the same arrays of a
 sweep: which policies, their OPE estimates (V(s0) of the last FQE fit, the
 statistics table's source 'ope'), their snapshots' actions on shared dataset
-states (evaluation/policy_kernel.py, cached in WORKDIR/selection/) and, for
+states (evaluation/policy_actions.py, cached in WORKDIR/selection/) and, for
 replay, their stored ground-truth returns. This module reads them from
 results.sqlite once, in one order (by policy id).
 """
@@ -16,7 +16,7 @@ from absl import logging
 import numpy as np
 
 from common import critics
-from evaluation import policy_kernel
+from evaluation import policy_actions
 from evaluation.active import replay as selection_replay
 from launch import results_store
 
@@ -46,7 +46,7 @@ class WorkdirPolicies:
 
   def actions(self, workdir: str) -> np.ndarray:
     """[S, P, A] actions on the sweep's fixed state sample (cached)."""
-    return policy_kernel.workdir_actions(workdir, self.policy_ids, self.paths,
+    return policy_actions.workdir_actions(workdir, self.policy_ids, self.paths,
                                          self.dataset_path, self.task)
 
   def true_values(self) -> Optional[np.ndarray]:
@@ -148,16 +148,16 @@ def attach_data_distances(workdir: str, policies: List[dict],
            if p.get('data_distance') is not None}
   if all(p['policy_id'] in known for p in policies if p.get('path')):
     return None
-  known = {**policy_kernel.cached_data_distances(workdir), **known}
+  known = {**policy_actions.cached_data_distances(workdir), **known}
   missing = [p for p in policies
              if p.get('path') and p['policy_id'] not in known]
   problem = None
   if missing and compute and dataset_path and task:
     try:  # fills the cache with the missing policies' actions
-      policy_kernel.workdir_actions(
+      policy_actions.workdir_actions(
           workdir, [p['policy_id'] for p in missing],
           [p['path'] for p in missing], dataset_path, task)
-      known = {**policy_kernel.cached_data_distances(workdir), **known}
+      known = {**policy_actions.cached_data_distances(workdir), **known}
     except Exception as e:  # pylint: disable=broad-except
       # Never the report's end: a missing dataset, a snapshot TF cannot load.
       # The report is shared, so its sentence names no machine path; the

@@ -19,7 +19,7 @@ import tensorflow as tf
 
 from agents import external
 from agents import snapshots
-from evaluation import policy_kernel
+from evaluation import policy_actions
 from launch import grids
 from launch import program as program_lib
 from launch import results_store
@@ -221,7 +221,7 @@ class ExternalSweepTest(absltest.TestCase):
     chosen = select_data.workdir_policies(store)
     replay = select_data.replay_policy_set(config.workdir, chosen)
     self.assertEqual(replay.actions.shape[1:], (3, 1))
-    cached = policy_kernel.cached_data_distances(config.workdir)
+    cached = policy_actions.cached_data_distances(config.workdir)
     for p in policies_out:
       self.assertAlmostEqual(cached[p['policy_id']], p['data_distance'],
                              places=6)

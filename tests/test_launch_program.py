@@ -9,7 +9,7 @@ from absl.testing import absltest
 import numpy as np
 import pytest
 
-from evaluation import policy_kernel
+from evaluation import policy_actions
 from launch import grids
 from launch import program as program_lib
 from launch import results_store
@@ -141,10 +141,10 @@ class SweepProgramTest(absltest.TestCase):
                        grid.bootstrap_replicates)
     # The FQE nodes measured each policy's distance from the data, as the
     # policy kernel's cache measures it on the same states.
-    policy_kernel.workdir_actions(
+    policy_actions.workdir_actions(
         config.workdir, [p['policy_id'] for p in policies],
         [p['path'] for p in policies], dataset.path, 'cartpole_swingup')
-    cached = policy_kernel.cached_data_distances(config.workdir)
+    cached = policy_actions.cached_data_distances(config.workdir)
     for p in policies:
       self.assertAlmostEqual(p['data_distance'], cached[p['policy_id']],
                              places=6)

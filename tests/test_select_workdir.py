@@ -20,6 +20,7 @@ import pytest
 
 from agents import snapshots
 from agents import training
+from evaluation import policy_actions
 from evaluation import policy_kernel
 from launch import results_store
 from launch import workdir_report
@@ -117,7 +118,7 @@ def test_data_distances_are_computed_once_per_policy_and_match_by_hand(
   first = [dict(p) for p in policies[:2]]
   assert select_data.attach_data_distances(
       work, first, config['dataset']['path'], TASK) is None
-  cache = os.path.join(work, policy_kernel.ACTIONS_FILE)
+  cache = os.path.join(work, policy_actions.ACTIONS_FILE)
   with np.load(cache) as data:
     assert data['actions'].shape[1] == 2
   # A mid-sweep report reads the cache only: the third is unknown.
