@@ -24,7 +24,7 @@ deterministic:
   (a constant resample for Spearman) are dropped.
 """
 
-from typing import Dict, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy import stats as scipy_stats
@@ -245,3 +245,12 @@ def bootstrap_intervals(statistic, actual, ks: Sequence[int] = DEFAULT_K,
           k: _interval(_rowwise_normalized_regret(
               sample_statistic, sample_actual, k), confidence) for k in ks},
   }
+
+
+def split_halves(returns: Optional[Sequence[float]]) -> Optional[List[float]]:
+  """[mean of the even, mean of the odd] episodes' returns (the report's
+  split-half check of the ground truth); None for fewer than 2 returns."""
+  if not returns or len(returns) < 2:
+    return None
+  even, odd = list(returns[0::2]), list(returns[1::2])
+  return [sum(even) / len(even), sum(odd) / len(odd)]

@@ -15,7 +15,9 @@ import time
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional
 from typing import Sequence
 
+from agents.fqe import bootstrap
 from common import critics
+from evaluation import metrics
 
 PENDING, LEASED, DONE, FAILED = 'pending', 'leased', 'done', 'failed'
 
@@ -32,34 +34,6 @@ BOOTSTRAP_SOURCE = 'ope_bootstrap'
 # one row {'distance': d} per policy; report policies carry it as
 # `data_distance`.
 DATA_SOURCE = 'data'
-# The keys a candidate's bootstrap lends its 'ope' statistics.
-_BOOTSTRAP_KEYS = ('v_s0_std', 'v_s0_replicates', 'num_replicates',
-                   'confidence')
-
-
-def with_bootstrap(ope: Mapping[str, Any],
-                   boot: Mapping[str, Any]) -> Dict[str, Any]:
-  """A candidate's 'ope' statistics with its bootstrap's spread.
-
-  V(s0) stays the screen's estimate (FQE on the whole dataset, the one every
-  policy has, so rankings compare like with like); the bootstrap gives its
-  standard deviation and the normal interval around it, v_s0 +- z std with
-  z from the bootstrap's confidence. The bootstrap's own mean and steps are
-  kept as `v_s0_bootstrap_mean` and `bootstrap_fqe_steps`.
-  """
-  from agents.fqe import bootstrap  # pylint: disable=g-import-not-at-top
-  out = dict(ope)
-  out.update({k: boot.get(k) for k in _BOOTSTRAP_KEYS})
-  out['v_s0_bootstrap_mean'] = boot.get('v_s0')
-  out['bootstrap_fqe_steps'] = boot.get('fqe_steps')
-  out['bootstrap_converged'] = boot.get('converged')
-  std, value = boot.get('v_s0_std'), ope.get('v_s0')
-  if std is not None and value is not None:
-    out['v_s0_ci'] = bootstrap.normal_interval(value, std,
-                                               float(boot['confidence']))
-  return out
-
-
 def results_path(workdir: str) -> str:
   """WORKDIR/results.sqlite, the one home of the results database's name."""
   return os.path.join(workdir, RESULTS_FILE)
@@ -98,18 +72,6 @@ CREATE TABLE IF NOT EXISTS online_episodes (
   step INTEGER PRIMARY KEY, policy_id TEXT NOT NULL, seed INTEGER NOT NULL,
   discounted_return REAL NOT NULL, created REAL NOT NULL);
 """
-
-
-def _halves(gt: Optional[Mapping[str, Any]]) -> Optional[List[float]]:
-  """Mean discounted return of the even and of the odd ground-truth episodes
-  (the report's split-half check of the ground truth), None below 2."""
-  if not gt:
-    return None
-  returns = json.loads(gt['result']).get('discounted_returns') or []
-  if len(returns) < 2:
-    return None
-  return [sum(returns[0::2]) / len(returns[0::2]),
-          sum(returns[1::2]) / len(returns[1::2])]
 
 
 class WorkdirConfigError(ValueError):
@@ -457,7 +419,8 @@ class ResultsStore:
           'distance')
       boot = sources.pop(BOOTSTRAP_SOURCE, None)
       if boot is not None and sources.get(critics.OPE):
-        sources[critics.OPE] = with_bootstrap(sources[critics.OPE], boot)
+        sources[critics.OPE] = bootstrap.with_bootstrap(
+            sources[critics.OPE], boot)
     truth = {r['policy_id']: r for r in self._query(
         'SELECT * FROM ground_truth')}
     out = []
@@ -473,7 +436,9 @@ class ResultsStore:
           'actual_value': gt['mean'] if gt else None,
           'actual_value_stderr': gt['stderr'] if gt else None,
           'gt_episodes': gt['episodes'] if gt else 0,
-          'actual_value_halves': _halves(gt),
+          'actual_value_halves': metrics.split_halves(
+              json.loads(gt['result']).get('discounted_returns')
+              if gt else None),
           'statistics': stats.get(row['policy_id'], {}),
           'data_distance': distances.get(row['policy_id']),
       })

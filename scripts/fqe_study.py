@@ -38,6 +38,7 @@ from common import quiet
 
 quiet.configure()
 from agents import fqe
+from agents.fqe import bootstrap
 from agents import snapshots
 from evaluation.report import json_file as report_json
 from launch import coordinator
@@ -89,7 +90,7 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates,
     boot_seconds = time.time() - start
     for i, result in zip(chosen, boot):
       stats = policies[i]['statistics']
-      stats['ope'] = results_store.with_bootstrap(stats['ope'],
+      stats['ope'] = bootstrap.with_bootstrap(stats['ope'],
                                                   result.statistics or {})
   report = report_json.build_report(
       {'task': run['task'], 'grid': run.get('grid'),

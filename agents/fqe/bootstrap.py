@@ -15,7 +15,7 @@ Resamples depend on (seed, replicate) only and are the same for every
 policy, so policies are compared on the same resamples.
 """
 
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 from scipy import stats as scipy_stats
@@ -130,4 +130,30 @@ def policy_statistics(member_stats: Sequence[Dict[str, Any]],
   """
   out = _mean_statistics(member_stats)
   out.update(estimate(replicate_v_s0, confidence))
+  return out
+
+
+# The keys a candidate's bootstrap lends its 'ope' statistics.
+_BOOTSTRAP_KEYS = ('v_s0_std', 'v_s0_replicates', 'num_replicates',
+                   'confidence')
+
+
+def with_bootstrap(ope: Mapping[str, Any],
+                   boot: Mapping[str, Any]) -> Dict[str, Any]:
+  """A candidate's 'ope' statistics with its bootstrap's spread.
+
+  V(s0) stays the screen's estimate (FQE on the whole dataset, the one every
+  policy has, so rankings compare like with like); the bootstrap gives its
+  standard deviation and the normal interval around it, v_s0 +- z std with
+  z from the bootstrap's confidence. The bootstrap's own mean and steps are
+  kept as `v_s0_bootstrap_mean` and `bootstrap_fqe_steps`.
+  """
+  out = dict(ope)
+  out.update({k: boot.get(k) for k in _BOOTSTRAP_KEYS})
+  out['v_s0_bootstrap_mean'] = boot.get('v_s0')
+  out['bootstrap_fqe_steps'] = boot.get('fqe_steps')
+  out['bootstrap_converged'] = boot.get('converged')
+  std, value = boot.get('v_s0_std'), ope.get('v_s0')
+  if std is not None and value is not None:
+    out['v_s0_ci'] = normal_interval(value, std, float(boot['confidence']))
   return out
