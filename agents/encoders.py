@@ -266,9 +266,8 @@ def example_observation(task_spec_or_observation_spec, batch: int = 1):
   Accepts what `make_encoder` accepts, or an int O (zeros [batch, O]
   float32, the flat observations of a state task).
   """
-  if isinstance(task_spec_or_observation_spec, (int, np.integer)):
-    return tf.zeros([batch, int(task_spec_or_observation_spec)], tf.float32)
-  spec = observation_spec_of(task_spec_or_observation_spec)
+  spec = observation_spec_of(
+      specs.flat_observation_spec(task_spec_or_observation_spec))
 
   def zeros(leaf):
     shape, dtype = _leaf_shape_dtype(leaf)

@@ -51,8 +51,7 @@ def spec_to_json(observation_spec) -> Any:
   Accepts dm_env Arrays (`TaskSpec.observation_spec()`), tf.TensorSpecs with
   a leading None batch axis, or an int O (a flat float32 [O] observation).
   """
-  if isinstance(observation_spec, (int, np.integer)):
-    return {'shape': [int(observation_spec)], 'dtype': 'float32'}
+  observation_spec = specs.flat_observation_spec(observation_spec)
 
   def leaf(spec):
     if isinstance(spec, tf.TensorSpec):  # [None, ...]: drop the batch axis.

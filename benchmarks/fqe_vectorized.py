@@ -261,9 +261,10 @@ def main():
   parser.add_argument('--quick', action='store_true',
                       help='Fewer steps and transitions (under 2 minutes).')
   parser.add_argument('--output', default=OUT, help='Where the JSON goes.')
-  parser.add_argument('--sizes', default='2x64,2x256',
+  parser.add_argument('--sizes', default=None,
                       help='Critic sizes to run, comma-separated (2x64 first '
-                           'is the headline).')
+                           'is the headline; default 2x64 with --quick, '
+                           'else 2x64,2x256).')
   parser.add_argument('--skip_stability', action='store_true',
                       help='Leave out the off-policy stability check.')
   parser.add_argument('--threads', type=int, default=1,
@@ -276,13 +277,13 @@ def main():
     dataset = make_dataset(20, 500)
     seconds = 1.5
     # size: (num_steps, sequential runs timed)
-    plan = {'2x64': (500, 4), '2x256': (100, 1)}
+    plan = {'2x64': (500, 2), '2x256': (100, 1)}
   else:
     dataset = make_dataset(100, 1000)
     seconds = 10.0
     default_steps = fqe.FQEConfig().num_steps
     plan = {'2x64': (default_steps, 16), '2x256': (default_steps, 16)}
-  sizes = args.sizes.split(',')
+  sizes = (args.sizes or ('2x64' if args.quick else '2x64,2x256')).split(',')
   unknown = [size for size in sizes if size not in plan]
   if unknown or sizes[0] != '2x64':
     parser.error(f'--sizes={args.sizes}: give 2x64 first, then optionally '

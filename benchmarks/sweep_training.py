@@ -1,6 +1,6 @@
 """Learner speed inside a real sweep against the same learner alone, in one run.
 
-  python benchmarks/sweep_training.py --quick   # 1 learner node, 1 cell of 3k steps
+  python benchmarks/sweep_training.py --quick   # 1 learner node, 1 cell of 1.5k steps
   python benchmarks/sweep_training.py           # also 2 learner nodes (2 cells of 20k),
                                                 # and evaluation at niceness 0
 
@@ -53,9 +53,10 @@ RESULT = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'results',
                       'sweep_training.json')
 
 
-def make_grid(algorithms, max_steps: int) -> grids.Grid:
+def make_grid(algorithms, max_steps: int, model=()) -> grids.Grid:
   """Cells at hidden 64, 1 block (the long grid's networks), snapshotted
-  early and at the end so that evaluation tasks exist while they train."""
+  early and at the end so that evaluation tasks exist while they train;
+  `model`: the dynamics model's settings (the defaults when empty)."""
   return grids.Grid(
       name='sweep_training',
       cells=grids.make_cells(
@@ -63,7 +64,8 @@ def make_grid(algorithms, max_steps: int) -> grids.Grid:
           shared={'hidden_size': (64,), 'num_blocks': (1,),
                   'learning_rate': (1e-4,)},
           snapshot_steps=(max_steps // 6, max_steps // 2, max_steps)),
-      fqe=(('num_steps', 500),), gt_episodes=3, bootstrap_candidates=0)
+      fqe=(('num_steps', 500),), gt_episodes=3, bootstrap_candidates=0,
+      model=tuple(model))
 
 
 def csv_rate(cell_dir: str) -> float:
@@ -137,14 +139,19 @@ def alone(dataset: str, grid: grids.Grid, root: str):
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument('--quick', action='store_true',
-                      help='1 learner node, 1 cell of 3k updates (about 2 min)')
+                      help='1 learner node, 1 cell of 1.5k updates (under 2 '
+                           'minutes)')
   args = parser.parse_args()
   tmp = tempfile.mkdtemp(prefix='ohs-bench-sweep-training-')
   dataset = os.path.join(tmp, 'dataset')
   make_dataset.make_dataset(make_dataset.GenerationConfig(
       task=TASK, episodes=20, runs=1, behaviour='random'), dataset,
                             progress=False)
-  one = make_grid(['d4pg'], 3_000 if args.quick else 20_000)
+  # --quick: a cell of 1,500 updates and a model fit of 1,000, so the run
+  # (two trainings, a sweep's start-up and its evaluation) ends within 2
+  # minutes; the model still fits beside the learner, as in every sweep.
+  one = (make_grid(['d4pg'], 1_500, model=(('max_steps', 1_000),))
+         if args.quick else make_grid(['d4pg'], 20_000))
   baseline = alone(dataset, one, os.path.join(tmp, 'alone'))
   runs = {'1_learner': in_sweep(dataset, one, os.path.join(tmp, 'one'),
                                 niceness=19, nodes_per_group=1)}

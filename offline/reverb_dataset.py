@@ -52,8 +52,7 @@ MODES = ('local', 'stream')
 
 def _observation_signature(observation, leading) -> Any:
   """TensorSpecs of observations: an int (flat float32) or a task spec."""
-  if isinstance(observation, (int, np.integer)):
-    return tf.TensorSpec(leading + (int(observation),), tf.float32)
+  observation = specs.flat_observation_spec(observation)
   if isinstance(observation, str):
     observation = specs.task_spec(observation)
   if isinstance(observation, specs.TaskSpec):

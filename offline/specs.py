@@ -121,7 +121,7 @@ class TaskSpec:
     from dm_env import specs as dm_specs  # pylint: disable=g-import-not-at-top
     state = dm_specs.Array((self.state_size,), np.float32, STATE_KEY)
     if not self.has_images:
-      return dm_specs.Array((self.state_size,), np.float32, 'observation')
+      return flat_observation_spec(self.state_size)
     spec = {k: dm_specs.Array(tuple(self.observation_shapes[k]), np.uint8, k)
             for k in self.image_keys}
     if self.state_keys:
@@ -276,6 +276,20 @@ def task_spec(name: str) -> TaskSpec:
 def all_task_names() -> Tuple[str, ...]:
   """The catalogue's tasks and every suite task, sorted, without repeats."""
   return tuple(sorted(set(TASKS) | set(suite_task_names())))
+
+
+def flat_observation_spec(observation_spec) -> Any:
+  """The spec of flat observations of size O, for an int O; else itself.
+
+  Where an API takes "an int O or a spec", the int means a state task's
+  observations: one float32 [O] vector per step, the dm_env Array that
+  `TaskSpec.observation_spec()` gives every state task. Converting it here
+  lets the rest of such a function handle specs only.
+  """
+  if isinstance(observation_spec, (int, np.integer)):
+    from dm_env import specs as dm_specs  # pylint: disable=g-import-not-at-top
+    return dm_specs.Array((int(observation_spec),), np.float32, 'observation')
+  return observation_spec
 
 
 def spec_json(observation_spec, leaf=None) -> Any:

@@ -15,6 +15,7 @@ from acme.utils import loggers
 import numpy as np
 import tensorflow as tf
 
+from agents import encoders
 from agents import networks
 from agents import statistics as statistics_lib
 from agents.fqe import bootstrap
@@ -23,6 +24,7 @@ from agents.fqe import convergence
 from agents.fqe import errors
 from agents.fqe import learning
 from agents.fqe import policies as policies_lib
+from offline import specs
 
 
 @dataclasses.dataclass
@@ -280,8 +282,8 @@ def critic_q_fn(critic: networks.Critic, observation_spec,
       TensorSpec nest of nested ones (uint8 images stay uint8).
     action_size: A.
   """
-  if isinstance(observation_spec, (int, np.integer)):
-    observation_spec = tf.TensorSpec([None, observation_spec], tf.float32)
+  observation_spec = encoders.observation_tensor_spec(
+      specs.flat_observation_spec(observation_spec))
   mean = tf.function(critic.mean, input_signature=[
       observation_spec, tf.TensorSpec([None, action_size], tf.float32)])
 
