@@ -172,5 +172,19 @@ class BootstrapTest(absltest.TestCase):
         scipy_stats.rankdata(statistic, axis=1))
 
 
+class SplitHalvesTest(absltest.TestCase):
+
+  def test_even_and_odd_episodes_by_hand(self):
+    # Episodes 0, 2 (1 and 5) and 1, 3 (3 and 7).
+    self.assertEqual(metrics.split_halves([1.0, 3.0, 5.0, 7.0]), [3.0, 5.0])
+    # An odd count gives the even half one more episode: (1 + 3) / 2 and 2.
+    self.assertEqual(metrics.split_halves([1.0, 2.0, 3.0]), [2.0, 2.0])
+
+  def test_fewer_than_two_returns_have_no_halves(self):
+    self.assertIsNone(metrics.split_halves([4.0]))
+    self.assertIsNone(metrics.split_halves([]))
+    self.assertIsNone(metrics.split_halves(None))
+
+
 if __name__ == '__main__':
   absltest.main()

@@ -97,3 +97,13 @@ def test_every_command_runs_on_a_suite_task_outside_the_catalogue(tmp_path):
       f'--output={tmp_path / "fqe"}', '--num_steps=20',
       '--hidden_size=16').stdout)
   assert np.isfinite(fqe['v_s0']) and fqe['fqe_steps'] == 20
+
+
+def test_an_int_observation_size_is_the_state_tasks_spec():
+  spec = specs.flat_observation_spec(5)
+  assert (spec.shape, spec.dtype, spec.name) == ((5,), np.float32,
+                                                 'observation')
+  cartpole = specs.task_spec('cartpole_swingup').observation_spec()
+  assert specs.flat_observation_spec(cartpole) is cartpole
+  assert specs.flat_observation_spec(
+      int(cartpole.shape[0])) == cartpole
