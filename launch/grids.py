@@ -261,8 +261,8 @@ def pixels_grid() -> Grid:
 
   8 cells (2 BC, 4 CRR, 2 D4PG: learning rates 1e-3/1e-4, CRR betas
   0.1/10), hidden 64 with one block, snapshotted at the `cpu` grid's 1k and
-  3k learner steps, at batch 32. With FQE to convergence a sweep takes
-  about 2.5 hours on 2 cores with --num_learners=2 --num_fqe=2 (training
+  3k learner steps, at batch 32. With FQE to convergence a sweep took
+  122 minutes on 2 cores with --num_learners=2 --num_fqe=2 (training
   35 minutes, each 4-policy FQE fit 6,000-8,000 updates at about 270 a
   minute; RESULTS.md); with a fixed 2,000 FQE updates it took 32 minutes.
   At batch 64 with 10 ground-truth
