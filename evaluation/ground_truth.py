@@ -3,8 +3,8 @@
 The actual value of a policy (paper section 2.2) is its expected discounted
 return from the environment's initial-state distribution, estimated here from
 N episodes (the paper uses 100). Episode i runs in the environment of
-`offline.environments.make_environment(task, seed + i, time_limit)`, so results are
-reproducible, seeds are recorded, and ground-truth seeds (from
+`offline.environments.make_environment(task, seed + i, time_limit)`, so
+results are reproducible, seeds are recorded, and ground-truth seeds (from
 `offline.specs.GROUND_TRUTH_SEED_BASE` up) never meet the dataset's (below
 1_000_000).
 

@@ -15,8 +15,6 @@ from typing import Sequence
 import numpy as np
 
 from evaluation import policy_kernel
-from evaluation.policy_kernel import DEFAULT_NUM_STATES
-from evaluation.policy_kernel import DEFAULT_STATE_SEED
 
 ACTIONS_FILE = os.path.join('selection', 'actions.npz')
 
@@ -46,8 +44,9 @@ def _read_cache(path: str):
 
 def workdir_actions(workdir: str, policy_ids: Sequence[str],
                     paths: Sequence[str], dataset_path: str, task: str,
-                    num_states: int = DEFAULT_NUM_STATES,
-                    seed: int = DEFAULT_STATE_SEED) -> np.ndarray:
+                    num_states: int = policy_kernel.DEFAULT_NUM_STATES,
+                    seed: int = policy_kernel.DEFAULT_STATE_SEED
+                    ) -> np.ndarray:
   """The [S, P, A] actions of a sweep's policies, cached in the workdir.
 
   The cache (WORKDIR/selection/actions.npz) holds `actions`, `policy_ids`,
@@ -79,7 +78,8 @@ def workdir_actions(workdir: str, policy_ids: Sequence[str],
   if missing:
     from offline import dataset as dataset_lib  # pylint: disable=g-import-not-at-top
     dataset = dataset_lib.load_dataset(dataset_path, task)
-    states, data_actions = policy_kernel.data_sample(dataset.transitions, num_states, seed)
+    states, data_actions = policy_kernel.data_sample(dataset.transitions,
+                                                     num_states, seed)
     new = snapshot_actions([paths[i] for i in missing], states)
     new_ids = [policy_ids[i] for i in missing]
     if cached_actions is None:
@@ -102,4 +102,5 @@ def cached_data_distances(workdir: str) -> dict:
   if cached is None or cached[2] is None:
     return {}
   ids, actions, data_actions = cached
-  return dict(zip(ids, policy_kernel.data_distances(actions, data_actions).tolist()))
+  distances = policy_kernel.data_distances(actions, data_actions)
+  return dict(zip(ids, distances.tolist()))

@@ -46,8 +46,9 @@ class WorkdirPolicies:
 
   def actions(self, workdir: str) -> np.ndarray:
     """[S, P, A] actions on the sweep's fixed state sample (cached)."""
-    return policy_actions.workdir_actions(workdir, self.policy_ids, self.paths,
-                                         self.dataset_path, self.task)
+    return policy_actions.workdir_actions(workdir, self.policy_ids,
+                                          self.paths, self.dataset_path,
+                                          self.task)
 
   def true_values(self) -> Optional[np.ndarray]:
     """Mean ground-truth return per policy, or None unless all have one."""

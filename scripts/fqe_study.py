@@ -91,7 +91,7 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates,
     for i, result in zip(chosen, boot):
       stats = policies[i]['statistics']
       stats['ope'] = bootstrap.with_bootstrap(stats['ope'],
-                                                  result.statistics or {})
+                                              result.statistics or {})
   report = report_json.build_report(
       {'task': run['task'], 'grid': run.get('grid'),
        'discount': run['discount'], 'dataset': run['dataset']},

@@ -37,7 +37,8 @@ SIZE = specs.task_spec(TASK).observation_size  # 5: position (3), velocity (2)
 def _acme_policy(seed=0, scale=None, action_size=1):
   """An Acme D4PG-style policy network on dm_control's observation dict."""
   tf.random.set_seed(seed)
-  env_spec = acme_specs.make_environment_spec(environments.make_environment(TASK))
+  env_spec = acme_specs.make_environment_spec(
+      environments.make_environment(TASK))
   layers = [tf2_utils.batch_concat,
             acme_networks.LayerNormMLP([16, 16], activate_final=True),
             snt.Linear(action_size)]

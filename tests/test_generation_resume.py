@@ -145,8 +145,8 @@ class GenerationResumeTest(absltest.TestCase):
     shutil.copytree(self.interrupted_run, self.run_dir)
 
   def _fresh_agent(self):
-    environment = environments.make_environment(TASK, seed=CONFIG.run_seed(0),
-                                         time_limit=CONFIG.time_limit)
+    environment = environments.make_environment(
+        TASK, seed=CONFIG.run_seed(0), time_limit=CONFIG.time_limit)
     agent = play.make_d4pg_agent(
         environment, CONFIG.run_seed(0),
         min_replay_size=CONFIG.min_replay_size)

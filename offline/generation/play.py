@@ -176,7 +176,8 @@ def run_episodes(task: str,
         'learns from flat state); use --behaviour=random, or for '
         'cartpole_swingup_pixels --from_state_dataset to render a state '
         'dataset\'s episodes.')
-  environment = environments.make_environment(task, seed=seed, time_limit=time_limit)
+  environment = environments.make_environment(task, seed=seed,
+                                              time_limit=time_limit)
   if behaviour == 'd4pg':
     agent = make_d4pg_agent(environment, seed, samples_per_insert,
                             min_replay_size)

@@ -205,9 +205,10 @@ def live_frames(seed: int, actions: np.ndarray,
                 time_limit: Optional[float] = None):
   """(state observations, live pixel frames) of one episode played twice
   with the same seed and actions: for checking `CartpoleRenderer`."""
-  state_env = environments.make_environment('cartpole_swingup', seed, time_limit)
+  state_env = environments.make_environment('cartpole_swingup', seed,
+                                            time_limit)
   pixel_env = environments.make_environment('cartpole_swingup_pixels', seed,
-                                     time_limit)
+                                            time_limit)
   ts, tp = state_env.reset(), pixel_env.reset()
   position, velocity, frames = [], [], []
   for action in list(actions) + [None]:
