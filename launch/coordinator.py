@@ -24,6 +24,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 from absl import logging
 
 from common import critics
+from launch import batches
 from launch import grids
 from launch import results_store
 from launch import task_kinds
@@ -34,6 +35,9 @@ MODEL_TASK_ID = 'model/fit'
 # The algorithm of policies trained elsewhere (agents.external.EXTERNAL; this
 # node does not import TensorFlow).
 EXTERNAL = 'external'
+
+# The kinds a worker asking for several tasks gets as one vectorised batch.
+_BATCHED = (task_kinds.FQE, task_kinds.BOOTSTRAP, task_kinds.MODEL_OPE)
 
 DEFAULT_FQE_BATCH_SIZE = 16
 # Pixel tasks: stacking pixel critics saves nothing (each member runs its own
@@ -66,7 +70,6 @@ class Coordinator:
                config: Dict[str, Any],
                lease_seconds: float = 120.0,
                fqe_batch_size: int = DEFAULT_FQE_BATCH_SIZE,
-               fqe_workers: int = 1,
                new_run: bool = False,
                stop_program: bool = True,
                write_report: bool = True,
@@ -83,9 +86,8 @@ class Coordinator:
         workdir holding a different config is refused unless new_run.
       lease_seconds: a task whose worker sends no heartbeat for this long is
         handed out again.
-      fqe_batch_size: policies per FQE task batch (vectorised FQE).
-      fqe_workers: FQE nodes of the program; once training is over, the
-        pending FQE work is split evenly between them.
+      fqe_batch_size: policies per FQE task batch (vectorised FQE), cut
+        from the grid's order (`launch.batches`).
       new_run: discard a different run found in the workdir.
       stop_program: call lp.stop() when everything is done (off in tests).
       write_report: write WORKDIR/report when everything is done.
@@ -106,7 +108,7 @@ class Coordinator:
     self._config = config
     self._lease_seconds = lease_seconds
     self._fqe_batch_size = fqe_batch_size
-    self._fqe_workers = max(1, fqe_workers)
+    self._clock = clock
     self._model_config = model_config
     self._model_batch_size = model_batch_size
     self._stop_program = stop_program
@@ -132,6 +134,9 @@ class Coordinator:
               list(cell.snapshot_steps)).to_json())
     # Policies trained elsewhere (already imported into WORKDIR/policies by
     # ohs-sweep): evaluated from the start, like a snapshot just saved.
+    # The order the vectorised batches are cut from (launch/batches.py).
+    self._order = batches.grid_order(grid.cells,
+                                     (external or {}).get('ids', ()))
     for policy_id in (external or {}).get('ids', ()):
       self._add_policy(policy_id, policy_id, EXTERNAL, {}, 0,
                        os.path.join(workdir, 'policies', policy_id))
@@ -168,14 +173,12 @@ class Coordinator:
               peak_rss_mib: Optional[float] = None) -> Dict[str, Any]:
     """Leases up to `limit` tasks of `kinds`; `done` says the sweep is over.
 
-    FQE tasks are handed out in batches of fqe_batch_size while training still
-    produces policies, so vectorised FQE fits many critics at once; bootstrap
+    A worker asking for more than one task gets a vectorised batch: FQE,
+    bootstrap and model rollout tasks go out in the fixed batches of
+    `launch.batches` (fqe_batch_size or model_batch_size policies, cut from
+    the grid's order), each once none of its members can still arrive, so
+    a policy is fitted beside the same policies in every run. Bootstrap
     tasks come only after training and the screen, never in the same batch.
-    Once training is over, a batch is at most an even share of what is
-    pending then (pending / fqe_workers, rounded up): the last policies go to
-    every FQE node instead of one node fitting them all while the others idle
-    (a critic's cost is per member, so smaller batches cost little per
-    policy).
     `peak_rss_mib` is the worker process's peak resident memory so far (for
     the report's memory per stage).
     """
@@ -186,23 +189,40 @@ class Coordinator:
       self._released.add(worker)
       return {'tasks': [], 'done': True}
     kinds = list(kinds)
-    if task_kinds.FQE in kinds and limit > 1:
-      counts = self._store.counts()
-      if not _training_finished(counts):
-        if _short_of_batch(counts, task_kinds.FQE, limit, self._fqe_batch_size):
-          return {'tasks': [], 'done': False}
-      else:
-        limit = min(limit, _even_share(counts, kinds, self._fqe_workers))
     if task_kinds.MODEL_OPE in kinds:
-      kinds = self._model_kinds(kinds, limit)
-      if not kinds:
-        return {'tasks': [], 'done': False}
-    tasks = self._store.lease(kinds, worker, self._lease_seconds, limit=limit,
-                              max_runs=MAX_TASK_RUNS,
-                              why_failed=self._why_failed)
+      kinds = self._model_kinds(kinds)
+    single = [k for k in kinds if k not in _BATCHED or limit == 1]
+    tasks = []
+    if single:
+      tasks = self._lease(worker, single, limit)
+    for kind in [k for k in kinds if k not in single]:
+      if tasks:
+        break
+      ids = self._next_batch(kind)
+      if ids:
+        tasks = self._lease(worker, [kind], limit, task_ids=ids[:limit])
     if not tasks:  # a task lease() failed for good may have been the last
       self._check_finished()
     return {'tasks': tasks, 'done': self._finished.is_set() and not tasks}
+
+  def _lease(self, worker: str, kinds: List[str], limit: int,
+             task_ids: Optional[List[str]] = None) -> List[Dict[str, Any]]:
+    return self._store.lease(kinds, worker, self._lease_seconds, limit=limit,
+                             max_runs=MAX_TASK_RUNS,
+                             why_failed=self._why_failed, task_ids=task_ids)
+
+  def _next_batch(self, kind: str) -> List[str]:
+    """The task ids of the kind's next ready batch (`launch.batches`)."""
+    size = (self._model_batch_size if kind == task_kinds.MODEL_OPE else
+            self._fqe_batch_size)
+    can_still_arrive = None  # the bootstrap's candidates are queued at once
+    if kind != task_kinds.BOOTSTRAP:
+      training = {t['task_id'] for t in self._store.tasks(task_kinds.TRAIN)
+                  if t['status'] in (results_store.PENDING,
+                                     results_store.LEASED)}
+      can_still_arrive = lambda key: f'train/{key[0]}' in training
+    return batches.next_batch(self._store.evaluation_tasks(kind), self._order,
+                              size, can_still_arrive, now=self._clock())
 
   def heartbeat(self, worker: str, task_ids: Sequence[str],
                 peak_rss_mib: Optional[float] = None,
@@ -344,13 +364,12 @@ class Coordinator:
 
   # Internals.
 
-  def _model_kinds(self, kinds: List[str], limit: int) -> List[str]:
+  def _model_kinds(self, kinds: List[str]) -> List[str]:
     """The kinds a model worker may lease now.
 
     Rollouts wait for the fit: until it is done only `model` is leased. A
     fit that failed for good fails every rollout with its cause (they could
-    never run). While training still produces snapshots, rollouts are leased
-    only in full batches (one graph rolls a batch out), like FQE's.
+    never run).
     """
     fit = self._store.task(MODEL_TASK_ID)
     if fit is not None and fit['status'] == results_store.FAILED:
@@ -359,10 +378,6 @@ class Coordinator:
           self._store.fail(task['task_id'],
                            f'the dynamics model was not fitted: {fit["error"]}')
     ready = fit is not None and fit['status'] == results_store.DONE
-    if ready:
-      counts = self._store.counts()
-      ready = _training_finished(counts) or not _short_of_batch(
-          counts, task_kinds.MODEL_OPE, limit, self._model_batch_size)
     return kinds if ready else [k for k in kinds if k != task_kinds.MODEL_OPE]
 
   def _why_failed(self, task: Mapping[str, Any]) -> str:
@@ -531,20 +546,3 @@ def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
   train = counts.get(task_kinds.TRAIN, {})
   return not (train.get(results_store.PENDING, 0) or
               train.get(results_store.LEASED, 0))
-
-
-def _short_of_batch(counts: Dict[str, Dict[str, int]], kind: str, limit: int,
-                    batch_size: int) -> bool:
-  """Fewer `kind` tasks are pending than a full batch (while training still
-  produces snapshots, a vectorised node waits for one)."""
-  return counts.get(kind, {}).get(results_store.PENDING, 0) < min(limit,
-                                                                  batch_size)
-
-
-def _even_share(counts: Dict[str, Dict[str, int]], kinds: Sequence[str],
-                workers: int) -> int:
-  """One worker's share of the pending FQE-node tasks of `kinds`."""
-  pending = sum(counts.get(kind, {}).get(results_store.PENDING, 0)
-                for kind in kinds
-                if kind in (task_kinds.FQE, task_kinds.BOOTSTRAP))
-  return max(1, -(-pending // workers))

@@ -197,7 +197,7 @@ def make_program(config: SweepConfig, dataset,
     coordinator = program.add_node(lp.CourierNode(
         coordinator_lib.Coordinator, workdir=config.workdir,
         config=run_config, lease_seconds=config.lease_seconds,
-        fqe_batch_size=config.fqe_batch_size, fqe_workers=config.num_fqe,
+        fqe_batch_size=config.fqe_batch_size,
         new_run=config.new_run,
         stop_program=stop_program,
         model_config=config.model_config,

@@ -200,9 +200,13 @@ class ResultsStore:
 
   def lease(self, kinds: Iterable[str], worker: str, lease_seconds: float,
             limit: int = 1, max_runs: Optional[int] = None,
-            why_failed: Callable[[Mapping[str, Any]], str] = None
+            why_failed: Callable[[Mapping[str, Any]], str] = None,
+            task_ids: Optional[Sequence[str]] = None
             ) -> List[Dict[str, Any]]:
     """Leases up to `limit` runnable tasks of the given kinds to `worker`.
+
+    With `task_ids`, only those (a batch, `launch.batches`), handed out in
+    the order given.
 
     Runnable: pending, or leased with an expired lease (its worker died). A
     runnable task already handed out `max_runs` times without finishing (each
@@ -211,15 +215,20 @@ class ResultsStore:
     """
     kinds = list(kinds)
     marks = ','.join('?' * len(kinds))
+    only, only_args = '', ()
+    if task_ids is not None:
+      only = f' AND task_id IN ({",".join("?" * len(task_ids))})'
+      only_args = tuple(task_ids)
     with self._transaction() as db:
       now = self._clock()
       leased = []
       while len(leased) < limit:
         rows = db.execute(
-            f'SELECT * FROM tasks WHERE kind IN ({marks}) '
+            f'SELECT * FROM tasks WHERE kind IN ({marks}){only} '
             'AND (status=? OR (status=? AND lease_expires<?)) '
             'ORDER BY created, task_id LIMIT ?',
-            (*kinds, PENDING, LEASED, now, limit - len(leased))).fetchall()
+            (*kinds, *only_args, PENDING, LEASED, now,
+             limit - len(leased))).fetchall()
         if not rows:
           break
         for row in rows:
@@ -236,6 +245,9 @@ class ResultsStore:
               'runs=runs+1, started=? WHERE task_id=?',
               (LEASED, worker, now + lease_seconds, now, row['task_id']))
           leased.append(row)
+    if task_ids is not None:
+      place = {task_id: i for i, task_id in enumerate(task_ids)}
+      leased.sort(key=lambda r: place[r['task_id']])
     return [{'task_id': r['task_id'], 'kind': r['kind'],
              'payload': json.loads(r['payload'])} for r in leased]
 
@@ -338,6 +350,24 @@ class ResultsStore:
       rows = self._query(
           'SELECT * FROM tasks WHERE kind=? ORDER BY created, task_id', (kind,))
     return [dict(r) for r in rows]
+
+  def evaluation_tasks(self, kind: str) -> List[Dict[str, Any]]:
+    """The kind's per-policy tasks, each with its policy's place in the grid.
+
+    Every row of `tasks(kind)` with its policy's 'cell_id' and
+    'learner_steps' added (for `launch.batches`); a task whose policy is not
+    recorded gets its own task id and 0.
+    """
+    places = {r['policy_id']: (r['cell_id'], r['learner_steps'])
+              for r in self._query(
+                  'SELECT policy_id, cell_id, learner_steps FROM policies')}
+    out = []
+    for task in self.tasks(kind):
+      policy_id = json.loads(task['payload']).get('policy_id')
+      task['cell_id'], task['learner_steps'] = places.get(
+          policy_id, (task['task_id'], 0))
+      out.append(task)
+    return out
 
   def counts(self) -> Dict[str, Dict[str, int]]:
     """{kind: {status: n}} for progress bars."""

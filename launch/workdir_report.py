@@ -69,6 +69,18 @@ def dataset_display_path(path: Optional[str], workdir: str) -> Optional[str]:
   return os.path.relpath(path, os.path.abspath(workdir))
 
 
+def display_paths(value: Any, workdir: str) -> Any:
+  """`value` (JSON) with every absolute path in it as `dataset_display_path`."""
+  if isinstance(value, str):
+    return dataset_display_path(value, workdir) if os.path.isabs(value) else (
+        value)
+  if isinstance(value, Mapping):
+    return {k: display_paths(v, workdir) for k, v in value.items()}
+  if isinstance(value, (list, tuple)):
+    return [display_paths(v, workdir) for v in value]
+  return value
+
+
 def write_workdir_report(
     workdir: str,
     store: Optional[results_store.ResultsStore] = None,
@@ -92,12 +104,11 @@ def write_workdir_report(
                                        readonly=True)
   config = store.run_config() or {}
   tasks = store.tasks()
-  dataset = dict(config.get('dataset') or {})
+  # Every path in the dataset's block (its summary, and the metadata a
+  # rendered dataset keeps of the state dataset it came from) as the report
+  # names paths: never absolute.
+  dataset = display_paths(dict(config.get('dataset') or {}), workdir)
   if dataset:
-    dataset['path'] = dataset_display_path(dataset.get('path'), workdir)
-    if isinstance(dataset.get('summary'), Mapping) and 'path' in dataset[
-        'summary']:  # ohs-dataset-info's summary names it too
-      dataset['summary'] = dict(dataset['summary'], path=dataset['path'])
     dataset.update(store.run_value(results_store.DATASET_VALUES) or {})
   run = {
       'task': config.get('task'),

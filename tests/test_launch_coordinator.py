@@ -102,23 +102,79 @@ def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
   assert len(extra['fqe_curves']) == 8
 
 
-def test_after_training_pending_fqe_is_split_between_the_fqe_nodes(tmp_path):
-  # 4 policies pending once training is over, batches of up to 16: with two
-  # FQE nodes the first request takes its share, 2 (no longer all 4 while
-  # the other node idles), the next half of the 2 left, then the last; with
-  # one node, all 4 at once. Before training ends, full batches as before.
-  for workers, sizes in ((2, [2, 1, 1]), (3, [2, 1, 1]), (1, [4])):
-    c, _, _ = _coordinator(tmp_path / str(workers), fqe_batch_size=16,
-                           fqe_workers=workers,
-                           config=_config(gt_episodes=0))
-    _train_all(c)
-    taken = []
-    while True:
-      tasks = c.request(f'f{len(taken)}', ['fqe'], limit=16)['tasks']
-      if not tasks:
-        break
-      taken.append(len(tasks))
-    assert taken == sizes, workers
+def _fqe_batches(c, after_each_request=None):
+  """Every FQE batch a worker asking for 16 gets now, as policy id lists."""
+  out = []
+  while True:
+    tasks = c.request(f'f{len(out)}', ['fqe'], limit=16)['tasks']
+    if not tasks:
+      return out
+    out.append([t['payload']['policy_id'] for t in tasks])
+
+
+def test_fqe_batches_are_cut_from_the_grid_whatever_the_snapshot_order(
+    tmp_path):
+  # A stacked fit equals single fits only to float precision, so each
+  # policy must be fitted beside the same policies in every run. The grid's
+  # 4 policies in batches of 3: [bc-10, bc-20, crr-10] and [crr-20], whether
+  # one learner saves them in grid order or two learners in another order,
+  # and whether FQE asks after every snapshot or once training is over.
+  expected = None
+  for name, order in (('one', None), ('two', [(1, 10), (0, 10), (1, 20),
+                                              (0, 20)])):
+    for ask_often in (True, False):
+      c, _, _ = _coordinator(tmp_path / f'{name}{ask_often}', fqe_batch_size=3,
+                             config=_config(gt_episodes=0))
+      seen = []
+      if order is None:
+        def on_snapshot():
+          if ask_often:
+            seen.extend(_fqe_batches(c))
+        cells = []
+        while True:
+          reply = c.request('l', ['train'])
+          if not reply['tasks']:
+            break
+          (task,) = reply['tasks']
+          cells.append(task['payload']['cell_id'])
+          for steps in task['payload']['snapshot_steps']:
+            pid = f"{task['payload']['cell_id']}-{steps}"
+            c.report_snapshot('l', task['task_id'], pid, f'/p/{pid}', steps)
+            on_snapshot()
+          c.complete('l', task['task_id'])
+      else:
+        tasks = [c.request(f'l{i}', ['train'])['tasks'][0] for i in range(2)]
+        for index, steps in order:
+          task = tasks[index]
+          pid = f"{task['payload']['cell_id']}-{steps}"
+          c.report_snapshot(f'l{index}', task['task_id'], pid, f'/p/{pid}',
+                            steps)
+          if ask_often:
+            seen.extend(_fqe_batches(c))
+        for index, task in enumerate(tasks):
+          c.complete(f'l{index}', task['task_id'])
+      seen.extend(_fqe_batches(c))
+      grid_cells = [g.cell_id for g in grids.grid_from_json(
+          _config()['grid'], 'two').cells]
+      if expected is None:
+        expected = [[f'{grid_cells[0]}-10', f'{grid_cells[0]}-20',
+                     f'{grid_cells[1]}-10'], [f'{grid_cells[1]}-20']]
+      assert sorted(seen) == sorted(expected), (name, ask_often)
+
+
+def test_a_dead_workers_batch_comes_back_whole_and_in_order(tmp_path):
+  clock = [1000.0]
+  c, _, _ = _coordinator(tmp_path, fqe_batch_size=3, clock=lambda: clock[0],
+                         lease_seconds=10.0, config=_config(gt_episodes=0))
+  _train_all(c)
+  first = _fqe_batches(c)
+  assert [len(b) for b in first] == [3, 1]
+  # The first batch's worker dies; the other finishes its policy.
+  (last,) = c.request('g', ['fqe'], limit=16)['tasks'] or [None]
+  assert last is None  # everything is leased
+  clock[0] += 11.0
+  again = c.request('h', ['fqe'], limit=16)['tasks']
+  assert [t['payload']['policy_id'] for t in again] == first[0]
 
 
 def test_failure_is_recorded_and_does_not_block_the_end(tmp_path):
@@ -268,6 +324,37 @@ def test_reports_name_the_dataset_without_this_machines_paths(tmp_path,
           '$OHS_CACHE/datasets/cartpole_swingup')
   assert workdir_report.dataset_display_path(
       str(tmp_path / 'runs' / 'data'), str(workdir)) == '../data'
+
+
+def test_a_rendered_datasets_metadata_reaches_the_report_without_paths(
+    tmp_path, monkeypatch):
+  # A pixel dataset rendered from the cached state dataset keeps that
+  # dataset's path in its metadata; the report names it as $OHS_CACHE/...
+  cache = tmp_path / 'cache'
+  monkeypatch.setenv('OHS_CACHE', str(cache))
+  state = str(cache / 'datasets' / 'cartpole_swingup')
+  pixels = str(tmp_path / 'data')
+  config = _config(gt_episodes=0)
+  config['dataset'] = {'path': pixels, 'summary': {
+      'path': pixels, 'episodes': 3, 'metadata': {
+          'config': {'from_state_dataset': state, 'num_shards': 2},
+          'rendered_from': {'path': state, 'task': 'cartpole_swingup'},
+          'runs': [{'log': str(tmp_path / 'data' / 'run0.log')}]}}}
+  workdir = tmp_path / 'work'
+  c, reports, writer = _coordinator(workdir, config=config)
+  del c
+  workdir_report.write_workdir_report(str(workdir), writer=writer)
+  (run, _, _), = reports
+  dataset = run['dataset']
+  assert dataset['path'] == dataset['summary']['path'] == '../data'
+  metadata = dataset['summary']['metadata']
+  assert metadata['config'] == {
+      'from_state_dataset': '$OHS_CACHE/datasets/cartpole_swingup',
+      'num_shards': 2}
+  assert metadata['rendered_from']['path'] == (
+      '$OHS_CACHE/datasets/cartpole_swingup')
+  assert metadata['runs'] == [{'log': '../data/run0.log'}]
+  assert str(tmp_path) not in json.dumps(run)
 
 
 def _bootstrap_config(candidates=2):
@@ -574,9 +661,10 @@ def test_rollouts_wait_for_the_model_fit(tmp_path):
   # While the fit runs, no rollout is handed out.
   assert c.request('m2', kinds, limit=8)['tasks'] == []
   c.report_model_fit('m', fit['task_id'], {'steps': 10})
-  rollouts = c.request('m', kinds, limit=8)['tasks']
-  assert len(rollouts) == 4  # 2 cells x 2 snapshots
-  for t in rollouts:
+  # Then in the grid's batches of 2: 2 cells x 2 snapshots.
+  batches = [c.request('m', kinds, limit=8)['tasks'] for _ in range(3)]
+  assert [len(b) for b in batches] == [2, 2, 0]
+  for t in batches[0] + batches[1]:
     c.report_model_values('m', t['task_id'], t['payload']['policy_id'],
                           {'v_s0': 2.0, 'v_s0_std': 0.5,
                            'member_v_s0': [1.5, 2.5]})
