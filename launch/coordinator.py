@@ -23,6 +23,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from absl import logging
 
+from agents.fqe import config as fqe_config
 from common import critics
 from launch import batches
 from launch import grids
@@ -216,7 +217,13 @@ class Coordinator:
     size = (self._model_batch_size if kind == task_kinds.MODEL_OPE else
             self._fqe_batch_size)
     can_still_arrive = None  # the bootstrap's candidates are queued at once
-    if kind != task_kinds.BOOTSTRAP:
+    if kind == task_kinds.BOOTSTRAP:
+      # One graph's worth of candidates (each has R replicate critics), so
+      # the candidates spread over the FQE nodes instead of one node fitting
+      # every graph in turn.
+      size = min(size, fqe_config.policies_per_graph(
+          int(self._config['grid'].get('bootstrap_replicates', 8))))
+    else:
       training = {t['task_id'] for t in self._store.tasks(task_kinds.TRAIN)
                   if t['status'] in (results_store.PENDING,
                                      results_store.LEASED)}

@@ -415,6 +415,22 @@ def test_the_screens_best_policies_get_bootstrap_fqe(tmp_path):
   assert 'v_s0_std' not in by_id[ids[0]]  # screened out
 
 
+def test_bootstrap_batches_are_one_graph_of_replicates_each(tmp_path):
+  # 4 candidates of 8 replicates: FQE fits 16 critics per graph, so 2
+  # candidates per batch, in the grid's order, for 2 FQE nodes to share
+  # (not one node fitting both graphs in turn).
+  config = _bootstrap_config(candidates=4)
+  config['grid']['bootstrap_replicates'] = 8
+  c, _, _ = _coordinator(tmp_path, config=config)
+  _train_all(c)
+  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  first = _screen(c, dict(zip(ids, [3.0, 9.0, 1.0, 7.0])))
+  second = c.request('g', ['fqe', 'fqe_bootstrap'], limit=16)['tasks']
+  assert [[t['payload']['policy_id'] for t in b] for b in (first, second)] == [
+      ids[:2], ids[2:]]
+  assert {t['payload']['num_replicates'] for t in first + second} == {8}
+
+
 def test_bootstrap_candidates_are_chosen_once(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=1))
   _train_all(c)

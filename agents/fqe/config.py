@@ -153,3 +153,15 @@ class FQEConfig:
       every = max(1, self.num_steps // DEFAULT_NUM_EVALUATIONS)
     steps = list(range(every, self.num_steps, every))
     return tuple(steps + [self.num_steps])
+
+
+# Most critics fitted in one graph: that many policies, or with R bootstrap
+# replicates each `policies_per_graph(R)` policies (memory grows with the
+# critics); `vectorized_fitted_q_evaluation` runs longer lists in groups.
+DEFAULT_MAX_POLICIES = 16
+
+
+def policies_per_graph(num_replicates: int,
+                       max_policies: int = DEFAULT_MAX_POLICIES) -> int:
+  """Policies one FQE graph fits, each with `num_replicates` critics."""
+  return max(1, int(max_policies) // max(1, int(num_replicates)))

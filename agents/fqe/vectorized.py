@@ -21,10 +21,7 @@ from acme.utils import loggers
 from agents.fqe import config as config_lib
 from agents.fqe import run
 
-# Most critics fitted in one graph: that many policies, or with R bootstrap
-# replicates each max(1, DEFAULT_MAX_POLICIES // R) policies; longer lists run
-# in groups.
-DEFAULT_MAX_POLICIES = 16
+DEFAULT_MAX_POLICIES = config_lib.DEFAULT_MAX_POLICIES
 
 
 def vectorized_fitted_q_evaluation(
@@ -65,7 +62,8 @@ def vectorized_fitted_q_evaluation(
   if max_policies < 1:
     raise ValueError(f'max_policies must be positive, got {max_policies}.')
   policies = list(policies)
-  group_size = max(1, max_policies // config.num_replicates)
+  group_size = config_lib.policies_per_graph(config.num_replicates,
+                                             max_policies)
   starts = range(0, len(policies), group_size)
   max_updates = len(starts) * config.eval_steps[-1]
   results = []
