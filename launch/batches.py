@@ -34,13 +34,13 @@ def grid_order(cells, external_ids: Iterable[str] = ()) -> List[PolicyKey]:
 def next_batch(tasks: Sequence[Mapping[str, Any]],
                order: Sequence[PolicyKey],
                batch_size: int,
-               can_still_arrive: Optional[Callable[[PolicyKey], bool]] = None,
-               now: float = 0.0) -> List[str]:
+               can_still_arrive: Optional[Callable[[PolicyKey], bool]] = None
+               ) -> List[str]:
   """The task ids of the first batch that is ready, in order; [] if none.
 
   Args:
-    tasks: the kind's task rows, each with 'task_id', 'status',
-      'lease_expires' and the policy's 'cell_id' and 'learner_steps'
+    tasks: the kind's task rows, each with 'task_id', 'status', 'runnable'
+      and the policy's 'cell_id' and 'learner_steps'
       (`ResultsStore.evaluation_tasks`).
     order: `grid_order`; a task whose policy is not in it (an older
       workdir's) comes after it, by task id.
@@ -48,7 +48,6 @@ def next_batch(tasks: Sequence[Mapping[str, Any]],
     can_still_arrive: called with a key that has no task yet: True while
       its snapshot may still be saved (its cell still trains). None: every
       member has its task already (the bootstrap's candidates).
-    now: the store's clock, for expired leases.
   """
   position = {key: i for i, key in enumerate(order)}
   placed: Dict[PolicyKey, Mapping[str, Any]] = {}
@@ -66,14 +65,14 @@ def next_batch(tasks: Sequence[Mapping[str, Any]],
              for i in range(0, len(keys), batch_size)]
   batches += [[(None, t)] for t in sorted(strays, key=lambda t: t['task_id'])]
   for batch in batches:
-    ready = _ready(batch, can_still_arrive, now)
+    ready = _ready(batch, can_still_arrive)
     if ready:
       return ready
   return []
 
 
 def _ready(batch: Sequence[Tuple[Optional[PolicyKey], Optional[Mapping]]],
-           can_still_arrive, now: float) -> Optional[List[str]]:
+           can_still_arrive) -> Optional[List[str]]:
   """The batch's runnable task ids if it can be handed out now, else None."""
   runnable = []
   for key, task in batch:
@@ -81,11 +80,8 @@ def _ready(batch: Sequence[Tuple[Optional[PolicyKey], Optional[Mapping]]],
       if can_still_arrive is not None and can_still_arrive(key):
         return None  # wait: the stack must be the same in every run
       continue
-    status = task['status']
-    if status == results_store.PENDING or (
-        status == results_store.LEASED and task['lease_expires'] is not None
-        and task['lease_expires'] < now):
+    if task['runnable']:
       runnable.append(task['task_id'])
-    elif status == results_store.LEASED:
+    elif task['status'] == results_store.LEASED:
       return None  # part of it is running elsewhere
   return runnable or None

@@ -109,7 +109,6 @@ class Coordinator:
     self._config = config
     self._lease_seconds = lease_seconds
     self._fqe_batch_size = fqe_batch_size
-    self._clock = clock
     self._model_config = model_config
     self._model_batch_size = model_batch_size
     self._stop_program = stop_program
@@ -229,7 +228,7 @@ class Coordinator:
                                      results_store.LEASED)}
       can_still_arrive = lambda key: f'train/{key[0]}' in training
     return batches.next_batch(self._store.evaluation_tasks(kind), self._order,
-                              size, can_still_arrive, now=self._clock())
+                              size, can_still_arrive)
 
   def heartbeat(self, worker: str, task_ids: Sequence[str],
                 peak_rss_mib: Optional[float] = None,

@@ -355,17 +355,22 @@ class ResultsStore:
     """The kind's per-policy tasks, each with its policy's place in the grid.
 
     Every row of `tasks(kind)` with its policy's 'cell_id' and
-    'learner_steps' added (for `launch.batches`); a task whose policy is not
-    recorded gets its own task id and 0.
+    'learner_steps' added (for `launch.batches`; a task whose policy is not
+    recorded gets its own task id and 0), and 'runnable': whether `lease`
+    would hand it out now (pending, or leased with an expired lease).
     """
     places = {r['policy_id']: (r['cell_id'], r['learner_steps'])
               for r in self._query(
                   'SELECT policy_id, cell_id, learner_steps FROM policies')}
+    now = self._clock()
     out = []
     for task in self.tasks(kind):
       policy_id = json.loads(task['payload']).get('policy_id')
       task['cell_id'], task['learner_steps'] = places.get(
           policy_id, (task['task_id'], 0))
+      task['runnable'] = task['status'] == PENDING or (
+          task['status'] == LEASED and task['lease_expires'] is not None and
+          task['lease_expires'] < now)
       out.append(task)
     return out
 

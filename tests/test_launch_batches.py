@@ -9,9 +9,11 @@ class _Cell:
     self.cell_id, self.snapshot_steps = cell_id, steps
 
 
-def _task(cell, steps, status='pending', lease_expires=None, task_id=None):
+def _task(cell, steps, status='pending', task_id=None):
+  # 'runnable' as ResultsStore.evaluation_tasks computes it; a leased task
+  # is taken as live (its lease not expired) until a test says otherwise.
   return {'task_id': task_id or f'fqe/{cell}-{steps}', 'status': status,
-          'lease_expires': lease_expires, 'cell_id': cell,
+          'runnable': status == 'pending', 'cell_id': cell,
           'learner_steps': steps}
 
 
@@ -32,19 +34,19 @@ def test_a_batch_waits_for_a_member_that_can_still_arrive():
 
 
 def test_done_members_are_left_out_and_a_running_batch_is_skipped():
-  tasks = [_task('a', 1, 'done'), _task('a', 2), _task('b', 1, 'leased', 50.0),
+  tasks = [_task('a', 1, 'done'), _task('a', 2), _task('b', 1, 'leased'),
            _task('b', 2), _task('x', 0, task_id='fqe/x')]
   never = lambda key: False
-  assert batches.next_batch(tasks, ORDER, 2, never, now=10.0) == ['fqe/a-2']
-  tasks[1]['status'] = 'leased'
-  tasks[1]['lease_expires'] = 50.0
+  assert batches.next_batch(tasks, ORDER, 2, never) == ['fqe/a-2']
+  tasks[1].update(status='leased', runnable=False)
   # [b1, b2]: b1 is running elsewhere, so the batch waits; then [x].
-  assert batches.next_batch(tasks, ORDER, 2, never, now=10.0) == ['fqe/x']
+  assert batches.next_batch(tasks, ORDER, 2, never) == ['fqe/x']
   # Both leases expired (their workers died): [a1, a2] comes back first
   # without the done a1, then [b1, b2] whole, in order.
-  assert batches.next_batch(tasks, ORDER, 2, never, now=60.0) == ['fqe/a-2']
-  tasks[1]['status'] = 'done'
-  assert batches.next_batch(tasks, ORDER, 2, never, now=60.0) == [
+  tasks[1]['runnable'] = tasks[2]['runnable'] = True
+  assert batches.next_batch(tasks, ORDER, 2, never) == ['fqe/a-2']
+  tasks[1].update(status='done', runnable=False)
+  assert batches.next_batch(tasks, ORDER, 2, never) == [
       'fqe/b-1', 'fqe/b-2']
 
 
@@ -53,5 +55,6 @@ def test_candidates_are_cut_from_the_tasks_there_are_and_strays_come_last():
   # in grid order; a task whose policy is not in the grid comes after.
   tasks = [_task('b', 2), _task('old', 7, task_id='fqe/old'), _task('a', 1)]
   assert batches.next_batch(tasks, ORDER, 2) == ['fqe/a-1', 'fqe/b-2']
-  tasks[0]['status'] = tasks[2]['status'] = 'done'
+  for done in (tasks[0], tasks[2]):
+    done.update(status='done', runnable=False)
   assert batches.next_batch(tasks, ORDER, 2) == ['fqe/old']

@@ -101,6 +101,31 @@ def test_lease_expiry_hands_task_out_again(tmp_path):
   assert store.counts() == {'train': {'done': 2}}
 
 
+def test_evaluation_tasks_are_runnable_exactly_when_lease_hands_them_out(
+    tmp_path):
+  now = [1000.0]
+  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'),
+                                     clock=lambda: now[0])
+  store.init_run({'task': 't'})
+  store.add_policy('p1', 'cell', 'bc', {}, 10, '/p/p1')
+  for policy_id in ('p1', 'p2'):  # p2: no policy row (an older workdir's)
+    store.add_task(f'fqe/{policy_id}', 'fqe',
+                   {'policy_id': policy_id, 'path': f'/p/{policy_id}'})
+  places = lambda: [(t['task_id'], t['cell_id'], t['learner_steps'],
+                     t['runnable']) for t in store.evaluation_tasks('fqe')]
+  assert places() == [('fqe/p1', 'cell', 10, True),
+                      ('fqe/p2', 'fqe/p2', 0, True)]
+  store.lease(['fqe'], 'w', lease_seconds=10, task_ids=['fqe/p1'])
+  assert places()[0][3] is False  # leased, alive
+  now[0] += 10.1
+  assert places()[0][3] is True  # its lease expired
+  assert [t['task_id'] for t in store.lease(
+      ['fqe'], 'w2', lease_seconds=10, limit=5,
+      task_ids=['fqe/p2', 'fqe/p1'])] == ['fqe/p2', 'fqe/p1']
+  store.complete('fqe/p1')
+  assert places()[0][3] is False
+
+
 def test_restart_keeps_done_and_refuses_other_config(tmp_path):
   path = str(tmp_path / 'r.sqlite')
   store = results_store.ResultsStore(path)
