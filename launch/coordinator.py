@@ -129,14 +129,15 @@ class Coordinator:
                                 allow_empty=bool(external))
     for cell in grid.cells:
       self._store.add_task(
-          f'train/{cell.cell_id}', task_kinds.TRAIN, task_kinds.CellPayload(
-              cell.cell_id, cell.algorithm, cell.hparams_dict,
-              list(cell.snapshot_steps)).to_json())
-    # Policies trained elsewhere (already imported into WORKDIR/policies by
-    # ohs-sweep): evaluated from the start, like a snapshot just saved.
+          _train_task_id(cell.cell_id), task_kinds.TRAIN,
+          task_kinds.CellPayload(cell.cell_id, cell.algorithm,
+                                 cell.hparams_dict,
+                                 list(cell.snapshot_steps)).to_json())
     # The order the vectorised batches are cut from (launch/batches.py).
     self._order = batches.grid_order(grid.cells,
                                      (external or {}).get('ids', ()))
+    # Policies trained elsewhere (already imported into WORKDIR/policies by
+    # ohs-sweep): evaluated from the start, like a snapshot just saved.
     for policy_id in (external or {}).get('ids', ()):
       self._add_policy(policy_id, policy_id, EXTERNAL, {}, 0,
                        os.path.join(workdir, 'policies', policy_id))
@@ -221,12 +222,12 @@ class Coordinator:
       # the candidates spread over the FQE nodes instead of one node fitting
       # every graph in turn.
       size = min(size, fqe_config.policies_per_graph(
-          int(self._config['grid'].get('bootstrap_replicates', 8))))
+          _bootstrap_replicates(self._config)))
     else:
       training = {t['task_id'] for t in self._store.tasks(task_kinds.TRAIN)
                   if t['status'] in (results_store.PENDING,
                                      results_store.LEASED)}
-      can_still_arrive = lambda key: f'train/{key[0]}' in training
+      can_still_arrive = lambda key: _train_task_id(key[0]) in training
     return batches.next_batch(self._store.evaluation_tasks(kind), self._order,
                               size, can_still_arrive)
 
@@ -502,9 +503,8 @@ def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
     policy = by_id[policy_id]
     store.add_task(f'{task_kinds.BOOTSTRAP}/{policy_id}', task_kinds.BOOTSTRAP,
                    task_kinds.PolicyPayload(
-                       policy_id, policy['path'], int(
-                           config['grid'].get('bootstrap_replicates', 8))
-                   ).to_json())
+                       policy_id, policy['path'],
+                       _bootstrap_replicates(config)).to_json())
   store.set_run_value('bootstrap_candidates',
                       earlier + [p['policy_id'] for p in chosen])
   store.set_run_value('bootstrap_rule', BOOTSTRAP_RULE)
@@ -545,6 +545,16 @@ def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
   ids = {p['policy_id'] for p in chosen}
   return chosen + [p for p in ranked if p['policy_id'] not in ids][
       :wanted - len(chosen)]
+
+
+def _train_task_id(cell_id: str) -> str:
+  """The id of the task that trains a grid cell."""
+  return f'train/{cell_id}'
+
+
+def _bootstrap_replicates(config: Mapping[str, Any]) -> int:
+  """Replicates per bootstrap candidate: the grid's, else 8."""
+  return int(config['grid'].get('bootstrap_replicates', 8))
 
 
 def _training_finished(counts: Dict[str, Dict[str, int]]) -> bool:
