@@ -171,7 +171,9 @@ class Coordinator:
 
   def request(self, worker: str, kinds: Sequence[str],
               limit: int = 1,
-              peak_rss_mib: Optional[float] = None) -> Dict[str, Any]:
+              peak_rss_mib: Optional[float] = None,
+              cpu_seconds: Optional[Mapping[str, float]] = None
+              ) -> Dict[str, Any]:
     """Leases up to `limit` tasks of `kinds`; `done` says the sweep is over.
 
     A worker asking for more than one task gets a vectorised batch: FQE,
@@ -180,12 +182,15 @@ class Coordinator:
     the grid's order), each once none of its members can still arrive, so
     a policy is fitted beside the same policies in every run. Bootstrap
     tasks come only after training and the screen, never in the same batch.
-    `peak_rss_mib` is the worker process's peak resident memory so far (for
-    the report's memory per stage).
+    `peak_rss_mib` is the worker process's peak resident memory so far and
+    `cpu_seconds` its CPU time so far per task kind (for the report's memory
+    and CPU time per stage).
     """
     self._last_contact[worker] = time.time()
     if peak_rss_mib is not None:
       self._store.record_memory(worker, peak_rss_mib)
+    if cpu_seconds:
+      self._store.record_cpu(worker, cpu_seconds)
     if self._finished.is_set():
       self._released.add(worker)
       return {'tasks': [], 'done': True}

@@ -12,8 +12,9 @@ import os
 import resource
 import socket
 import threading
+import time
 import traceback
-from typing import Any, Callable, Iterator, List, Mapping, Optional
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional
 from typing import Sequence, Tuple
 
 from absl import logging
@@ -169,6 +170,7 @@ class _Worker:
     self._batch_size = batch_size
     self._name = _worker_name(self.ROLE, index)
     self._progress: Optional[Tuple[int, int]] = None  # of the tasks in hand
+    self._cpu_seconds: Dict[str, float] = {}  # this process's, per task kind
 
   def run(self) -> None:
     lower_priority(self._niceness)
@@ -178,7 +180,8 @@ class _Worker:
     while True:
       reply = self._coordinator.request(self._name, list(self.KINDS),
                                         self._batch_size,
-                                        peak_rss_mib=peak_rss_mib())
+                                        peak_rss_mib=peak_rss_mib(),
+                                        cpu_seconds=dict(self._cpu_seconds))
       if reply['done']:
         return
       tasks = [task_kinds.Task.from_lease(t) for t in reply['tasks']]
@@ -188,6 +191,7 @@ class _Worker:
         continue
       ids = [t.task_id for t in tasks]
       self._progress = None
+      started = time.process_time()
       with heartbeats(self._coordinator, self._name, ids,
                       self._heartbeat_seconds, lambda: self._progress):
         try:
@@ -198,6 +202,13 @@ class _Worker:
           for task_id in ids:
             self._coordinator.fail(self._name, task_id,
                                    f'{type(e).__name__}: {e}')
+        finally:
+          # Every thread's CPU time (TF's pools included) while the batch
+          # ran, shared by its tasks; sent with the next request.
+          share = (time.process_time() - started) / len(tasks)
+          for task in tasks:
+            self._cpu_seconds[task.kind] = (
+                self._cpu_seconds.get(task.kind, 0.0) + share)
 
   def setup(self) -> None:
     """Loads what every task of this worker needs (once, before the first)."""

@@ -65,6 +65,9 @@ CREATE TABLE IF NOT EXISTS ground_truth (
   episodes INTEGER NOT NULL, result TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS nodes (
   worker TEXT PRIMARY KEY, peak_rss_mib REAL NOT NULL, updated REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS node_cpu (
+  worker TEXT NOT NULL, kind TEXT NOT NULL, seconds REAL NOT NULL,
+  PRIMARY KEY (worker, kind));
 CREATE TABLE IF NOT EXISTS progress (
   task_id TEXT PRIMARY KEY, worker TEXT NOT NULL, done INTEGER NOT NULL,
   total INTEGER NOT NULL, updated REAL NOT NULL);
@@ -317,6 +320,26 @@ class ResultsStore:
     """
     try:
       rows = self._query('SELECT worker, peak_rss_mib FROM nodes')
+    except sqlite3.OperationalError:
+      return []
+    return [dict(r) for r in rows]
+
+  def record_cpu(self, worker: str, seconds: Mapping[str, float]) -> None:
+    """Keeps a worker process's CPU seconds so far per task kind (totals)."""
+    with self._transaction() as db:
+      db.executemany(
+          'INSERT INTO node_cpu (worker, kind, seconds) VALUES (?, ?, ?) '
+          'ON CONFLICT(worker, kind) DO UPDATE SET seconds=MAX(seconds, '
+          'excluded.seconds)',
+          [(worker, kind, float(v)) for kind, v in seconds.items()])
+
+  def node_cpu(self) -> List[Dict[str, Any]]:
+    """Every worker's CPU seconds per task kind (worker, kind, seconds).
+
+    Empty for a workdir made before the table existed (read-only).
+    """
+    try:
+      rows = self._query('SELECT worker, kind, seconds FROM node_cpu')
     except sqlite3.OperationalError:
       return []
     return [dict(r) for r in rows]

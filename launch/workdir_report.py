@@ -19,7 +19,8 @@ from offline.generation import dataset_cache
 
 
 def stage_times(tasks: Sequence[Mapping[str, Any]],
-                node_memory: Sequence[Mapping[str, Any]] = ()
+                node_memory: Sequence[Mapping[str, Any]] = (),
+                node_cpu: Sequence[Mapping[str, Any]] = ()
                 ) -> List[Dict[str, Any]]:
   """Per task kind: how many finished, the span, the mean task time, memory.
 
@@ -30,11 +31,16 @@ def stage_times(tasks: Sequence[Mapping[str, Any]],
   largest peak resident memory of one process of the stage's role (the
   stage's workers report theirs; None when none did, and under test_mt,
   where every node is a thread of one process, it is that process's).
+  `cpu_minutes` is the CPU time the stage's tasks took in their worker
+  processes, summed over workers and runs (`ResultsStore.node_cpu`; None
+  when none was reported, or when workers shared a process, as under
+  test_mt, where a process's CPU time is every node's).
   """
   peaks = {}
   for node in node_memory:
     role = results_store.node_of(node['worker']).split('/')[0]
     peaks[role] = max(peaks.get(role, 0.0), float(node['peak_rss_mib']))
+  cpu = _cpu_seconds_per_kind(node_cpu)
   out = []
   for kind in task_kinds.KINDS:
     done = [t for t in tasks if t['kind'] == kind and t['started'] is not None
@@ -50,7 +56,27 @@ def stage_times(tasks: Sequence[Mapping[str, Any]],
             sum(t['finished'] - t['started'] for t in done) / len(done), 1),
         'first_start': first, 'last_finish': last,
         'peak_rss_mib': (round(peaks[task_kinds.STAGE_ROLES[kind]], 1)
-                         if task_kinds.STAGE_ROLES[kind] in peaks else None)})
+                         if task_kinds.STAGE_ROLES[kind] in peaks else None),
+        'cpu_minutes': (round(cpu[kind] / 60, 2) if kind in cpu else None)})
+  return out
+
+
+def _cpu_seconds_per_kind(node_cpu: Sequence[Mapping[str, Any]]
+                          ) -> Dict[str, float]:
+  """CPU seconds per task kind over every worker; {} if workers shared a pid.
+
+  A worker is named role-index@host:pid; two workers of one process (the
+  threads of test_mt) would each count the whole process's time.
+  """
+  processes = {}
+  for row in node_cpu:
+    processes.setdefault(row['worker'].rsplit('@', 1)[-1], set()).add(
+        results_store.node_of(row['worker']))
+  if any(len(nodes) > 1 for nodes in processes.values()):
+    return {}
+  out = {}
+  for row in node_cpu:
+    out[row['kind']] = out.get(row['kind'], 0.0) + float(row['seconds'])
   return out
 
 
@@ -119,7 +145,7 @@ def write_workdir_report(
       'failed_tasks': [
           {'task_id': t['task_id'], 'error': t['error']}
           for t in tasks if t['status'] == results_store.FAILED],
-      'stages': stage_times(tasks, store.node_memory()),
+      'stages': stage_times(tasks, store.node_memory(), store.node_cpu()),
   }
   fit = store.run_value('model_fit')
   if fit:  # the dynamics model's fit, without its curve (model.json has it)

@@ -130,13 +130,15 @@ def spread(report) -> List[str]:
 
 def stages(report) -> List[str]:
   lines = ['| stage | tasks | span (first start to last finish) | '
-           'mean task time | peak memory per process |',
-           '| --- | --- | --- | --- | --- |']
+           'mean task time | CPU time | peak memory per process |',
+           '| --- | --- | --- | --- | --- | --- |']
   for s in report.get('run', {}).get('stages') or []:
     peak = s.get('peak_rss_mib')
     peak = f'{peak:.0f} MiB' if peak else 'not recorded'
+    cpu = s.get('cpu_minutes')
+    cpu = f'{cpu:.1f} min' if cpu is not None else 'not recorded'
     lines.append(f"| {s['stage']} | {s['tasks']} | {s['span_minutes']:.1f} min"
-                 f" | {s['mean_task_seconds']:.0f} s | {peak} |")
+                 f" | {s['mean_task_seconds']:.0f} s | {cpu} | {peak} |")
   return lines
 
 

@@ -609,6 +609,73 @@ def test_stage_memory_is_the_largest_peak_of_the_stage_s_workers(tmp_path):
                    'fqe_bootstrap': 2500.0}
 
 
+def test_stage_cpu_time_sums_each_kind_over_workers_and_runs(tmp_path):
+  """Workers send their CPU seconds so far per kind with each request; the
+  store keeps each worker's latest total, a stage sums its kind's over
+  workers (a resumed run's new processes add theirs); workers that share a
+  process (test_mt's threads) give no CPU time at all."""
+  c = coordinator_lib.Coordinator(str(tmp_path), config=_config(),
+                                  stop_program=False, write_report=False)
+  c.request('learner-0@h:1', ['train'], cpu_seconds={'train': 30.0})
+  c.request('learner-0@h:1', ['train'], cpu_seconds={'train': 90.0})
+  c.request('learner-1@h:2', ['train'], cpu_seconds={'train': 60.0})
+  c.request('fqe-0@h:3', ['fqe', 'fqe_bootstrap'],
+            cpu_seconds={'fqe': 120.0, 'fqe_bootstrap': 6.0})
+  c.request('fqe-0@h:7', ['fqe'], cpu_seconds={'fqe': 60.0})  # resumed run
+  c.request('actor-0@h:4', ['gt'])  # reported nothing
+  tasks = [{'kind': k, 'started': 0.0, 'finished': 60.0}
+           for k in ('train', 'fqe', 'gt', 'fqe_bootstrap')]
+  cpu = c._store.node_cpu()  # pylint: disable=protected-access
+  stages = workdir_report.stage_times(tasks, (), cpu)
+  assert {s['kind']: s['cpu_minutes'] for s in stages} == {
+      'train': 2.5, 'fqe': 3.0, 'gt': None, 'fqe_bootstrap': 0.1}
+  shared = cpu + [{'worker': 'actor-0@h:1', 'kind': 'gt', 'seconds': 5.0}]
+  assert {s['cpu_minutes'] for s in workdir_report.stage_times(
+      tasks, (), shared)} == {None}
+
+
+def test_a_worker_sends_the_cpu_seconds_its_batches_took_per_kind():
+  """The worker loop times each batch's CPU (process time, every thread) and
+  sends the running totals per kind with its next request."""
+  import time  # pylint: disable=g-import-not-at-top
+  from launch import nodes  # pylint: disable=g-import-not-at-top
+
+  class Coordinator:
+
+    def __init__(self):
+      self.sent, self._replies = [], [
+          [{'task_id': 'gt/a', 'kind': 'gt',
+            'payload': {'policy_id': 'a', 'path': 'p'}},
+           {'task_id': 'gt/b', 'kind': 'gt',
+            'payload': {'policy_id': 'b', 'path': 'p'}}]]
+
+    def join(self, worker):
+      del worker
+
+    def request(self, worker, kinds, limit, peak_rss_mib, cpu_seconds):
+      del worker, kinds, limit, peak_rss_mib
+      self.sent.append(cpu_seconds)
+      tasks = self._replies.pop() if self._replies else []
+      return {'tasks': tasks, 'done': not tasks}
+
+    def heartbeat(self, *args, **kwargs):
+      del args, kwargs
+
+  class Burner(nodes._Worker):  # pylint: disable=protected-access
+    KINDS = ('gt',)
+
+    def work(self, tasks):
+      start = time.process_time()
+      while time.process_time() - start < 0.3:
+        pass
+
+  coordinator = Coordinator()
+  Burner(coordinator, settings=None, batch_size=2).run()
+  assert coordinator.sent[0] == {}
+  assert set(coordinator.sent[1]) == {'gt'}
+  assert 0.3 <= coordinator.sent[1]['gt'] < 1.0
+
+
 def test_a_pixel_sweep_of_hours_says_so_before_it_starts():
   from launch import grids  # pylint: disable=g-import-not-at-top
   from launch import sweep  # pylint: disable=g-import-not-at-top

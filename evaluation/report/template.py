@@ -63,7 +63,7 @@ The dynamics model: {{ fit.steps }} updates, mean validation log-likelihood
 ({{ fit.validation_episodes }} of {{ fit.train_episodes + fit.validation_episodes }} episodes held out).{% endif %}
 {% if r.stages %}<br>Wall time per stage (first start to last finish; stages
 overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) }} min
-({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.get('peak_rss_mib') %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
+({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.get('cpu_minutes') is not none %}, {{ '%.1f'|format(s.cpu_minutes) }} CPU min{% endif %}{% if s.get('peak_rss_mib') %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
 </div>
 
 {% if notes %}
