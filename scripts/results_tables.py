@@ -271,6 +271,14 @@ def trust(report) -> List[str]:
       lines.append(f"- {group}: {c['n_inside']} of {c['n_policies']} actual "
                    f"values inside their {report['calibration']['confidence']:g}"
                    f" interval (mean width {_f(c.get('mean_width'))})")
+  default = (report.get('calibration') or {}).get('default') or {}
+  for group, c in dict(default.get('by_algorithm') or {},
+                       **{'bootstrap candidates': default.get(
+                           'candidates') or {}}).items():
+    if c.get('n_policies'):
+      lines.append(f"- {group}: {c['n_inside']} of {c['n_policies']} actual "
+                   "values inside the default's interval of their value "
+                   f"(mean width {_f(c.get('mean_width'))})")
   conv = report.get('convergence') or {}
   if conv:
     lines.append(f"- FQE converged: {conv.get('n_converged')} of "

@@ -3,11 +3,13 @@ only, in every metric, table and figure that shows V(s0)."""
 
 import os
 
+import numpy as np
 import pytest
 from scipy import stats as scipy_stats
 
 from evaluation import report
 from evaluation.report import json_file as report_json
+from evaluation.report import recommendation
 from evaluation.report import schema as report_schema
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
@@ -27,8 +29,11 @@ def _policies(with_model=True):
   for i, (actual, ope, model) in enumerate(zip(ACTUAL, OPE, MODEL)):
     statistics = {'orl': _stats(ope + 1), 'ope': _stats(ope)}
     if with_model:
+      # Five members whose standard deviation (ddof 1) is 0.5.
       statistics['model'] = {'v_s0': model, 'v_s0_std': 0.5,
-                             'member_v_s0': [model - 0.5, model + 0.5],
+                             'member_v_s0': [model + 0.5 * d for d in (
+                                 -1.6 ** 0.5, -0.4 ** 0.5, 0.0, 0.4 ** 0.5,
+                                 1.6 ** 0.5)],
                              'horizon': 1000, 'num_starts': 50}
     out.append({'policy_id': f'p{i}', 'algorithm': 'bc' if i < 3 else 'crr',
                 'hparams': {}, 'learner_steps': 100, 'actual_value': actual,
@@ -115,13 +120,56 @@ def test_the_default_counts_each_policy_by_its_lower_estimate(rep):
       'normalized_regret_at_k']['1'] == 0.0
 
 
+# The model's 90% interval over its 5 members: V(s0) +- t(0.95, 4) *
+# sqrt(1 + 1/5) * 0.5 = +- 2.1318 * 1.0954 * 0.5.
+HALF = 2.131847 * 1.2 ** 0.5 * 0.5
+
+
+def test_the_model_interval_is_the_t_prediction_interval_of_its_members():
+  policies = _policies()
+  assert np.std(policies[0]['statistics']['model']['member_v_s0'],
+                ddof=1) == pytest.approx(0.5)
+  assert recommendation.model_interval(policies[0]) == pytest.approx(
+      [9.5 - HALF, 9.5 + HALF], abs=1e-5)
+  single = dict(policies[0], statistics=dict(
+      policies[0]['statistics'], model={'v_s0': 9.5, 'v_s0_std': None,
+                                        'member_v_s0': [9.5]}))
+  assert recommendation.model_interval(single) == [9.5, 9.5]
+
+
 def test_the_decision_compares_intervals_of_the_lower_estimate(rep):
   rec = rep['recommendation']
   top = {t['policy_id']: t for t in rec['top_k']}
-  # p0: OPE 9 (no bootstrap: the point), model 9.5 +- 1.645 * 0.5.
-  assert top['p0']['score_interval'] == pytest.approx([8.6775, 9.0])
-  # p2: OPE 8.5, model 8 +- 0.8225; its upper end 8.5 is below p0's lower
-  # end 8.6775, so p0 stands out.
-  assert top['p2']['score_interval'] == pytest.approx([7.1775, 8.5])
-  assert rec['decision']['shortlist'] == ['p0']
-  assert rec['decision']['settled'] is True
+  # p0: OPE 9 (no bootstrap: the point), model 9.5 +- HALF (1.1677).
+  assert top['p0']['score_interval'] == pytest.approx([9.5 - HALF, 9.0],
+                                                      abs=1e-5)
+  # p2: OPE 8.5, model 8 +- HALF; its upper end 8.5 reaches p0's lower end
+  # 8.33, p1's (min(6, 4 + HALF) = 5.17) does not.
+  assert top['p2']['score_interval'] == pytest.approx([8 - HALF, 8.5],
+                                                      abs=1e-5)
+  assert top['p1']['score_interval'] == pytest.approx([4 - HALF, 4 + HALF],
+                                                      abs=1e-5)
+  assert rec['decision']['shortlist'] == ['p0', 'p2']
+  assert rec['decision']['settled'] is False
+
+
+def test_the_default_interval_spans_both_estimators_and_is_calibrated(rep):
+  rec = rep['recommendation']
+  top = {t['policy_id']: t for t in rec['top_k']}
+  # p3: OPE 20 (the point), model 3 +- HALF: from 3 - HALF to 20.
+  assert top['p3']['value_interval'] == pytest.approx([3 - HALF, 20.0],
+                                                      abs=1e-5)
+  # Actual values 10, 5, 8, 2, 7 against [8.33, 10.67], [2.83, 6],
+  # [6.83, 9.17], [1.83, 20], [1, 7.17]: all five inside.
+  default = rep['calibration']['default']
+  assert default['by_algorithm']['all']['n_policies'] == 5
+  assert default['by_algorithm']['all']['n_inside'] == 5
+  assert default['by_algorithm']['bc']['n_inside'] == 3
+  assert default['candidates']['n_policies'] == 0  # no bootstrap here
+  moved = _policies()
+  moved[0]['actual_value'] = 11.0  # above p0's 10.67
+  again = report_json.build_report(RUN, moved, num_resamples=20)
+  assert again['calibration']['default']['by_algorithm']['all'][
+      'n_inside'] == 4
+  assert 'default' not in report_json.build_report(
+      RUN, _policies(with_model=False), num_resamples=20)['calibration']

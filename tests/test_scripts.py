@@ -6,6 +6,9 @@ import os
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+
 _SCRIPTS = os.path.join(os.path.dirname(os.path.dirname(__file__)), 'scripts')
 
 
@@ -236,3 +239,34 @@ def test_claims_say_n_a_when_an_algorithm_has_no_ground_truth_yet():
   first = [c.strip() for c in lines[2].strip('|').split('|')]
   assert first[1] == 'n/a (values missing)'  # no D4PG metric
   assert 'D4PG -' in first[2]
+
+
+def test_interval_coverage_counts_each_interval_and_pools_reports(tmp_path):
+  coverage = _load('interval_coverage')
+
+  def policy(actual, ope, ci, model, members):
+    ope_stats = {'v_s0': ope, 'confidence': 0.9}
+    if ci:
+      ope_stats['v_s0_ci'] = ci
+    return {'policy_id': f'p{actual}', 'algorithm': 'bc', 'hparams': {},
+            'actual_value': actual, 'gt_episodes': 10,
+            'statistics': {'ope': ope_stats, 'model': {
+                'v_s0': model, 'member_v_s0': members,
+                'v_s0_std': float(np.std(members, ddof=1))}}}
+
+  # Members 9 and 11 (sd 1.414): the model's interval is 10 +- t(0.95, 1) *
+  # sqrt(1.5) * 1.414 = 10 +- 10.93. A candidate FQE puts at [20, 22] holds
+  # 15 in the default's interval [-0.93, 22], not in FQE's; the second one
+  # (actual 40) is in neither; the third is no candidate, [-0.93, 20.93].
+  one = {'policies': [policy(15.0, 21.0, [20.0, 22.0], 10.0, [9.0, 11.0]),
+                      policy(40.0, 21.0, [20.0, 22.0], 10.0, [9.0, 11.0]),
+                      policy(5.0, 3.0, None, 10.0, [9.0, 11.0])]}
+  two = {'policies': [policy(21.5, 21.0, [20.0, 22.0], 21.0, [21.0, 21.0])]}
+  rows = coverage.counts(one['policies'])
+  assert [r[:2] for r in rows] == [(0, 2), (1, 2), (2, 3)]
+  assert rows[1][2] == pytest.approx(2 * (22.0 - (10.0 - 10.934)),
+                                     abs=1e-2)
+  lines = coverage.table([('one', one), ('two', two)])
+  assert lines[2].startswith('| one | 0 of 2 (0%)')
+  assert lines[-1].startswith('| **pooled** | **1 of 3 (33%)')
+  assert '**2 of 3 (67%)' in lines[-1] and '**3 of 4 (75%)' in lines[-1]

@@ -18,6 +18,7 @@ left out of the calibration, and every strategy falls back to its mean.
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
+from scipy import stats as scipy_stats
 
 from common import critics
 from evaluation import metrics
@@ -294,24 +295,60 @@ def decision(top: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
                        'selection settle it.')}
 
 
+def model_interval(policy: Mapping[str, Any], confidence: float = 0.9
+                   ) -> Optional[List[float]]:
+  """The model-based V(s0)'s interval: where one more member's would fall.
+
+  Student's t prediction interval over the ensemble's E members, mean plus or
+  minus t(1 - (1 - confidence) / 2, E - 1) * sqrt(1 + 1 / E) * their standard
+  deviation (ddof 1): E members estimate their spread poorly, and the model's
+  error is taken to be like one more member's. The point itself with a
+  single member; None without the model's V(s0).
+  """
+  model = report_data.statistic_value(policy, critics.MODEL, STATISTIC)
+  if not np.isfinite(model):
+    return None
+  members = _stats(policy, critics.MODEL).get('member_v_s0') or []
+  spread = report_data.statistic_value(policy, critics.MODEL, 'v_s0_std')
+  if len(members) < 2 or not np.isfinite(spread):
+    return [float(model), float(model)]
+  count = len(members)
+  half = (scipy_stats.t.ppf(1 - (1 - confidence) / 2, count - 1)
+          * np.sqrt(1 + 1 / count) * spread)
+  return [float(model - half), float(model + half)]
+
+
 def score_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
   """The interval of `pessimistic_min`'s score min(OPE, model) of a policy.
 
   From the OPE bootstrap interval (or the OPE V(s0) itself when the policy
-  was not a bootstrap candidate) and the model's members (V(s0) plus or
-  minus 1.645 of their standard deviations): the minimum of two quantities
-  lies between the minimum of their lower ends and that of their upper ends.
-  None without both estimates.
+  was not a bootstrap candidate) and `model_interval`: the minimum of two
+  quantities lies between the minimum of their lower ends and that of their
+  upper ends. None without both estimates.
   """
   ope = report_data.statistic_value(policy, critics.OPE, STATISTIC)
-  model = report_data.statistic_value(policy, critics.MODEL, STATISTIC)
-  spread = report_data.statistic_value(policy, critics.MODEL, 'v_s0_std')
-  if not (np.isfinite(ope) and np.isfinite(model)):
+  model = model_interval(policy)
+  if not np.isfinite(ope) or model is None:
     return None
   ope_low, ope_high = v_s0_interval(policy) or (ope, ope)
-  half = selection.Z_ONE_SIDED_95 * (spread if np.isfinite(spread) else 0.0)
-  return [float(min(ope_low, model - half)),
-          float(min(ope_high, model + half))]
+  return [float(min(ope_low, model[0])), float(min(ope_high, model[1]))]
+
+
+def value_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
+  """The default's interval of a policy's value: both estimators' together.
+
+  From the lower of the two estimators' lower ends to the higher of their
+  upper ends (OPE's bootstrap interval, or its V(s0) without one, and
+  `model_interval`): FQE's bias where a policy leaves the data is shared by
+  every bootstrap replicate, and the model errs otherwise, so where the two
+  disagree the value may lie anywhere between them. None without both.
+  """
+  ope = report_data.statistic_value(policy, critics.OPE, STATISTIC)
+  model = model_interval(policy)
+  if not np.isfinite(ope) or model is None:
+    return None
+  ope_low, ope_high = v_s0_interval(policy) or (ope, ope)
+  return [float(min(ope_low, model[0])), float(max(ope_high, model[1]))]
 
 
 def recommendation(policies, k: int = 5,
@@ -348,8 +385,9 @@ def recommendation(policies, k: int = 5,
               learner_steps=policies[i].get('learner_steps'))
          for r, i in enumerate(order[:k])]
   if strategy == 'pessimistic_min' and np.isfinite(estimates.model).any():
-    for entry, i in zip(top, order):  # the decision compares these
+    for entry, i in zip(top, order):  # the decision compares score intervals
       entry['score_interval'] = score_interval(policies[i])
+      entry['value_interval'] = value_interval(policies[i])
   settle = decision(top) if strategy else {
       'shortlist': None, 'settled': None, 'command': None,
       'sentence': 'FQE has not finished, so nothing is settled yet.'}
@@ -372,7 +410,7 @@ def _inside_share(rows) -> Dict[str, Any]:
 
 
 def calibration(policies) -> Dict[str, Any]:
-  """Share of policies whose actual value lies in its OPE V(s0) interval.
+  """Share of policies whose actual value lies in its interval.
 
   Over the policies with ground truth and an interval, bounds included, all
   together and per algorithm. The actual value is itself a mean over
@@ -380,17 +418,36 @@ def calibration(policies) -> Dict[str, Any]:
 
   Returns:
     `confidence` (the intervals' nominal one) and `by_algorithm` {group:
-    {n_policies, n_inside, share_inside, mean_width}}, "all" included.
+    {n_policies, n_inside, share_inside, mean_width}}, "all" included; with
+    the model's V(s0), `default`: the same for the default's intervals
+    (`value_interval`, given for every policy with both estimates), its
+    `by_algorithm` and `candidates` (over the bootstrap candidates only),
+    and `interval` (how it is made, in words).
   """
-  rows = [(p, v_s0_interval(p)) for p in policies
+  out = {'confidence': interval_confidence(policies),
+         'by_algorithm': _inside_by_group(policies, v_s0_interval)}
+  if any(np.isfinite(report_data.statistic_value(p, critics.MODEL, STATISTIC))
+         for p in policies):
+    candidates = [p for p in policies if v_s0_interval(p)]
+    out['default'] = {
+        'interval': ('from the lower of the lower ends to the higher of the '
+                     "upper ends of OPE's bootstrap interval (or its V(s0)) "
+                     "and the model's prediction interval for one more "
+                     'member'),
+        'by_algorithm': _inside_by_group(policies, value_interval),
+        'candidates': _inside_share([
+            (p['actual_value'], value_interval(p)) for p in candidates
+            if report_data.has_ground_truth(p) and value_interval(p)])}
+  return out
+
+
+def _inside_by_group(policies, interval) -> Dict[str, Dict[str, Any]]:
+  rows = [(p, interval(p)) for p in policies
           if report_data.has_ground_truth(p)]
   rows = [(p, ci) for p, ci in rows if ci]
-  return {
-      'confidence': interval_confidence(policies),
-      'by_algorithm': {
-          g: _inside_share([(p['actual_value'], ci) for p, ci in rows
+  return {g: _inside_share([(p['actual_value'], ci) for p, ci in rows
                             if report_data.in_group(p, g)])
-          for g in report_data.groups(policies)}}
+          for g in report_data.groups(policies)}
 
 
 def convergence(policies) -> Dict[str, Any]:

@@ -204,3 +204,12 @@ def _calibration(calibration):
     where = f'report.calibration.by_algorithm.{group}'
     _need(share, SHARE, where)
     _numbers(share, SHARE, where)
+  if 'default' in calibration:
+    default = calibration['default']
+    _need(default, ('interval', 'by_algorithm', 'candidates'),
+          'report.calibration.default')
+    shares = dict(default['by_algorithm'], candidates=default['candidates'])
+    for group, share in shares.items():
+      where = f'report.calibration.default.{group}'
+      _need(share, SHARE, where)
+      _numbers(share, SHARE, where)

@@ -178,7 +178,9 @@ needs ground truth, which this report has none of.{% endif %}
 {% if calibration_all.n_policies %}<span id="calibration-note">Calibration:
 {{ calibration_all.n_inside }} of {{ calibration_all.n_policies }} policies
 ({{ '%.0f'|format(100 * calibration_all.share_inside) }}%) have their actual
-value inside their {{ interval_name(r.calibration.confidence) }}{% for g in r.algorithms if r.calibration.by_algorithm[g].n_policies %}{{ ' (' if loop.first else ', ' }}{{ name(g) }} {{ r.calibration.by_algorithm[g].n_inside }} of {{ r.calibration.by_algorithm[g].n_policies }}{{ ')' if loop.last }}{% endfor %}.</span>{% endif %}</p>
+value inside their {{ interval_name(r.calibration.confidence) }}{% for g in r.algorithms if r.calibration.by_algorithm[g].n_policies %}{{ ' (' if loop.first else ', ' }}{{ name(g) }} {{ r.calibration.by_algorithm[g].n_inside }} of {{ r.calibration.by_algorithm[g].n_policies }}{{ ')' if loop.last }}{% endfor %}.</span>{% endif %}{% set dc = r.calibration.get('default') %}{% if dc and dc.by_algorithm.get('all', {}).get('n_policies') %}
+<span id="default-calibration-note">The default's intervals of a policy's value ({{ dc.interval }}) hold the actual value for
+{{ dc.by_algorithm.all.n_inside }} of {{ dc.by_algorithm.all.n_policies }} policies{% if dc.candidates.n_policies %}, {{ dc.candidates.n_inside }} of the {{ dc.candidates.n_policies }} bootstrap candidates{% endif %}.</span>{% endif %}</p>
 <div class="scroll"><table class="sortable" id="strategies_table">
 <thead><tr><th class="l">strategy</th><th class="l">scores by</th>
 <th class="l">pick</th><th class="l">algorithm</th><th>OPE V(s0)</th>
