@@ -107,27 +107,51 @@ class FQELearner(compiled_learner.CompiledLearner):
                      counter=counter, logger=logger)
     self._config = config
     self._policies = list(policies)
+    self.num_replicates = config.num_replicates
+    self._check_inputs(transitions, iterator)
+    self._make_critics(dataset, config)
+    self._batch_groups = 1  # batches per update (`_update`)
+    if iterator is None:
+      next_actions = self._make_sampler(dataset, config, jit_compile)
+    else:
+      next_actions = None  # pi_p(s') is computed on each batch instead.
+      self.member_statistics = None  # Statistics per member (q_fn) instead.
+      self._next_actions = tf.function(self._iterator_next_actions)
+    self._make_check(dataset, config, next_actions)
+    self._q_mean = tf.function(
+        self.critic.member_mean,
+        input_signature=[tf.TensorSpec([], tf.int32), self.observation_spec,
+                         tf.TensorSpec([None, self.action_size], tf.float32)])
+
+  def _check_inputs(self, transitions, iterator) -> None:
+    """The data's sizes, and every policy fits them; replicates need no
+    iterator (their episode counts weigh the in-memory transitions)."""
     self.observation_size, self.observation_spec = _observation_specs(
         transitions.observation)
-    fits = self.observation_size if self.flat else self.observation_spec
     self.action_size = int(transitions.action.shape[1])
     for policy in self._policies:
-      policies_lib.check_policy_fits(policy, fits, self.action_size)
-    num_policies = len(self._policies)
-    self.num_replicates = config.num_replicates
+      policies_lib.check_policy_fits(policy, self._fits, self.action_size)
     if iterator is not None and self.num_replicates > 1:
       raise ValueError(
           'Bootstrap replicates need the episodes of every transition; fit '
           'them from the in-memory dataset (no iterator) or set '
           'num_replicates=1.')
-    num_members = num_policies * self.num_replicates
+
+  @property
+  def _fits(self):
+    """What a policy's input must match: the flat size, or the spec."""
+    return self.observation_size if self.flat else self.observation_spec
+
+  def _make_critics(self, dataset, config) -> None:
+    """The K = P * R stacked critics, their target, update and flags."""
+    num_members = len(self._policies) * self.num_replicates
     self.counts = bootstrap.episode_counts(
         statistics_lib.num_rows(dataset.episodes.initial_observations),
         self.num_replicates, config.seed)
     support = initial_critic.critic_support(dataset, config.discount)
     self.value_floor = 0.01 * float(support.vmax - support.vmin)
     templates = initial_critic.make_initial_critics(
-        config, support, fits, self.action_size,
+        config, support, self._fits, self.action_size,
         initial_critic.dataset_task_spec(dataset))
     self.critic = stacked.make_stacked_critic(
         templates, num_members, config.hidden_size, config.num_blocks)
@@ -141,18 +165,6 @@ class FQELearner(compiled_learner.CompiledLearner):
                                     trainable=False)
     self._active = tf.Variable(tf.ones([num_members], tf.bool),
                                trainable=False)
-    self._batch_groups = 1  # batches per update (`_update`)
-    if iterator is None:
-      next_actions = self._make_sampler(dataset, config, jit_compile)
-    else:
-      next_actions = None  # pi_p(s') is computed on each batch instead.
-      self.member_statistics = None  # Statistics per member (q_fn) instead.
-      self._next_actions = tf.function(self._iterator_next_actions)
-    self._make_check(dataset, config, next_actions)
-    self._q_mean = tf.function(
-        self.critic.member_mean,
-        input_signature=[tf.TensorSpec([], tf.int32), self.observation_spec,
-                         tf.TensorSpec([None, self.action_size], tf.float32)])
 
   def _make_sampler(self, dataset, config, jit_compile) -> np.ndarray:
     """The in-graph sampler and the statistics reading from it; [K, N, A]
