@@ -48,9 +48,9 @@ from scipy import linalg
 
 from evaluation import policy_kernel
 
-A_OPS, GP_NO_KERNEL, GP_UNIFORM, UNIFORM, OPE = (
+A_OPS, GP_NO_KERNEL, GP_UNIFORM, UNIFORM, OPE_ARGMAX = (
     'a_ops', 'gp_no_kernel', 'gp_uniform', 'uniform', 'ope')
-STRATEGIES = (A_OPS, GP_NO_KERNEL, GP_UNIFORM, UNIFORM, OPE)
+STRATEGIES = (A_OPS, GP_NO_KERNEL, GP_UNIFORM, UNIFORM, OPE_ARGMAX)
 
 
 class SelectionError(ValueError):
@@ -207,7 +207,7 @@ class Strategy:
 class OPEStrategy(Strategy):
   """The OPE argmax at every budget (it runs round-robin, unused)."""
 
-  name = OPE
+  name = OPE_ARGMAX
 
   def decide(self, observations):
     return Decision(self._ope_pick(), self._round_robin(observations))
@@ -324,6 +324,6 @@ def make_strategies(ope: np.ndarray, distances: Optional[np.ndarray],
       GP_UNIFORM: lambda: GPStrategy(ope, correlation, config, 'uniform',
                                      GP_UNIFORM),
       UNIFORM: lambda: UniformStrategy(ope),
-      OPE: lambda: OPEStrategy(ope),
+      OPE_ARGMAX: lambda: OPEStrategy(ope),
   }
   return {name: builders[name]() for name in names}

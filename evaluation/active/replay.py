@@ -129,7 +129,7 @@ def default_strategies(policy_set: PolicySet) -> Sequence[str]:
   """Every strategy the set supports (the kernel ones need actions)."""
   if policy_set.actions is None:
     return (active_selection.GP_NO_KERNEL, active_selection.UNIFORM,
-            active_selection.OPE)
+            active_selection.OPE_ARGMAX)
   return active_selection.STRATEGIES
 
 
