@@ -15,7 +15,6 @@ by the current rule.
 """
 
 import argparse
-import json
 import os
 import sys
 from typing import Any, List, Mapping, Sequence, Tuple
@@ -24,6 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(
     __file__))))
 # pylint: disable=g-import-not-at-top,wrong-import-position
 from evaluation.report import data as report_data
+from evaluation.report import json_file as report_json
 from evaluation.report import recommendation
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
@@ -78,14 +78,10 @@ def main(argv=None) -> int:
   reports = []
   for path in args.reports:
     try:
-      with open(path) as f:
-        reports.append((os.path.dirname(path) or path, json.load(f)))
-    except OSError as e:
-      parser.error(f'cannot read {path!r} ({e.strerror}); pass the '
-                   "report.json under a sweep's WORKDIR/report/.")
-    except json.JSONDecodeError as e:
-      parser.error(f'{path!r} is not JSON ({e.msg}, line {e.lineno}); pass '
-                   'the report.json ohs-sweep or ohs-report wrote.')
+      reports.append((os.path.dirname(path) or path,
+                      report_json.read_report(path)))
+    except ValueError as e:
+      parser.error(str(e))
   print('\n'.join(table(reports)))
   return 0
 

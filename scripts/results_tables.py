@@ -12,11 +12,18 @@ held verdict computed from the same numbers.
 
 import argparse
 import json
+import os
 import sys
 from typing import Any, Dict, List, Optional
 
 import numpy as np
 from scipy import stats as scipy_stats
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(
+    __file__))))
+# pylint: disable=g-import-not-at-top,wrong-import-position
+from evaluation.report import json_file as report_json
+# pylint: enable=g-import-not-at-top,wrong-import-position
 
 STATISTICS = ('v_s0', 'soft_opc_p50', 'soft_opc_p75', 'soft_opc_p90',
               'avg_q', 'td_err')
@@ -331,14 +338,9 @@ def main(argv=None) -> int:
   parser.add_argument('report', help="a sweep's WORKDIR/report/report.json")
   args = parser.parse_args(argv)
   try:
-    with open(args.report) as f:
-      report = json.load(f)
-  except OSError as e:
-    parser.error(f'cannot read {args.report!r} ({e.strerror}); pass the '
-                 "report.json under a sweep's WORKDIR/report/.")
-  except json.JSONDecodeError as e:
-    parser.error(f'{args.report!r} is not JSON ({e.msg}, line {e.lineno}); '
-                 'pass the report.json ohs-sweep or ohs-report wrote.')
+    report = report_json.read_report(args.report)
+  except ValueError as e:
+    parser.error(str(e))
   sections = [('Ranking', ranking_table), ('Errors', error_table),
               ('Top five by each critic', top_five),
               ('Actual values', spread), ('Wall time', stages),

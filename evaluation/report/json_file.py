@@ -193,3 +193,22 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
 def to_json(report: Mapping[str, Any]) -> str:
   """The text of report.json (NaN is refused: build_report made it null)."""
   return json.dumps(report, indent=1, allow_nan=False)
+
+
+def read_report(path: str) -> Dict[str, Any]:
+  """A report.json as written here.
+
+  Raises:
+    ValueError: one sentence naming the file, when it cannot be read or is
+      not JSON.
+  """
+  try:
+    with open(path) as f:
+      return json.load(f)
+  except OSError as e:
+    raise ValueError(f'cannot read {path!r} ({e.strerror}); pass the '
+                     "report.json under a sweep's WORKDIR/report/.") from e
+  except json.JSONDecodeError as e:
+    raise ValueError(f'{path!r} is not JSON ({e.msg}, line {e.lineno}); '
+                     'pass the report.json ohs-sweep or ohs-report wrote.'
+                     ) from e

@@ -326,12 +326,11 @@ def score_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
   quantities lies between the minimum of their lower ends and that of their
   upper ends. None without both estimates.
   """
-  ope = report_data.statistic_value(policy, critics.OPE, STATISTIC)
-  model = model_interval(policy)
-  if not np.isfinite(ope) or model is None:
+  both = _both_intervals(policy)
+  if both is None:
     return None
-  ope_low, ope_high = v_s0_interval(policy) or (ope, ope)
-  return [float(min(ope_low, model[0])), float(min(ope_high, model[1]))]
+  (ope_low, ope_high), (model_low, model_high) = both
+  return [min(ope_low, model_low), min(ope_high, model_high)]
 
 
 def value_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
@@ -343,12 +342,20 @@ def value_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
   every bootstrap replicate, and the model errs otherwise, so where the two
   disagree the value may lie anywhere between them. None without both.
   """
+  both = _both_intervals(policy)
+  if both is None:
+    return None
+  (ope_low, ope_high), (model_low, model_high) = both
+  return [min(ope_low, model_low), max(ope_high, model_high)]
+
+
+def _both_intervals(policy: Mapping[str, Any]):
+  """(OPE's interval, or its V(s0) twice; `model_interval`), or None."""
   ope = report_data.statistic_value(policy, critics.OPE, STATISTIC)
   model = model_interval(policy)
   if not np.isfinite(ope) or model is None:
     return None
-  ope_low, ope_high = v_s0_interval(policy) or (ope, ope)
-  return [float(min(ope_low, model[0])), float(max(ope_high, model[1]))]
+  return tuple(v_s0_interval(policy) or (float(ope), float(ope))), model
 
 
 def recommendation(policies, k: int = 5,
