@@ -11,7 +11,6 @@ held verdict computed from the same numbers.
 """
 
 import argparse
-import json
 import os
 import sys
 from typing import Any, Dict, List, Optional
