@@ -1,8 +1,8 @@
 """A sweep's policies as active selection sees them, read from its workdir.
 
 `ohs-select`, the live selector and the report all need the same arrays of a
-sweep: which policies, their OPE estimates (V(s0) of the last FQE fit, the
-statistics table's source 'ope'), their snapshots' actions on shared dataset
+sweep: which policies, the offline estimate active selection starts from (the
+default's lower estimate, `prior_estimates`), their snapshots' actions on shared dataset
 states (evaluation/policy_actions.py, cached in WORKDIR/selection/) and, for
 replay, their stored ground-truth returns. This module reads them from
 results.sqlite once, in one order (by policy id).
@@ -28,7 +28,8 @@ class WorkdirPolicies:
   Attributes:
     policy_ids: [P], sorted.
     paths: [P] snapshot directories.
-    ope: [P] OPE V(s0).
+    ope: [P] the offline estimates the selection starts from
+      (`prior_estimates`).
     returns: {policy_id: ground-truth discounted returns} (may be empty).
     task: the run's task.
     discount: its gamma.
@@ -85,12 +86,30 @@ def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
   return WorkdirPolicies(
       policy_ids=[p['policy_id'] for p in chosen],
       paths=[p['path'] for p in chosen],
-      ope=np.array([p['statistics'][critics.OPE]['v_s0'] for p in chosen],
-                   np.float64),
+      ope=prior_estimates(chosen),
       returns=store.ground_truth_returns(),
       task=config['task'], discount=float(config['discount']),
       time_limit=config.get('time_limit'),
       dataset_path=config['dataset']['path'])
+
+
+def prior_estimates(policies: List[dict]) -> np.ndarray:
+  """[P] what active selection starts from: each policy's lower estimate.
+
+  min(OPE V(s0), model-based V(s0)), the score the default recommendation
+  ranks by (`evaluation.selection.pessimistic_min`), so the online episodes
+  begin at the report's pick; OPE V(s0) alone for a policy without a model
+  estimate. Starting from FQE alone would begin at the policies FQE
+  over-estimates most (a `cpu`-grid walker_walk sweep: A-OPS at a mean
+  normalised regret of 0.11 after 50 episodes from FQE's estimates, 0.03
+  from these, whose offline pick was already the best).
+  """
+  def value(p, critic):
+    v = (p['statistics'].get(critic) or {}).get('v_s0')
+    return np.nan if v is None else float(v)
+  ope = np.array([value(p, critics.OPE) for p in policies], np.float64)
+  model = np.array([value(p, critics.MODEL) for p in policies], np.float64)
+  return np.fmin(ope, model)  # fmin: OPE's where the model's is NaN
 
 
 def replay_policy_set(workdir: str, policies: WorkdirPolicies,

@@ -28,7 +28,7 @@ STYLES = {
     active_selection.GP_UNIFORM: ('GP + kernel, round-robin', '#8e24aa',
                                   ':'),
     active_selection.UNIFORM: ('uniform online evaluation', '#44a047', '--'),
-    active_selection.OPE_ARGMAX: ('OPE alone', '#757575', '--'),
+    active_selection.OPE_ARGMAX: ('the offline pick alone', '#757575', '--'),
 }
 
 
