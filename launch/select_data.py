@@ -18,6 +18,7 @@ import numpy as np
 from common import critics
 from evaluation import policy_actions
 from evaluation.active import replay as selection_replay
+from evaluation.report import data as report_data
 from launch import results_store
 
 
@@ -104,11 +105,9 @@ def prior_estimates(policies: List[dict]) -> np.ndarray:
   normalised regret of 0.11 after 50 episodes from FQE's estimates, 0.03
   from these, whose offline pick was already the best).
   """
-  def value(p, critic):
-    v = (p['statistics'].get(critic) or {}).get('v_s0')
-    return np.nan if v is None else float(v)
-  ope = np.array([value(p, critics.OPE) for p in policies], np.float64)
-  model = np.array([value(p, critics.MODEL) for p in policies], np.float64)
+  ope, model = (np.array([report_data.statistic_value(p, critic, 'v_s0')
+                           for p in policies], np.float64)
+                 for critic in (critics.OPE, critics.MODEL))
   return np.fmin(ope, model)  # fmin: OPE's where the model's is NaN
 
 

@@ -33,18 +33,19 @@ COLUMNS = ('FQE bootstrap, candidates', "default's, candidates",
 
 def counts(policies: Sequence[Mapping[str, Any]]
            ) -> List[Tuple[int, int, float]]:
-  """(inside, given, summed width) for each of COLUMNS (ground truth only)."""
-  truth = [p for p in policies if report_data.has_ground_truth(p)]
-  candidates = [p for p in truth if recommendation.v_s0_interval(p)]
+  """(inside, given, summed width) for each of COLUMNS (ground truth only).
 
-  def inside(rows, interval):
-    given = [(p['actual_value'], interval(p)) for p in rows if interval(p)]
-    return (sum(low <= a <= high for a, (low, high) in given), len(given),
-            sum(high - low for _, (low, high) in given))
-
-  return [inside(candidates, recommendation.v_s0_interval),
-          inside(candidates, recommendation.value_interval),
-          inside(truth, recommendation.value_interval)]
+  From the report's own calibration (`recommendation.calibration`), computed
+  again from the policies so that every report counts by today's rule.
+  """
+  calibration = recommendation.calibration(policies)
+  default = calibration.get('default') or {}
+  shares = [calibration['by_algorithm'].get(report_data.ALL),
+            default.get('candidates'),
+            (default.get('by_algorithm') or {}).get(report_data.ALL)]
+  return [(s['n_inside'], s['n_policies'],
+           s['n_policies'] * (s['mean_width'] or 0.0)) if s else (0, 0, 0.0)
+          for s in shares]
 
 
 def _cell(inside: int, given: int, width: float) -> str:

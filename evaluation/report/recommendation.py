@@ -443,15 +443,20 @@ def calibration(policies) -> Dict[str, Any]:
                      'member'),
         'by_algorithm': _inside_by_group(policies, value_interval),
         'candidates': _inside_share([
-            (p['actual_value'], value_interval(p)) for p in candidates
-            if report_data.has_ground_truth(p) and value_interval(p)])}
+            (p['actual_value'], ci)
+            for p, ci in _with_interval(candidates, value_interval)])}
   return out
 
 
-def _inside_by_group(policies, interval) -> Dict[str, Dict[str, Any]]:
+def _with_interval(policies, interval):
+  """(policy, its interval) for the policies with ground truth and one."""
   rows = [(p, interval(p)) for p in policies
           if report_data.has_ground_truth(p)]
-  rows = [(p, ci) for p, ci in rows if ci]
+  return [(p, ci) for p, ci in rows if ci]
+
+
+def _inside_by_group(policies, interval) -> Dict[str, Dict[str, Any]]:
+  rows = _with_interval(policies, interval)
   return {g: _inside_share([(p['actual_value'], ci) for p, ci in rows
                             if report_data.in_group(p, g)])
           for g in report_data.groups(policies)}
