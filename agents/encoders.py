@@ -8,7 +8,7 @@ spec by `make_encoder`.
 
 A state task (no image keys) is encoded by `FlatEncoder`: each part cast to
 float32, flattened to [B, -1] and the parts concatenated in sorted key
-order, the order of `offline.specs.flatten_observation` (and of
+order, the order of `offline.observations.flatten_observation` (and of
 `tree.flatten`). The data path carries observations already flattened,
 [B, O] float32, on which `FlatEncoder` adds no op at all.
 
@@ -49,7 +49,7 @@ import numpy as np
 import sonnet as snt
 import tensorflow as tf
 
-from offline import specs
+from offline import observations
 
 # The key of the flat proprioceptive vector, the contract's own.
 # ConvTorso defaults: channels per strided 3x3 convolution, features out.
@@ -224,7 +224,7 @@ class ImageEncoder(ObservationEncoder):
     parts = [torso(check_image(observation[k], k))
              for k, torso in zip(self.image_keys, self.torsos)]
     if self.has_state:
-      state = tf.cast(observation[specs.STATE_KEY], tf.float32)
+      state = tf.cast(observation[observations.STATE_KEY], tf.float32)
       parts.append(tf.reshape(state, [tf.shape(state)[0], -1]))
     return parts[0] if len(parts) == 1 else tf.concat(parts, -1)
 
@@ -257,7 +257,7 @@ def make_encoder(task_spec: Optional[Any] = None) -> ObservationEncoder:
   images = image_shapes(spec)
   if not images:
     return FlatEncoder()
-  return ImageEncoder(images, has_state=specs.STATE_KEY in spec)
+  return ImageEncoder(images, has_state=observations.STATE_KEY in spec)
 
 
 def example_observation(task_spec_or_observation_spec, batch: int = 1):
@@ -267,7 +267,7 @@ def example_observation(task_spec_or_observation_spec, batch: int = 1):
   float32, the flat observations of a state task).
   """
   spec = observation_spec_of(
-      specs.flat_observation_spec(task_spec_or_observation_spec))
+      observations.flat_observation_spec(task_spec_or_observation_spec))
 
   def zeros(leaf):
     shape, dtype = _leaf_shape_dtype(leaf)

@@ -23,8 +23,8 @@ encoder (`agents.encoders`, chosen from the task's spec by
 `make_task_networks`; `FlatEncoder` by default) to the observation first, so
 how an observation becomes a network input is decided there, not here.
 Observations are a state task's flat float32 `[B, obs]`
-(`offline.specs.flatten_observation`) or a pixel task's dict of uint8 images
-[B, H, W, C] and the float32 'state' (`offline.specs.network_observation`);
+(`offline.observations.flatten_observation`) or a pixel task's dict of uint8 images
+[B, H, W, C] and the float32 'state' (`offline.observations.network_observation`);
 variables are built from an example of that nest (`create_variables`).
 Actions float32 in [-1, 1].
 """

@@ -32,7 +32,7 @@ import sonnet as snt
 import tensorflow as tf
 
 from agents import networks
-from offline import specs
+from offline import observations
 
 SNAPSHOT_JSON = 'snapshot.json'
 POLICY_DIR = 'policy'
@@ -51,14 +51,14 @@ def spec_to_json(observation_spec) -> Any:
   Accepts dm_env Arrays (`TaskSpec.observation_spec()`), tf.TensorSpecs with
   a leading None batch axis, or an int O (a flat float32 [O] observation).
   """
-  observation_spec = specs.flat_observation_spec(observation_spec)
+  observation_spec = observations.flat_observation_spec(observation_spec)
 
   def leaf(spec):
     if isinstance(spec, tf.TensorSpec):  # [None, ...]: drop the batch axis.
       return {'shape': [int(d) for d in spec.shape.as_list()[1:]],
               'dtype': spec.dtype.name}
-    return specs.spec_json(spec)
-  return specs.spec_json(observation_spec, leaf)
+    return observations.spec_json(spec)
+  return observations.spec_json(observation_spec, leaf)
 
 
 def _is_leaf_json(value) -> bool:

@@ -19,7 +19,7 @@ pi_e(s0)) only where they are not already among the Q(s, pi_e(s)) of the
 dataset's states (episode ends), so a critic sees about 2N rows, not 4N.
 
 Observations may be nests (a pixel task's dict of uint8 images and the
-float32 'state', `offline.specs.network_observation`) whose image leaves are
+float32 'state', `offline.observations.network_observation`) whose image leaves are
 `offline.frames.IndexedFrames`: every pass goes in chunks of rows
 (`take`), so at most a chunk's frames are ever gathered, and images stay
 uint8 (the networks scale them). q_fn and policy_fn then take such nests of

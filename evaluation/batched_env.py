@@ -4,7 +4,7 @@ A slot is one environment behind a small interface: `action_size`,
 `observation_example` (one step's network observation, to size the batch
 buffers), `reset(seed) -> observation` and `step(action) -> (observation,
 reward, last)`, each observation the task's network observation
-(`offline.specs.network_observation`: a flat float32 vector for a state task,
+(`offline.observations.network_observation`: a flat float32 vector for a state task,
 a dict with uint8 images for a pixel task). The caller writes slot j's
 observation into row j of its [M, ...] buffers and makes one batched policy
 call per step for all M slots.
@@ -20,7 +20,7 @@ for every state task) and cheaper to make. Pixel tasks, whose cost is the
 rendering, and any other dm_env environment (`factory_slots`) are made afresh
 per episode by a factory; a pixel task's observations become its network
 observation and any other environment's are flattened as
-`offline.specs.flatten_observation` does.
+`offline.observations.flatten_observation` does.
 """
 
 from collections import abc as collections_abc
@@ -30,6 +30,7 @@ import numpy as np
 import tree
 
 from offline import environments
+from offline import observations
 from offline import specs
 
 
@@ -91,7 +92,7 @@ class EnvironmentSlot:
       factory: seed -> environment.
       first: (seed, its environment), used by the slot that resets with it.
       to_network: environment observation -> network observation; default
-        flattened as `offline.specs.flatten_observation` does.
+        flattened as `offline.observations.flatten_observation` does.
     """
     self._factory = factory
     self._environment = None
@@ -145,7 +146,7 @@ def task_slots(task, first_seed, time_limit, num_slots):
   if bare is None:  # Pixels, or make_environment changed: the general path.
     return factory_slots(
         factory, num_slots, (first_seed, environment),
-        to_network=lambda o: specs.network_observation(o, spec))
+        to_network=lambda o: observations.network_observation(o, spec))
   control_env, action_spec = bare
   observation_spec = control_env.observation_spec()
   keys = sorted(observation_spec)
@@ -168,7 +169,7 @@ def factory_slots(factory, num_slots, first, to_network=None):
     first: `(seed, environment)` already made by `factory`; the slot that
       resets with that seed uses it.
     to_network: environment observation -> network observation; default
-      flat float32 (`offline.specs.flatten_observation`).
+      flat float32 (`offline.observations.flatten_observation`).
 
   Returns:
     `(slots, to_env_actions)`, the actions passed through unchanged.
@@ -258,5 +259,5 @@ def _observation_size(observation_spec) -> int:
 
 def _flatten(observation) -> np.ndarray:
   if isinstance(observation, collections_abc.Mapping):
-    return specs.flatten_observation(observation)
+    return observations.flatten_observation(observation)
   return np.asarray(observation, np.float32).reshape(-1)

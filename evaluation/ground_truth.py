@@ -28,6 +28,7 @@ import tree
 from common import errors
 from common import numbers
 from evaluation import batched_env
+from offline import observations
 from offline import specs
 
 DEFAULT_NUM_ENVS = 20  # Each holds 12 to 14 MiB of MuJoCo data (its arena).
@@ -158,7 +159,7 @@ def ground_truth_return(
   Args:
     policy_fn: numpy callable, a batch of network observations (flat
       [B, obs] float32 for a state task, a dict with uint8 images for a
-      pixel task; `offline.specs.network_observation`) -> actions
+      pixel task; `offline.observations.network_observation`) -> actions
       [B, A] in [-1, 1] (clipped to it, as the dataset's environment does).
     task: an `offline.specs.TASKS` name (a label only if
       `environment_factory` is given).
@@ -260,7 +261,7 @@ def check_snapshot_spec(task: str, meta: Mapping[str, Any],
   tasks) and its action size with the task's.
   """
   spec = specs.task_spec(task)
-  want = specs.spec_json(spec.observation_spec())
+  want = observations.spec_json(spec.observation_spec())
   if 'observation_spec' in meta:
     got = meta['observation_spec']
   elif meta.get('observation_size') is not None:

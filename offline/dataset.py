@@ -27,6 +27,7 @@ from offline import errors
 from offline import frames as frames_lib
 from offline import rlds
 from offline import rlu_format
+from offline import observations
 from offline import specs
 
 
@@ -478,7 +479,7 @@ def _build(path: str, task: str, w: Dict[str, Any],
         'shard must begin with an episode\'s first step.')
 
   def flat(obs):
-    return specs.flatten_observation(
+    return observations.flatten_observation(
         {k: v[pairs] for k, v in obs.items()}, batch_dims=1)
 
   num = int(np.sum(pairs))
@@ -505,8 +506,8 @@ def _build(path: str, task: str, w: Dict[str, Any],
   lengths = np.bincount(transition_episode, minlength=num_episodes)
   if reader is not None:
     images, next_images = _image_observations(reader, pairs)
-    state = {specs.STATE_KEY: observation} if spec.state_keys else {}
-    next_state = ({specs.STATE_KEY: next_observation} if spec.state_keys
+    state = {observations.STATE_KEY: observation} if spec.state_keys else {}
+    next_state = ({observations.STATE_KEY: next_observation} if spec.state_keys
                   else {})
     observation = {**images, **state}
     next_observation = {**next_images, **next_state}

@@ -42,6 +42,7 @@ import tree
 from offline import dataset as dataset_lib
 from offline import errors
 from offline import frames as frames_lib
+from offline import observations
 from offline import specs
 from offline import tf_dataset
 
@@ -52,7 +53,7 @@ MODES = ('local', 'stream')
 
 def _observation_signature(observation, leading) -> Any:
   """TensorSpecs of observations: an int (flat float32) or a task spec."""
-  observation = specs.flat_observation_spec(observation)
+  observation = observations.flat_observation_spec(observation)
   if isinstance(observation, str):
     observation = specs.task_spec(observation)
   if isinstance(observation, specs.TaskSpec):
@@ -179,9 +180,9 @@ def compact(dataset: dataset_lib.OfflineDataset) -> Dict[str, Any]:
       'next_index': {k: v.index for k, v in next_images.items()},
       'action': t.action, 'reward': t.reward, 'discount': t.discount,
   }
-  if specs.STATE_KEY in t.observation:
-    out['state'] = t.observation[specs.STATE_KEY]
-    out['next_state'] = t.next_observation[specs.STATE_KEY]
+  if observations.STATE_KEY in t.observation:
+    out['state'] = t.observation[observations.STATE_KEY]
+    out['next_state'] = t.next_observation[observations.STATE_KEY]
   return out
 
 
@@ -201,8 +202,8 @@ def from_compact(data: Dict[str, Any]) -> types.Transition:
     next_observation[key] = frames_lib.IndexedFrames(
         frames, data['next_index'][key])
   if 'state' in data:
-    observation[specs.STATE_KEY] = np.asarray(data['state'])
-    next_observation[specs.STATE_KEY] = np.asarray(data['next_state'])
+    observation[observations.STATE_KEY] = np.asarray(data['state'])
+    next_observation[observations.STATE_KEY] = np.asarray(data['next_state'])
   return types.Transition(
       observation=observation, action=np.asarray(data['action']),
       reward=np.asarray(data['reward']),
@@ -279,8 +280,8 @@ def _fill_pixels(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
   images, next_images = _images(t.observation), _images(t.next_observation)
   keys = sorted(images)
   first = images[keys[0]]
-  state = t.observation.get(specs.STATE_KEY)
-  next_state = t.next_observation.get(specs.STATE_KEY)
+  state = t.observation.get(observations.STATE_KEY)
+  next_state = t.next_observation.get(observations.STATE_KEY)
   size = first.frames.shape[0]
   # The transition that starts at each row of the frames (-1: none).
   starts = np.full((size,), -1, np.int64)
@@ -290,7 +291,7 @@ def _fill_pixels(client: reverb.Client, dataset: dataset_lib.OfflineDataset,
   def step(row: int, state_row):
     observation = {k: images[k].frames[row] for k in keys}
     if state_row is not None:
-      observation[specs.STATE_KEY] = state_row
+      observation[observations.STATE_KEY] = state_row
     i = starts[row]
     action, reward, discount = zeros if i < 0 else (
         t.action[i], t.reward[i], t.discount[i])

@@ -25,6 +25,7 @@ import tree
 from offline import dataset as dataset_lib
 from offline import frames as frames_lib
 from offline import rlu_format
+from offline import observations
 from offline import specs
 
 
@@ -191,8 +192,8 @@ def stream_shards(path: str,
       state = tf.concat([steps(prefix + k, int(np.prod(
           spec.observation_shapes[k]))) for k in spec.state_keys], axis=1)
       if spec.has_images:
-        obs[specs.STATE_KEY] = tf.gather(state, first)
-        next_obs[specs.STATE_KEY] = tf.gather(state, second)
+        obs[observations.STATE_KEY] = tf.gather(state, first)
+        next_obs[observations.STATE_KEY] = tf.gather(state, second)
       else:
         obs, next_obs = tf.gather(state, first), tf.gather(state, second)
     return types.Transition(

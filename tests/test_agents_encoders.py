@@ -8,6 +8,7 @@ import tensorflow as tf
 from agents import encoders
 from agents import networks
 from agents.fqe import stacked
+from offline import observations
 from offline import specs
 
 
@@ -26,7 +27,7 @@ def test_nested_observations_flatten_like_the_dataset():
       {k: tf.constant(v) for k, v in observation.items()})
   assert encoded.dtype == tf.float32
   np.testing.assert_array_equal(
-      encoded.numpy(), specs.flatten_observation(observation, batch_dims=1))
+      encoded.numpy(), observations.flatten_observation(observation, batch_dims=1))
 
 
 def test_repeat_is_sample_major_for_tensors_and_nests():

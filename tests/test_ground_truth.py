@@ -13,6 +13,7 @@ import pytest
 from evaluation import batched_env
 from evaluation import ground_truth
 from offline import environments
+from offline import observations
 from offline import specs
 
 CARTPOLE = 'cartpole_swingup'
@@ -72,7 +73,7 @@ def _reference_returns(policy_fn, task, seeds, discount, time_limit):
     timestep = env.reset()
     g, u, weight = 0.0, 0.0, 1.0
     while not timestep.last():
-      obs = specs.flatten_observation(timestep.observation)[None]
+      obs = observations.flatten_observation(timestep.observation)[None]
       action = np.asarray(policy_fn(obs), np.float32)[0]
       timestep = env.step(action)
       g += weight * float(timestep.reward)
@@ -163,7 +164,7 @@ def test_policy_sees_flat_sorted_float32_observations():
   ground_truth.ground_truth_return(policy, CARTPOLE, num_episodes=1,
                                    time_limit=0.1)
   env = environments.make_environment(CARTPOLE, SEED, 0.1)
-  first = specs.flatten_observation(env.reset().observation)
+  first = observations.flatten_observation(env.reset().observation)
   assert seen[0].dtype == np.float32 and seen[0].shape == (1, 5)
   np.testing.assert_array_equal(seen[0][0], first)
   assert len(seen) == 10  # One call per step of the 10-step episode.

@@ -17,6 +17,7 @@ import tensorflow as tf
 from offline import dataset as dataset_lib
 from offline import errors
 from offline import rlu_format
+from offline import observations
 from offline import specs
 
 
@@ -97,7 +98,7 @@ class RoundTripTest(_TempDirTest):
     data = dataset_lib.load_dataset(out, 'cartpole_swingup')
     t = data.transitions
     self.assertEqual(t.observation.shape, (15, 5))
-    obs = lambda e: specs.flatten_observation(e.observations, batch_dims=1)
+    obs = lambda e: observations.flatten_observation(e.observations, batch_dims=1)
     np.testing.assert_array_equal(
         t.observation, np.concatenate([obs(e)[:-1] for e in episodes]))
     np.testing.assert_array_equal(
@@ -160,7 +161,7 @@ class ReferenceLayoutTest(_TempDirTest):
     self.assertEqual(data.transitions.observation.shape,
                      (10, spec.observation_size))
     self.assertEqual(data.transitions.action.shape, (10, spec.action_size))
-    first = specs.flatten_observation(
+    first = observations.flatten_observation(
         {k: v[0] for k, v in episodes[1].observations.items()})
     np.testing.assert_array_equal(data.episodes.initial_observations[1], first)
     np.testing.assert_array_equal(data.episodes.lengths, [4, 6])

@@ -29,7 +29,7 @@ from offline.generation import cli as make_dataset
 from offline import rlu_format
 from offline.generation import run_cache
 from offline.generation import run_checkpoint
-from offline import specs
+from offline import observations
 from offline.generation import synchronous_d4pg
 
 TASK = 'cartpole_swingup'
@@ -102,13 +102,13 @@ class GenerationTest(absltest.TestCase):
     for kept, episode in zip(ev.initial_observations[2:],
                              [run_episodes[0], run_episodes[3]]):
       np.testing.assert_array_equal(
-          kept, specs.flatten_observation(
+          kept, observations.flatten_observation(
               {k: v[0] for k, v in episode.observations.items()}))
     # Each initial state is the seeded environment's reset state.
     env = environments.make_environment(TASK, seed=7, time_limit=0.1)
     np.testing.assert_allclose(
         ev.initial_observations[0],
-        specs.flatten_observation(env.reset().observation), rtol=1e-6)
+        observations.flatten_observation(env.reset().observation), rtol=1e-6)
 
   def test_runs_in_parallel_processes_make_the_same_dataset(self):
     serial = assembly.make_dataset(_tiny(), self.out, progress=False)

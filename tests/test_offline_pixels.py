@@ -25,6 +25,7 @@ from offline import environments
 from offline import errors
 from offline import frames as frames_lib
 from offline import rlu_format
+from offline import observations
 from offline import specs
 from offline import tf_dataset
 
@@ -108,7 +109,7 @@ class PixelFormatTest(_TempDirTest):
     rlu_format.write_shards(out, episodes, num_shards=2)
     data = dataset_lib.load_dataset(out, HUMANOID)
     t = data.transitions
-    self.assertEqual(sorted(t.observation), [specs.STATE_KEY, CAMERA])
+    self.assertEqual(sorted(t.observation), [observations.STATE_KEY, CAMERA])
     obs, nxt = t.observation[CAMERA], t.next_observation[CAMERA]
     self.assertIsInstance(obs, frames_lib.IndexedFrames)
     self.assertEqual(obs.shape, (15, 64, 64, 3))
@@ -127,14 +128,14 @@ class PixelFormatTest(_TempDirTest):
     np.testing.assert_array_equal(
         data.episodes.initial_observations[CAMERA][:],
         np.stack([e.observations[CAMERA][0] for e in episodes]))
-    state = lambda e: specs.flatten_observation(
+    state = lambda e: observations.flatten_observation(
         {k: v for k, v in e.observations.items() if k != CAMERA}, 1)
-    self.assertEqual(t.observation[specs.STATE_KEY].dtype, np.float32)
+    self.assertEqual(t.observation[observations.STATE_KEY].dtype, np.float32)
     np.testing.assert_array_equal(
-        t.observation[specs.STATE_KEY],
+        t.observation[observations.STATE_KEY],
         np.concatenate([state(e)[:-1] for e in episodes]))
     np.testing.assert_array_equal(
-        t.next_observation[specs.STATE_KEY],
+        t.next_observation[observations.STATE_KEY],
         np.concatenate([state(e)[1:] for e in episodes]))
     np.testing.assert_array_equal(data.episodes.lengths, [7, 3, 5])
     summary = data.summary()
@@ -282,8 +283,8 @@ class PixelBatchesTest(_TempDirTest):
           b.next_observation[CAMERA][j],
           self.data.transitions.next_observation[CAMERA][i])
       np.testing.assert_array_equal(
-          b.observation[specs.STATE_KEY][j],
-          self.data.transitions.observation[specs.STATE_KEY][i])
+          b.observation[observations.STATE_KEY][j],
+          self.data.transitions.observation[observations.STATE_KEY][i])
 
   def test_stream_names_the_key_of_a_wrong_size_frame(self):
     rng = np.random.default_rng(11)
@@ -347,7 +348,7 @@ class PixelReverbTest(_TempDirTest):
       for j, r in enumerate(batch.reward.numpy()):
         i = row[float(r)]
         for field in ('observation', 'next_observation'):
-          for key in (CAMERA, specs.STATE_KEY):
+          for key in (CAMERA, observations.STATE_KEY):
             np.testing.assert_array_equal(
                 getattr(batch, field)[key][j], getattr(t, field)[key][i],
                 f'{mode} {field} {key}')

@@ -14,7 +14,8 @@ import pytest
 from launch import lp_utils
 from launch import smoke
 from offline import environments
-from offline import specs
+from offline import observations
+
 
 class StackTest(absltest.TestCase):
 
@@ -46,7 +47,7 @@ class StackTest(absltest.TestCase):
   def test_cartpole_swingup_steps(self):
     env = environments.make_environment('cartpole_swingup', seed=0)
     timestep = env.reset()
-    flat = specs.flatten_observation(timestep.observation)
+    flat = observations.flatten_observation(timestep.observation)
     self.assertEqual(flat.shape, (5,))
     steps, total = 0, 0.0
     while not timestep.last():
@@ -68,6 +69,11 @@ class StackTest(absltest.TestCase):
       self.assertEqual(values, list(range(smoke.NUM_ITEMS)))
       self.assertEqual(pathlib.Path(result).read_text(), '0,1,2,3,4')
 
+  # Launchpad's stop countdown raises SIGALRM once a second and hands it to
+  # the handler it found (pytest-timeout's signal method would fail the test
+  # whenever the workers take more than a second to stop, as on a loaded
+  # machine), so this test's timeout runs on a thread.
+  @pytest.mark.timeout(600, method='thread')
   def test_reverb_and_courier_under_local_mp(self):
     with tempfile.TemporaryDirectory() as tmp:
       result = os.path.join(tmp, 'result.txt')

@@ -15,6 +15,7 @@ import sys
 import numpy as np
 import pytest
 
+from offline import observations
 from offline import specs
 from tests import sweep_fixtures
 
@@ -100,10 +101,10 @@ def test_every_command_runs_on_a_suite_task_outside_the_catalogue(tmp_path):
 
 
 def test_an_int_observation_size_is_the_state_tasks_spec():
-  spec = specs.flat_observation_spec(5)
+  spec = observations.flat_observation_spec(5)
   assert (spec.shape, spec.dtype, spec.name) == ((5,), np.float32,
                                                  'observation')
   cartpole = specs.task_spec('cartpole_swingup').observation_spec()
-  assert specs.flat_observation_spec(cartpole) is cartpole
-  assert specs.flat_observation_spec(
+  assert observations.flat_observation_spec(cartpole) is cartpole
+  assert observations.flat_observation_spec(
       int(cartpole.shape[0])) == cartpole

@@ -24,7 +24,7 @@ from agents.fqe import convergence
 from agents.fqe import errors
 from agents.fqe import learning
 from agents.fqe import policies as policies_lib
-from offline import specs
+from offline import observations
 
 
 @dataclasses.dataclass
@@ -283,7 +283,7 @@ def critic_q_fn(critic: networks.Critic, observation_spec,
     action_size: A.
   """
   observation_spec = encoders.observation_tensor_spec(
-      specs.flat_observation_spec(observation_spec))
+      observations.flat_observation_spec(observation_spec))
   mean = tf.function(critic.mean, input_signature=[
       observation_spec, tf.TensorSpec([None, action_size], tf.float32)])
 

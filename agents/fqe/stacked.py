@@ -38,7 +38,7 @@ import tensorflow as tf
 from agents import critic as critic_lib
 from agents import encoders
 from agents import networks
-from offline import specs
+from offline import observations
 
 _LAYER_NORM_EPS = 1e-5  # snt.LayerNorm's default, used by Acme's torso.
 
@@ -117,7 +117,7 @@ class StackedImageEncoder(snt.Module):
                                  n)
              for k, w, n in zip(self.image_keys, weights, self._num_convs)]
     if self.has_state:
-      state = tf.cast(observation[specs.STATE_KEY], tf.float32)
+      state = tf.cast(observation[observations.STATE_KEY], tf.float32)
       parts.append(tf.reshape(state, [tf.shape(state)[0], -1]))
     return parts[0] if len(parts) == 1 else tf.concat(parts, -1)
 

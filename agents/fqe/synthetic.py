@@ -22,9 +22,10 @@ import tree
 
 from offline import dataset as dataset_lib
 from offline import frames as frames_lib
+from offline import observations
 
 PIXEL_KEY = 'pixels'
-STATE_KEY = 'state'
+
 
 # A real task name, so the critic's support is the task's reward range [0, 1].
 DEFAULT_TASK = 'cartpole_swingup'
@@ -122,11 +123,11 @@ def pixel_from_episodes(frames: np.ndarray, actions: np.ndarray,
       stored, np.arange(num_episodes) * (length + 1))}
   if states is not None:
     states = np.asarray(states, np.float32)
-    observation[STATE_KEY] = np.ascontiguousarray(
+    observation[observations.STATE_KEY] = np.ascontiguousarray(
         states[:, :-1].reshape(num_episodes * length, -1))
-    next_observation[STATE_KEY] = np.ascontiguousarray(
+    next_observation[observations.STATE_KEY] = np.ascontiguousarray(
         states[:, 1:].reshape(num_episodes * length, -1))
-    initial[STATE_KEY] = states[:, 0].copy()
+    initial[observations.STATE_KEY] = states[:, 0].copy()
   discount = np.ones([num_episodes, length], np.float32)
   if terminal:
     discount[:, -1] = 0.0
