@@ -25,8 +25,10 @@ from absl import logging
 
 from agents.fqe import config as fqe_config
 from common import critics
+from evaluation.report import records
 from launch import batches
 from launch import grids
+from launch import report_policies
 from launch import results_store
 from launch import task_kinds
 from launch import workdir_report
@@ -456,10 +458,10 @@ def queue_model(store: results_store.ResultsStore, workdir: str,
                              task_kinds.ModelPayload(
                                  os.path.join(workdir, 'model'),
                                  dict(model_config)).to_json()))
-  for policy in store.report_policies():
+  for policy in report_policies.from_store(store):
     added += store.add_task(
-        f'{task_kinds.MODEL_OPE}/{policy["policy_id"]}', task_kinds.MODEL_OPE,
-        task_kinds.PolicyPayload(policy['policy_id'], policy['path']).to_json())
+        f'{task_kinds.MODEL_OPE}/{policy.policy_id}', task_kinds.MODEL_OPE,
+        task_kinds.PolicyPayload(policy.policy_id, policy.path).to_json())
   if added and store.run_value('finished') is not None:
     store.set_run_value('finished', None)  # it has work again
   return added
@@ -493,25 +495,24 @@ def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
   if (not _training_finished(counts) or fqe.get(results_store.PENDING, 0) or
       fqe.get(results_store.LEASED, 0)):
     return 0
-  policies = [p for p in store.report_policies()
-              if (p['statistics'].get(critics.OPE) or {}).get('v_s0') is not None]
+  policies = [p for p in report_policies.from_store(store)
+              if p.critic_statistics(critics.OPE).get('v_s0') is not None]
   # The screen measured every distance; an older sweep's come from the
   # policy kernel's cache (or its snapshots, once).
-  select_data.attach_data_distances(workdir, policies,
-                                    config['dataset'].get('path'),
-                                    config.get('task'))
+  policies, _ = select_data.attach_data_distances(
+      workdir, policies, config['dataset'].get('path'), config.get('task'))
   earlier = list(store.run_value('bootstrap_candidates') or [])
   chosen = [p for p in bootstrap_candidates(policies, wanted)
-            if p['policy_id'] not in earlier]
-  by_id = {p['policy_id']: p for p in policies}
-  for policy_id in earlier + [p['policy_id'] for p in chosen]:
+            if p.policy_id not in earlier]
+  by_id = {p.policy_id: p for p in policies}
+  for policy_id in earlier + [p.policy_id for p in chosen]:
     policy = by_id[policy_id]
     store.add_task(f'{task_kinds.BOOTSTRAP}/{policy_id}', task_kinds.BOOTSTRAP,
                    task_kinds.PolicyPayload(
-                       policy_id, policy['path'],
+                       policy_id, policy.path,
                        _bootstrap_replicates(config)).to_json())
   store.set_run_value('bootstrap_candidates',
-                      earlier + [p['policy_id'] for p in chosen])
+                      earlier + [p.policy_id for p in chosen])
   store.set_run_value('bootstrap_rule', BOOTSTRAP_RULE)
   if chosen and store.run_value('finished') is not None:
     store.set_run_value('finished', None)  # it has work again
@@ -520,9 +521,9 @@ def queue_bootstrap(store: results_store.ResultsStore, workdir: str,
   return len(chosen)
 
 
-def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
-                         wanted: int) -> List[Mapping[str, Any]]:
-  """The `wanted` report.json policies the bootstrap stage fits again.
+def bootstrap_candidates(policies: Sequence[records.ReportPolicy],
+                         wanted: int) -> List[records.ReportPolicy]:
+  """The `wanted` report policies the bootstrap stage fits again.
 
   Half of them (rounded up) are the policies of highest OPE V(s0) among
   those near the data (`evaluation.selection.near_data`: at most the median
@@ -535,20 +536,20 @@ def bootstrap_candidates(policies: Sequence[Mapping[str, Any]],
   from evaluation import selection  # pylint: disable=g-import-not-at-top
   scored = []
   for policy in policies:
-    value = (policy['statistics'].get(critics.OPE) or {}).get('v_s0')
+    value = policy.critic_statistics(critics.OPE).get('v_s0')
     if value is not None and value == value:  # not NaN
-      scored.append((-float(value), policy['policy_id'], policy))
+      scored.append((-float(value), policy.policy_id, policy))
   scored.sort(key=lambda t: t[:2])
   ranked = [policy for _, _, policy in scored]
   near = selection.near_data(selection.Estimates.of(
       [-value for value, _, _ in scored],
-      data_distance=[p.get('data_distance') for p in ranked]))
+      data_distance=[p.data_distance for p in ranked]))
   if near.all():  # no distance known: every policy counts as near
     return ranked[:wanted]
   chosen = [p for p, is_near in zip(ranked, near) if is_near][
       :(wanted + 1) // 2]
-  ids = {p['policy_id'] for p in chosen}
-  return chosen + [p for p in ranked if p['policy_id'] not in ids][
+  ids = {p.policy_id for p in chosen}
+  return chosen + [p for p in ranked if p.policy_id not in ids][
       :wanted - len(chosen)]
 
 

@@ -3,7 +3,9 @@
 Only the coordinator writes it (from its Courier threads, serialised by a lock);
 `ohs-report` reads it at any time, mid-run included (WAL mode lets readers in while
 the coordinator writes). Every write is one transaction, so a crash loses at most the
-task in flight, which is leased again.
+task in flight, which is leased again. It stores and reads rows only: what the rows
+mean for the report (the bootstrap merge, the ground truth's halves) is
+`launch.report_policies`'s.
 """
 
 import contextlib
@@ -15,9 +17,7 @@ import time
 from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional
 from typing import Sequence
 
-from agents.fqe import bootstrap
 from common import critics
-from evaluation import metrics
 
 PENDING, LEASED, DONE, FAILED = 'pending', 'leased', 'done', 'failed'
 
@@ -32,7 +32,7 @@ BOOTSTRAP_SOURCE = 'ope_bootstrap'
 # The statistics source of each policy's distance from the data, measured by
 # the FQE node that screens it (`evaluation.policy_kernel.distance_from_data`),
 # one row {'distance': d} per policy; report policies carry it as
-# `data_distance`.
+# `data_distance` (`launch.report_policies`).
 DATA_SOURCE = 'data'
 def results_path(workdir: str) -> str:
   """WORKDIR/results.sqlite, the one home of the results database's name."""
@@ -463,44 +463,36 @@ class ResultsStore:
     with self._transaction() as db:
       return db.execute('DELETE FROM online_episodes').rowcount
 
-  def report_policies(self) -> List[Dict[str, Any]]:
-    """The report.json policy objects of every policy found so far."""
+  def policies(self) -> List[Dict[str, Any]]:
+    """Every policy row by id: policy_id, cell_id, algorithm, hparams
+    (decoded), learner_steps, path."""
+    return [{'policy_id': r['policy_id'], 'cell_id': r['cell_id'],
+             'algorithm': r['algorithm'],
+             'hparams': json.loads(r['hparams']),
+             'learner_steps': r['learner_steps'], 'path': r['path']}
+            for r in self._query('SELECT * FROM policies ORDER BY policy_id')]
+
+  def latest_statistics(self) -> Dict[str, Dict[str, Dict[str, Any]]]:
+    """{policy_id: {source: statistics}}, each source's row of most FQE steps.
+
+    Sources in name order; every source stored (`critics.CRITICS`,
+    BOOTSTRAP_SOURCE, DATA_SOURCE).
+    """
     stats: Dict[str, Dict[str, Any]] = {}
     # Ascending FQE steps: the last OPE row of a policy (its final fit) wins.
     for row in self._query(
         'SELECT * FROM statistics ORDER BY policy_id, source, fqe_steps'):
       stats.setdefault(row['policy_id'], {})[row['source']] = json.loads(
           row['stats'])
-    distances = {}
-    for policy_id, sources in stats.items():
-      distances[policy_id] = (sources.pop(DATA_SOURCE, None) or {}).get(
-          'distance')
-      boot = sources.pop(BOOTSTRAP_SOURCE, None)
-      if boot is not None and sources.get(critics.OPE):
-        sources[critics.OPE] = bootstrap.with_bootstrap(
-            sources[critics.OPE], boot)
-    truth = {r['policy_id']: r for r in self._query(
-        'SELECT * FROM ground_truth')}
-    out = []
-    for row in self._query('SELECT * FROM policies ORDER BY policy_id'):
-      gt = truth.get(row['policy_id'])
-      out.append({
-          'policy_id': row['policy_id'],
-          'cell_id': row['cell_id'],
-          'algorithm': row['algorithm'],
-          'hparams': json.loads(row['hparams']),
-          'learner_steps': row['learner_steps'],
-          'path': row['path'],
-          'actual_value': gt['mean'] if gt else None,
-          'actual_value_stderr': gt['stderr'] if gt else None,
-          'gt_episodes': gt['episodes'] if gt else 0,
-          'actual_value_halves': metrics.split_halves(
-              json.loads(gt['result']).get('discounted_returns')
-              if gt else None),
-          'statistics': stats.get(row['policy_id'], {}),
-          'data_distance': distances.get(row['policy_id']),
-      })
-    return out
+    return stats
+
+  def ground_truth(self) -> Dict[str, Dict[str, Any]]:
+    """{policy_id: its ground-truth row}: mean, stderr, episodes and the
+    result as reported (decoded: `discounted_returns`, ...)."""
+    return {r['policy_id']: {'mean': r['mean'], 'stderr': r['stderr'],
+                             'episodes': r['episodes'],
+                             'result': json.loads(r['result'])}
+            for r in self._query('SELECT * FROM ground_truth')}
 
   def fqe_curves(self) -> List[Dict[str, Any]]:
     return [{'policy_id': r['policy_id'], 'fqe_steps': r['fqe_steps'],

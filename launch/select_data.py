@@ -10,7 +10,7 @@ results.sqlite once, in one order (by policy id).
 
 import dataclasses
 import os
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Sequence, Tuple
 
 from absl import logging
 import numpy as np
@@ -18,7 +18,8 @@ import numpy as np
 from common import critics
 from evaluation import policy_actions
 from evaluation.active import replay as selection_replay
-from evaluation.report import data as report_data
+from evaluation.report import records
+from launch import report_policies
 from launch import results_store
 
 
@@ -79,14 +80,14 @@ def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
   config = store.run_config()
   if not config:
     raise ValueError('The workdir holds no sweep yet; run ohs-sweep first.')
-  chosen = [p for p in store.report_policies()
-            if (p['statistics'].get(critics.OPE) or {}).get('v_s0') is not None]
+  chosen = [p for p in report_policies.from_store(store)
+            if p.critic_statistics(critics.OPE).get('v_s0') is not None]
   if not chosen:
     raise ValueError('No policy of the workdir has an OPE estimate yet; wait '
                      'for its FQE tasks to finish.')
   return WorkdirPolicies(
-      policy_ids=[p['policy_id'] for p in chosen],
-      paths=[p['path'] for p in chosen],
+      policy_ids=[p.policy_id for p in chosen],
+      paths=[p.path for p in chosen],
       ope=prior_estimates(chosen),
       returns=store.ground_truth_returns(),
       task=config['task'], discount=float(config['discount']),
@@ -94,7 +95,7 @@ def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
       dataset_path=config['dataset']['path'])
 
 
-def prior_estimates(policies: List[dict]) -> np.ndarray:
+def prior_estimates(policies: Sequence[records.ReportPolicy]) -> np.ndarray:
   """[P] what active selection starts from: each policy's lower estimate.
 
   min(OPE V(s0), model-based V(s0)), the score the default recommendation
@@ -105,8 +106,8 @@ def prior_estimates(policies: List[dict]) -> np.ndarray:
   normalised regret of 0.11 after 50 episodes from FQE's estimates, 0.03
   from these, whose offline pick was already the best).
   """
-  ope, model = (np.array([report_data.statistic_value(p, critic, 'v_s0')
-                           for p in policies], np.float64)
+  ope, model = (np.array([p.statistic(critic, 'v_s0') for p in policies],
+                          np.float64)
                  for critic in (critics.OPE, critics.MODEL))
   return np.fmin(ope, model)  # fmin: OPE's where the model's is NaN
 
@@ -140,42 +141,45 @@ def replay_policy_set(workdir: str, policies: WorkdirPolicies,
       returns, policies.ope[keep], actions, ids, where=workdir)
 
 
-def attach_data_distances(workdir: str, policies: List[dict],
+def attach_data_distances(workdir: str,
+                          policies: Sequence[records.ReportPolicy],
                           dataset_path: Optional[str], task: Optional[str],
-                          compute: bool = True) -> Optional[str]:
-  """Sets each report policy's `data_distance` (None where unknown).
+                          compute: bool = True
+                          ) -> Tuple[List[records.ReportPolicy], Optional[str]]:
+  """The report policies with their `data_distance` (None where unknown).
 
   The distance is `evaluation.policy_kernel.data_distances` on the sweep's
   fixed state sample. A sweep's FQE nodes measure it as they screen each
-  snapshot (`ResultsStore.report_policies` already carries it); for the
+  snapshot (`launch.report_policies.from_store` already carries it); for the
   policies of an older workdir it comes from the policy kernel's actions
   cache, filled here if `compute`. With `compute` False (a mid-sweep report)
   only the cache is read, since computing loads every new snapshot.
 
   Args:
     workdir: the sweep's directory.
-    policies: report policies (`ResultsStore.report_policies()`), changed in
-      place; those with a snapshot `path` get a distance.
+    policies: report policies (`launch.report_policies.from_store`); those
+      with a snapshot `path` get a distance.
     dataset_path: the run's dataset.
     task: its task.
     compute: compute what the store and the cache lack.
 
   Returns:
-    None, or one sentence on why the distances could not be computed.
+    (the policies, in their order, each with its distance; None, or one
+    sentence on why the distances could not be computed).
   """
-  known = {p['policy_id']: p['data_distance'] for p in policies
-           if p.get('data_distance') is not None}
-  if all(p['policy_id'] in known for p in policies if p.get('path')):
-    return None
+  policies = list(policies)
+  known = {p.policy_id: p.data_distance for p in policies
+           if p.data_distance is not None}
+  if all(p.policy_id in known for p in policies if p.path):
+    return policies, None
   known = {**policy_actions.cached_data_distances(workdir), **known}
-  missing = [p for p in policies
-             if p.get('path') and p['policy_id'] not in known]
+  missing = [p for p in policies if p.path and p.policy_id not in known]
   problem = None
   if missing and compute and dataset_path and task:
     try:  # fills the cache with the missing policies' actions
       policy_actions.workdir_actions(
-          workdir, [p['policy_id'] for p in missing],
-          [p['path'] for p in missing], dataset_path, task)
+          workdir, [p.policy_id for p in missing],
+          [p.path for p in missing], dataset_path, task)
       known = {**policy_actions.cached_data_distances(workdir), **known}
     except Exception as e:  # pylint: disable=broad-except
       # Never the report's end: a missing dataset, a snapshot TF cannot load.
@@ -184,6 +188,5 @@ def attach_data_distances(workdir: str, policies: List[dict],
       logging.warning('Distances from the data not computed: %s', e)
       problem = (f'The distances from the data could not be computed '
                  f'({type(e).__name__}; ohs-report --verbose shows why).')
-  for policy in policies:
-    policy['data_distance'] = known.get(policy['policy_id'])
-  return problem
+  return [p.replace(data_distance=known.get(p.policy_id))
+          for p in policies], problem

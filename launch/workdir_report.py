@@ -11,6 +11,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from evaluation import report
 from launch import learner_logs
+from launch import report_policies
 from launch import results_store
 from launch import select_data
 from launch import select_report
@@ -158,16 +159,16 @@ def write_workdir_report(
   run['active_selection'] = select_report.selection_section(workdir, store,
                                                            partial)
   extra = {} if strategy is None else {'strategy': strategy}
-  policies = store.report_policies()
-  problem = select_data.attach_data_distances(
-      workdir, policies, config.get('dataset', {}).get('path'),
-      config.get('task'), compute=not partial)
+  policies, problem = select_data.attach_data_distances(
+      workdir, report_policies.from_store(store),
+      config.get('dataset', {}).get('path'), config.get('task'),
+      compute=not partial)
   if problem:
     run['data_distance_skipped'] = problem
-  for policy in policies:  # a report is shared: paths inside the workdir
-    if policy.get('path'):
-      policy['path'] = os.path.relpath(os.path.abspath(policy['path']),
-                                       os.path.abspath(workdir))
+  # A report is shared: paths inside the workdir.
+  policies = [p.replace(path=os.path.relpath(os.path.abspath(p.path),
+                                             os.path.abspath(workdir)))
+              if p.path else p for p in policies]
   return writer(os.path.join(workdir, 'report'), run, policies,
                 fqe_curves=store.fqe_curves(),
                 learner_curves=learner_logs.read_learner_curves(workdir),

@@ -42,6 +42,7 @@ from agents.fqe import bootstrap
 from agents import snapshots
 from evaluation.report import json_file as report_json
 from launch import coordinator
+from launch import report_policies
 from launch import results_store
 from launch import select_data
 from offline import dataset as dataset_lib
@@ -53,35 +54,36 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates,
   store = results_store.ResultsStore(results_store.results_path(workdir),
                                      readonly=True)
   run = store.run_config()
-  policies = [p for p in store.report_policies() if p['actual_value'] is not None]
+  policies = [p for p in report_policies.from_store(store)
+              if p.actual_value is not None]
   dataset = dataset_lib.load_dataset(run['dataset']['path'], run['task'])
   config = fqe.FQEConfig(**{'discount': run['discount'], **fqe_settings})
-  loaded = [snapshots.load_snapshot(p['path']) for p in policies]
+  loaded = [snapshots.load_snapshot(p.path) for p in policies]
   start = time.time()
   if stored_screen:
     results = None
     curves = store.fqe_curves()
-    select_data.attach_data_distances(workdir, policies,
-                                      run['dataset']['path'], run['task'])
+    policies, _ = select_data.attach_data_distances(
+        workdir, policies, run['dataset']['path'], run['task'])
   else:
     results = fqe.vectorized_fitted_q_evaluation(loaded, dataset, config,
                                                  max_policies=max_policies)
     curves = []
-    for policy, result in zip(policies, results):
-      policy['statistics'] = dict(policy['statistics'],
-                                  ope=result.statistics or {})
-      curves += [{'policy_id': policy['policy_id'],
+    for i, result in enumerate(results):
+      policy = policies[i] = policies[i].replace(statistics=dict(
+          policies[i].statistics, ope=result.statistics or {}))
+      curves += [{'policy_id': policy.policy_id,
                   'fqe_steps': p['fqe_steps'],
                   'statistics': p['statistics']} for p in result.curve]
   seconds = time.time() - start
   boot_seconds = 0.0
   if candidates:
-    index = {p['policy_id']: i for i, p in enumerate(policies)}
+    index = {p.policy_id: i for i, p in enumerate(policies)}
     recorded = store.run_value('bootstrap_candidates') if stored_screen else None
     if recorded:
       chosen = [index[p] for p in recorded if p in index]
     else:
-      chosen = [index[p['policy_id']] for p in
+      chosen = [index[p.policy_id] for p in
                 coordinator.bootstrap_candidates(policies, candidates)]
     start = time.time()
     boot = fqe.vectorized_fitted_q_evaluation(
@@ -89,9 +91,10 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates,
         config.replace(num_replicates=replicates), max_policies=max_policies)
     boot_seconds = time.time() - start
     for i, result in zip(chosen, boot):
-      stats = policies[i]['statistics']
+      stats = dict(policies[i].statistics)
       stats['ope'] = bootstrap.with_bootstrap(stats['ope'],
                                               result.statistics or {})
+      policies[i] = policies[i].replace(statistics=stats)
   report = report_json.build_report(
       {'task': run['task'], 'grid': run.get('grid'),
        'discount': run['discount'], 'dataset': run['dataset']},
@@ -105,20 +108,19 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates,
       for group, r in s['regret'].items()}
                 for s in report['strategies']}
   steps = [r.fqe_steps for r in results] if results else [
-      (p['statistics'].get('ope') or {}).get('fqe_steps') or 0
-      for p in policies]
+      p.critic_statistics('ope').get('fqe_steps') or 0 for p in policies]
   return {'fqe': fqe_settings, 'policies': len(policies),
           'stored_screen': stored_screen,
           'candidates': len(chosen) if candidates else 0,
           'replicates': replicates,
           'intervals': [
-              {'policy_id': policies[i]['policy_id'],
-               'algorithm': policies[i]['algorithm'],
-               'data_distance': policies[i].get('data_distance'),
-               'v_s0': policies[i]['statistics']['ope'].get('v_s0'),
-               'v_s0_std': policies[i]['statistics']['ope'].get('v_s0_std'),
-               'v_s0_ci': policies[i]['statistics']['ope'].get('v_s0_ci'),
-               'actual_value': policies[i]['actual_value']}
+              {'policy_id': policies[i].policy_id,
+               'algorithm': policies[i].algorithm,
+               'data_distance': policies[i].data_distance,
+               'v_s0': policies[i].statistics['ope'].get('v_s0'),
+               'v_s0_std': policies[i].statistics['ope'].get('v_s0_std'),
+               'v_s0_ci': policies[i].statistics['ope'].get('v_s0_ci'),
+               'actual_value': policies[i].actual_value}
               for i in (chosen if candidates else [])],
           'seconds': round(seconds, 1),
           'bootstrap_seconds': round(boot_seconds, 1),

@@ -25,6 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(
 from evaluation.report import data as report_data
 from evaluation.report import json_file as report_json
 from evaluation.report import recommendation
+from evaluation.report import records
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 COLUMNS = ('FQE bootstrap, candidates', "default's, candidates",
@@ -38,7 +39,8 @@ def counts(policies: Sequence[Mapping[str, Any]]
   From the report's own calibration (`recommendation.calibration`), computed
   again from the policies so that every report counts by today's rule.
   """
-  calibration = recommendation.calibration(policies)
+  calibration = recommendation.calibration(
+      [records.ReportPolicy.from_json(p) for p in policies])
   default = calibration.get('default') or {}
   shares = [calibration['by_algorithm'].get(report_data.ALL),
             default.get('candidates'),

@@ -22,6 +22,7 @@ from agents import snapshots
 from evaluation import policy_actions
 from launch import grids
 from launch import program as program_lib
+from launch import report_policies
 from launch import results_store
 from launch import select_data
 from offline import dataset as dataset_lib
@@ -197,7 +198,7 @@ class ExternalSweepTest(absltest.TestCase):
     self.assertEqual(counts['fqe_bootstrap'], {'done': 2})
     # The dynamics model rolls out policies trained elsewhere as any others.
     self.assertEqual(counts['model_ope'], {'done': 3})
-    policies_out = store.report_policies()
+    policies_out = [p.to_json() for p in report_policies.from_store(store)]
     self.assertEqual([p['policy_id'] for p in policies_out],
                      ['acme0', 'acme1', 'flat'])
     for p in policies_out:

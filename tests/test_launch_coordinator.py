@@ -8,7 +8,9 @@ import time
 
 import pytest
 
+from evaluation.report import records
 from launch import coordinator as coordinator_lib
+from launch import report_policies
 from launch import task_kinds
 from launch import workdir_report
 from launch import grids
@@ -97,8 +99,8 @@ def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
   run, policies, extra = reports[-1]
   assert run['task'] == 'cartpole_swingup' and run['grid'] == 'two'
   assert len(policies) == 4
-  assert all(p['statistics']['ope'] == {'v_s0': 0.7} for p in policies)
-  assert all(p['actual_value'] == 2.0 for p in policies)
+  assert all(p.statistics['ope'] == {'v_s0': 0.7} for p in policies)
+  assert all(p.actual_value == 2.0 for p in policies)
   assert len(extra['fqe_curves']) == 8
 
 
@@ -395,7 +397,7 @@ def _bootstrap_all(c, tasks):
 def test_the_screens_best_policies_get_bootstrap_fqe(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=2))
   _train_all(c)
-  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  ids = sorted(p.policy_id for p in report_policies.from_store(c._store))
   values = dict(zip(ids, [3.0, 9.0, 1.0, 7.0]))
   tasks = _screen(c, values)
   # The two highest V(s0), best first, with the grid's replicates.
@@ -405,8 +407,8 @@ def test_the_screens_best_policies_get_bootstrap_fqe(tmp_path):
   assert not c.is_finished()
   _bootstrap_all(c, tasks)
   assert c.is_finished()
-  by_id = {p['policy_id']: p['statistics']['ope']
-           for p in c._store.report_policies()}
+  by_id = {p.policy_id: p.statistics['ope']
+           for p in report_policies.from_store(c._store)}
   best = by_id[ids[1]]
   # V(s0) stays the screen's; the interval is v_s0 +- 1.645 * std around it.
   assert best['v_s0'] == 9.0 and best['v_s0_bootstrap_mean'] == 8.5
@@ -423,7 +425,7 @@ def test_bootstrap_batches_are_one_graph_of_replicates_each(tmp_path):
   config['grid']['bootstrap_replicates'] = 8
   c, _, _ = _coordinator(tmp_path, config=config)
   _train_all(c)
-  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  ids = sorted(p.policy_id for p in report_policies.from_store(c._store))
   first = _screen(c, dict(zip(ids, [3.0, 9.0, 1.0, 7.0])))
   second = c.request('g', ['fqe', 'fqe_bootstrap'], limit=16)['tasks']
   assert [[t['payload']['policy_id'] for t in b] for b in (first, second)] == [
@@ -434,7 +436,7 @@ def test_bootstrap_batches_are_one_graph_of_replicates_each(tmp_path):
 def test_bootstrap_candidates_are_chosen_once(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=1))
   _train_all(c)
-  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  ids = sorted(p.policy_id for p in report_policies.from_store(c._store))
   tasks = _screen(c, dict(zip(ids, [1.0, 2.0, 3.0, 4.0])))
   assert [t['payload']['policy_id'] for t in tasks] == [ids[3]]
   # A resumed sweep does not choose again (nor add tasks).
@@ -445,17 +447,17 @@ def test_bootstrap_candidates_are_chosen_once(tmp_path):
 
 def test_bootstrap_candidates_skip_policies_without_an_estimate():
   def policy(pid, v_s0):
-    return {'policy_id': pid, 'statistics': {'ope': {'v_s0': v_s0}}}
+    return records.ReportPolicy(pid, 'bc', statistics={'ope': {'v_s0': v_s0}})
   policies = [policy('b', 5.0), policy('a', 5.0), policy('c', float('nan')),
               policy('d', None), policy('e', 7.0)]
   got = coordinator_lib.bootstrap_candidates(policies, 3)
-  assert [p['policy_id'] for p in got] == ['e', 'a', 'b']  # ties: lower id
+  assert [p.policy_id for p in got] == ['e', 'a', 'b']  # ties: lower id
 
 
 def test_bootstrap_candidates_are_half_near_the_data_half_overall():
   def policy(pid, v_s0, distance):
-    return {'policy_id': pid, 'statistics': {'ope': {'v_s0': v_s0}},
-            'data_distance': distance}
+    return records.ReportPolicy(pid, 'bc', statistics={'ope': {'v_s0': v_s0}},
+                                data_distance=distance)
   # OPE order: f e d c b a; the median distance of the six is 0.35, so the
   # near half is a, b, c (0.1-0.3).
   policies = [policy('a', 1.0, 0.1), policy('b', 2.0, 0.2),
@@ -463,20 +465,20 @@ def test_bootstrap_candidates_are_half_near_the_data_half_overall():
               policy('e', 5.0, 0.5), policy('f', 6.0, 0.6)]
   got = coordinator_lib.bootstrap_candidates(policies, 4)
   # The two best near (c, b), then the two best of the others (f, e).
-  assert [p['policy_id'] for p in got] == ['c', 'b', 'f', 'e']
+  assert [p.policy_id for p in got] == ['c', 'b', 'f', 'e']
   # Odd: the near half gets the extra one (c, b, a), then f.
   got = coordinator_lib.bootstrap_candidates(policies, 5)
-  assert [p['policy_id'] for p in got] == ['c', 'b', 'a', 'f', 'e']
+  assert [p.policy_id for p in got] == ['c', 'b', 'a', 'f', 'e']
   # A near policy that is also the best overall is counted once.
-  policies[0]['statistics']['ope']['v_s0'] = 9.0
+  policies[0] = policy('a', 9.0, 0.1)
   got = coordinator_lib.bootstrap_candidates(policies, 2)
-  assert [p['policy_id'] for p in got] == ['a', 'f']
+  assert [p.policy_id for p in got] == ['a', 'f']
 
 
 def test_the_screen_s_distances_choose_near_candidates(tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=2))
   _train_all(c)
-  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  ids = sorted(p.policy_id for p in report_policies.from_store(c._store))
   values = dict(zip(ids, [3.0, 9.0, 1.0, 7.0]))
   distances = dict(zip(ids, [0.2, 0.9, 0.1, 0.8]))
   tasks = _screen(c, values, distances)
@@ -484,9 +486,9 @@ def test_the_screen_s_distances_choose_near_candidates(tmp_path):
   # overall, ids[1] (9.0), where the old rule took ids[1] and ids[3].
   assert [t['payload']['policy_id'] for t in tasks] == [ids[0], ids[1]]
   assert c._store.run_value('bootstrap_rule') == coordinator_lib.BOOTSTRAP_RULE
-  by_id = {p['policy_id']: p for p in c._store.report_policies()}
-  assert [by_id[i]['data_distance'] for i in ids] == [0.2, 0.9, 0.1, 0.8]
-  assert 'data' not in by_id[ids[0]]['statistics']
+  by_id = {p.policy_id: p for p in report_policies.from_store(c._store)}
+  assert [by_id[i].data_distance for i in ids] == [0.2, 0.9, 0.1, 0.8]
+  assert 'data' not in by_id[ids[0]].statistics
 
 
 def test_a_sweep_does_not_finish_while_its_bootstrap_is_being_queued(
@@ -507,7 +509,7 @@ def test_a_sweep_does_not_finish_while_its_bootstrap_is_being_queued(
     return choose(policies, wanted)
 
   monkeypatch.setattr(coordinator_lib, 'bootstrap_candidates', slow_choice)
-  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  ids = sorted(p.policy_id for p in report_policies.from_store(c._store))
   tasks = _screen(c, dict(zip(ids, [1.0, 2.0, 3.0, 4.0])))
   idle[0].join()
   assert [t['payload']['policy_id'] for t in tasks] == [ids[3]]
@@ -520,7 +522,7 @@ def test_a_sweep_an_older_rule_bootstrapped_adds_the_near_candidates(
     tmp_path):
   c, _, _ = _coordinator(tmp_path, config=_bootstrap_config(candidates=2))
   _train_all(c)
-  ids = sorted(p['policy_id'] for p in c._store.report_policies())
+  ids = sorted(p.policy_id for p in report_policies.from_store(c._store))
   tasks = _screen(c, dict(zip(ids, [3.0, 9.0, 1.0, 7.0])),
                   dict(zip(ids, [0.2, 0.9, 0.1, 0.8])))
   _bootstrap_all(c, tasks)
@@ -755,8 +757,8 @@ def test_rollouts_wait_for_the_model_fit(tmp_path):
   from launch import results_store  # pylint: disable=g-import-not-at-top
   store = results_store.ResultsStore(results_store.results_path(
       str(tmp_path)), readonly=True)
-  policies = store.report_policies()
-  assert [p['statistics']['model']['v_s0'] for p in policies] == [2.0] * 4
+  policies = report_policies.from_store(store)
+  assert [p.statistics['model']['v_s0'] for p in policies] == [2.0] * 4
   assert store.run_value('model_fit') == {'steps': 10}
 
 

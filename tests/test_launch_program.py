@@ -12,6 +12,7 @@ import pytest
 from evaluation import policy_actions
 from launch import grids
 from launch import program as program_lib
+from launch import report_policies
 from launch import results_store
 from offline import dataset as dataset_lib
 from tests.sweep_fixtures import run_until_finished
@@ -98,7 +99,7 @@ class SweepProgramTest(absltest.TestCase):
     # The screen's best two were fitted again as bootstrap replicates.
     self.assertEqual(counts['fqe_bootstrap'],
                      {'done': grid.bootstrap_candidates})
-    policies = store.report_policies()
+    policies = [p.to_json() for p in report_policies.from_store(store)]
     self.assertLen(policies, grid.num_policies)
     self.assertEqual({p['algorithm'] for p in policies}, {'bc', 'crr', 'd4pg'})
     for p in policies:

@@ -4,7 +4,9 @@ import json
 
 import pytest
 
+from agents.fqe import bootstrap
 from launch import grids
+from launch import report_policies
 from launch import results_store
 
 
@@ -160,15 +162,51 @@ def test_report_policies_joins_statistics_and_ground_truth(tmp_path):
   store.add_statistics('p1', 'ope', 200, {'v_s0': 4.0})
   store.add_ground_truth('p1', {'mean': 3.5, 'stderr': 0.1,
                                 'discounted_returns': [3.4, 3.6]})
-  rows = store.report_policies()
-  assert [r['policy_id'] for r in rows] == ['p1', 'p2']
-  assert rows[0]['statistics'] == {'orl': {'v_s0': 5.0}, 'ope': {'v_s0': 4.0}}
-  assert rows[0]['actual_value'] == 3.5 and rows[0]['gt_episodes'] == 2
-  assert rows[1]['actual_value'] is None and rows[1]['statistics'] == {}
+  rows = report_policies.from_store(store)
+  assert [r.policy_id for r in rows] == ['p1', 'p2']
+  assert rows[0].statistics == {'orl': {'v_s0': 5.0}, 'ope': {'v_s0': 4.0}}
+  assert rows[0].actual_value == 3.5 and rows[0].gt_episodes == 2
+  assert rows[0].actual_value_halves == [3.4, 3.6]
+  assert rows[0].hparams == {'hidden_size': 8} and rows[0].path == '/x/p1'
+  assert rows[1].actual_value is None and rows[1].statistics == {}
   assert [c['fqe_steps'] for c in store.fqe_curves()] == [100, 200]
   reader = results_store.ResultsStore(str(tmp_path / 'r.sqlite'),
                                       readonly=True)
-  assert len(reader.report_policies()) == 2
+  assert len(report_policies.from_store(reader)) == 2
+
+
+def test_report_policies_merge_the_bootstrap_into_ope(tmp_path):
+  """A candidate's OPE statistics are its screen's with its bootstrap
+  replicates merged in (`with_bootstrap`); the rows stay as stored."""
+  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'))
+  store.init_run({})
+  store.add_policy('p1', 'c1', 'bc', {}, 10, '/x/p1')
+  store.add_policy('p2', 'c1', 'bc', {}, 20, '/x/p2')
+  screen = {'v_s0': 9.0, 'avg_q': 8.0, 'td_err': 0.5,
+            'soft_opc': {'p50': {'threshold': 1.0, 'value': 0.5}}}
+  boot = {'v_s0': 8.5, 'avg_q': 7.5, 'td_err': 0.6,
+          'soft_opc': {'p50': {'threshold': 1.0, 'value': 0.4}},
+          'v_s0_std': 0.5, 'v_s0_ci': [7.7, 9.3], 'confidence': 0.9,
+          'v_s0_replicates': [8.0, 9.0], 'num_replicates': 2,
+          'fqe_steps': 200, 'converged': True}
+  for policy_id in ('p1', 'p2'):
+    store.add_statistics(policy_id, 'ope', 200, screen)
+  store.add_statistics('p1', results_store.BOOTSTRAP_SOURCE, 200, boot)
+  store.add_statistics('p1', results_store.DATA_SOURCE, 0, {'distance': 0.3})
+  by_id = {p.policy_id: p for p in report_policies.from_store(store)}
+  merged = by_id['p1'].statistics['ope']
+  assert merged == bootstrap.with_bootstrap(screen, boot)
+  # The closed form: V(s0) stays the screen's, the interval is
+  # v_s0 +- z(0.95) * std around it, the replicates' mean kept beside it.
+  assert merged['v_s0'] == 9.0 and merged['v_s0_bootstrap_mean'] == 8.5
+  assert merged['v_s0_ci'] == pytest.approx([9.0 - 1.6449 * 0.5,
+                                             9.0 + 1.6449 * 0.5], abs=1e-3)
+  assert set(by_id['p1'].statistics) == {'ope'}
+  assert by_id['p1'].data_distance == 0.3
+  assert by_id['p2'].statistics == {'ope': screen}
+  assert by_id['p2'].data_distance is None
+  assert store.latest_statistics()['p1'][results_store.BOOTSTRAP_SOURCE] == (
+      boot)
 
 
 def test_progress_shows_only_the_lease_holder_s_report(tmp_path):

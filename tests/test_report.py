@@ -22,6 +22,7 @@ from evaluation.report import catalogue
 from evaluation.report import json_file as report_json
 from evaluation.report import schema as report_schema
 from evaluation.report import recommendation
+from evaluation.report import records
 from tests import html_text
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
@@ -47,6 +48,10 @@ def _hand_policies():
           _policy('b', 'bc', 5.0, orl=30.0, ope=6.0, td=1.0),
           _policy('c', 'crr', 8.0, orl=9.0, ope=8.5, td=2.0),
           _policy('d', 'crr', None, orl=1.0, ope=100.0, td=0.5)]
+
+
+def _hand_records():
+  return [records.ReportPolicy.from_json(p) for p in _hand_policies()]
 
 
 def _tempdir(test):
@@ -160,7 +165,7 @@ class HandBuiltReportTest(absltest.TestCase):
                'statistics': _stats(v)}
               for steps, values in ((10, (1, 3, 2)), (20, (3, 1, 2)))
               for pid, v in zip('abc', values)]
-    rows = report_data.fqe_rank_correlation(_hand_policies(), curves)
+    rows = report_data.fqe_rank_correlation(_hand_records(), curves)
     got = {(r['fqe_steps'], r['algorithm']): r['spearman'] for r in rows}
     self.assertAlmostEqual(got[(10, 'all')], -1.0)
     self.assertAlmostEqual(got[(20, 'all')], 1.0)
@@ -174,7 +179,7 @@ class HandBuiltReportTest(absltest.TestCase):
               for pid, steps, v in (('a', 10, 9.0), ('b', 10, 8.5),
                                     ('c', 10, 8.0), ('b', 20, 4.0),
                                     ('c', 20, 6.0))]
-    rows = report_data.fqe_rank_correlation(_hand_policies(), curves)
+    rows = report_data.fqe_rank_correlation(_hand_records(), curves)
     got = {r['fqe_steps']: r for r in rows if r['algorithm'] == 'all'}
     self.assertEqual(got[20]['n_policies'], 3)
     # At 20: a 9, b 4, c 6 against 10, 5, 8: the same order.
@@ -268,8 +273,8 @@ class WrittenReportTest(absltest.TestCase):
       rep = json.load(f)
     report_schema.validate_report(rep)
     # Spearman and regret@1 of OPE V(s0) over all policies, by hand.
-    ope = np.array([p['statistics']['ope']['v_s0'] for p in policies])
-    actual = np.array([p['actual_value'] for p in policies])
+    ope = np.array([p.statistics['ope']['v_s0'] for p in policies])
+    actual = np.array([p.actual_value for p in policies])
     m = _metric(rep, 'ope', 'v_s0', 'all')
     self.assertAlmostEqual(m['spearman'],
                            scipy_stats.spearmanr(ope, actual).correlation)
@@ -282,7 +287,7 @@ class WrittenReportTest(absltest.TestCase):
     with open(paths['policies_csv']) as f:
       rows = list(csv.DictReader(f))
     self.assertEqual([r['policy_id'] for r in rows],
-                     [p['policy_id'] for p in policies])
+                     [p.policy_id for p in policies])
     self.assertAlmostEqual(float(rows[0]['ope_v_s0']), ope[0], places=6)
     self.assertEqual(rows[0]['hparams.hidden_size'], '64')
     with open(paths['metrics_csv']) as f:
@@ -345,9 +350,9 @@ class WrittenReportTest(absltest.TestCase):
     self.assertIsNone(rep['best_policy'])
     self.assertNotIn('estimates_vs_actual', paths)
     self.assertIn('orl_vs_ope', paths)
-    ope = [p['statistics']['ope']['v_s0'] for p in policies]
+    ope = [p.statistics['ope']['v_s0'] for p in policies]
     self.assertEqual(rep['recommendation']['policy']['policy_id'],
-                     policies[int(np.argmax(ope))]['policy_id'])
+                     policies[int(np.argmax(ope))].policy_id)
     for critic in ('orl', 'ope'):
       for key in rep['statistic_keys']:
         self.assertLen(rep['rankings'][critic][key], len(policies))
@@ -653,6 +658,7 @@ class GroundTruthReliabilityTest(absltest.TestCase):
     self.assertIsNone(rep['ground_truth_reliability'])
 
   def test_the_results_database_halves_even_and_odd_episodes(self):
+    from launch import report_policies  # pylint: disable=g-import-not-at-top
     from launch import results_store  # pylint: disable=g-import-not-at-top
     store = results_store.ResultsStore(
         results_store.results_path(_tempdir(self)))
@@ -663,9 +669,9 @@ class GroundTruthReliabilityTest(absltest.TestCase):
     store.add_policy('q', 'c', 'bc', {}, 10, '/nowhere')
     store.add_ground_truth('q', {'mean': 1.0, 'stderr': None,
                                  'discounted_returns': [1.0]})
-    by_id = {p['policy_id']: p for p in store.report_policies()}
-    self.assertEqual(by_id['p']['actual_value_halves'], [2.0, 10.0])
-    self.assertIsNone(by_id['q']['actual_value_halves'])
+    by_id = {p.policy_id: p for p in report_policies.from_store(store)}
+    self.assertEqual(by_id['p'].actual_value_halves, [2.0, 10.0])
+    self.assertIsNone(by_id['q'].actual_value_halves)
     store.close()
 
 
@@ -678,6 +684,7 @@ class ResultsDatabaseTest(absltest.TestCase):
     from launch import results_store  # pylint: disable=g-import-not-at-top
     run, policies, fqe_curves, _ = report_demo.synthetic_sweep(
         cells_per_algorithm=1)
+    policies = [p.to_json() for p in policies]  # written as a sweep's rows
     workdir = _tempdir(self)
     store = results_store.ResultsStore(results_store.results_path(workdir))
     data_path = os.path.join(workdir, 'data')  # a machine path, as a sweep's

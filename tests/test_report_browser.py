@@ -326,7 +326,7 @@ th.click(); document.body.setAttribute('data-second', th.className);
     actual = [float(row[4]) for row in cells.rows]
     self.assertLen(actual, len(policies))
     self.assertEqual(actual, sorted(actual, reverse=True))
-    self.assertNotEqual(actual, [p['actual_value'] for p in policies])
+    self.assertNotEqual(actual, [p.actual_value for p in policies])
 
 
 if __name__ == '__main__':

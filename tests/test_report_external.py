@@ -140,8 +140,8 @@ class AllExternalTest(absltest.TestCase):
     self.assertEqual(rep['algorithms'], ['external'])
     # After the algorithms trained here, whatever their names; its colour
     # does not depend on theirs.
-    self.assertEqual(report_data.algorithms(
-        [{'algorithm': a} for a in ('external', 'iql', 'crr', 'zeta')]),
+    self.assertEqual(report_data.ordered_algorithms(
+        ['external', 'iql', 'crr', 'zeta']),
                      ['crr', 'iql', 'zeta', 'external'])
     for names in (['external'], ['bc', 'iql', 'external']):
       self.assertEqual(figures.algorithm_colours(names)['external'],

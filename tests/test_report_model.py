@@ -10,6 +10,7 @@ from scipy import stats as scipy_stats
 from evaluation import report
 from evaluation.report import json_file as report_json
 from evaluation.report import recommendation
+from evaluation.report import records
 from evaluation.report import schema as report_schema
 
 RUN = {'task': 'cartpole_swingup', 'grid': 'tiny', 'discount': 0.99,
@@ -129,12 +130,13 @@ def test_the_model_interval_is_the_t_prediction_interval_of_its_members():
   policies = _policies()
   assert np.std(policies[0]['statistics']['model']['member_v_s0'],
                 ddof=1) == pytest.approx(0.5)
-  assert recommendation.model_interval(policies[0]) == pytest.approx(
-      [9.5 - HALF, 9.5 + HALF], abs=1e-5)
+  assert recommendation.model_interval(records.ReportPolicy.from_json(
+      policies[0])) == pytest.approx([9.5 - HALF, 9.5 + HALF], abs=1e-5)
   single = dict(policies[0], statistics=dict(
       policies[0]['statistics'], model={'v_s0': 9.5, 'v_s0_std': None,
                                         'member_v_s0': [9.5]}))
-  assert recommendation.model_interval(single) == [9.5, 9.5]
+  assert recommendation.model_interval(
+      records.ReportPolicy.from_json(single)) == [9.5, 9.5]
 
 
 def test_the_decision_compares_intervals_of_the_lower_estimate(rep):

@@ -22,6 +22,8 @@ from agents import snapshots
 from agents import training
 from evaluation import policy_actions
 from evaluation import policy_kernel
+from evaluation.report import records
+from launch import report_policies
 from launch import results_store
 from launch import workdir_report
 from launch import select_data
@@ -112,23 +114,22 @@ def test_data_distances_are_computed_once_per_policy_and_match_by_hand(
   shutil.copytree(workdir, work, ignore=shutil.ignore_patterns('selection'))
   store = select_data.open_store(work)
   config = store.run_config()
-  policies = store.report_policies()
-  for p in policies:  # the copy's own snapshots
-    p['path'] = os.path.join(work, 'policies', p['policy_id'])
-  first = [dict(p) for p in policies[:2]]
-  assert select_data.attach_data_distances(
-      work, first, config['dataset']['path'], TASK) is None
+  policies = [  # the copy's own snapshots
+      p.replace(path=os.path.join(work, 'policies', p.policy_id))
+      for p in report_policies.from_store(store)]
+  first, problem = select_data.attach_data_distances(
+      work, policies[:2], config['dataset']['path'], TASK)
+  assert problem is None
   cache = os.path.join(work, policy_actions.ACTIONS_FILE)
   with np.load(cache) as data:
     assert data['actions'].shape[1] == 2
   # A mid-sweep report reads the cache only: the third is unknown.
-  partial = [dict(p) for p in policies]
-  select_data.attach_data_distances(work, partial, config['dataset']['path'],
-                                    TASK, compute=False)
-  assert partial[2]['data_distance'] is None
-  assert partial[0]['data_distance'] == first[0]['data_distance']
-  select_data.attach_data_distances(work, policies, config['dataset']['path'],
-                                    TASK)
+  partial, _ = select_data.attach_data_distances(
+      work, policies, config['dataset']['path'], TASK, compute=False)
+  assert partial[2].data_distance is None
+  assert partial[0].data_distance == first[0].data_distance
+  policies, _ = select_data.attach_data_distances(
+      work, policies, config['dataset']['path'], TASK)
   with np.load(cache) as data:
     assert data['actions'].shape[1] == 3  # one column added, two kept
   # By hand: the mean distance of pi_e's action from the logged one on the
@@ -138,10 +139,10 @@ def test_data_distances_are_computed_once_per_policy_and_match_by_hand(
   states = dataset.transitions.observation[index]
   logged = dataset.transitions.action[index]
   for p in policies:
-    acts = np.asarray(snapshots.load_snapshot(p['path']).policy_fn(states))
+    acts = np.asarray(snapshots.load_snapshot(p.path).policy_fn(states))
     want = np.linalg.norm(acts - logged, axis=-1).mean()
-    np.testing.assert_allclose(p['data_distance'], want, rtol=1e-5)
-  assert len({round(p['data_distance'], 6) for p in policies}) == 3
+    np.testing.assert_allclose(p.data_distance, want, rtol=1e-5)
+  assert len({round(p.data_distance, 6) for p in policies}) == 3
 
 
 def test_replay_on_the_workdir_prints_one_json_object(workdir):
@@ -288,7 +289,7 @@ def test_selection_starts_from_each_policy_s_lower_estimate():
     statistics = {'ope': {'v_s0': ope}}
     if model is not None:
       statistics['model'] = {'v_s0': model}
-    return {'statistics': statistics}
+    return records.ReportPolicy('p', 'bc', statistics=statistics)
 
   prior = select_data.prior_estimates(
       [policy(30.0, 12.0), policy(10.0, 14.0), policy(8.0)])

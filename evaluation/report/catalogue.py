@@ -17,6 +17,7 @@ from common import critics
 from evaluation.report import figures
 from evaluation.report import data as report_data
 from evaluation.report import recommendation
+from evaluation.report import records
 from evaluation.active import figures as selection_figures
 
 # {cell_id: [{"step", "critic_loss", ...}]}, as write_report takes them.
@@ -76,7 +77,7 @@ def _top_policies(report, learner_curves):
   rec = report['recommendation'] or {}
   if not rec:
     return None
-  return figures.top_policies(report['policies'], rec['critic'],
+  return figures.top_policies(records.of_report(report), rec['critic'],
                               rec['statistic'])
 
 
@@ -87,7 +88,7 @@ FIGURES = (
         'Each point is a policy (horizontal bar: standard error of its actual '
         'value); top: the learner\'s own critic (ORL), bottom: the FQE critic '
         '(OPE). Points above the dashed diagonal over-estimate.',
-        lambda r, _: figures.estimates_vs_actual(r['policies'],
+        lambda r, _: figures.estimates_vs_actual(records.of_report(r),
                                                  r['task'] or ''),
         ope_only_caption=(
             'Each point is a policy (horizontal bar: standard error of its '
@@ -98,7 +99,7 @@ FIGURES = (
         'Distribution of over-estimation',
         'V(s0) minus actual value per algorithm, ORL (top) and OPE (bottom); '
         'boxes span the quartiles, dots are policies.',
-        lambda r, _: figures.overestimation(r['policies']),
+        lambda r, _: figures.overestimation(records.of_report(r)),
         ope_only_caption=(
             'OPE V(s0) minus actual value per algorithm; boxes span the '
             'quartiles, dots are policies.')),
@@ -141,7 +142,8 @@ FIGURES = (
         'replicates) with its bootstrap interval, against its actual value; '
         'an interval that crosses the dashed diagonal contains the actual '
         'value. Hollow points: FQE did not converge.',
-        lambda r, _: figures.calibration(r['policies'], r['calibration'])),
+        lambda r, _: figures.calibration(records.of_report(r),
+                                         r['calibration'])),
     FigureEntry(
         'strategies', 'strategies.png', 'Selection strategies compared',
         'Normalised regret@1 (solid) and @5 (light) of each selection '
@@ -160,13 +162,13 @@ FIGURES = (
         'orl_vs_ope', 'orl_vs_ope.png', 'ORL vs OPE V(s0)',
         'Each policy\'s value estimate from its own critic against the FQE '
         'critic; ORL points right of the diagonal estimate more than FQE.',
-        lambda r, _: figures.orl_vs_ope(r['policies'])),
+        lambda r, _: figures.orl_vs_ope(records.of_report(r))),
     FigureEntry(
         'learner_curves', 'learner_curves.png', 'Learner curves per cell',
         'Losses logged by each cell\'s learner (one line per cell, columns '
         'per algorithm).',
         lambda r, curves: figures.learner_curves(curves or {},
-                                                 r['policies'])),
+                                                 records.of_report(r))),
     FigureEntry(
         'selection_regret', 'selection_regret.png',
         'Active selection: regret against online episodes',

@@ -19,6 +19,7 @@ from typing import Any, Dict, List, Mapping
 from common import critics
 from evaluation.report import data as report_data
 from evaluation.report import recommendation
+from evaluation.report import records
 
 
 def write_policies_csv(path: str, report: Mapping[str, Any]) -> str:
@@ -72,24 +73,24 @@ _PICK_COLUMNS = ('policy_id', 'algorithm', 'estimate', 'interval_low',
 
 def _policy_rows(report) -> List[Dict[str, Any]]:
   keys = report['statistic_keys']
-  hparams = sorted({h for p in report['policies']
-                    for h in (p.get('hparams') or {})})
+  policies = records.of_report(report)
+  hparams = sorted({h for p in policies for h in p.hparams})
   rows = []
-  for p in report['policies']:
-    row = {k: p.get(k) for k in (
+  for p in policies:
+    row = {k: getattr(p, k) for k in (
         'policy_id', 'algorithm', 'cell_id', 'learner_steps', 'actual_value',
         'actual_value_stderr', 'gt_episodes', 'data_distance')}
-    if report_data.is_external(p):
+    if p.is_external:
       row['learner_steps'] = None  # Trained elsewhere: its 0 counts nothing.
     for h in hparams:
-      row[f'hparams.{h}'] = (p.get('hparams') or {}).get(h)
+      row[f'hparams.{h}'] = p.hparams.get(h)
     for critic in report.get('critics', critics.CRITICS):
       for key in report.get('critic_statistic_keys', {}).get(critic, keys):
-        row[f'{critic}_{key}'] = report_data.statistic_value(p, critic, key)
+        row[f'{critic}_{key}'] = p.statistic(critic, key)
         if report_data.base_statistic(key) == report_data.SOFT_OPC:
           row[f'{critic}_{key}_threshold'] = report_data.soft_opc_threshold(
               [p], critic, key)
-    ope = p['statistics'].get(critics.OPE) or {}
+    ope = p.critic_statistics(critics.OPE)
     low, high = recommendation.v_s0_interval(p) or (None, None)
     row.update({'ope_v_s0_std': recommendation.v_s0_std(p),
                 'ope_v_s0_ci_low': low, 'ope_v_s0_ci_high': high,
@@ -97,7 +98,7 @@ def _policy_rows(report) -> List[Dict[str, Any]]:
                 'ope_num_replicates': ope.get('num_replicates')})
     row.update(recommendation.fqe_status(p))
     for s in report['strategies']:
-      row[f'score_{s["name"]}'] = s['scores'].get(p['policy_id'])
+      row[f'score_{s["name"]}'] = s['scores'].get(p.policy_id)
     rows.append(row)
   return rows
 

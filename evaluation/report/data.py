@@ -1,6 +1,7 @@
 """The report's tables: statistics per policy, metrics per group, selections.
 
-Works on the `report.json` policy objects (see docs/contracts.md). Statistic
+Works on the report's policies (`evaluation.report.records.ReportPolicy`;
+their JSON is report.json's policy objects, docs/contracts.md). Statistic
 keys are flat: `v_s0`, `soft_opc_p50` (one per Soft OPC threshold found in the
 data), `avg_q`, `td_err`. A policy without a statistic (FQE not finished yet)
 or without ground truth is left out of the metrics that need it, so a report
@@ -13,7 +14,7 @@ recommendation and the strategies compared for it are
 """
 
 import math
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -21,17 +22,16 @@ from agents import statistics
 from common import critics as critics_lib
 from common import numbers as numbers_lib
 from evaluation import metrics
+from evaluation.report import records
 
 ALL = 'all'
-SOFT_OPC = 'soft_opc'
+SOFT_OPC = records.SOFT_OPC
 # Paper order for the algorithms it names; others follow, sorted.
 KNOWN_ALGORITHMS = ('bc', 'crr', 'd4pg')
-# The algorithm of a policy trained elsewhere and only evaluated here
-# (`ohs-sweep --policies`; the same string as agents.external.EXTERNAL, not
-# imported, so the report needs no TensorFlow). Such a policy has OPE
-# statistics only, no hyperparameters and no learner steps of ours; its group
-# comes after the algorithms trained here.
-EXTERNAL = 'external'
+# The algorithm of a policy trained elsewhere (`records.EXTERNAL`). Such a
+# policy has OPE statistics only, no hyperparameters and no learner steps of
+# ours; its group comes after the algorithms trained here.
+EXTERNAL = records.EXTERNAL
 NO_ORL_NOTE = ('ORL statistics do not exist for policies trained elsewhere '
                '(they have no critic of their own), so only OPE (FQE) '
                'statistics are shown.')
@@ -39,40 +39,33 @@ NO_ORL_NOTE = ('ORL statistics do not exist for policies trained elsewhere '
 
 # A finite real number (not a bool): a value the report can use.
 is_number = numbers_lib.is_number
+Policies = Sequence[records.ReportPolicy]
 
 
-def has_ground_truth(policy: Mapping[str, Any]) -> bool:
-  return is_number(policy.get('actual_value'))
-
-
-def is_external(policy: Mapping[str, Any]) -> bool:
-  """Whether the policy was trained elsewhere (no learner, no ORL critic)."""
-  return policy.get('algorithm') == EXTERNAL
-
-
-def algorithms(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+def algorithms(policies: Policies) -> List[str]:
   """Algorithm names found in the data, the paper's first, external last."""
-  names = {p['algorithm'] for p in policies}
+  return ordered_algorithms(p.algorithm for p in policies)
+
+
+def ordered_algorithms(names) -> List[str]:
+  """The distinct algorithm names, the paper's first, external last."""
+  names = set(names)
   known = [a for a in KNOWN_ALGORITHMS if a in names]
   last = [EXTERNAL] if EXTERNAL in names else []
   return known + sorted(names - set(known) - set(last)) + last
 
 
-def has_critic(policy: Mapping[str, Any], critic: str) -> bool:
-  return bool((policy.get('statistics') or {}).get(critic))
-
-
-def critics(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+def critics(policies: Policies) -> List[str]:
   """The critic sources of CRITICS that at least one policy has.
 
   The others would be columns, metric rows and figure panels with nothing
   in them: ORL when every policy was trained elsewhere, either source
   before FQE has reported for any policy (ORL arrives with OPE).
   """
-  return [c for c in critics_lib.CRITICS if any(has_critic(p, c) for p in policies)]
+  return [c for c in critics_lib.CRITICS if any(p.has_critic(c) for p in policies)]
 
 
-def notes(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+def notes(policies: Policies) -> List[str]:
   """Sentences the report states about its content, shown near its top.
 
   Policies trained elsewhere lack ORL statistics by nature, not because
@@ -80,10 +73,11 @@ def notes(policies: Sequence[Mapping[str, Any]]) -> List[str]:
   does not wait for them. With no ORL at all it is NO_ORL_NOTE; in a mixed
   sweep, which policies the ORL metrics are over.
   """
-  external = [p for p in policies if is_external(p) and not has_critic(p, critics_lib.ORL)]
+  external = [p for p in policies
+              if p.is_external and not p.has_critic(critics_lib.ORL)]
   if not external:
     return []
-  with_orl = sum(has_critic(p, critics_lib.ORL) for p in policies)
+  with_orl = sum(p.has_critic(critics_lib.ORL) for p in policies)
   if not with_orl:
     return [NO_ORL_NOTE]
   return [f'ORL statistics do not exist for the {len(external)} policies '
@@ -92,11 +86,11 @@ def notes(policies: Sequence[Mapping[str, Any]]) -> List[str]:
           f'{with_orl} policies trained here that have them.']
 
 
-def soft_opc_keys(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+def soft_opc_keys(policies: Policies) -> List[str]:
   """Soft OPC threshold keys ('p50', ...) of any policy, by percentile."""
   keys = set()
   for policy in policies:
-    for stats in (policy.get('statistics') or {}).values():
+    for stats in (policy.statistics or {}).values():
       keys.update(((stats or {}).get(SOFT_OPC) or {}).keys())
 
   def percentile(key):
@@ -108,14 +102,13 @@ def soft_opc_keys(policies: Sequence[Mapping[str, Any]]) -> List[str]:
   return sorted(keys, key=percentile)
 
 
-def statistic_keys(policies: Sequence[Mapping[str, Any]]) -> List[str]:
+def statistic_keys(policies: Policies) -> List[str]:
   """Flat statistic keys in the paper's order."""
   return (['v_s0'] + [f'{SOFT_OPC}_{k}' for k in soft_opc_keys(policies)] +
           ['avg_q', 'td_err'])
 
 
-def critic_keys(policies: Sequence[Mapping[str, Any]],
-                critic: str) -> List[str]:
+def critic_keys(policies: Policies, critic: str) -> List[str]:
   """The flat statistic keys `critic` gives (`critics.STATISTICS`): all of
   `statistic_keys` for ORL and OPE, V(s0) alone for the model."""
   only = critics_lib.STATISTICS.get(critic)
@@ -131,21 +124,11 @@ def higher_is_better(key: str) -> bool:
   return base_statistic(key) not in statistics.LOWER_IS_BETTER
 
 
-def statistic_value(policy: Mapping[str, Any], critic: str, key: str) -> float:
-  """One flat statistic of a policy, NaN when it is missing."""
-  stats = (policy.get('statistics') or {}).get(critic) or {}
-  if key.startswith(SOFT_OPC + '_'):
-    entry = (stats.get(SOFT_OPC) or {}).get(key[len(SOFT_OPC) + 1:]) or {}
-    value = entry.get('value')
-  else:
-    value = stats.get(key)
-  return float(value) if is_number(value) else float('nan')
-
-
-def soft_opc_threshold(policies, critic: str, key: str) -> Optional[float]:
+def soft_opc_threshold(policies: Policies, critic: str,
+                       key: str) -> Optional[float]:
   """The return threshold behind a Soft OPC key (the same for all policies)."""
   for policy in policies:
-    stats = (policy.get('statistics') or {}).get(critic) or {}
+    stats = policy.critic_statistics(critic)
     entry = (stats.get(SOFT_OPC) or {}).get(key[len(SOFT_OPC) + 1:])
     if entry and is_number(entry.get('threshold')):
       return float(entry['threshold'])
@@ -156,8 +139,8 @@ def groups(policies) -> List[str]:
   return algorithms(policies) + [ALL]
 
 
-def in_group(policy, group: str) -> bool:
-  return group == ALL or policy['algorithm'] == group
+def in_group(policy: records.ReportPolicy, group: str) -> bool:
+  return group == ALL or policy.algorithm == group
 
 
 # x (or each of a list) as a float, None where it is not a finite number.
@@ -178,10 +161,10 @@ def metric_entry(policies, critic: str, key: str, group: str,
                  ks: Sequence[int], num_resamples: int, confidence: float,
                  seed: int) -> Dict[str, Any]:
   """The `report.json` metric object of one (critic, statistic, algorithm)."""
-  chosen = [p for p in policies if in_group(p, group) and has_ground_truth(p)
-            and not math.isnan(statistic_value(p, critic, key))]
-  stat = np.array([statistic_value(p, critic, key) for p in chosen])
-  actual = np.array([float(p['actual_value']) for p in chosen])
+  chosen = [p for p in policies if in_group(p, group) and p.has_ground_truth
+            and not math.isnan(p.statistic(critic, key))]
+  stat = np.array([p.statistic(critic, key) for p in chosen])
+  actual = np.array([float(p.actual_value) for p in chosen])
   up = higher_is_better(key)
   entry = {
       'critic': critic, 'statistic': key, 'algorithm': group,
@@ -230,14 +213,14 @@ def metrics_table(policies, ks: Sequence[int] = metrics.DEFAULT_K,
   a mixed sweep has no ORL rows for their group (rows that could only be
   empty), and its ORL rows over all policies rank those trained here.
   """
-  if not any(has_ground_truth(p) for p in policies):
+  if not any(p.has_ground_truth for p in policies):
     return []
   return [metric_entry(policies, critic, key, group, ks, num_resamples,
                        confidence, seed)
           for critic in critics(policies) for key in critic_keys(policies,
                                                                   critic)
           for group in groups(policies)
-          if group == ALL or any(in_group(p, group) and has_critic(p, critic)
+          if group == ALL or any(in_group(p, group) and p.has_critic(critic)
                                  for p in policies)]
 
 
@@ -268,7 +251,7 @@ def best_soft_opc(metric_rows, policies) -> Dict[str, Optional[str]]:
 
 def ranking(policies, critic: str, key: str) -> List[int]:
   """Indices of the policies that have the statistic, preferred first."""
-  return ranked([statistic_value(p, critic, key) for p in policies],
+  return ranked([p.statistic(critic, key) for p in policies],
                 higher_is_better(key))
 
 
@@ -279,21 +262,21 @@ def ranked(values, up: bool = True) -> List[int]:
   return [int(i) for i in order if np.isfinite(values[i])]
 
 
-def best_policy(policies) -> Optional[Mapping[str, Any]]:
+def best_policy(policies: Policies) -> Optional[records.ReportPolicy]:
   """The policy with the highest actual value (the first of ties)."""
-  with_gt = [p for p in policies if has_ground_truth(p)]
-  return max(with_gt, key=lambda p: p['actual_value']) if with_gt else None
+  with_gt = [p for p in policies if p.has_ground_truth]
+  return max(with_gt, key=lambda p: p.actual_value) if with_gt else None
 
 
-def pick_entry(policy, critic: str, key: str,
+def pick_entry(policy: records.ReportPolicy, critic: str, key: str,
                best_value: Optional[float]) -> Dict[str, Any]:
   """A picked policy: its id, estimate, actual value and (normalised) regret."""
-  actual = policy.get('actual_value') if has_ground_truth(policy) else None
+  actual = policy.actual_value if policy.has_ground_truth else None
   regret = (best_value - actual
             if actual is not None and best_value is not None else None)
   return {
-      'policy_id': policy['policy_id'], 'algorithm': policy['algorithm'],
-      'estimate': nan_to_none(statistic_value(policy, critic, key)),
+      'policy_id': policy.policy_id, 'algorithm': policy.algorithm,
+      'estimate': nan_to_none(policy.statistic(critic, key)),
       'actual_value': actual, 'regret': regret,
       'normalized_regret': (regret / abs(best_value)
                             if regret is not None and best_value else None)}
@@ -305,7 +288,7 @@ def selection(policies) -> List[Dict[str, Any]]:
   Only the critics some policy has.
   """
   best = best_policy(policies)
-  best_value = best['actual_value'] if best else None
+  best_value = best.actual_value if best else None
   out = []
   for critic in critics(policies):
     for key in critic_keys(policies, critic):
@@ -330,7 +313,7 @@ def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
   """
   if not fqe_curves:
     return []
-  by_id = {p['policy_id']: p for p in policies if has_ground_truth(p)}
+  by_id = {p.policy_id: p for p in policies if p.has_ground_truth}
   curves: Dict[str, Dict[int, float]] = {}
   for point in fqe_curves:
     value = (point.get('statistics') or {}).get('v_s0')
@@ -348,7 +331,7 @@ def fqe_rank_correlation(policies, fqe_curves) -> List[Dict[str, Any]]:
     for group in groups(list(by_id.values())):
       ids = [i for i in at_steps if in_group(by_id[i], group)]
       stat = [at_steps[i] for i in ids]
-      actual = [by_id[i]['actual_value'] for i in ids]
+      actual = [by_id[i].actual_value for i in ids]
       out.append({'fqe_steps': steps, 'algorithm': group,
                   'statistic': 'v_s0', 'n_policies': len(ids),
                   'mean_v_s0': float(np.mean(stat)) if stat else None,
@@ -376,23 +359,23 @@ def ground_truth_reliability(policies) -> Optional[Dict[str, Any]]:
     'threshold', 'warning'} (warning: a sentence when the 'all' value is
     below RELIABLE_SPLIT_HALF, else None).
   """
-  halved = [p for p in policies if has_ground_truth(p) and
-            isinstance(p.get('actual_value_halves'), (list, tuple)) and
-            len(p['actual_value_halves']) == 2 and
-            all(is_number(x) for x in p['actual_value_halves'])]
+  halved = [p for p in policies if p.has_ground_truth and
+            isinstance(p.actual_value_halves, (list, tuple)) and
+            len(p.actual_value_halves) == 2 and
+            all(is_number(x) for x in p.actual_value_halves)]
   if len(halved) < 3:
     return None
   rows = []
   for group in groups(halved):
     members = [p for p in halved if in_group(p, group)]
-    first = [p['actual_value_halves'][0] for p in members]
-    second = [p['actual_value_halves'][1] for p in members]
+    first = [p.actual_value_halves[0] for p in members]
+    second = [p.actual_value_halves[1] for p in members]
     value = metrics.spearman(first, second) if len(members) >= 3 else None
     rows.append({'algorithm': group, 'n_policies': len(members),
                  'split_half_spearman': nan_to_none(value)})
   overall = next(r['split_half_spearman'] for r in rows
                  if r['algorithm'] == ALL)
-  episodes = int(np.median([p.get('gt_episodes') or 0 for p in halved]))
+  episodes = int(np.median([p.gt_episodes or 0 for p in halved]))
   warning = None
   if overall is None or overall < RELIABLE_SPLIT_HALF:
     # round() then + 0.0: -0.004 reads 0.00, not -0.00.

@@ -15,6 +15,8 @@ from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
 
+from evaluation.report import records
+
 # Over-estimation of the learner's critic (ORL) and of FQE (OPE), by algorithm.
 _BIAS = {'bc': (8.0, 1.0), 'crr': (15.0, 2.0), 'd4pg': (45.0, 8.0)}
 _QUALITY = {'bc': 0.0, 'crr': 10.0, 'd4pg': -5.0}
@@ -80,22 +82,19 @@ def synthetic_sweep(
           cap = max(fqe_steps)
           bootstrap.update(converged=converged, fqe_steps=cap if not converged
                            else int(rng.integers(cap // 2, cap)))
-        policy = {
-            'policy_id': policy_id, 'cell_id': cell_id,
-            'algorithm': algorithm,
-            'hparams': {'hidden_size': h, 'learning_rate': lr},
-            'learner_steps': steps,
-            'actual_value': actual if ground_truth else None,
-            'actual_value_stderr': float(rng.uniform(0.5, 2.0))
-                                   if ground_truth else None,
-            'gt_episodes': 20 if ground_truth else 0,
-            'statistics': {
+        policies.append(records.ReportPolicy(
+            policy_id=policy_id, cell_id=cell_id, algorithm=algorithm,
+            hparams={'hidden_size': h, 'learning_rate': lr},
+            learner_steps=steps,
+            actual_value=actual if ground_truth else None,
+            actual_value_stderr=(float(rng.uniform(0.5, 2.0))
+                                 if ground_truth else None),
+            gt_episodes=20 if ground_truth else 0,
+            statistics={
                 'orl': _statistics(rng, orl, actual, thresholds, 0.6),
                 'ope': dict(_statistics(rng, ope, actual, thresholds, 0.3),
                             **bootstrap),
-            },
-        }
-        policies.append(policy)
+            }))
         for i, f in enumerate(fqe_steps):
           noise = 20.0 / (i + 1)
           point = _statistics(rng, ope + rng.normal(0, noise), actual,

@@ -99,10 +99,10 @@ def _new_figure(rows, cols, width, height, **kwargs):
 def _gt_points(policies, critic, key='v_s0'):
   out = []
   for p in policies:
-    value = report_data.statistic_value(p, critic, key)
-    if report_data.has_ground_truth(p) and not math.isnan(value):
-      out.append((float(p['actual_value']), value,
-                  float(p.get('actual_value_stderr') or 0.0), p['algorithm']))
+    value = p.statistic(critic, key)
+    if p.has_ground_truth and not math.isnan(value):
+      out.append((float(p.actual_value), value,
+                  float(p.actual_value_stderr or 0.0), p.algorithm))
   return out
 
 
@@ -395,10 +395,9 @@ def learner_curves(curves: Mapping[str, Sequence[Mapping[str, float]]],
   keys = _loss_keys(curves or {})
   if not keys:
     return None
-  cell_algorithm = {p.get('cell_id'): p['algorithm'] for p in policies
-                    if p.get('cell_id')}
-  names = report_data.algorithms(
-      [{'algorithm': cell_algorithm.get(c, 'other')} for c in curves])
+  cell_algorithm = {p.cell_id: p.algorithm for p in policies if p.cell_id}
+  names = report_data.ordered_algorithms(
+      cell_algorithm.get(c, 'other') for c in curves)
   colours = algorithm_colours(names)
   with matplotlib.rc_context(_RC):
     fig, axes = _new_figure(len(keys), len(names), 3.0 * len(names) + 0.4,
@@ -438,9 +437,8 @@ def orl_vs_ope(policies) -> Optional[mpl_figure.Figure]:
   """ORL against OPE V(s0) for every policy (useful without ground truth)."""
   names = report_data.algorithms(policies)
   colours = algorithm_colours(names)
-  pts = [(report_data.statistic_value(p, critics.ORL, 'v_s0'),
-          report_data.statistic_value(p, critics.OPE, 'v_s0'), p['algorithm'])
-         for p in policies]
+  pts = [(p.statistic(critics.ORL, 'v_s0'), p.statistic(critics.OPE, 'v_s0'),
+          p.algorithm) for p in policies]
   pts = [p for p in pts if not (math.isnan(p[0]) or math.isnan(p[1]))]
   if not pts:
     return None
@@ -469,17 +467,17 @@ def top_policies(policies, critic: str, key: str, top: int = 25) -> Optional[
   names = report_data.algorithms(policies)
   colours = algorithm_colours(names)
   chosen = [policies[i] for i in order]
-  values = [report_data.statistic_value(p, critic, key) for p in chosen]
+  values = [p.statistic(critic, key) for p in chosen]
   with matplotlib.rc_context(_RC):
     fig, axes = _new_figure(1, 1, 6.4, 0.24 * len(chosen) + 1.1)
     ax = axes[0, 0]
     y = np.arange(len(chosen))[::-1]
-    ax.barh(y, values, color=[colours[p['algorithm']] for p in chosen],
+    ax.barh(y, values, color=[colours[p.algorithm] for p in chosen],
             height=0.7)
-    actual = [(yy, p['actual_value']) for yy, p in zip(y, chosen)
-              if report_data.has_ground_truth(p)]
+    actual = [(yy, p.actual_value) for yy, p in zip(y, chosen)
+              if p.has_ground_truth]
     handles = [patches.Patch(color=colours[n], label=display_name(n))
-               for n in names if any(p['algorithm'] == n for p in chosen)]
+               for n in names if any(p.algorithm == n for p in chosen)]
     if actual:
       ya, xa = zip(*actual)
       handles.append(ax.scatter(xa, ya, marker='D', s=16, color='black',
@@ -487,7 +485,7 @@ def top_policies(policies, critic: str, key: str, top: int = 25) -> Optional[
     fig.legend(handles=handles, loc='outside right lower')
     ax.set_ylim(-0.6, len(chosen) - 0.4)
     ax.set_yticks(y)
-    ax.set_yticklabels([p['policy_id'] for p in chosen], fontsize=6.5)
+    ax.set_yticklabels([p.policy_id for p in chosen], fontsize=6.5)
     ax.grid(axis='y', visible=False)
     ax.set_xlabel(f'{_CRITIC_NAMES[critic]} ' + statistic_label(key))
     ax.set_title(f'Top {len(chosen)} policies by {_CRITIC_NAMES[critic]} '
@@ -499,7 +497,7 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
   """Each policy's OPE V(s0) interval against its actual value, y = x line.
 
   Args:
-    policies: the report.json policy objects.
+    policies: the report's policies (`records.ReportPolicy`).
     calibration_entry: report.json's `calibration` (for the title's share).
 
   Returns:
@@ -507,9 +505,9 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
     Policies whose FQE did not converge are drawn hollow.
   """
   rows = [(p, recommendation.v_s0_interval(p)) for p in policies
-          if report_data.has_ground_truth(p)]
-  rows = [(p, ci) for p, ci in rows if ci and not math.isnan(
-      report_data.statistic_value(p, critics.OPE, 'v_s0'))]
+          if p.has_ground_truth]
+  rows = [(p, ci) for p, ci in rows
+          if ci and not math.isnan(p.statistic(critics.OPE, 'v_s0'))]
   if not rows:
     return None
   names = report_data.algorithms(policies)
@@ -521,13 +519,13 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
     ax = axes[0, 0]
     for name in names:
       for hollow in (False, True):
-        mine = [(p, ci) for p, ci in rows if p['algorithm'] == name and
+        mine = [(p, ci) for p, ci in rows if p.algorithm == name and
                 (recommendation.fqe_status(p)['converged'] is False) ==
                 hollow]
         if not mine:
           continue
-        x = [p['actual_value'] for p, _ in mine]
-        y = [report_data.statistic_value(p, critics.OPE, 'v_s0') for p, _ in mine]
+        x = [p.actual_value for p, _ in mine]
+        y = [p.statistic(critics.OPE, 'v_s0') for p, _ in mine]
         err = [[max(v - ci[0], 0.0) for v, (_, ci) in zip(y, mine)],
                [max(ci[1] - v, 0.0) for v, (_, ci) in zip(y, mine)]]
         ax.errorbar(x, y, yerr=err, fmt='o', ms=4.5, color=colours[name],
@@ -535,7 +533,7 @@ def calibration(policies, calibration_entry) -> Optional[mpl_figure.Figure]:
                     capsize=2, alpha=0.9,
                     label=(display_name(name) +
                            (' (FQE not converged)' if hollow else '')))
-    _diagonal(ax, [p['actual_value'] for p, _ in rows] +
+    _diagonal(ax, [p.actual_value for p, _ in rows] +
               [v for _, ci in rows for v in ci])
     ax.set_xlabel('actual value')
     ax.set_ylabel('OPE ' + statistic_label('v_s0') + ' and its interval')

@@ -23,6 +23,7 @@ from evaluation.report import figures
 from evaluation.report import data as report_data
 from evaluation.report import catalogue
 from evaluation.report import recommendation
+from evaluation.report import records
 from evaluation.report import template as report_template
 
 
@@ -73,10 +74,9 @@ def render_html(
     return ', '.join(f'{k}={v}' for k, v in sorted(
         (hparams or {}).items())) or '-'
 
-  def steps_cell(policy):
+  def steps_cell(algorithm, steps):
     """Learner steps; '-' for a policy trained elsewhere (its 0 is no count)."""
-    steps = policy.get('learner_steps')
-    if report_data.is_external(policy) or not report_data.is_number(steps):
+    if records.is_external(algorithm) or not report_data.is_number(steps):
       return markup('<td class="muted" data-v="">-</td>')
     return num(steps)
 
@@ -100,16 +100,16 @@ def render_html(
     return markup('<td class="l unconv" title="FQE stopped at its cap">'
                   '&#9888; not converged</td>')
 
-  policies = report['policies']
+  policies = records.of_report(report)
   shown = report.get('critics', list(critics.CRITICS))
   columns = [(c, k) for c in shown for k in report.get(
       'critic_statistic_keys', {}).get(c, report['statistic_keys'])]
   ranks = {c: {k: {pid: i + 1 for i, pid in enumerate(ids)}
                for k, ids in by_key.items()}
            for c, by_key in report['rankings'].items()}
-  with_gt = sorted((p for p in policies if report_data.has_ground_truth(p)),
-                   key=lambda p: -p['actual_value'])
-  actual_ranks = {p['policy_id']: i + 1 for i, p in enumerate(with_gt)}
+  with_gt = sorted((p for p in policies if p.has_ground_truth),
+                   key=lambda p: -p.actual_value)
+  actual_ranks = {p.policy_id: i + 1 for i, p in enumerate(with_gt)}
   dataset = report.get('dataset') or {}
   context = dict(report, dataset_path=dataset.get('path'),
                  failed_tasks=report['run'].get('failed_tasks') or [],
@@ -128,15 +128,16 @@ def render_html(
     # The data's own discounted return, beside what the grid reached.
     summary += (', ' if summary else '') + (
         f'mean discounted return {fmt(data_value)}' + (
-            f' (the best policy: {fmt(with_gt[0]["actual_value"])})'
+            f' (the best policy: {fmt(with_gt[0].actual_value)})'
             if with_gt else ''))
   return template.render(
-      r=context, rec=report['recommendation'], summary=summary,
+      r=context, rec=report['recommendation'], policies=policies,
+      summary=summary,
       critics=shown, notes=report.get('notes') or [],
       # Hyperparameter and learner-step columns only when some policy has
       # them: policies trained elsewhere have neither.
-      trained=any(not report_data.is_external(p) for p in policies),
-      external=report_data.is_external, steps_cell=steps_cell,
+      trained=any(not p.is_external for p in policies),
+      external=records.is_external, steps_cell=steps_cell,
       figures=_figure_context(rendered), columns=columns, ranks=ranks,
       actual_ranks=actual_ranks,
       strategy_ks=recommendation.shown_ks(report['k']),
@@ -149,6 +150,5 @@ def render_html(
       colours=figures.algorithm_colours(report['algorithms']),
       name=figures.display_name,
       label=lambda k: figures.statistic_label(k, math_text=False),
-      critic_name=critics.display_name, fmt=fmt, num=num, hp=hp,
-      value=report_data.statistic_value)
+      critic_name=critics.display_name, fmt=fmt, num=num, hp=hp)
 

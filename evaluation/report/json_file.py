@@ -1,25 +1,28 @@
 """report.json: its content (`build_report`) and its text (`to_json`).
 
-`build_report(run, policies, fqe_curves)` checks the policy objects and
-assembles everything report.json holds (see docs/contracts.md): the metrics
+`build_report(run, policies, fqe_curves)` checks the policies (records,
+`evaluation.report.records.ReportPolicy`) and assembles everything
+report.json holds (see docs/contracts.md): the metrics
 table, each statistic's pick, rankings and the FQE-step curve from
 `evaluation.report.data`; the selection strategies compared, the
 recommendation, the intervals' calibration and FQE's convergence from
 `evaluation.report.recommendation`. Values are plain JSON types, NaN and
 infinities null; `evaluation.report.schema` is the file's contract. Every
-other format of the report is drawn from this content.
+other format of the report is drawn from this content (its policies read
+back as records, `records.of_report`).
 """
 
 import datetime
 import json
 import math
 import numbers
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
 
 from common import critics
 from evaluation import metrics
 from evaluation.report import data as report_data
 from evaluation.report import recommendation
+from evaluation.report import records
 from evaluation import selection
 
 # 2: strategies, calibration, convergence; the recommendation's strategy,
@@ -51,13 +54,20 @@ def _json_safe(x):
   return str(x)
 
 
-def _check_policies(policies) -> List[Dict[str, Any]]:
-  """The policies as JSON-safe copies sorted by id; ReportError if malformed."""
+def _check_policies(policies) -> List[records.ReportPolicy]:
+  """The policies as JSON-safe records sorted by id; ReportError if malformed.
+
+  Each is a `records.ReportPolicy`, or a report.json policy object (a
+  mapping), read with `ReportPolicy.from_json`.
+  """
   if not isinstance(policies, (list, tuple)):
     raise ReportError(f'policies must be a list of policy objects, got '
                       f'{type(policies).__name__}.')
   seen = set()
+  checked = []
   for i, policy in enumerate(policies):
+    if isinstance(policy, records.ReportPolicy):
+      policy = policy.to_json()
     if not isinstance(policy, Mapping):
       raise ReportError(f'policies[{i}] is a {type(policy).__name__}, not a '
                         'policy object; see docs/contracts.md.')
@@ -70,14 +80,15 @@ def _check_policies(policies) -> List[Dict[str, Any]]:
       raise ReportError(f'policy_id {policy["policy_id"]!r} appears twice; '
                         'give each policy a unique id.')
     seen.add(policy['policy_id'])
+    checked.append(records.ReportPolicy.from_json(_json_safe(policy)))
   # Sorted by id: the tie rule (first listed wins) then does not depend on
   # the order the caller happened to pass.
-  return sorted((dict(_json_safe(p),
-                      statistics=_json_safe(p.get('statistics') or {}))
-                 for p in policies), key=lambda p: p['policy_id'])
+  return sorted(checked, key=lambda p: p.policy_id)
 
 
-def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
+def build_report(run: Mapping[str, Any],
+                 policies: Sequence[Union[records.ReportPolicy,
+                                          Mapping[str, Any]]],
                  fqe_curves: Optional[Sequence[Mapping[str, Any]]] = None,
                  ks: Sequence[int] = metrics.DEFAULT_K,
                  num_resamples: int = metrics.BOOTSTRAP_RESAMPLES,
@@ -89,7 +100,8 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
   Args:
     run: `task`, `grid`, `discount`, `dataset` (path and summary); other keys
       are kept under the report's `run`.
-    policies: the report.json policy objects (docs/contracts.md).
+    policies: the report's policies (`records.ReportPolicy`, or report.json
+      policy objects, docs/contracts.md).
     fqe_curves: `{"policy_id", "fqe_steps", "statistics"}` of the OPE critic
       at several FQE step counts.
     ks: the k of regret@k.
@@ -141,12 +153,10 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'mode': FULL if best else SELECTION_ONLY,
       'counts': {
           'policies': len(policies),
-          'with_ground_truth': sum(
-              report_data.has_ground_truth(p) for p in policies),
-          'with_orl': sum(bool(p['statistics'].get(critics.ORL)) for p in policies),
-          'with_ope': sum(bool(p['statistics'].get(critics.OPE)) for p in policies),
-          'with_model': sum(bool(p['statistics'].get(critics.MODEL))
-                            for p in policies),
+          'with_ground_truth': sum(p.has_ground_truth for p in policies),
+          'with_orl': sum(p.has_critic(critics.ORL) for p in policies),
+          'with_ope': sum(p.has_critic(critics.OPE) for p in policies),
+          'with_model': sum(p.has_critic(critics.MODEL) for p in policies),
       },
       'k': list(ks),
       'bootstrap': {'resamples': num_resamples, 'confidence': confidence,
@@ -162,7 +172,7 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
           c: report_data.critic_keys(policies, c)
           for c in report_data.critics(policies)},
       'soft_opc_best_threshold': report_data.best_soft_opc(table, policies),
-      'policies': policies,
+      'policies': [p.to_json() for p in policies],
       'metrics': table,
       'selection': chosen,
       'strategies': recommendation.strategies(
@@ -175,12 +185,12 @@ def build_report(run: Mapping[str, Any], policies: Sequence[Mapping[str, Any]],
       'convergence': recommendation.convergence(policies),
       'ground_truth_reliability': report_data.ground_truth_reliability(
           policies),
-      'best_policy': ({'policy_id': best['policy_id'],
-                       'algorithm': best['algorithm'],
-                       'actual_value': best['actual_value']}
+      'best_policy': ({'policy_id': best.policy_id,
+                       'algorithm': best.algorithm,
+                       'actual_value': best.actual_value}
                       if best else None),
       'rankings': {
-          c: {k: [policies[i]['policy_id']
+          c: {k: [policies[i].policy_id
                   for i in report_data.ranking(policies, c, k)]
               for k in report_data.critic_keys(policies, c)}
           for c in report_data.critics(policies)},

@@ -8,7 +8,7 @@ FQE estimates behind it can be trusted: the share of policies whose actual
 value lies inside its bootstrap interval (calibration) and which policies'
 FQE stopped at its cap before it converged.
 
-Works on the `report.json` policy objects. The bootstrap keys of an OPE
+Works on the report's policies (`evaluation.report.records.ReportPolicy`). The bootstrap keys of an OPE
 statistics dict (`v_s0_std`, `v_s0_ci`, `confidence`, `v_s0_replicates`,
 `num_replicates`, `fqe_steps`, `converged`; docs/contracts.md) are optional:
 without them (an older run, or one replicate) a policy has no interval, is
@@ -23,6 +23,7 @@ from scipy import stats as scipy_stats
 from common import critics
 from evaluation import metrics
 from evaluation.report import data as report_data
+from evaluation.report import records
 from evaluation import selection
 
 STATISTIC = 'v_s0'
@@ -30,29 +31,28 @@ STATISTIC = 'v_s0'
 SHOWN_KS = (1, 5)
 
 
-def _stats(policy: Mapping[str, Any], critic: str = critics.OPE) -> Mapping[str, Any]:
-  return (policy.get('statistics') or {}).get(critic) or {}
+Policy = records.ReportPolicy
 
 
-def v_s0_interval(policy: Mapping[str, Any],
+def v_s0_interval(policy: Policy,
                   critic: str = critics.OPE) -> Optional[List[float]]:
   """[low, high] of the policy's bootstrap V(s0) interval, None without one."""
-  ci = _stats(policy, critic).get('v_s0_ci')
+  ci = policy.critic_statistics(critic).get('v_s0_ci')
   if (isinstance(ci, (list, tuple)) and len(ci) == 2 and
       all(report_data.is_number(x) for x in ci)):
     return [float(ci[0]), float(ci[1])]
   return None
 
 
-def v_s0_std(policy: Mapping[str, Any]) -> Optional[float]:
+def v_s0_std(policy: Policy) -> Optional[float]:
   """The bootstrap standard deviation of OPE V(s0), None without one."""
-  std = _stats(policy).get('v_s0_std')
+  std = policy.critic_statistics(critics.OPE).get('v_s0_std')
   return float(std) if report_data.is_number(std) else None
 
 
-def fqe_status(policy: Mapping[str, Any]) -> Dict[str, Any]:
+def fqe_status(policy: Policy) -> Dict[str, Any]:
   """`fqe_steps` (int) and `converged` (bool) of the policy's FQE, or None."""
-  stats = _stats(policy)
+  stats = policy.critic_statistics(critics.OPE)
   steps, converged = stats.get('fqe_steps'), stats.get('converged')
   return {'fqe_steps': int(steps) if report_data.is_number(steps) else None,
           'converged': converged if isinstance(converged, bool) else None}
@@ -60,30 +60,29 @@ def fqe_status(policy: Mapping[str, Any]) -> Dict[str, Any]:
 
 def interval_confidence(policies) -> Optional[float]:
   """The nominal confidence of the policies' intervals (None if mixed/none)."""
-  found = {float(_stats(p)['confidence']) for p in policies
-           if v_s0_interval(p) and
-           report_data.is_number(_stats(p).get('confidence'))}
+  found = {float(p.critic_statistics(critics.OPE)['confidence'])
+           for p in policies if v_s0_interval(p) and report_data.is_number(
+               p.critic_statistics(critics.OPE).get('confidence'))}
   return found.pop() if len(found) == 1 else None
 
 
 def ope_estimates(policies) -> selection.Estimates:
   """What the strategies see of the policies, in the policies' order."""
-  replicates = [[float(v) for v in (_stats(p).get('v_s0_replicates') or [])
+  replicates = [[float(v) for v in (
+      p.critic_statistics(critics.OPE).get('v_s0_replicates') or [])
                  if report_data.is_number(v)] for p in policies]
   padded = np.full([len(policies), max(map(len, replicates), default=0)],
                    np.nan)
   for row, values in zip(padded, replicates):
     row[:len(values)] = values
   return selection.Estimates.of(
-      mean=[report_data.statistic_value(p, critics.OPE, STATISTIC) for p in policies],
+      mean=[p.statistic(critics.OPE, STATISTIC) for p in policies],
       std=[np.nan if v_s0_std(p) is None else v_s0_std(p) for p in policies],
       replicates=padded,
-      orl=[report_data.statistic_value(p, critics.ORL, STATISTIC) for p in policies],
-      data_distance=[p.get('data_distance') for p in policies],
-      model=[report_data.statistic_value(p, critics.MODEL, STATISTIC)
-             for p in policies],
-      model_std=[report_data.statistic_value(p, critics.MODEL, 'v_s0_std')
-                 for p in policies])
+      orl=[p.statistic(critics.ORL, STATISTIC) for p in policies],
+      data_distance=[p.data_distance for p in policies],
+      model=[p.statistic(critics.MODEL, STATISTIC) for p in policies],
+      model_std=[p.statistic(critics.MODEL, 'v_s0_std') for p in policies])
 
 
 def description(name: str, estimates: selection.Estimates) -> str:
@@ -109,7 +108,7 @@ def shown_ks(ks: Sequence[int]) -> List[int]:
 
 def _best_value(policies) -> Optional[float]:
   best = report_data.best_policy(policies)
-  return best['actual_value'] if best else None
+  return best.actual_value if best else None
 
 
 def _entry(policy, critic, score, best_value) -> Dict[str, Any]:
@@ -118,15 +117,15 @@ def _entry(policy, critic, score, best_value) -> Dict[str, Any]:
               score=report_data.nan_to_none(score),
               interval=v_s0_interval(policy, critic),
               v_s0_std=v_s0_std(policy) if critic == critics.OPE else None,
-              model_v_s0=report_data.nan_to_none(report_data.statistic_value(
-                  policy, critics.MODEL, STATISTIC)),
+              model_v_s0=report_data.nan_to_none(
+                  policy.statistic(critics.MODEL, STATISTIC)),
               model_v_s0_std=report_data.nan_to_none(
-                  report_data.statistic_value(policy, critics.MODEL, 'v_s0_std')),
+                  policy.statistic(critics.MODEL, 'v_s0_std')),
               **fqe_status(policy))
 
 
 def _actual(policies) -> np.ndarray:
-  return np.array([p['actual_value'] if report_data.has_ground_truth(p)
+  return np.array([p.actual_value if p.has_ground_truth
                    else np.nan for p in policies], dtype=np.float64)
 
 
@@ -160,7 +159,7 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
   """Every strategy's pick, scores and regret@k (all and per algorithm).
 
   Args:
-    policies: the report.json policy objects.
+    policies: the report's policies.
     ks: the k of regret@k.
     recommended: the strategy the report recommends by (flagged).
     behaviour_value: J(pi_b), the data's mean discounted return, for
@@ -192,7 +191,7 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
         'regret': {g: _group_regrets(policies, score, actual, g, ks,
                                      behaviour_value)
                    for g in report_data.groups(policies)},
-        'scores': {p['policy_id']: report_data.nan_to_none(s)
+        'scores': {p.policy_id: report_data.nan_to_none(s)
                    for p, s in zip(policies, score)}})
   return out
 
@@ -244,7 +243,7 @@ def _why(strategy, policies, estimates, order) -> str:
                 'policies, so this strategy does not rank it')
     else:
       ranked = 'this strategy does not rank (it has no bootstrap interval)'
-    why += (f'; it passes over {policies[highest]["policy_id"]}, whose mean '
+    why += (f'; it passes over {policies[highest].policy_id}, whose mean '
             f'V(s0) {estimates.mean[highest]:.4g} is higher than the pick\'s '
             f'{estimates.mean[order[0]]:.4g} but which {ranked}')
   return why + '.'
@@ -295,7 +294,7 @@ def decision(top: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
                        'selection settle it.')}
 
 
-def model_interval(policy: Mapping[str, Any], confidence: float = 0.9
+def model_interval(policy: Policy, confidence: float = 0.9
                    ) -> Optional[List[float]]:
   """The model-based V(s0)'s interval: where one more member's would fall.
 
@@ -305,11 +304,11 @@ def model_interval(policy: Mapping[str, Any], confidence: float = 0.9
   error is taken to be like one more member's. The point itself with a
   single member; None without the model's V(s0).
   """
-  model = report_data.statistic_value(policy, critics.MODEL, STATISTIC)
+  model = policy.statistic(critics.MODEL, STATISTIC)
   if not np.isfinite(model):
     return None
-  members = _stats(policy, critics.MODEL).get('member_v_s0') or []
-  spread = report_data.statistic_value(policy, critics.MODEL, 'v_s0_std')
+  members = policy.critic_statistics(critics.MODEL).get('member_v_s0') or []
+  spread = policy.statistic(critics.MODEL, 'v_s0_std')
   if len(members) < 2 or not np.isfinite(spread):
     return [float(model), float(model)]
   count = len(members)
@@ -318,7 +317,7 @@ def model_interval(policy: Mapping[str, Any], confidence: float = 0.9
   return [float(model - half), float(model + half)]
 
 
-def score_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
+def score_interval(policy: Policy) -> Optional[List[float]]:
   """The interval of `pessimistic_min`'s score min(OPE, model) of a policy.
 
   From the OPE bootstrap interval (or the OPE V(s0) itself when the policy
@@ -333,7 +332,7 @@ def score_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
   return [min(ope_low, model_low), min(ope_high, model_high)]
 
 
-def value_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
+def value_interval(policy: Policy) -> Optional[List[float]]:
   """The default's interval of a policy's value: both estimators' together.
 
   From the lower of the two estimators' lower ends to the higher of their
@@ -349,9 +348,9 @@ def value_interval(policy: Mapping[str, Any]) -> Optional[List[float]]:
   return [min(ope_low, model_low), max(ope_high, model_high)]
 
 
-def _both_intervals(policy: Mapping[str, Any]):
+def _both_intervals(policy: Policy):
   """(OPE's interval, or its V(s0) twice; `model_interval`), or None."""
-  ope = report_data.statistic_value(policy, critics.OPE, STATISTIC)
+  ope = policy.statistic(critics.OPE, STATISTIC)
   model = model_interval(policy)
   if not np.isfinite(ope) or model is None:
     return None
@@ -364,7 +363,7 @@ def recommendation(policies, k: int = 5,
   """The strategy's pick and top k (ORL V(s0) when no FQE has finished).
 
   Args:
-    policies: the report.json policy objects.
+    policies: the report's policies.
     k: how many of the best-ranked policies to list.
     strategy: a name of `selection.STRATEGIES`.
 
@@ -388,8 +387,8 @@ def recommendation(policies, k: int = 5,
     return None
   best_value = _best_value(policies)
   top = [dict(_entry(policies[i], critic, score[i], best_value), rank=r + 1,
-              hparams=policies[i].get('hparams'),
-              learner_steps=policies[i].get('learner_steps'))
+              hparams=policies[i].hparams,
+              learner_steps=policies[i].learner_steps)
          for r, i in enumerate(order[:k])]
   if strategy == 'pessimistic_min' and np.isfinite(estimates.model).any():
     for entry, i in zip(top, order):  # the decision compares score intervals
@@ -433,7 +432,7 @@ def calibration(policies) -> Dict[str, Any]:
   """
   out = {'confidence': interval_confidence(policies),
          'by_algorithm': _inside_by_group(policies, v_s0_interval)}
-  if any(np.isfinite(report_data.statistic_value(p, critics.MODEL, STATISTIC))
+  if any(np.isfinite(p.statistic(critics.MODEL, STATISTIC))
          for p in policies):
     candidates = [p for p in policies if v_s0_interval(p)]
     out['default'] = {
@@ -443,21 +442,20 @@ def calibration(policies) -> Dict[str, Any]:
                      'member'),
         'by_algorithm': _inside_by_group(policies, value_interval),
         'candidates': _inside_share([
-            (p['actual_value'], ci)
+            (p.actual_value, ci)
             for p, ci in _with_interval(candidates, value_interval)])}
   return out
 
 
 def _with_interval(policies, interval):
   """(policy, its interval) for the policies with ground truth and one."""
-  rows = [(p, interval(p)) for p in policies
-          if report_data.has_ground_truth(p)]
+  rows = [(p, interval(p)) for p in policies if p.has_ground_truth]
   return [(p, ci) for p, ci in rows if ci]
 
 
 def _inside_by_group(policies, interval) -> Dict[str, Dict[str, Any]]:
   rows = _with_interval(policies, interval)
-  return {g: _inside_share([(p['actual_value'], ci) for p, ci in rows
+  return {g: _inside_share([(p.actual_value, ci) for p, ci in rows
                             if report_data.in_group(p, g)])
           for g in report_data.groups(policies)}
 
@@ -470,10 +468,10 @@ def convergence(policies) -> Dict[str, Any]:
     `converged` flag), `n_converged`, `n_not_converged` and `not_converged`
     [{policy_id, algorithm, fqe_steps}].
   """
-  fqe = [p for p in policies if _stats(p)]
+  fqe = [p for p in policies if p.has_critic(critics.OPE)]
   status = [(p, fqe_status(p)) for p in fqe]
   reported = [(p, s) for p, s in status if s['converged'] is not None]
-  stopped = [{'policy_id': p['policy_id'], 'algorithm': p['algorithm'],
+  stopped = [{'policy_id': p.policy_id, 'algorithm': p.algorithm,
               'fqe_steps': s['fqe_steps']}
              for p, s in reported if not s['converged']]
   return {'n_fqe': len(fqe), 'n_reported': len(reported),

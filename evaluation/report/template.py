@@ -99,7 +99,7 @@ of them: fix the cause, then start a new run (--new_run).
 <div class="card">
 <div class="pick">Recommended policy: <b><code>{{ rec.policy.policy_id }}</code></b>
 ({{ algo(rec.policy.algorithm) }},
-{% if external(rec.policy) %}trained elsewhere{% else %}{{ rec.policy.learner_steps }} learner steps{% endif %}),
+{% if external(rec.policy.algorithm) %}trained elsewhere{% else %}{{ rec.policy.learner_steps }} learner steps{% endif %}),
 picked by <b>{{ rec.strategy or 'ORL V(s0)' }}</b>:
 {{ critic_name(rec.critic) }} {{ label(rec.statistic) }} = {{ fmt(rec.policy.estimate) }}{% if rec.policy.interval %},
 <span id="pick-interval">{{ interval_text(rec.policy.interval, rec.confidence) }}</span>{% endif %}{% if rec.policy.model_v_s0 is not none %};
@@ -115,7 +115,7 @@ still move.</div>
 Shortlist: {% for i in rec.decision.shortlist %}<code>{{ i }}</code>{{ ', ' if not loop.last else '.' }}{% endfor %}
 Run <code>{{ rec.decision.command }}</code>{% if r.run.get('workdir') %} (WORKDIR: this report's sweep,
 <code>{{ r.run.get('workdir') }}</code>){% endif %}.{% else %}{{ rec.decision.sentence }}{% endif %}</div>
-{% if not external(rec.policy) %}<div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>{% endif %}
+{% if not external(rec.policy.algorithm) %}<div>Hyperparameters: <code>{{ hp(rec.policy.hparams) }}</code></div>{% endif %}
 {% if r.best_policy %}
 <div>With ground truth: its actual value is {{ fmt(rec.policy.actual_value) }};
 the best policy, <code>{{ r.best_policy.policy_id }}</code>, has
@@ -133,7 +133,7 @@ normalised {{ fmt(rec.policy.normalized_regret) }}).</div>
 {% for t in rec.top_k %}
 <tr{% if t.converged == false %} class="unconverged"{% endif %}><td data-v="{{ t.rank }}">{{ t.rank }}</td><td class="l"><code>{{ t.policy_id }}</code></td>
 <td class="l">{{ algo(t.algorithm) }}</td>
-{% if trained %}<td class="l">{{ hp(t.hparams) }}</td>{{ steps_cell(t) }}{% endif %}
+{% if trained %}<td class="l">{{ hp(t.hparams) }}</td>{{ steps_cell(t.algorithm, t.learner_steps) }}{% endif %}
 {{ num(t.estimate) }}<td class="l">{{ interval_text(t.interval) }}</td>{% if rec.top_k[0].model_v_s0 is not none %}{{ num(t.model_v_s0) }}{{ num(t.model_v_s0_std) }}{% endif %}{{ num(t.score) }}
 {{ converged_cell(t) }}
 {% if r.best_policy %}{{ num(t.actual_value) }}{{ num(t.regret) }}{% endif %}</tr>
@@ -287,14 +287,14 @@ policies.csv.</p>
 <th class="l">FQE converged</th><th>distance from the data</th>
 {% for c, k in columns %}<th>{{ critic_name(c) }} {{ label(k) }}</th>{% endfor %}</tr></thead>
 <tbody>
-{% for p in r.policies %}{% set f = fqe(p) %}
+{% for p in policies %}{% set f = fqe(p) %}
 <tr{% if f.converged == false %} class="unconverged"{% endif %}><td class="l"><code>{{ p.policy_id }}</code></td>
 <td class="l">{{ algo(p.algorithm) }}</td>
-{% if trained %}<td class="l">{{ hp(p.hparams) }}</td>{{ steps_cell(p) }}{% endif %}
+{% if trained %}<td class="l">{{ hp(p.hparams) }}</td>{{ steps_cell(p.algorithm, p.learner_steps) }}{% endif %}
 {{ num(p.actual_value) }}{{ num(p.actual_value_stderr) }}<td>{{ p.gt_episodes or 0 }}</td>
-{{ num(value(p, 'ope', 'v_s0')) }}<td class="l">{{ interval_text(interval(p)) }}</td>
-{{ num(f.fqe_steps) }}{{ converged_cell(f) }}{{ num(p.get('data_distance')) }}
-{% for c, k in columns %}{{ num(value(p, c, k)) }}{% endfor %}</tr>
+{{ num(p.statistic('ope', 'v_s0')) }}<td class="l">{{ interval_text(interval(p)) }}</td>
+{{ num(f.fqe_steps) }}{{ converged_cell(f) }}{{ num(p.data_distance) }}
+{% for c, k in columns %}{{ num(p.statistic(c, k)) }}{% endfor %}</tr>
 {% endfor %}
 </tbody></table></div>
 
@@ -306,7 +306,7 @@ statistic is missing (for example FQE not finished).</p>
 {% if r.mode != 'selection_only' %}<th>actual rank</th>{% endif %}
 {% for c, k in columns %}<th>{{ critic_name(c) }} {{ label(k) }}</th>{% endfor %}</tr></thead>
 <tbody>
-{% for p in r.policies %}
+{% for p in policies %}
 <tr><td class="l"><code>{{ p.policy_id }}</code></td><td class="l">{{ name(p.algorithm) }}</td>
 {% if r.mode != 'selection_only' %}{{ num(actual_ranks.get(p.policy_id)) }}{% endif %}
 {% for c, k in columns %}{{ num(ranks[c][k].get(p.policy_id)) }}{% endfor %}</tr>

@@ -15,17 +15,19 @@ index.html.
 """
 
 import os
-from typing import Any, Dict, Mapping, Optional, Sequence
+from typing import Any, Dict, Mapping, Optional, Sequence, Union
 
 from evaluation import metrics
 from evaluation.report import csv_files as report_csv
 from evaluation.report import json_file as report_json
+from evaluation.report import records
 from evaluation.report import schema as report_schema
 from evaluation import selection
 
 
 def write_report(out_dir: str, run: Mapping[str, Any],
-                 policies: Sequence[Mapping[str, Any]],
+                 policies: Sequence[Union[records.ReportPolicy,
+                                          Mapping[str, Any]]],
                  fqe_curves: Optional[Sequence[Mapping[str, Any]]] = None,
                  learner_curves: Optional[Mapping[str, Sequence[
                      Mapping[str, float]]]] = None,
@@ -39,7 +41,8 @@ def write_report(out_dir: str, run: Mapping[str, Any],
     out_dir: directory to write (created if missing; files are replaced).
     run: `task`, `grid`, `discount`, `dataset` (path and summary); other keys
       (e.g. `workdir`, `failed_tasks`) are kept under report.json's `run`.
-    policies: the report.json policy objects (docs/contracts.md).
+    policies: the report's policies (`records.ReportPolicy`, or report.json
+      policy objects, docs/contracts.md).
     fqe_curves: `{"policy_id", "fqe_steps", "statistics"}` of the OPE critic
       at several FQE step counts (Fig. 8).
     learner_curves: `{cell_id: [{"step", "critic_loss", "policy_loss", ...}]}`.
