@@ -14,9 +14,10 @@ and the dataset's transition and episode views:
 
 Higher means predicted better for all but `td_err`. `compute_statistics` makes
 one pass over the dataset in chunks, with one policy call and one critic call
-per chunk, and returns all four; it evaluates Q(s', pi_e(s')) and Q(s0,
-pi_e(s0)) only where they are not already among the Q(s, pi_e(s)) of the
-dataset's states (episode ends), so a critic sees about 2N rows, not 4N.
+per chunk, and returns all four as one record
+(`critic_statistics.CriticStatistics`); it evaluates Q(s', pi_e(s')) and
+Q(s0, pi_e(s0)) only where they are not already among the Q(s, pi_e(s)) of
+the dataset's states (episode ends), so a critic sees about 2N rows, not 4N.
 
 Observations may be nests (a pixel task's dict of uint8 images and the
 float32 'state', `offline.observations.network_observation`) whose image leaves are
@@ -30,6 +31,8 @@ from typing import Any, Callable, Dict, Sequence
 
 import numpy as np
 import tree
+
+from agents import critic_statistics
 
 QFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -390,8 +393,10 @@ class ValueSums:
     self._sum_success += np.einsum('jt,kt->jk', self._success[:, rows], q_sa)
     self._rows += q_sa.shape[1]
 
-  def statistics(self, critic: int, q_s0: np.ndarray) -> dict:
-    """`compute_statistics`' dict of one critic; q_s0 [E] its initial values.
+  def statistics(self, critic: int, q_s0: np.ndarray
+                 ) -> critic_statistics.CriticStatistics:
+    """`compute_statistics`' record of one critic; q_s0 [E] its initial
+    values.
 
     Soft OPC is NaN when no episode is successful (for example when all
     returns are equal).
@@ -404,20 +409,20 @@ class ValueSums:
     for j, (key, threshold) in enumerate(self._thresholds.items()):
       value = soft_opc_from_sums(self._sum_success[j, critic],
                                  int(self._success_rows[j]), mean_q_sa)
-      soft[key] = {'threshold': threshold, 'value': value}
-    return {
-        'v_s0': float(np.mean(np.asarray(q_s0, np.float64))),
-        'avg_q': float(self._sum_q_s_pi[critic] / self._size),
-        'td_err': float(self._sum_td[critic] / self._size),
-        'soft_opc': soft,
-    }
+      soft[key] = critic_statistics.SoftOPC(threshold=threshold, value=value)
+    return critic_statistics.CriticStatistics(
+        v_s0=float(np.mean(np.asarray(q_s0, np.float64))),
+        avg_q=float(self._sum_q_s_pi[critic] / self._size),
+        td_err=float(self._sum_td[critic] / self._size),
+        soft_opc=soft)
 
 
 def statistics_from_values(q_sa: np.ndarray, q_s_pi: np.ndarray,
                            q_next: np.ndarray, q_s0: np.ndarray, dataset,
                            discount: float,
                            soft_opc_percentiles: Sequence[float] = (
-                               SOFT_OPC_PERCENTILES)) -> dict:
+                               SOFT_OPC_PERCENTILES)
+                           ) -> critic_statistics.CriticStatistics:
   """The four statistics from a critic's values on the dataset.
 
   Args:
@@ -430,7 +435,7 @@ def statistics_from_values(q_sa: np.ndarray, q_s_pi: np.ndarray,
     soft_opc_percentiles: Soft OPC success thresholds (return percentiles).
 
   Returns:
-    The dict of `compute_statistics`.
+    The record of `compute_statistics`.
   """
   sums = ValueSums(1, dataset, discount, soft_opc_percentiles)
   sums.add(0, np.asarray(q_sa)[None], np.asarray(q_s_pi)[None],
@@ -442,7 +447,8 @@ def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
                        discount: float,
                        soft_opc_percentiles: Sequence[float] = (
                            SOFT_OPC_PERCENTILES),
-                       chunk_size: int = CHUNK_SIZE) -> dict:
+                       chunk_size: int = CHUNK_SIZE
+                       ) -> critic_statistics.CriticStatistics:
   """All four statistics of one critic and pi_e on an `OfflineDataset`.
 
   Args:
@@ -458,7 +464,9 @@ def compute_statistics(q_fn: QFn, policy_fn: PolicyFn, dataset,
     chunk_size: transitions per policy and critic call.
 
   Returns:
-    `{"v_s0", "avg_q", "td_err": float, "soft_opc": {"p50": {"threshold",
+    A `critic_statistics.CriticStatistics` with `v_s0`, `avg_q`, `td_err`
+    and `soft_opc` {'p50': SoftOPC(threshold, value), ...}; its `to_json()`
+    is `{"v_s0", "avg_q", "td_err": float, "soft_opc": {"p50": {"threshold",
     "value"}, ...}}`.
   """
   if chunk_size < 1:

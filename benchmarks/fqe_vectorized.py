@@ -141,7 +141,7 @@ def compare(policies, dataset, config, sequential_policies):
   sequential_time = measured * len(policies) / sequential_policies
   vectorised_time, together = timed(
       lambda: fqe.vectorized_fitted_q_evaluation(policies, dataset, config))
-  gap = max(abs(a.statistics['v_s0'] - b.statistics['v_s0'])
+  gap = max(abs(a.statistics.v_s0 - b.statistics.v_s0)
             for a, b in zip(singles, together))
   return {
       'policies': len(policies),
@@ -227,8 +227,8 @@ def convergence(num_steps):
     config = fqe.FQEConfig(num_steps=num_steps, target_update_period=period)
     result = fqe.fitted_q_evaluation(zero, dataset, config)
     out[f'period_{period}'] = [
-        {'fqe_steps': p['fqe_steps'],
-         'v_s0': round(p['statistics']['v_s0'], 2)} for p in result.curve]
+        {'fqe_steps': p.fqe_steps,
+         'v_s0': round(p.statistics.v_s0, 2)} for p in result.curve]
   return out
 
 
@@ -245,7 +245,7 @@ def stability(dataset, policies):
       target_update_period=100, num_steps=10 * default.num_steps)
   short = fqe.vectorized_fitted_q_evaluation(policies, dataset, default)
   long = fqe.vectorized_fitted_q_evaluation(policies, dataset, reference)
-  pairs = [(a.statistics['v_s0'], b.statistics['v_s0'])
+  pairs = [(a.statistics.v_s0, b.statistics.v_s0)
            for a, b in zip(short, long)]
   return {
       'policies': len(policies),

@@ -131,7 +131,8 @@ def main(argv=None):
   ours_s, base_s, ours_wall, base_wall = [], [], [], []
   for r in range(repeats):
     tic, cpu = time.perf_counter(), time.process_time()
-    ours = statistics.compute_statistics(q_fn, policy_fn, dataset, 0.99)
+    ours = statistics.compute_statistics(q_fn, policy_fn, dataset,
+                                         0.99).to_json()
     ours_s.append(time.process_time() - cpu)
     ours_wall.append(time.perf_counter() - tic)
     tic, cpu = time.perf_counter(), time.process_time()

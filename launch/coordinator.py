@@ -23,6 +23,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from absl import logging
 
+from agents import critic_statistics
 from agents.fqe import config as fqe_config
 from common import critics
 from evaluation.report import records
@@ -276,26 +277,28 @@ class Coordinator:
       self._store.add_task(f'{task_kinds.MODEL_OPE}/{policy_id}',
                            task_kinds.MODEL_OPE, evaluation)
 
-  def report_statistics(self, worker: str, task_id: str, policy_id: str,
-                        orl: Dict[str, Any],
-                        ope_curve: List[Dict[str, Any]],
-                        error: Optional[str] = None,
-                        data_distance: Optional[float] = None) -> None:
+  def report_statistics(
+      self, worker: str, task_id: str, policy_id: str,
+      orl: Optional[critic_statistics.CriticStatistics],
+      ope_curve: Sequence[critic_statistics.CurvePoint],
+      error: Optional[str] = None,
+      data_distance: Optional[float] = None) -> None:
     """An FQE worker's ORL statistics and OPE statistics along FQE steps.
 
-    With `error` (FQE diverged) the task is recorded as failed with its cause,
+    The records are stored as their JSON (`CriticStatistics.to_json`). With
+    `error` (FQE diverged) the task is recorded as failed with its cause,
     keeping the statistics recorded before the failure. `data_distance` is
     the snapshot's distance from the data, which the bootstrap candidates
     are chosen by.
     """
-    if orl:  # a policy trained elsewhere has no critic, so no ORL
-      self._store.add_statistics(policy_id, critics.ORL, 0, orl)
+    if orl is not None:  # a policy trained elsewhere has no critic, no ORL
+      self._store.add_statistics(policy_id, critics.ORL, 0, orl.to_json())
     if data_distance is not None:
       self._store.add_statistics(policy_id, results_store.DATA_SOURCE, 0,
                                  {'distance': float(data_distance)})
     for point in ope_curve:
-      self._store.add_statistics(policy_id, critics.OPE, int(point['fqe_steps']),
-                                 point['statistics'])
+      self._store.add_statistics(policy_id, critics.OPE, int(point.fqe_steps),
+                                 point.statistics.to_json())
     if error is None:
       self.complete(worker, task_id)
     else:
@@ -307,10 +310,12 @@ class Coordinator:
     self._store.set_run_value('model_fit', dict(summary))
     self.complete(worker, task_id)
 
-  def report_model_values(self, worker: str, task_id: str, policy_id: str,
-                          statistics: Dict[str, Any]) -> None:
+  def report_model_values(
+      self, worker: str, task_id: str, policy_id: str,
+      statistics: critic_statistics.CriticStatistics) -> None:
     """A policy's model-based V(s0), its members' values and their spread."""
-    self._store.add_statistics(policy_id, critics.MODEL, 0, statistics)
+    self._store.add_statistics(policy_id, critics.MODEL, 0,
+                               statistics.to_json())
     self.complete(worker, task_id)
 
   def report_ground_truth(self, worker: str, task_id: str, policy_id: str,
@@ -318,14 +323,16 @@ class Coordinator:
     self._store.add_ground_truth(policy_id, result)
     self.complete(worker, task_id)
 
-  def report_bootstrap(self, worker: str, task_id: str, policy_id: str,
-                       statistics: Dict[str, Any],
-                       error: Optional[str] = None) -> None:
-    """A candidate's bootstrap FQE: its replicates' V(s0) and interval."""
-    if statistics:
+  def report_bootstrap(
+      self, worker: str, task_id: str, policy_id: str,
+      statistics: Optional[critic_statistics.CriticStatistics],
+      error: Optional[str] = None) -> None:
+    """A candidate's bootstrap FQE: its replicates' V(s0) and interval
+    (None when its fit diverged)."""
+    if statistics is not None:
       self._store.add_statistics(policy_id, results_store.BOOTSTRAP_SOURCE,
-                                 int(statistics.get('fqe_steps', 0)),
-                                 statistics)
+                                 int(statistics.fqe_steps or 0),
+                                 statistics.to_json())
     if error is None:
       self.complete(worker, task_id)
     else:

@@ -70,11 +70,11 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates,
                                                  max_policies=max_policies)
     curves = []
     for i, result in enumerate(results):
+      ope = {} if result.statistics is None else result.statistics.to_json()
       policy = policies[i] = policies[i].replace(statistics=dict(
-          policies[i].statistics, ope=result.statistics or {}))
-      curves += [{'policy_id': policy.policy_id,
-                  'fqe_steps': p['fqe_steps'],
-                  'statistics': p['statistics']} for p in result.curve]
+          policies[i].statistics, ope=ope))
+      curves += [{'policy_id': policy.policy_id, **p.to_json()}
+                 for p in result.curve]
   seconds = time.time() - start
   boot_seconds = 0.0
   if candidates:
@@ -92,8 +92,9 @@ def study(workdir, fqe_settings, max_policies, candidates, replicates,
     boot_seconds = time.time() - start
     for i, result in zip(chosen, boot):
       stats = dict(policies[i].statistics)
-      stats['ope'] = bootstrap.with_bootstrap(stats['ope'],
-                                              result.statistics or {})
+      stats['ope'] = bootstrap.with_bootstrap(
+          stats['ope'], {} if result.statistics is None else
+          result.statistics.to_json())
       policies[i] = policies[i].replace(statistics=stats)
   report = report_json.build_report(
       {'task': run['task'], 'grid': run.get('grid'),

@@ -228,7 +228,7 @@ def test_statistics_on_indexed_frames_equal_those_materialised():
   got = statistics.compute_statistics(*nets, _never_whole(dataset), 0.9,
                                       chunk_size=7)
   for key in ('v_s0', 'avg_q', 'td_err'):
-    assert got[key] == pytest.approx(want[key], rel=1e-5)
+    assert getattr(got, key) == pytest.approx(getattr(want, key), rel=1e-5)
 
 
 @pytest.mark.heavy

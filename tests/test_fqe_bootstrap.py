@@ -141,14 +141,15 @@ def test_each_replicate_fits_its_own_resample():
   (result,) = fqe.vectorized_fitted_q_evaluation(
       [lambda o: tf.zeros([tf.shape(o)[0], 1])], dataset, config)
   stats = result.statistics
-  assert stats['num_replicates'] == replicates
+  assert stats.replicates.num_replicates == replicates
   # Replicate r's exact V(s0): mean r_e / (1 - gamma) over its resample.
   counts = bootstrap.episode_counts(len(rewards), replicates, config.seed)
   exact = counts @ rewards / len(rewards) / (1 - GAMMA)
-  np.testing.assert_allclose(stats['v_s0_replicates'], exact, rtol=0.03)
-  assert stats['v_s0'] == pytest.approx(exact.mean(), rel=0.02)
-  assert stats['v_s0_std'] == pytest.approx(np.std(exact, ddof=1), rel=0.15)
-  low, high = stats['v_s0_ci']
+  np.testing.assert_allclose(stats.replicates.v_s0_replicates, exact,
+                             rtol=0.03)
+  assert stats.v_s0 == pytest.approx(exact.mean(), rel=0.02)
+  assert stats.v_s0_std == pytest.approx(np.std(exact, ddof=1), rel=0.15)
+  low, high = stats.replicates.v_s0_ci
   assert low < rewards.mean() / (1 - GAMMA) < high
 
 
@@ -172,7 +173,7 @@ def test_diverse_replicates_disagree_where_the_policy_leaves_the_data():
                            diverse_replicates=diverse)
     results = fqe.vectorized_fitted_q_evaluation([far, near], dataset,
                                                  config)
-    std[diverse] = [r.statistics['v_s0_std'] for r in results]
+    std[diverse] = [r.statistics.v_s0_std for r in results]
   # The far policy's spread grows with diverse replicates; the near one's,
   # which the data pins down, stays a small fraction of it.
   assert std[True][0] > 1.3 * std[False][0]

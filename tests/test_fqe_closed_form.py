@@ -33,13 +33,13 @@ def time_limit_results():
 def test_time_limit_value_is_r_over_one_minus_gamma(time_limit_results):
   want = 1.0 / (1.0 - GAMMA)  # 100: far from the critic's initial ~50.
   for result in time_limit_results:
-    assert result.statistics['v_s0'] == pytest.approx(want, rel=0.05)
-    assert result.statistics['avg_q'] == pytest.approx(want, rel=0.05)
+    assert result.statistics.v_s0 == pytest.approx(want, rel=0.05)
+    assert result.statistics.avg_q == pytest.approx(want, rel=0.05)
 
 
 def test_time_limit_values_rise_along_the_curve(time_limit_results):
-  curve = [p['statistics']['v_s0'] for p in time_limit_results[0].curve]
-  assert [p['fqe_steps'] for p in time_limit_results[0].curve] == list(
+  curve = [p.statistics.v_s0 for p in time_limit_results[0].curve]
+  assert [p.fqe_steps for p in time_limit_results[0].curve] == list(
       fqe.FQEConfig().eval_steps)
   assert curve == sorted(curve)
   assert abs(curve[-1] - 100.0) < abs(curve[0] - 100.0)
@@ -51,7 +51,7 @@ def test_terminal_value_is_the_finite_horizon_sum():
       reward=1.0, num_episodes=40, length=length, terminal=True)
   result = fqe.fitted_q_evaluation(zero_policy, dataset)
   want = synthetic.discounted_value(1.0, GAMMA, length)  # 39.5
-  assert result.statistics['v_s0'] == pytest.approx(want, rel=0.05)
+  assert result.statistics.v_s0 == pytest.approx(want, rel=0.05)
   # Halfway through an episode 25 steps remain.
   halfway = dataset.transitions.observation[length // 2:length // 2 + 1]
   q_half = result.q_fn(halfway, np.zeros([1, 1], np.float32))[0]
@@ -86,7 +86,7 @@ def behaviour_policy(observation):
 def test_fqe_of_the_behaviour_policy_matches_monte_carlo():
   dataset, returns = _behaviour_rollouts()
   result = fqe.fitted_q_evaluation(behaviour_policy, dataset)
-  assert result.statistics['v_s0'] == pytest.approx(returns.mean(), rel=0.05)
+  assert result.statistics.v_s0 == pytest.approx(returns.mean(), rel=0.05)
   # And per initial state, not only on average.
   q0 = result.q_fn(dataset.episodes.initial_observations,
                    behaviour_policy(dataset.episodes.initial_observations
@@ -99,4 +99,4 @@ def test_mse_critic_reaches_the_same_fixed_point():
       reward=1.0, num_episodes=20, length=100, terminal=False)
   config = fqe.FQEConfig(distributional=False)
   result = fqe.fitted_q_evaluation(zero_policy, dataset, config)
-  assert result.statistics['v_s0'] == pytest.approx(100.0, rel=0.05)
+  assert result.statistics.v_s0 == pytest.approx(100.0, rel=0.05)

@@ -99,13 +99,13 @@ def test_stops_on_a_closed_form_task_at_the_closed_form_value(terminal):
                          eval_every=500)
   (result,) = fqe.vectorized_fitted_q_evaluation([zero_policy], dataset,
                                                  config)
-  assert result.converged and result.statistics['converged']
+  assert result.converged and result.statistics.converged
   assert result.fqe_steps < cap
-  assert result.statistics['fqe_steps'] == result.fqe_steps
-  assert result.curve[-1]['fqe_steps'] == result.fqe_steps
-  assert result.statistics['v_s0'] == pytest.approx(want, rel=0.02)
+  assert result.statistics.fqe_steps == result.fqe_steps
+  assert result.curve[-1].fqe_steps == result.fqe_steps
+  assert result.statistics.v_s0 == pytest.approx(want, rel=0.02)
   # The curve's last points are within the tolerance of each other.
-  last, previous = [p['statistics']['v_s0'] for p in result.curve[-2:]][::-1]
+  last, previous = [p.statistics.v_s0 for p in result.curve[-2:]][::-1]
   assert abs(last - previous) <= tolerance * abs(last) + 1e-6
 
 
@@ -139,6 +139,6 @@ def test_each_policy_records_its_own_steps():
   (result,) = fqe.vectorized_fitted_q_evaluation([zero_policy], dataset,
                                                  config)
   assert not result.converged and result.fqe_steps == 3000
-  assert [p['fqe_steps'] for p in result.curve] == list(range(500, 3001, 500))
-  assert 'soft_opc' in result.curve[-1]['statistics']  # the full final point
-  assert 'soft_opc' not in result.curve[0]['statistics']
+  assert [p.fqe_steps for p in result.curve] == list(range(500, 3001, 500))
+  assert result.curve[-1].statistics.soft_opc  # the full final point
+  assert result.curve[0].statistics.soft_opc is None

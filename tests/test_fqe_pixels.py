@@ -51,9 +51,9 @@ def test_pixel_time_limit_value_is_r_over_one_minus_gamma(time_limit):
   _, results = time_limit
   for result in results:
     assert result.error is None
-    assert result.statistics['v_s0'] == pytest.approx(1 / (1 - GAMMA),
+    assert result.statistics.v_s0 == pytest.approx(1 / (1 - GAMMA),
                                                       rel=0.05)
-    assert result.statistics['avg_q'] == pytest.approx(1 / (1 - GAMMA),
+    assert result.statistics.avg_q == pytest.approx(1 / (1 - GAMMA),
                                                        rel=0.05)
 
 
@@ -61,8 +61,8 @@ def test_stacked_pixel_members_equal_single_runs(time_limit):
   dataset, together = time_limit
   alone = fqe.fitted_q_evaluation(bright_policy, dataset, CONFIG)
   for key in ('v_s0', 'avg_q', 'td_err'):
-    assert together[1].statistics[key] == pytest.approx(
-        alone.statistics[key], rel=1e-4, abs=1e-5)
+    assert getattr(together[1].statistics, key) == pytest.approx(
+        getattr(alone.statistics, key), rel=1e-4, abs=1e-5)
 
 
 def test_pixel_terminal_value_is_the_finite_horizon_sum():
@@ -75,7 +75,7 @@ def test_pixel_terminal_value_is_the_finite_horizon_sum():
   config = CONFIG.replace(learning_rate=3e-4, num_steps=2400)
   result = fqe.fitted_q_evaluation(zero_policy, dataset, config)
   want = synthetic.discounted_value(1.0, GAMMA, length)  # 7.18
-  assert result.statistics['v_s0'] == pytest.approx(want, rel=0.05)
+  assert result.statistics.v_s0 == pytest.approx(want, rel=0.05)
   # The critic reads the steps to go from the frame: half way, 6 remain.
   rows = np.arange(length // 2, 30 * length, length)
   obs = statistics.take(dataset.transitions.observation, rows)
@@ -149,8 +149,8 @@ def test_pixel_snapshots_fit_with_replicates_convergence_and_an_iterator(
                           steps_per_call=50)
   (result,) = fqe.vectorized_fitted_q_evaluation([snapshot], dataset, config)
   assert result.error is None
-  assert len(result.statistics['v_s0_replicates']) == 2
-  assert 'bellman_residual' in result.curve[0]['statistics']
+  assert len(result.statistics.replicates.v_s0_replicates) == 2
+  assert result.curve[0].statistics.bellman_residual is not None
 
   rng = np.random.default_rng(0)
   transitions = dataset.transitions
@@ -169,7 +169,7 @@ def test_pixel_snapshots_fit_with_replicates_convergence_and_an_iterator(
                                                   eval_every=100,
                                                   steps_per_call=50),
                                    iterator=batches())
-  assert np.isfinite(result.statistics['v_s0'])
+  assert np.isfinite(result.statistics.v_s0)
   # A state-task snapshot is refused on pixel data, in one sentence.
   flat = snapshots.load_snapshot(snapshots.save_snapshot(
       str(tmp_path / 'flat'), *networks.make_networks(

@@ -44,28 +44,28 @@ def test_vectorised_results_equal_single_runs(dataset):
                                                 dataset, TINY)
   for policy, result in zip([policy_a, policy_b], together):
     alone = fqe.fitted_q_evaluation(policy, dataset, TINY)
-    assert [p['fqe_steps'] for p in result.curve] == [100, 200]
+    assert [p.fqe_steps for p in result.curve] == [100, 200]
     for key in ('v_s0', 'avg_q', 'td_err'):
-      assert result.statistics[key] == pytest.approx(
-          alone.statistics[key], rel=1e-5, abs=1e-6)
+      assert getattr(result.statistics, key) == pytest.approx(
+          getattr(alone.statistics, key), rel=1e-5, abs=1e-6)
     # Before the last point only V(s0) and the residual (Fig. 8's curve):
     # the dataset-wide statistics are computed once, at the end.
-    first = result.curve[0]['statistics']
-    assert first['v_s0'] == pytest.approx(
-        alone.curve[0]['statistics']['v_s0'], rel=1e-5, abs=1e-6)
-    assert first['bellman_residual'] >= 0
-    assert 'avg_q' not in first and 'avg_q' in result.curve[-1]['statistics']
+    first = result.curve[0].statistics
+    assert first.v_s0 == pytest.approx(
+        alone.curve[0].statistics.v_s0, rel=1e-5, abs=1e-6)
+    assert first.bellman_residual >= 0
+    assert first.avg_q is None and result.curve[-1].statistics.avg_q is not None
   # Different policies get different values.
-  assert (together[0].statistics['v_s0'] !=
-          pytest.approx(together[1].statistics['v_s0'], rel=1e-3))
+  assert (together[0].statistics.v_s0 !=
+          pytest.approx(together[1].statistics.v_s0, rel=1e-3))
 
 
 def test_groups_of_max_policies_give_the_same_results(dataset):
   grouped = fqe.vectorized_fitted_q_evaluation(
       [policy_a, policy_b, policy_a], dataset, TINY, max_policies=2)
   assert len(grouped) == 3
-  assert grouped[2].statistics['v_s0'] == pytest.approx(
-      grouped[0].statistics['v_s0'], rel=1e-4)
+  assert grouped[2].statistics.v_s0 == pytest.approx(
+      grouped[0].statistics.v_s0, rel=1e-4)
 
 
 @pytest.mark.heavy
@@ -83,7 +83,7 @@ def test_a_nan_policy_fails_alone_naming_the_step(dataset):
   results = fqe.vectorized_fitted_q_evaluation([policy_a, nan_policy],
                                                dataset, TINY)
   assert results[0].error is None and np.isfinite(
-      results[0].statistics['v_s0'])
+      results[0].statistics.v_s0)
   error = results[1].error
   assert isinstance(error, fqe.FQEDivergedError)
   assert isinstance(error, ValueError)
@@ -152,8 +152,8 @@ def test_an_iterator_feeds_the_whole_run(dataset):
   result = fqe.fitted_q_evaluation(policy_a, dataset, TINY,
                                    iterator=iterator)
   assert result.fqe_steps == 200
-  assert [p['fqe_steps'] for p in result.curve] == [100, 200]
-  assert np.isfinite(result.statistics['v_s0'])
+  assert [p.fqe_steps for p in result.curve] == [100, 200]
+  assert np.isfinite(result.statistics.v_s0)
 
 
 def test_saved_fqe_critic_has_the_snapshot_signature(dataset, tmp_path):
@@ -201,11 +201,12 @@ def test_all_members_statistics_equal_each_members_own(dataset, irregular):
     own = statistics.compute_statistics(learner.q_fn(k), policy.numpy_fn,
                                         data, TINY.discount)
     for key in ('v_s0', 'avg_q', 'td_err'):
-      assert batched[k][key] == pytest.approx(own[key], rel=1e-5, abs=1e-6)
-    for key, entry in own['soft_opc'].items():
-      assert batched[k]['soft_opc'][key]['value'] == pytest.approx(
-          entry['value'], rel=1e-5, abs=1e-6)
-  assert batched[0]['v_s0'] != pytest.approx(batched[1]['v_s0'], rel=1e-3)
+      assert getattr(batched[k], key) == pytest.approx(
+          getattr(own, key), rel=1e-5, abs=1e-6)
+    for key, entry in own.soft_opc.items():
+      assert batched[k].soft_opc[key].value == pytest.approx(
+          entry.value, rel=1e-5, abs=1e-6)
+  assert batched[0].v_s0 != pytest.approx(batched[1].v_s0, rel=1e-3)
 
 
 @pytest.mark.heavy
@@ -234,10 +235,11 @@ def test_statistics_do_not_depend_on_the_chunks(dataset, chunk_size):
   np.testing.assert_allclose(got_s0, whole_s0, rtol=1e-5)
   for k in range(2):
     for key in ('v_s0', 'avg_q', 'td_err'):
-      assert got[k][key] == pytest.approx(whole[k][key], rel=1e-5, abs=1e-6)
-    for key, entry in whole[k]['soft_opc'].items():
-      assert got[k]['soft_opc'][key]['value'] == pytest.approx(
-          entry['value'], rel=1e-5, abs=1e-6)
+      assert getattr(got[k], key) == pytest.approx(
+          getattr(whole[k], key), rel=1e-5, abs=1e-6)
+    for key, entry in whole[k].soft_opc.items():
+      assert got[k].soft_opc[key].value == pytest.approx(
+          entry.value, rel=1e-5, abs=1e-6)
 
 
 @pytest.mark.heavy
@@ -257,6 +259,6 @@ def test_replicates_count_against_the_critics_per_graph(dataset,
       [policy_a, policy_b, policy_a], dataset, config, max_policies=4)
   assert sizes == [2, 1]  # 4 critics a graph: 2 policies of 2 replicates
   # A policy's replicates do not depend on its graph mates.
-  np.testing.assert_allclose(grouped[0].statistics['v_s0_replicates'],
-                             grouped[2].statistics['v_s0_replicates'],
+  first, third = (grouped[i].statistics.replicates for i in (0, 2))
+  np.testing.assert_allclose(first.v_s0_replicates, third.v_s0_replicates,
                              rtol=1e-4)

@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+from agents import critic_statistics
 from evaluation.report import records
 from launch import coordinator as coordinator_lib
 from launch import report_policies
@@ -54,6 +55,17 @@ def _train_all(c, worker='learner'):
     c.complete(worker, task['task_id'])
 
 
+def _v_s0(value):
+  """Statistics of V(s0) alone, as an FQE check point has."""
+  return critic_statistics.CriticStatistics(v_s0=value)
+
+
+def _model_values(v_s0, std, members):
+  return critic_statistics.CriticStatistics(
+      v_s0=v_s0, model=critic_statistics.ModelMembers(
+          v_s0_std=std, member_v_s0=members, horizon=5, num_starts=2))
+
+
 def test_snapshots_queue_fqe_and_ground_truth_at_once(tmp_path):
   c, _, _ = _coordinator(tmp_path, fqe_batch_size=2)
   (task,) = c.request('l', ['train'])['tasks']
@@ -81,9 +93,9 @@ def test_sweep_finishes_with_every_result_and_writes_report(tmp_path):
     for t in tasks:
       pid = t['payload']['policy_id']
       seen.append(pid)
-      c.report_statistics('f', t['task_id'], pid, {'v_s0': 1.0},
-                          [{'fqe_steps': 5, 'statistics': {'v_s0': 0.5}},
-                           {'fqe_steps': 10, 'statistics': {'v_s0': 0.7}}])
+      c.report_statistics('f', t['task_id'], pid, _v_s0(1.0),
+                          [critic_statistics.CurvePoint(5, _v_s0(0.5)),
+                           critic_statistics.CurvePoint(10, _v_s0(0.7))])
   assert len(seen) == 4
   assert not c.is_finished()  # ground truth still missing
   assert not reports  # and no report yet
@@ -185,7 +197,8 @@ def test_failure_is_recorded_and_does_not_block_the_end(tmp_path):
   c.fail('l', task['task_id'], 'ValueError: NaN critic loss at step 7')
   _train_all(c)
   for t in c.request('f', ['fqe'], limit=10)['tasks']:
-    c.report_statistics('f', t['task_id'], t['payload']['policy_id'], {}, [])
+    c.report_statistics('f', t['task_id'], t['payload']['policy_id'], None,
+                        [])
   assert c.is_finished()
   store = c._store  # pylint: disable=protected-access
   failed = [t for t in store.tasks() if t['status'] == 'failed']
@@ -278,8 +291,10 @@ def test_a_task_that_kills_every_worker_fails_for_good(tmp_path):
 
 
 def _statistics(v):
-  return {'v_s0': v, 'avg_q': v + 1.0, 'td_err': 0.1,
-          'soft_opc': {'p50': {'threshold': 1.0, 'value': v / 2}}}
+  return critic_statistics.CriticStatistics(
+      v_s0=v, avg_q=v + 1.0, td_err=0.1,
+      soft_opc={'p50': critic_statistics.SoftOPC(threshold=1.0,
+                                                 value=v / 2)})
 
 
 @pytest.mark.heavy
@@ -303,7 +318,7 @@ def test_the_live_report_renders_at_every_stage_of_a_sweep(tmp_path):
   render()  # a policy with no statistics yet
   (fqe,) = c.request('f', ['fqe'])['tasks']
   c.report_statistics('f', fqe['task_id'], 'p1', _statistics(1.0),
-                      [{'fqe_steps': 5, 'statistics': _statistics(0.5)}])
+                      [critic_statistics.CurvePoint(5, _statistics(0.5))])
   render()  # ORL and OPE, no ground truth
   (gt,) = c.request('a', ['gt'])['tasks']
   c.report_ground_truth('a', gt['task_id'], 'p1',
@@ -376,16 +391,19 @@ def _screen(c, values, distances=None):
       return tasks
     for t in tasks:
       pid = t['payload']['policy_id']
-      c.report_statistics('f', t['task_id'], pid, {'v_s0': 1.0}, [
-          {'fqe_steps': 10, 'statistics': {'v_s0': values[pid]}}],
-                          data_distance=(distances or {}).get(pid))
+      c.report_statistics(
+          'f', t['task_id'], pid, _v_s0(1.0),
+          [critic_statistics.CurvePoint(10, _v_s0(values[pid]))],
+          data_distance=(distances or {}).get(pid))
       done += 1
 
 
 # What a candidate's bootstrap FQE reports in these tests.
-_BOOTSTRAP_STATS = {'v_s0': 8.5, 'v_s0_std': 0.5, 'confidence': 0.9,
-                    'v_s0_replicates': [8.0, 8.5, 9.0], 'num_replicates': 3,
-                    'fqe_steps': 40, 'converged': True}
+_BOOTSTRAP_STATS = critic_statistics.CriticStatistics(
+    v_s0=8.5, replicates=critic_statistics.Replicates(
+        v_s0_std=0.5, v_s0_ci=[7.7, 9.3], confidence=0.9,
+        v_s0_replicates=[8.0, 8.5, 9.0], num_replicates=3),
+    fit=critic_statistics.FitLength(fqe_steps=40, converged=True))
 
 
 def _bootstrap_all(c, tasks):
@@ -751,8 +769,7 @@ def test_rollouts_wait_for_the_model_fit(tmp_path):
   assert [len(b) for b in batches] == [2, 2, 0]
   for t in batches[0] + batches[1]:
     c.report_model_values('m', t['task_id'], t['payload']['policy_id'],
-                          {'v_s0': 2.0, 'v_s0_std': 0.5,
-                           'member_v_s0': [1.5, 2.5]})
+                          _model_values(2.0, 0.5, [1.5, 2.5]))
   assert c.is_finished()
   from launch import results_store  # pylint: disable=g-import-not-at-top
   store = results_store.ResultsStore(results_store.results_path(
@@ -791,8 +808,7 @@ def test_a_finished_sweep_from_before_the_model_gets_its_model_tasks(tmp_path):
   c2.report_model_fit('m', fit['task_id'], {})
   for t in c2.request('m', ['model', 'model_ope'], limit=8)['tasks']:
     c2.report_model_values('m', t['task_id'], t['payload']['policy_id'],
-                           {'v_s0': 1.0, 'v_s0_std': 0.0,
-                            'member_v_s0': [1.0]})
+                           _model_values(1.0, 0.0, [1.0]))
   assert c2.is_finished()
   assert coordinator_lib.queue_model(c2._store, str(tmp_path),
                                      MODEL_CONFIG) == 0

@@ -47,18 +47,18 @@ class StatisticsTest(absltest.TestCase):
         q_fn, policy_fn, _tiny_dataset(), discount=0.9,
         soft_opc_percentiles=(25, 50))
     # Q(s0, pi(s0)) = 1.5 * [0, 3, -1].
-    self.assertAlmostEqual(stats['v_s0'], 1.0)
+    self.assertAlmostEqual(stats.v_s0, 1.0)
     # Q(s, pi(s)) = 1.5 * [0, 1, 3, -1, 0].
-    self.assertAlmostEqual(stats['avg_q'], 0.9)
+    self.assertAlmostEqual(stats.avg_q, 0.9)
     # Q(s,a) = [1, 0, 5, -1, 0]; targets r + 0.9 d 1.5 s' =
     # [2.35, 0, 7.4, 0, 1.35]; squared errors sum to 10.405.
-    self.assertAlmostEqual(stats['td_err'], 10.405 / 5, places=5)
+    self.assertAlmostEqual(stats.td_err, 10.405 / 5, places=5)
     # Returns [1, 2, 0]: p25 = 0.5 (episodes 0, 1 succeed), p50 = 1 (only 1).
-    self.assertEqual(set(stats['soft_opc']), {'p25', 'p50'})
-    self.assertAlmostEqual(stats['soft_opc']['p25']['threshold'], 0.5)
-    self.assertAlmostEqual(stats['soft_opc']['p25']['value'], 2.0 - 1.0)
-    self.assertAlmostEqual(stats['soft_opc']['p50']['threshold'], 1.0)
-    self.assertAlmostEqual(stats['soft_opc']['p50']['value'], 5.0 - 1.0)
+    self.assertEqual(set(stats.soft_opc), {'p25', 'p50'})
+    self.assertAlmostEqual(stats.soft_opc['p25'].threshold, 0.5)
+    self.assertAlmostEqual(stats.soft_opc['p25'].value, 2.0 - 1.0)
+    self.assertAlmostEqual(stats.soft_opc['p50'].threshold, 1.0)
+    self.assertAlmostEqual(stats.soft_opc['p50'].value, 5.0 - 1.0)
 
   def test_the_offline_dataset_class_works_as_is(self):
     from acme import types  # pylint: disable=g-import-not-at-top
@@ -69,14 +69,14 @@ class StatisticsTest(absltest.TestCase):
         transitions=types.Transition(*toy.transitions, extras=()),
         episodes=dataset.EpisodeView(*toy.episodes))
     stats = statistics.compute_statistics(q_fn, policy_fn, data, 0.9)
-    self.assertAlmostEqual(stats['v_s0'], 1.0)
-    self.assertAlmostEqual(stats['td_err'], 10.405 / 5, places=5)
+    self.assertAlmostEqual(stats.v_s0, 1.0)
+    self.assertAlmostEqual(stats.td_err, 10.405 / 5, places=5)
 
   def test_default_percentiles_follow_the_contract(self):
     stats = statistics.compute_statistics(q_fn, policy_fn, _tiny_dataset(),
                                           discount=0.9)
-    self.assertEqual(list(stats['soft_opc']), ['p50', 'p75', 'p90'])
-    self.assertAlmostEqual(stats['soft_opc']['p75']['threshold'], 1.5)
+    self.assertEqual(list(stats.soft_opc), ['p50', 'p75', 'p90'])
+    self.assertAlmostEqual(stats.soft_opc['p75'].threshold, 1.5)
 
   def test_terminal_discount_cuts_bootstrap(self):
     data = _tiny_dataset()
@@ -84,7 +84,7 @@ class StatisticsTest(absltest.TestCase):
         discount=np.ones(5, np.float32)))
     stats = statistics.compute_statistics(q_fn, policy_fn, no_terminal, 0.9)
     # Step 2 now bootstraps 0.9 * 1.5 * 2 = 2.7: error 2.7 instead of 0.
-    self.assertAlmostEqual(stats['td_err'], (10.405 + 2.7**2) / 5, places=5)
+    self.assertAlmostEqual(stats.td_err, (10.405 + 2.7**2) / 5, places=5)
 
   def test_chunking_gives_the_same_numbers(self):
     rng = np.random.default_rng(0)
@@ -119,13 +119,14 @@ class StatisticsTest(absltest.TestCase):
     chunked = statistics.compute_statistics(critic, policy, data, 0.99,
                                             chunk_size=10)
     for key in ('v_s0', 'avg_q', 'td_err'):
-      self.assertAlmostEqual(whole[key], chunked[key], places=5)
-    for key, value in whole['soft_opc'].items():
-      self.assertAlmostEqual(value['value'], chunked['soft_opc'][key]['value'],
+      self.assertAlmostEqual(getattr(whole, key), getattr(chunked, key),
+                             places=5)
+    for key, value in whole.soft_opc.items():
+      self.assertAlmostEqual(value.value, chunked.soft_opc[key].value,
                              places=5)
     # Direct evaluation, unchunked, of V(s0).
     s0 = data.episodes.initial_observations
-    self.assertAlmostEqual(whole['v_s0'],
+    self.assertAlmostEqual(whole.v_s0,
                            float(np.mean(critic(s0, policy(s0)))), places=5)
 
   def test_next_states_of_continuing_episodes_are_reused(self):
@@ -159,11 +160,11 @@ class StatisticsTest(absltest.TestCase):
     q_sa = critic(t.observation, t.action)
     q_next = critic(t.next_observation, policy(t.next_observation))
     s0 = data.episodes.initial_observations
-    self.assertAlmostEqual(got['v_s0'], np.mean(critic(s0, policy(s0))),
+    self.assertAlmostEqual(got.v_s0, np.mean(critic(s0, policy(s0))),
                            places=5)
-    self.assertAlmostEqual(got['avg_q'], np.mean(critic(
+    self.assertAlmostEqual(got.avg_q, np.mean(critic(
         t.observation, policy(t.observation))), places=5)
-    self.assertAlmostEqual(got['td_err'], np.mean(
+    self.assertAlmostEqual(got.td_err, np.mean(
         (t.reward + 0.9 * t.discount * q_next - q_sa) ** 2), places=5)
 
   def test_soft_opc_without_successful_episode_is_nan(self):
@@ -179,11 +180,11 @@ class StatisticsTest(absltest.TestCase):
     flat = toy._replace(episodes=toy.episodes._replace(
         returns=np.array([2, 2, 2], np.float32)))
     stats = statistics.compute_statistics(q_fn, policy_fn, flat, 0.9)
-    self.assertEqual(sorted(stats['soft_opc']), ['p50', 'p75', 'p90'])
-    for entry in stats['soft_opc'].values():
-      self.assertEqual(entry['threshold'], 2.0)
-      self.assertTrue(np.isnan(entry['value']))
-    self.assertAlmostEqual(stats['v_s0'], 1.5 * np.mean([0, 3, -1]), places=5)
+    self.assertEqual(sorted(stats.soft_opc), ['p50', 'p75', 'p90'])
+    for entry in stats.soft_opc.values():
+      self.assertEqual(entry.threshold, 2.0)
+      self.assertTrue(np.isnan(entry.value))
+    self.assertAlmostEqual(stats.v_s0, 1.5 * np.mean([0, 3, -1]), places=5)
 
   def test_soft_opc_from_sums_is_the_hand_formula(self):
     # Successful rows' Q(s, a) sum 6 over 3 rows, overall mean 1: 6 / 3 - 1.
@@ -193,7 +194,7 @@ class StatisticsTest(absltest.TestCase):
   def test_column_critic_output_is_accepted(self):
     stats = statistics.compute_statistics(
         lambda o, a: q_fn(o, a)[:, None], policy_fn, _tiny_dataset(), 0.9)
-    self.assertAlmostEqual(stats['v_s0'], 1.0)
+    self.assertAlmostEqual(stats.v_s0, 1.0)
 
   def test_critic_with_wrong_shape_is_a_clear_error(self):
     with self.assertRaisesRegex(ValueError, 'one mean Q value per row'):

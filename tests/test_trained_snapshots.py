@@ -144,7 +144,7 @@ def test_every_consumer_loads_the_trained_snapshots(trained):
     assert snapshot.meta['algorithm'] == algorithm
     orl = statistics.compute_statistics(snapshot.critic_fn, snapshot.policy_fn,
                                         dataset, 0.99)
-    assert np.isfinite(orl['v_s0']), algorithm
+    assert np.isfinite(orl.v_s0), algorithm
     # pi_e inside a new graph, as FQE's iterator path calls it.
     obs = dataset.transitions.observation[:7]
     in_graph = tf.function(

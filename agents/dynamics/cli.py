@@ -96,8 +96,8 @@ def main(argv: Sequence[str]) -> int:
                                        horizon)
   fit = (saving.load_meta(f.model_dir) or {}).get('fit') if f.model_dir else None
   for path, value in zip(paths, values):
-    report = dict(value.statistics(), policy=path, dataset=dataset.path,
-                  task=task, discount=config.discount)
+    report = dict(value.statistics().to_json(), policy=path,
+                  dataset=dataset.path, task=task, discount=config.discount)
     if fit:
       report['model'] = {'dir': f.model_dir, 'mean_validation_log_likelihood':
                          fit['mean_validation_log_likelihood'],

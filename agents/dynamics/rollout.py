@@ -12,11 +12,12 @@ and the spread over members a sign that it has left the data.
 """
 
 import dataclasses
-from typing import Callable, Dict, List, Sequence
+from typing import Callable, List, Sequence
 
 import numpy as np
 import tensorflow as tf
 
+from agents import critic_statistics
 from agents.dynamics import ensemble as ensemble_lib
 
 
@@ -37,11 +38,13 @@ class ModelValue:
   horizon: int
   num_starts: int
 
-  def statistics(self) -> Dict[str, object]:
-    """The `model` critic's statistics row (results.sqlite, report.json)."""
-    return {'v_s0': self.v_s0, 'v_s0_std': self.v_s0_std,
-            'member_v_s0': self.member_v_s0, 'horizon': self.horizon,
-            'num_starts': self.num_starts}
+  def statistics(self) -> critic_statistics.CriticStatistics:
+    """The `model` critic's statistics (its `to_json()` is the row of
+    results.sqlite and report.json)."""
+    return critic_statistics.CriticStatistics(
+        v_s0=self.v_s0, model=critic_statistics.ModelMembers(
+            v_s0_std=self.v_s0_std, member_v_s0=list(self.member_v_s0),
+            horizon=self.horizon, num_starts=self.num_starts))
 
 
 def start_states(initial_observations: np.ndarray, num_starts) -> np.ndarray:

@@ -20,6 +20,8 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 from scipy import stats as scipy_stats
 
+from agents import critic_statistics
+
 
 def episode_counts(num_episodes: int, num_replicates: int,
                    seed: int) -> np.ndarray:
@@ -85,38 +87,38 @@ def interval(replicates: np.ndarray,
   return {'mean': mean, 'std': std, 'low': low, 'high': high}
 
 
-def _mean_statistics(member_stats: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
+def _mean_statistics(member_stats: Sequence[critic_statistics.CriticStatistics]
+                     ) -> critic_statistics.CriticStatistics:
   """The replicates' statistics averaged key by key (Soft OPC values too)."""
-  first = member_stats[0]
-  out = {key: float(np.mean([s[key] for s in member_stats]))
-         for key in ('v_s0', 'avg_q', 'td_err')}
-  out['soft_opc'] = {
-      key: {'threshold': entry['threshold'],
-            'value': float(np.mean([s['soft_opc'][key]['value']
-                                    for s in member_stats]))}
-      for key, entry in first['soft_opc'].items()}
-  return out
+  mean = lambda values: float(np.mean(list(values)))
+  return critic_statistics.CriticStatistics(
+      v_s0=mean(s.v_s0 for s in member_stats),
+      avg_q=mean(s.avg_q for s in member_stats),
+      td_err=mean(s.td_err for s in member_stats),
+      soft_opc={
+          key: critic_statistics.SoftOPC(
+              threshold=entry.threshold,
+              value=mean(s.soft_opc[key].value for s in member_stats))
+          for key, entry in member_stats[0].soft_opc.items()})
 
 
-# The keys `estimate` gives a policy's statistics.
-ESTIMATE_KEYS = ('v_s0', 'v_s0_std', 'v_s0_ci', 'confidence',
-                 'v_s0_replicates', 'num_replicates')
-
-
-def estimate(replicate_v_s0: np.ndarray, confidence: float) -> Dict[str, Any]:
-  """The V(s0) keys of a policy's statistics from its replicates' V(s0)."""
+def estimate(replicate_v_s0: np.ndarray, confidence: float
+             ) -> critic_statistics.CriticStatistics:
+  """A policy's V(s0) and its `Replicates` from its replicates' V(s0)."""
   spread = interval(replicate_v_s0, confidence)
   ci = (None if spread['low'] is None else
         [spread['low'], spread['high']])
-  return {'v_s0': spread['mean'], 'v_s0_std': spread['std'], 'v_s0_ci': ci,
-          'confidence': confidence,
-          'v_s0_replicates': [float(v) for v in replicate_v_s0],
-          'num_replicates': int(len(replicate_v_s0))}
+  return critic_statistics.CriticStatistics(
+      v_s0=spread['mean'], replicates=critic_statistics.Replicates(
+          v_s0_std=spread['std'], v_s0_ci=ci, confidence=confidence,
+          v_s0_replicates=[float(v) for v in replicate_v_s0],
+          num_replicates=int(len(replicate_v_s0))))
 
 
-def policy_statistics(member_stats: Sequence[Dict[str, Any]],
-                      replicate_v_s0: np.ndarray,
-                      confidence: float) -> Dict[str, Any]:
+def policy_statistics(
+    member_stats: Sequence[critic_statistics.CriticStatistics],
+    replicate_v_s0: np.ndarray,
+    confidence: float) -> critic_statistics.CriticStatistics:
   """One policy's statistics from those of its R replicate critics.
 
   V(s0) is the mean of the replicates' resample V(s0) (`replicate_v_s0`),
@@ -124,13 +126,13 @@ def policy_statistics(member_stats: Sequence[Dict[str, Any]],
   are the means of the replicates' statistics on the whole dataset.
 
   Args:
-    member_stats: R `statistics.compute_statistics` dicts.
+    member_stats: R `statistics.compute_statistics` records.
     replicate_v_s0: [R] each replicate's V(s0) over its resample.
     confidence: the interval's coverage.
   """
-  out = _mean_statistics(member_stats)
-  out.update(estimate(replicate_v_s0, confidence))
-  return out
+  point = estimate(replicate_v_s0, confidence)
+  return _mean_statistics(member_stats).replace(
+      v_s0=point.v_s0, replicates=point.replicates)
 
 
 # The keys a candidate's bootstrap lends its 'ope' statistics.
@@ -142,11 +144,14 @@ def with_bootstrap(ope: Mapping[str, Any],
                    boot: Mapping[str, Any]) -> Dict[str, Any]:
   """A candidate's 'ope' statistics with its bootstrap's spread.
 
-  V(s0) stays the screen's estimate (FQE on the whole dataset, the one every
-  policy has, so rankings compare like with like); the bootstrap gives its
-  standard deviation and the normal interval around it, v_s0 +- z std with
-  z from the bootstrap's confidence. The bootstrap's own mean and steps are
-  kept as `v_s0_bootstrap_mean` and `bootstrap_fqe_steps`.
+  Both are stored rows (`CriticStatistics.to_json()`, of any age), so this
+  reads and returns JSON dicts; the keys it adds are `CriticStatistics`'
+  `bootstrap` group. V(s0) stays the screen's estimate (FQE on the whole
+  dataset, the one every policy has, so rankings compare like with like);
+  the bootstrap gives its standard deviation and the normal interval around
+  it, v_s0 +- z std with z from the bootstrap's confidence. The bootstrap's
+  own mean and steps are kept as `v_s0_bootstrap_mean` and
+  `bootstrap_fqe_steps`.
   """
   out = dict(ope)
   out.update({k: boot.get(k) for k in _BOOTSTRAP_KEYS})

@@ -101,7 +101,7 @@ def main(argv: Sequence[str]) -> int:
   result = fqe_run.fitted_q_evaluation(snapshot, dataset, config)
   output = f.output or f.policy
   critic_path = saving.save_fqe_critic(result, output)
-  report = dict(result.statistics)
+  report = result.statistics.to_json()
   report.update(fqe_steps=result.fqe_steps, policy=f.policy,
                 dataset=dataset.path, task=task, critic=critic_path)
   print(json.dumps(report, indent=1))

@@ -23,6 +23,7 @@ from typing import List, Sequence, Tuple
 import numpy as np
 import tensorflow as tf
 
+from agents import critic_statistics
 from agents import encoders
 from agents import statistics as statistics_lib
 from agents.fqe import policies as policies_lib
@@ -204,12 +205,13 @@ class MemberStatistics:
       q_s0[:, found[here]] = q_s_pi[:, found_rows[here] - start]
     return sums, q_s0
 
-  def __call__(self, members: Sequence[int]) -> List[dict]:
-    """compute_statistics' dict for each of `members`, in order."""
+  def __call__(self, members: Sequence[int]
+               ) -> List[critic_statistics.CriticStatistics]:
+    """compute_statistics' record for each of `members`, in order."""
     return self.statistics_and_initial_values(members)[0]
 
   def statistics_and_initial_values(self, members: Sequence[int]):
-    """(compute_statistics' dicts, q_s0 [len(members), E]) of `members`."""
+    """(compute_statistics' records, q_s0 [len(members), E]) of `members`."""
     sums, q_s0 = self.sums()
     stats = [sums.statistics(k, q_s0[k]) for k in members]
     return stats, q_s0[list(members)]

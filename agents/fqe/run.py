@@ -15,6 +15,7 @@ from acme.utils import loggers
 import numpy as np
 import tensorflow as tf
 
+from agents import critic_statistics
 from agents import encoders
 from agents import networks
 from agents import statistics as statistics_lib
@@ -35,13 +36,12 @@ class FQEResult:
     critic: the fitted critic (of the first bootstrap replicate), a plain
       `networks.Critic` (saveable; see `saving.save_fqe_critic`).
     q_fn: numpy callable (observation [B, O], action [B, A]) -> mean Q [B].
-    statistics: the final `agents.statistics.compute_statistics` dict with
-      the bootstrap keys of `bootstrap.estimate` (v_s0 the replicates' mean,
-      v_s0_std, v_s0_ci, ...), `fqe_steps` and `converged` (None if the loss
-      diverged).
-    curve: [{'fqe_steps': int, 'statistics': dict}] at `config.eval_steps`
-      reached before any divergence or convergence; the last point holds
-      the final statistics.
+    statistics: the final `agents.statistics.compute_statistics` record
+      with the `replicates` of `bootstrap.estimate` (v_s0 the replicates'
+      mean) and its `fit` (fqe_steps, converged); None if the loss diverged.
+    curve: `critic_statistics.CurvePoint`s at `config.eval_steps` reached
+      before any divergence or convergence; the last point holds the final
+      statistics.
     fqe_steps: updates this policy's critics took (its convergence step
       when the rule stopped it).
     config: the FQEConfig used.
@@ -57,8 +57,8 @@ class FQEResult:
   """
   critic: networks.Critic
   q_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
-  statistics: Optional[Dict[str, Any]]
-  curve: List[Dict[str, Any]]
+  statistics: Optional[critic_statistics.CriticStatistics]
+  curve: List[critic_statistics.CurvePoint]
   fqe_steps: int
   config: config_lib.FQEConfig
   error: Optional[errors.FQEDivergedError] = None
@@ -71,7 +71,8 @@ class FQEResult:
 
 def _full_statistics(learner: learning.FQELearner, evaluated, dataset,
                      config: config_lib.FQEConfig,
-                     policies: Sequence[int]) -> Dict[int, Dict[str, Any]]:
+                     policies: Sequence[int]
+                     ) -> Dict[int, critic_statistics.CriticStatistics]:
   """Every listed policy's statistics, from all its replicates' critics."""
   members = [m for p in policies for m in learner.members_of(p)]
   if not members:
@@ -84,7 +85,7 @@ def _full_statistics(learner: learning.FQELearner, evaluated, dataset,
     member_stats = [statistics_lib.compute_statistics(
         learner.q_fn(m), evaluated[m].numpy_fn, dataset, config.discount)
                     for m in members]
-    replicate_v_s0 = np.array([s['v_s0'] for s in member_stats])
+    replicate_v_s0 = np.array([s.v_s0 for s in member_stats])
   replicates = learner.num_replicates
   out = {}
   for i, policy in enumerate(policies):
@@ -95,11 +96,12 @@ def _full_statistics(learner: learning.FQELearner, evaluated, dataset,
 
 
 def _check_point(replicate_v_s0: np.ndarray, residual: float,
-                 config: config_lib.FQEConfig) -> Dict[str, Any]:
-  """A curve point between full evaluations: V(s0) and the residual."""
-  point = bootstrap.estimate(replicate_v_s0, config.confidence)
-  point['bellman_residual'] = float(residual)
-  return point
+                 config: config_lib.FQEConfig
+                 ) -> critic_statistics.CriticStatistics:
+  """A curve point's statistics between full evaluations: V(s0) and the
+  residual."""
+  return bootstrap.estimate(replicate_v_s0, config.confidence).replace(
+      bellman_residual=float(residual))
 
 
 def run_fqe(policies: Sequence[Any], dataset, config: config_lib.FQEConfig,
@@ -182,12 +184,12 @@ def _run_fixed_length(learner, evaluated, dataset, config, on_check):
     if eval_step == config.eval_steps[-1]:
       for p, stats in _full_statistics(learner, evaluated, dataset, config,
                                        live).items():
-        curves[p].append({'fqe_steps': eval_step, 'statistics': stats})
+        curves[p].append(critic_statistics.CurvePoint(eval_step, stats))
     else:  # Fig. 8 needs V(s0) along the way, not the whole dataset's.
       replicate_v_s0, residual = learner.check()
       for p in live:
-        curves[p].append({'fqe_steps': eval_step, 'statistics': _check_point(
-            replicate_v_s0[p], residual[p], config)})
+        curves[p].append(critic_statistics.CurvePoint(eval_step, _check_point(
+            replicate_v_s0[p], residual[p], config)))
   return curves, steps_taken
 
 
@@ -220,8 +222,8 @@ def _run_to_convergence(learner, evaluated, dataset, config, on_check):
     # The estimate at a check: each replicate's mean over the last window.
     averaged = convergence.window_mean(history, config.convergence_window)
     for p in live:
-      curves[p].append({'fqe_steps': eval_step, 'statistics': _check_point(
-          averaged[p], residual[p], config)})
+      curves[p].append(critic_statistics.CurvePoint(eval_step, _check_point(
+          averaged[p], residual[p], config)))
     rule.check(eval_step, replicate_v_s0.mean(1), residual)
     stopped = (rule.converged | diverged) & ~done
     learner.freeze(np.flatnonzero(stopped))
@@ -234,11 +236,11 @@ def _run_to_convergence(learner, evaluated, dataset, config, on_check):
   for p, stats in final.items():
     # V(s0) is the window mean at the policy's last check; the final
     # critic's own value is kept beside.
-    last = curves[p][-1]['statistics']
-    curves[p][-1]['statistics'] = dict(
-        stats, v_s0_final_critic=stats['v_s0'],
-        **{k: last[k] for k in bootstrap.ESTIMATE_KEYS},
-        bellman_residual=last.get('bellman_residual'))
+    last = curves[p][-1]
+    curves[p][-1] = dataclasses.replace(last, statistics=stats.replace(
+        v_s0=last.statistics.v_s0, replicates=last.statistics.replicates,
+        v_s0_final_critic=stats.v_s0,
+        bellman_residual=last.statistics.bellman_residual))
   return curves, steps_taken, rule.converged
 
 
@@ -254,10 +256,11 @@ def _results(learner, evaluated, config, curves, steps_taken, converged,
     policy_converged = None if converged is None else bool(converged[k])
     statistics = None
     if error is None and curves[k]:
-      statistics = dict(curves[k][-1]['statistics'],
-                        fqe_steps=int(steps_taken[k]),
-                        converged=policy_converged)
-      curves[k][-1]['statistics'] = statistics
+      statistics = curves[k][-1].statistics.replace(
+          fit=critic_statistics.FitLength(fqe_steps=int(steps_taken[k]),
+                                          converged=policy_converged))
+      curves[k][-1] = dataclasses.replace(curves[k][-1],
+                                          statistics=statistics)
     critic = learner.critic.member(learner.members_of(k)[0])
     results.append(FQEResult(
         critic=critic,

@@ -6,6 +6,7 @@ import os
 import shutil
 import uuid
 
+from agents import critic_statistics
 from agents import snapshots
 from agents.fqe import run
 
@@ -58,6 +59,7 @@ def fqe_record(result: run.FQEResult) -> dict:
   return {
       'config': dataclasses.asdict(result.config),
       'fqe_steps': result.fqe_steps,
-      'statistics': result.statistics,
-      'curve': result.curve,
+      'statistics': (None if result.statistics is None else
+                     result.statistics.to_json()),
+      'curve': critic_statistics.curve_json(result.curve),
   }
