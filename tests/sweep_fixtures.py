@@ -1,10 +1,12 @@
-"""What the tests that run a whole sweep share: a tiny dataset, a test_mt run."""
+"""What several test files share: datasets, trained snapshots, a test_mt run."""
 
 import atexit
 import os
 import shutil
 import tempfile
 import time
+import types
+from typing import Mapping, NamedTuple
 
 import launchpad as lp
 
@@ -44,6 +46,68 @@ def shared_tiny_dataset() -> str:
     atexit.register(shutil.rmtree, directory, ignore_errors=True)
     _SHARED['path'] = tiny_dataset(directory)
   return _SHARED['path']
+
+
+# One snapshot of each of these, trained by the sweep's learner code
+# (`train_cell`) for TRAINED_STEPS updates on TRAINED_EPISODES random 40-step
+# episodes; td3_bc is the documented plugin example.
+TRAINED_ALGORITHMS = ('bc', 'crr', 'd4pg', 'td3_bc')
+TRAINED_EPISODES = 4
+TRAINED_LENGTH = 40
+TRAINED_STEPS = 20
+TRAINED_HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=10,
+                       batch_size=32)
+
+
+class TrainedSnapshots(NamedTuple):
+  """What `trained_snapshots` built: read it, never write into it."""
+  data: str  # the RL Unplugged shards (cartpole_swingup's spec)
+  paths: Mapping[str, str]  # algorithm -> its snapshot directory
+
+
+def trained_snapshots(directory: str) -> TrainedSnapshots:
+  """Random episodes in DIRECTORY/data and a snapshot of each algorithm."""
+  # pylint: disable=g-import-not-at-top
+  import numpy as np
+  from agents import training
+  from agents.examples import td3_bc  # pylint: disable=unused-import
+  from offline import dataset as dataset_lib
+  from offline import rlu_format
+  from offline import tf_dataset
+  from tests import fake_episodes
+  # pylint: enable=g-import-not-at-top
+  rng = np.random.default_rng(0)
+  data = os.path.join(directory, 'data')
+  rlu_format.write_shards(
+      data, [fake_episodes.random_episode(rng, TRAINED_LENGTH)
+             for _ in range(TRAINED_EPISODES)])
+  dataset = dataset_lib.load_dataset(data, 'cartpole_swingup')
+  paths = {}
+  for algorithm in TRAINED_ALGORITHMS:
+    iterator = tf_dataset.make_iterator(dataset, batch_size=32, seed=0)
+    ((_, path, steps),) = training.train_cell(
+        task='cartpole_swingup', algorithm=algorithm, hparams=TRAINED_HPARAMS,
+        snapshot_steps=[TRAINED_STEPS], iterator=iterator,
+        cell_id=f'{algorithm}_c',
+        cell_dir=os.path.join(directory, 'checkpoints', algorithm),
+        policies_dir=os.path.join(directory, 'policies'))
+    assert steps == TRAINED_STEPS, (algorithm, steps)
+    paths[algorithm] = path
+  return TrainedSnapshots(data, types.MappingProxyType(paths))
+
+
+def shared_trained_snapshots() -> TrainedSnapshots:
+  """`trained_snapshots`, built once per test process, removed at its exit.
+
+  conftest.py's `trained_snapshots` fixture is this. Tests read the data and
+  the snapshots (loading, FQE, ground truth, copying them); what they write
+  (FQE critics, models, workdirs) goes under their own tmp_path.
+  """
+  if 'trained' not in _SHARED:
+    directory = tempfile.mkdtemp(prefix='ohs-test-trained-')
+    atexit.register(shutil.rmtree, directory, ignore_errors=True)
+    _SHARED['trained'] = trained_snapshots(directory)
+  return _SHARED['trained']
 
 
 def run_until_finished(test_case, config, dataset, timeout=TIMEOUT):

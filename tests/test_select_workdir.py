@@ -1,9 +1,10 @@
 """ohs-select on a sweep's workdir: export, replay, and live episodes that resume.
 
-The workdir is made by hand from the sweep's parts: BC snapshots trained by
-the learner code on a small random dataset, results.sqlite with their OPE
-estimates and stored ground-truth returns. Live episodes are real
-dm_control episodes (0.5 s, 50 steps) of those snapshots.
+The workdir is made by hand from the sweep's parts: BC, CRR and D4PG
+snapshots trained by the learner code on a small random dataset (conftest.py's
+`trained_snapshots`), results.sqlite with their OPE estimates and stored
+ground-truth returns. Live episodes are real dm_control episodes (0.5 s, 50
+steps) of those snapshots.
 """
 
 import json
@@ -19,7 +20,6 @@ import numpy as np
 import pytest
 
 from agents import snapshots
-from agents import training
 from evaluation import policy_actions
 from evaluation import policy_kernel
 from evaluation.report import records
@@ -30,41 +30,34 @@ from launch import select_data
 from launch import select_program
 from launch import select_report
 from offline import dataset as dataset_lib
-from offline import rlu_format
 from offline import specs
-from offline import tf_dataset
-import fake_episodes  # tests/fake_episodes.py
 
-pytestmark = pytest.mark.slow  # trains three snapshots, runs real episodes
+pytestmark = pytest.mark.slow  # live programs, real episodes
 
 TASK = 'cartpole_swingup'
-NUM_POLICIES = 3
+ALGORITHMS = ('bc', 'crr', 'd4pg')  # one trained snapshot of each
+NUM_POLICIES = len(ALGORITHMS)
 GT_EPISODES = 6
 
 
 @pytest.fixture(scope='module')
-def workdir(tmp_path_factory):
+def workdir(tmp_path_factory, trained_snapshots):
   root = tmp_path_factory.mktemp('select')
-  rng = np.random.default_rng(0)
-  data = str(root / 'data')
-  rlu_format.write_shards(
-      data, [fake_episodes.random_episode(rng, 40) for _ in range(4)])
-  dataset = dataset_lib.load_dataset(data, TASK)
+  # conftest.py's shared data and snapshots, read only: the snapshots are
+  # copied into this workdir, which the tests write into.
+  data = trained_snapshots.data
   work = str(root / 'work')
   store = results_store.ResultsStore(results_store.results_path(
       _mkdir(work)))
   store.init_run({'task': TASK, 'dataset': {'path': data, 'summary': {}},
                   'discount': 0.99, 'time_limit': 0.5, 'grid': {}})
-  for i in range(NUM_POLICIES):
-    ((policy_id, path, steps),) = training.train_cell(
-        task=TASK, algorithm='bc',
-        hparams=dict(hidden_size=16, num_blocks=1, batch_size=32,
-                     learning_rate=1e-2),
-        snapshot_steps=[10 * (i + 1)],
-        iterator=tf_dataset.make_iterator(dataset, batch_size=32, seed=i),
-        cell_id=f'bc_{i}', cell_dir=os.path.join(work, 'checkpoints', str(i)),
-        policies_dir=os.path.join(work, 'policies'), seed=i)
-    store.add_policy(policy_id, f'bc_{i}', 'bc', {}, steps, path)
+  for i, algorithm in enumerate(ALGORITHMS):
+    source = trained_snapshots.paths[algorithm]
+    policy_id = os.path.basename(source)
+    path = shutil.copytree(source, os.path.join(work, 'policies', policy_id))
+    meta = snapshots.load_snapshot_meta(path)
+    store.add_policy(policy_id, meta['cell_id'], algorithm, {},
+                     meta['learner_steps'], path)
     store.add_statistics(policy_id, 'ope', 100, {
         'v_s0': 10.0 + i, 'avg_q': 10.0 + i, 'td_err': 0.1,
         'soft_opc': {'0.5': {'threshold': 0.5, 'value': 0.5}}})

@@ -2,10 +2,11 @@
 
 `train_cell` (the sweep's learner code) trains BC, CRR, D4PG and the documented
 plugin example (TD3+BC, registered through OHS_ALGORITHMS) on a small dataset in
-the RL Unplugged format; then `ohs-fqe` runs on each as a user runs it (a
-console-script subprocess), and ground truth and the ORL statistics load the
-same snapshots. A snapshot saved by hand from fresh networks once hid a crash of
-`ohs-fqe` on every trained policy.
+the RL Unplugged format (conftest.py's `trained_snapshots`, shared); then
+`ohs-fqe` runs on each as a user runs it (a console-script subprocess), and
+ground truth and the ORL statistics load the same snapshots. A snapshot saved
+by hand from fresh networks once hid a crash of `ohs-fqe` on every trained
+policy.
 """
 
 import json
@@ -18,43 +19,24 @@ import pytest
 
 from agents import registry
 from agents import snapshots
-from agents import training
 from agents.examples import td3_bc  # pylint: disable=unused-import
 from offline import dataset as dataset_lib
-from offline import rlu_format
-import fake_episodes  # tests/fake_episodes.py
-from offline import tf_dataset
 
-pytestmark = pytest.mark.heavy  # its fixture trains a snapshot of every algorithm
+pytestmark = pytest.mark.heavy  # trained_snapshots trains every algorithm
 
 TASK = 'cartpole_swingup'
 PLUGIN = 'agents.examples.td3_bc'
 ALGORITHMS = ('bc', 'crr', 'd4pg', 'td3_bc')
-HPARAMS = dict(hidden_size=16, num_blocks=1, steps_per_call=10,
-               batch_size=32)
 
 
 @pytest.fixture(scope='module')
-def trained(tmp_path_factory):
-  root = tmp_path_factory.mktemp('trained')
-  rng = np.random.default_rng(0)
-  data = str(root / 'data')
-  rlu_format.write_shards(
-      data, [fake_episodes.random_episode(rng, 40) for _ in range(6)])
-  dataset = dataset_lib.load_dataset(data, TASK)
+def trained(trained_snapshots):
+  """conftest.py's shared snapshots (read-only; outputs go to tmp_path)."""
   assert set(ALGORITHMS) <= set(registry.names())
-  paths = {}
-  for algorithm in ALGORITHMS:
-    iterator = tf_dataset.make_iterator(dataset, batch_size=32, seed=0)
-    records = training.train_cell(
-        task=TASK, algorithm=algorithm, hparams=HPARAMS,
-        snapshot_steps=[20], iterator=iterator, cell_id=f'{algorithm}_c',
-        cell_dir=str(root / 'checkpoints' / algorithm),
-        policies_dir=str(root / 'policies'))
-    ((_, path, steps),) = records
-    assert steps == 20
-    paths[algorithm] = path
-  return dict(root=root, data=data, dataset=dataset, paths=paths)
+  assert tuple(trained_snapshots.paths) == ALGORITHMS
+  dataset = dataset_lib.load_dataset(trained_snapshots.data, TASK)
+  return dict(data=trained_snapshots.data, dataset=dataset,
+              paths=trained_snapshots.paths)
 
 
 def _ohs_fqe(algorithm, *args):
@@ -73,9 +55,9 @@ def _ohs_fqe(algorithm, *args):
 
 
 @pytest.mark.parametrize('algorithm', ALGORITHMS)
-def test_ohs_fqe_on_a_trained_snapshot(trained, algorithm):
+def test_ohs_fqe_on_a_trained_snapshot(trained, algorithm, tmp_path):
   path = trained['paths'][algorithm]
-  out = trained['root'] / 'fqe' / algorithm
+  out = tmp_path / 'fqe' / algorithm
   proc = _ohs_fqe(algorithm, f'--task={TASK}', f'--dataset={trained["data"]}',
                   f'--policy={path}', f'--output={out}', '--num_steps=60',
                   '--eval_every=30', '--hidden_size=16', '--batch_size=32')
@@ -92,9 +74,9 @@ def test_ohs_fqe_on_a_trained_snapshot(trained, algorithm):
   assert q.shape == (50,) and np.all(np.isfinite(q))
 
 
-def test_ohs_model_ope_on_every_trained_snapshot(trained):
+def test_ohs_model_ope_on_every_trained_snapshot(trained, tmp_path):
   # One ensemble for all four algorithms' snapshots, kept and then reused.
-  model_dir = trained['root'] / 'model'
+  model_dir = tmp_path / 'model'
   paths = ','.join(trained['paths'][a] for a in ALGORITHMS)
   args = [f'--task={TASK}', f'--dataset={trained["data"]}',
           f'--policy={paths}', f'--model_dir={model_dir}', '--max_steps=60',
