@@ -1,11 +1,17 @@
 """The import arrows of docs/architecture.md: one way, and no cycles.
 
 common <- offline <- agents <- evaluation <- launch; function-level imports
-count too (they run in the same process sooner or later).
+count too (they run in the same process sooner or later). And the reason
+some imports sit inside functions (docs/contracts.md): the processes that run
+no network import no TensorFlow or dm_control.
 """
 
 import ast
 import os
+import subprocess
+import sys
+
+import pytest
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ORDER = ('common', 'offline', 'agents', 'evaluation', 'launch')
@@ -83,3 +89,14 @@ def test_the_checker_sees_function_level_imports(tmp_path):
   path = tmp_path / 'x.py'
   path.write_text('def f():\n  from launch import grids\n')
   assert _imports(str(path), _modules()) == {'launch', 'launch.grids'}
+
+
+@pytest.mark.parametrize('module', ['launch.coordinator', 'launch.nodes',
+                                    'launch.sweep', 'launch.report_cli'])
+def test_modules_of_processes_without_networks_load_no_tensorflow(module):
+  code = (f'import sys, {module}; '
+          'print(sorted(m for m in ("tensorflow", "dm_control") '
+          'if m in sys.modules))')
+  out = subprocess.run([sys.executable, '-c', code], cwd=_ROOT, check=True,
+                       capture_output=True, text=True).stdout
+  assert out.strip().splitlines()[-1] == '[]'
