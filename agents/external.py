@@ -15,9 +15,9 @@ returns a [B, A] batch of actions in the action spec's [-1, 1] box.
 writes a snapshot directory (agents/snapshots.py's layout) whose policy/
 SavedModel wraps it with the one signature every consumer calls, flat
 [B, O] float32 -> [B, A] float32: a dict-input network gets the flat vector
-split back into the task's keys (sorted, the order `offline.specs.
+split back into the task's keys (sorted, the order `offline.observations.
 flatten_observation` and Acme's `batch_concat` both use). Its snapshot.json
-names the algorithm `EXTERNAL` and the source. FQE, ground truth, the
+names the algorithm `common.critics.EXTERNAL` and the source. FQE, ground truth, the
 distance from the data and selection then treat it as any snapshot; it has
 no critic of its own, so no ORL statistics. State tasks only: a pixel
 task's policy is refused.
@@ -31,10 +31,10 @@ import numpy as np
 import tensorflow as tf
 
 from agents import snapshots
+from common import critics
 from common import errors
 from offline import specs
 
-EXTERNAL = 'external'
 # A policy's id is its directory's name: it names files and report rows.
 _ID = re.compile(r'^[A-Za-z0-9][A-Za-z0-9._-]*$')
 # How far outside [-1, 1] an action may lie (float rounding of a tanh).
@@ -206,7 +206,7 @@ def import_policy(source: str, task: str, destination: str,
         f'{task}.') from e
   _check_actions(source, actions, len(observations), spec.action_size, task)
   name = os.path.basename(os.path.normpath(destination))
-  meta = {'task': task, 'algorithm': EXTERNAL, 'hparams': {},
+  meta = {'task': task, 'algorithm': critics.EXTERNAL, 'hparams': {},
           'learner_steps': 0, 'cell_id': name, 'source': source,
           'source_input': kind,
           'observation_size': spec.observation_size,

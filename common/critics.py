@@ -23,6 +23,10 @@ CRITICS = (ORL, OPE, MODEL)
 # The statistics each source gives (None: all of agents/statistics.py's).
 STATISTICS = {ORL: None, OPE: None, MODEL: ('v_s0',)}
 
+# The algorithm name of a policy trained elsewhere (`ohs-sweep --policies`,
+# agents/external.py): it has no critic of its own, so no ORL statistics.
+EXTERNAL = 'external'
+
 # How the report and its figures name each source.
 DISPLAY_NAMES = {ORL: 'ORL', OPE: 'OPE', MODEL: 'Model'}
 

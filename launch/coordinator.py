@@ -36,9 +36,6 @@ from launch import workdir_report
 
 # The one model task of a sweep.
 MODEL_TASK_ID = 'model/fit'
-# The algorithm of policies trained elsewhere (agents.external.EXTERNAL; this
-# node does not import TensorFlow).
-EXTERNAL = 'external'
 
 # The kinds a worker asking for several tasks gets as one vectorised batch.
 _BATCHED = (task_kinds.FQE, task_kinds.BOOTSTRAP, task_kinds.MODEL_OPE)
@@ -142,7 +139,7 @@ class Coordinator:
     # Policies trained elsewhere (already imported into WORKDIR/policies by
     # ohs-sweep): evaluated from the start, like a snapshot just saved.
     for policy_id in (external or {}).get('ids', ()):
-      self._add_policy(policy_id, policy_id, EXTERNAL, {}, 0,
+      self._add_policy(policy_id, policy_id, critics.EXTERNAL, {}, 0,
                        os.path.join(workdir, 'policies', policy_id))
     # Worker name -> time of its last call; workers told the sweep is over.
     self._last_contact: Dict[str, float] = {}

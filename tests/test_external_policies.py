@@ -19,6 +19,7 @@ import tensorflow as tf
 
 from agents import external
 from agents import snapshots
+from common import critics
 from evaluation import policy_actions
 from launch import grids
 from launch import program as program_lib
@@ -88,7 +89,7 @@ class ImportTest(absltest.TestCase):
     source = _save_acme(network, os.path.join(self.tmp, 'src', 'acme'))
     dest = os.path.join(self.tmp, 'work', 'policies', 'acme')
     meta = external.import_policy(source, TASK, dest, _observations())
-    self.assertEqual(meta['algorithm'], external.EXTERNAL)
+    self.assertEqual(meta['algorithm'], critics.EXTERNAL)
     self.assertEqual(meta['source_input'], 'dict')
     snapshot = snapshots.load_snapshot(dest)
     self.assertIsNone(snapshot.critic_fn)
@@ -202,7 +203,7 @@ class ExternalSweepTest(absltest.TestCase):
     self.assertEqual([p['policy_id'] for p in policies_out],
                      ['acme0', 'acme1', 'flat'])
     for p in policies_out:
-      self.assertEqual(p['algorithm'], external.EXTERNAL)
+      self.assertEqual(p['algorithm'], critics.EXTERNAL)
       self.assertNotIn('orl', p['statistics'])
       self.assertIn('v_s0', p['statistics']['ope'])
       self.assertLen(p['statistics']['model']['member_v_s0'], 2)
@@ -214,7 +215,7 @@ class ExternalSweepTest(absltest.TestCase):
     self.assertEqual({m['critic'] for m in report['metrics']},
                      {'ope', 'model'})
     self.assertEqual({m['algorithm'] for m in report['metrics']},
-                     {external.EXTERNAL, 'all'})
+                     {critics.EXTERNAL, 'all'})
     # A resumed run finds the same policies and the same run.
     self.assertTrue(store.check_run(config.run_config(dataset.summary())))
     # Active selection reads the imported snapshots as any others: their

@@ -3,6 +3,7 @@
 import json
 import math
 
+from common import critics
 from evaluation.report import json_file as report_json
 from evaluation.report import records
 
@@ -64,7 +65,7 @@ def test_lookups():
   assert policy.has_ground_truth and not policy.is_external
   assert not _policy(actual_value=None).has_ground_truth
   assert not _policy(actual_value=float('nan')).has_ground_truth
-  assert _policy(algorithm=records.EXTERNAL).is_external
+  assert _policy(algorithm=critics.EXTERNAL).is_external
   assert policy.statistic('ope', 'v_s0') == 9.0
   assert policy.statistic('orl', 'soft_opc_p50') == 0.25
   assert math.isnan(policy.statistic('orl', 'soft_opc_p90'))

@@ -28,10 +28,9 @@ ALL = 'all'
 SOFT_OPC = records.SOFT_OPC
 # Paper order for the algorithms it names; others follow, sorted.
 KNOWN_ALGORITHMS = ('bc', 'crr', 'd4pg')
-# The algorithm of a policy trained elsewhere (`records.EXTERNAL`). Such a
-# policy has OPE statistics only, no hyperparameters and no learner steps of
-# ours; its group comes after the algorithms trained here.
-EXTERNAL = records.EXTERNAL
+# A policy trained elsewhere (`common.critics.EXTERNAL`) has OPE statistics
+# only, no hyperparameters and no learner steps of ours; its group comes after
+# the algorithms trained here.
 NO_ORL_NOTE = ('ORL statistics do not exist for policies trained elsewhere '
                '(they have no critic of their own), so only OPE (FQE) '
                'statistics are shown.')
@@ -51,7 +50,7 @@ def ordered_algorithms(names) -> List[str]:
   """The distinct algorithm names, the paper's first, external last."""
   names = set(names)
   known = [a for a in KNOWN_ALGORITHMS if a in names]
-  last = [EXTERNAL] if EXTERNAL in names else []
+  last = [critics_lib.EXTERNAL] if critics_lib.EXTERNAL in names else []
   return known + sorted(names - set(known) - set(last)) + last
 
 

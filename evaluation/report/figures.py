@@ -7,7 +7,7 @@ Each function takes the report's data and returns a `matplotlib.figure.Figure`
 (or None when there is nothing to draw). Figures are built with the object
 API on the Agg canvas, so importing this module never changes the user's
 pyplot backend. Algorithms are coloured as in the paper: BC red, CRR green,
-D4PG blue; policies trained elsewhere (`report_data.EXTERNAL`) cyan;
+D4PG blue; policies trained elsewhere (`common.critics.EXTERNAL`) cyan;
 algorithms the paper does not name take colours from a fallback palette in
 the order they appear; "all" is grey. A figure with a row per critic draws
 only the critics its data has (no ORL row for policies trained elsewhere).
@@ -54,7 +54,7 @@ def algorithm_colours(names: Sequence[str]) -> Dict[str, str]:
     if name in colours:
       continue
     colours[name] = ALGORITHM_COLOURS.get(name.lower())
-    if name == report_data.EXTERNAL:
+    if name == critics.EXTERNAL:
       colours[name] = EXTERNAL_COLOUR
     if colours[name] is None:
       colours[name] = FALLBACK_PALETTE[unknown % len(FALLBACK_PALETTE)]
@@ -65,7 +65,7 @@ def algorithm_colours(names: Sequence[str]) -> Dict[str, str]:
 def display_name(algorithm: str) -> str:
   if algorithm == report_data.ALL:
     return 'All'
-  if algorithm == report_data.EXTERNAL:
+  if algorithm == critics.EXTERNAL:
     return 'External'
   return algorithm.upper() if algorithm.lower() in ALGORITHM_COLOURS else (
       algorithm)

@@ -16,19 +16,16 @@ import copy
 import dataclasses
 from typing import Any, Dict, List, Mapping, Optional
 
+from common import critics
 from common import numbers as numbers_lib
 
 SOFT_OPC = 'soft_opc'
-# The algorithm of a policy trained elsewhere and only evaluated here
-# (`ohs-sweep --policies`; the same string as agents.external.EXTERNAL, not
-# imported, so the report needs no TensorFlow).
-EXTERNAL = 'external'
 
 
 def is_external(algorithm: str) -> bool:
   """Whether an algorithm's policies were trained elsewhere (no learner, no
   ORL critic); a pick of report.json names its policy's algorithm."""
-  return algorithm == EXTERNAL
+  return algorithm == critics.EXTERNAL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +36,7 @@ class ReportPolicy:
     policy_id: its unique id (`<cell_id>-<learner_steps>` for a grid cell's).
     cell_id: the grid cell that trained it (its name for a policy trained
       elsewhere).
-    algorithm: the algorithm's name (`EXTERNAL` for a policy trained
+    algorithm: the algorithm's name (`common.critics.EXTERNAL` for a policy trained
       elsewhere).
     hparams: the cell's hyperparameters ({} for a policy trained elsewhere).
     learner_steps: the learner steps of the snapshot (0 trained elsewhere).
