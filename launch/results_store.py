@@ -438,9 +438,8 @@ class ResultsStore:
 
   def ground_truth_returns(self) -> Dict[str, List[float]]:
     """{policy_id: its ground-truth episodes' discounted returns}."""
-    return {r['policy_id']: json.loads(r['result'])['discounted_returns']
-            for r in self._query('SELECT * FROM ground_truth '
-                                 'ORDER BY policy_id')}
+    return {policy_id: row['result']['discounted_returns']
+            for policy_id, row in sorted(self.ground_truth().items())}
 
   def add_online_episode(self, step: int, policy_id: str, seed: int,
                          discounted_return: float) -> bool:
