@@ -219,8 +219,15 @@ def near_data_lcb(estimates: Estimates,
 
 
 def model_mean(estimates: Estimates) -> np.ndarray:
-  """The model-based V(s0) (NaN where FQE has not finished, so that every
-  strategy ranks the same policies)."""
+  """The model-based V(s0), the default (see `DEFAULT_STRATEGY`).
+
+  NaN where FQE has not finished, so that every strategy ranks the same
+  policies. Where no policy has a model-based V(s0) (pixel tasks, a sweep
+  run with --nomodel_ope) it is `near_data_lcb`, FQE's safeguard on its own;
+  a policy that lacks only its own model estimate scores NaN.
+  """
+  if not np.isfinite(estimates.model).any():
+    return near_data_lcb(estimates)
   return np.where(np.isfinite(estimates.mean), estimates.model, np.nan)
 
 
@@ -231,7 +238,8 @@ def model_lcb(estimates: Estimates, z: float = Z_ONE_SIDED_95) -> np.ndarray:
   pins the dynamics down and drift apart where the policy leads them away
   from it, so the spread is the model's own epistemic uncertainty.
   """
-  return model_mean(estimates) - z * estimates.model_std
+  return np.where(np.isfinite(estimates.mean), estimates.model,
+                  np.nan) - z * estimates.model_std
 
 
 def pessimistic_min(estimates: Estimates) -> np.ndarray:
@@ -274,8 +282,8 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
         'deviations among the half of the policies that act nearest the '
         'data'),
     'model_mean': (
-        model_mean, 'the highest model-based V(s0) (rollouts in the '
-        'dynamics ensemble)'),
+        model_mean, 'the highest model-based V(s0) (the mean over the '
+        'dynamics ensemble\'s members of the rollouts\' discounted return)'),
     'model_lcb': (
         model_lcb, f'the highest model-based V(s0) minus {Z_ONE_SIDED_95} '
         'standard deviations of its ensemble members\' values'),
@@ -285,18 +293,25 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
 }
 
 # The strategy the report recommends by. Chosen by a rule written down before
-# it was scored on the reports it is judged by (README, "The
-# recommendation"): with two estimators that fail differently, a policy is
-# only as good as the lower of its two estimates. Without the model it is
-# near_data_lcb (the previous default: FQE trusted only on the half of the
-# grid nearest the data, since every paper-size `cpu` report's lower
-# confidence bound picked a policy FQE over-estimated far from the data).
-DEFAULT_STRATEGY = 'pessimistic_min'
+# it was scored on the report it is judged by next (README, "The
+# recommendation"): rank by the estimator that ranks better wherever both
+# were measured. On all six reports with both estimators the model's V(s0)
+# Spearman was at least FQE's (0.55-0.94 against 0.15-0.53), and the
+# previous default, pessimistic_min (the lower of the two), never picked
+# better than the model alone and picked worse once (the `make demo`
+# report: 0.26 against 0.00, FQE under-estimating the best policy). FQE still
+# gives each policy's interval (`value_interval` holds both) and, without the
+# model, the pick (near_data_lcb: FQE trusted only on the half of the grid
+# nearest the data).
+DEFAULT_STRATEGY = 'model_mean'
 
 
 # Strategies that rank by the model-based estimate alone: left out of a
 # report without it (pixel tasks, --nomodel_ope), where they rank nothing.
-MODEL_STRATEGIES = ('model_mean', 'model_lcb')
+MODEL_STRATEGIES = ('model_lcb',)
+# Strategies that use the model-based estimate where there is one and are
+# near_data_lcb where no policy has it (the default among them).
+FALLS_BACK_TO_NEAR_DATA = ('model_mean', 'pessimistic_min')
 
 
 def available(name: str, estimates: Estimates) -> bool:

@@ -2,7 +2,7 @@
 
 `ohs-select`, the live selector and the report all need the same arrays of a
 sweep: which policies, the offline estimate active selection starts from (the
-default's lower estimate, `prior_estimates`), their snapshots' actions on shared dataset
+default's estimate, `prior_estimates`), their snapshots' actions on shared dataset
 states (evaluation/policy_actions.py, cached in WORKDIR/selection/) and, for
 replay, their stored ground-truth returns. This module reads them from
 results.sqlite once, in one order (by policy id).
@@ -96,20 +96,20 @@ def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
 
 
 def prior_estimates(policies: Sequence[records.ReportPolicy]) -> np.ndarray:
-  """[P] what active selection starts from: each policy's lower estimate.
+  """[P] what active selection starts from: the default's estimate.
 
-  min(OPE V(s0), model-based V(s0)), the score the default recommendation
-  ranks by (`evaluation.selection.pessimistic_min`), so the online episodes
-  begin at the report's pick; OPE V(s0) alone for a policy without a model
-  estimate. Starting from FQE alone would begin at the policies FQE
-  over-estimates most (a `cpu`-grid walker_walk sweep: A-OPS at a mean
-  normalised regret of 0.11 after 50 episodes from FQE's estimates, 0.03
-  from these, whose offline pick was already the best).
+  Each policy's model-based V(s0), the score the default recommendation ranks
+  by (`evaluation.selection.DEFAULT_STRATEGY`), so the online episodes begin
+  at the report's pick; OPE V(s0) for a policy without a model estimate
+  (pixel tasks, --nomodel_ope). Starting from FQE alone would begin at the
+  policies FQE over-estimates most (a `cpu`-grid walker_walk sweep: A-OPS at
+  a mean normalised regret of 0.11 after 50 episodes from FQE's estimates,
+  0.03 from the lower of the two, whose offline pick was already the best).
   """
   ope, model = (np.array([p.statistic(critic, 'v_s0') for p in policies],
                           np.float64)
-                 for critic in (critics.OPE, critics.MODEL))
-  return np.fmin(ope, model)  # fmin: OPE's where the model's is NaN
+                for critic in (critics.OPE, critics.MODEL))
+  return np.where(np.isfinite(model), model, ope)
 
 
 def replay_policy_set(workdir: str, policies: WorkdirPolicies,

@@ -422,8 +422,9 @@ class StrategiesReportTest(absltest.TestCase):
             'rank_consensus': ('e', 0.3, {'bc': 0.0, 'crr': 0.625}),
             # No distance from the data is known here: the LCB's pick.
             'near_data_lcb': ('c', 0.2, {'bc': 0.0, 'crr': 0.0}),
-            # No model-based estimate: near_data_lcb's pick (and the model's
-            # own strategies are left out).
+            # No model-based estimate: near_data_lcb's pick for the default
+            # and pessimistic_min (and model_lcb is left out).
+            'model_mean': ('c', 0.2, {'bc': 0.0, 'crr': 0.0}),
             'pessimistic_min': ('c', 0.2, {'bc': 0.0, 'crr': 0.0})}
     self.assertEqual([s['name'] for s in self.rep['strategies']], list(want))
     for name, (pick, regret1, within) in want.items():
@@ -495,7 +496,7 @@ class StrategiesReportTest(absltest.TestCase):
   def test_recommendation_uses_the_default_strategy_with_its_interval(self):
     rec = self.rep['recommendation']
     self.assertEqual((rec['strategy'], rec['fallback'], rec['confidence']),
-                     ('pessimistic_min', False, 0.9))  # no model: near_data_lcb
+                     ('model_mean', False, 0.9))  # no model: near_data_lcb
     self.assertEqual(rec['policy']['policy_id'], 'c')
     self.assertEqual(rec['policy']['interval'], [7.5, 9.0])
     self.assertEqual(rec['policy']['v_s0_std'], 0.5)
@@ -544,8 +545,8 @@ class StrategiesReportTest(absltest.TestCase):
     paths, _, page = _written(self, _bootstrapped_policies())
     table = page[page.index('id="strategies_table"'):]
     table = table[:table.index('</table>')]
-    # Header and 6 strategies (the model's own two need model estimates).
-    self.assertEqual(table.count('<tr'), 1 + 6)
+    # Header and 7 strategies (model_lcb needs model estimates).
+    self.assertEqual(table.count('<tr'), 1 + 7)
     self.assertIn('<td class="l">lower_confidence_bound</td>', table)
     self.assertIn('id="pick-interval">90% interval 7.5 to 9</span>', page)
     self.assertIn(self.rep['recommendation']['why'].replace("'", '&#39;'),
@@ -562,12 +563,14 @@ class StrategiesReportTest(absltest.TestCase):
     self.assertIn('strategies', paths)
     with open(paths['strategies_csv']) as f:
       rows = {(r['strategy'], r['algorithm']): r for r in csv.DictReader(f)}
-    self.assertLen(rows, 6 * 4)  # Strategies x (bc, crr, d4pg, all).
+    self.assertLen(rows, 7 * 4)  # Strategies x (bc, crr, d4pg, all).
     row = rows[('lower_confidence_bound', 'all')]
     self.assertEqual((row['recommended'], row['pick_policy_id']),
                      ('False', 'c'))
     self.assertEqual(rows[('near_data_lcb', 'all')]['recommended'], 'False')
-    self.assertEqual(rows[('pessimistic_min', 'all')]['recommended'], 'True')
+    self.assertEqual(rows[('pessimistic_min', 'all')]['recommended'],
+                     'False')
+    self.assertEqual(rows[('model_mean', 'all')]['recommended'], 'True')
     self.assertAlmostEqual(float(row['normalized_regret_at_1']), 0.2)
     self.assertEqual(float(row['pick_interval_low']), 7.5)
     with open(paths['policies_csv']) as f:

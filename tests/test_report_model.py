@@ -99,7 +99,7 @@ def test_the_page_and_csv_show_the_model_column(tmp_path):
   assert os.path.exists(paths['report_json'])
 
 
-def test_the_default_counts_each_policy_by_its_lower_estimate(rep):
+def test_pessimistic_min_counts_each_policy_by_its_lower_estimate(rep):
   strategies = {s['name']: s for s in rep['strategies']}
   assert {'model_mean', 'model_lcb', 'pessimistic_min'} <= set(strategies)
   scores = strategies['pessimistic_min']['scores']
@@ -111,14 +111,32 @@ def test_the_default_counts_each_policy_by_its_lower_estimate(rep):
   assert strategies['pessimistic_min']['pick']['policy_id'] == 'p0'
   assert strategies['model_lcb']['scores']['p1'] == pytest.approx(
       4.0 - 1.645 * 0.5)
+  assert strategies['pessimistic_min']['regret']['all'][
+      'normalized_regret_at_k']['1'] == 0.0
+
+
+def test_the_default_ranks_by_the_model(rep):
+  strategies = {s['name']: s for s in rep['strategies']}
+  assert [strategies['model_mean']['scores'][f'p{i}'] for i in range(5)] == (
+      MODEL)
   rec = rep['recommendation']
-  assert rec['strategy'] == 'pessimistic_min'
+  assert rec['strategy'] == 'model_mean'
   assert rec['policy']['policy_id'] == 'p0'
   assert rec['policy']['model_v_s0'] == 9.5
   assert rec['policy']['model_v_s0_std'] == 0.5
-  assert 'lower of its two estimates' in rec['why']
-  assert strategies['pessimistic_min']['regret']['all'][
-      'normalized_regret_at_k']['1'] == 0.0
+  assert 'rank policies better than FQE' in rec['why']
+  # Where FQE under-estimates the best policy (the `make demo` report's
+  # case), the lower estimate passes it over and the model does not: p2 is
+  # made the best (actual 12), its model V(s0) 11 above p0's 9.5, its OPE
+  # V(s0) 8.5 below p0's 9.
+  policies = _policies()
+  policies[2]['actual_value'] = 12.0
+  policies[2]['statistics']['model']['v_s0'] = 11.0
+  again = report_json.build_report(RUN, policies, num_resamples=20)
+  picks = {s['name']: s['pick']['policy_id'] for s in again['strategies']}
+  assert (picks['model_mean'], picks['pessimistic_min']) == ('p2', 'p0')
+  assert again['recommendation']['policy']['policy_id'] == 'p2'
+  assert 'passes over p3' in again['recommendation']['why']
 
 
 # The model's 90% interval over its 5 members: V(s0) +- t(0.95, 4) *
@@ -139,20 +157,31 @@ def test_the_model_interval_is_the_t_prediction_interval_of_its_members():
       records.ReportPolicy.from_json(single)) == [9.5, 9.5]
 
 
-def test_the_decision_compares_intervals_of_the_lower_estimate(rep):
+def test_the_decision_compares_the_model_intervals(rep):
   rec = rep['recommendation']
   top = {t['policy_id']: t for t in rec['top_k']}
-  # p0: OPE 9 (no bootstrap: the point), model 9.5 +- HALF (1.1677).
-  assert top['p0']['score_interval'] == pytest.approx([9.5 - HALF, 9.0],
-                                                      abs=1e-5)
-  # p2: OPE 8.5, model 8 +- HALF; its upper end 8.5 reaches p0's lower end
-  # 8.33, p1's (min(6, 4 + HALF) = 5.17) does not.
-  assert top['p2']['score_interval'] == pytest.approx([8 - HALF, 8.5],
-                                                      abs=1e-5)
-  assert top['p1']['score_interval'] == pytest.approx([4 - HALF, 4 + HALF],
+  # p0: model 9.5 +- HALF (1.1677): [8.33, 10.67]; p2's 8 + HALF = 9.17
+  # reaches 8.33, p4's 6 + HALF = 7.17 does not.
+  assert top['p0']['score_interval'] == pytest.approx(
+      [9.5 - HALF, 9.5 + HALF], abs=1e-5)
+  assert top['p2']['score_interval'] == pytest.approx([8 - HALF, 8 + HALF],
                                                       abs=1e-5)
   assert rec['decision']['shortlist'] == ['p0', 'p2']
   assert rec['decision']['settled'] is False
+
+
+def test_the_lower_estimate_s_interval_is_the_minimum_s():
+  policies = [records.ReportPolicy.from_json(p) for p in _policies()]
+  # p0: OPE 9 (no bootstrap: the point), model 9.5 +- HALF.
+  assert recommendation.score_interval(
+      policies[0], 'pessimistic_min') == pytest.approx([9.5 - HALF, 9.0],
+                                                       abs=1e-5)
+  # p1: OPE 6, model 4 +- HALF: min(6, 4 + HALF) = 5.17 at the top.
+  assert recommendation.score_interval(
+      policies[1], 'pessimistic_min') == pytest.approx(
+          [4 - HALF, 4 + HALF], abs=1e-5)
+  with pytest.raises(ValueError, match='argmax_mean'):
+    recommendation.score_interval(policies[0], 'argmax_mean')
 
 
 def test_the_default_interval_spans_both_estimators_and_is_calibrated(rep):

@@ -273,9 +273,9 @@ def test_the_live_command_runs_local_mp_and_prints_one_json_object(workdir):
   assert len(store.online_episodes()) == before + 2
 
 
-def test_selection_starts_from_each_policy_s_lower_estimate():
-  """min(OPE V(s0), model V(s0)), the default's score; OPE's alone where the
-  model has no estimate."""
+def test_selection_starts_from_the_default_s_estimate():
+  """The model's V(s0), the default's score; OPE's where the model has no
+  estimate."""
   from launch import select_data  # pylint: disable=g-import-not-at-top
 
   def policy(ope, model=None):
@@ -286,4 +286,4 @@ def test_selection_starts_from_each_policy_s_lower_estimate():
 
   prior = select_data.prior_estimates(
       [policy(30.0, 12.0), policy(10.0, 14.0), policy(8.0)])
-  np.testing.assert_allclose(prior, [12.0, 10.0, 8.0])
+  np.testing.assert_allclose(prior, [12.0, 14.0, 8.0])

@@ -175,8 +175,8 @@ FIGURES = (
         'Normalised regret of the pick after each number of online episodes, '
         'replayed on the stored ground-truth returns (mean over repetitions, '
         'band: its 95% interval); A-OPS against uniform online evaluation, '
-        'the offline pick alone (by the default\'s lower estimate, where '
-        'active selection starts) and the GP without the policy kernel '
+        'the offline pick alone (by the default\'s estimate, where active '
+        'selection starts) and the GP without the policy kernel '
         '(ohs-select).',
         lambda r, _: selection_figures.regret_vs_budget(
             selection_figures.section(r).get('replay')),

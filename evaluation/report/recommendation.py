@@ -27,6 +27,7 @@ from evaluation.report import records
 from evaluation import selection
 
 STATISTIC = 'v_s0'
+FALLS_BACK_TO_NEAR_DATA = selection.FALLS_BACK_TO_NEAR_DATA
 # The regret@k the page and the figure compare strategies by.
 SHOWN_KS = (1, 5)
 
@@ -95,8 +96,9 @@ def description(name: str, estimates: selection.Estimates) -> str:
   text = selection.STRATEGIES[name][1]
   if name == 'rank_consensus' and not np.isfinite(estimates.orl).any():
     text += ' (here the OPE ranks alone: no policy has ORL V(s0))'
-  if name == 'pessimistic_min' and not np.isfinite(estimates.model).any():
-    text = (f'{selection.STRATEGIES["near_data_lcb"][1]} (pessimistic_min '
+  if (name in FALLS_BACK_TO_NEAR_DATA and
+      not np.isfinite(estimates.model).any()):
+    text = (f'{selection.STRATEGIES["near_data_lcb"][1]} ({name} '
             'without a model-based estimate: no policy has one)')
   return text
 
@@ -204,10 +206,14 @@ def _why(strategy, policies, estimates, order) -> str:
             'needs FQE\'s estimates.')
   has_model = np.isfinite(estimates.model).any()
   if strategy == selection.DEFAULT_STRATEGY and has_model:
-    reason = ('the default strategy, by the rule the README gives: FQE '
-              'over-estimates the policies that act far from the data and '
-              'the dynamics model errs otherwise, so a policy counts by the '
-              'lower of its two estimates')
+    reason = ('the default strategy, by the rule the README gives: the '
+              'dynamics model\'s rollouts rank policies better than FQE, '
+              'which over-estimates the policies that act far from the data')
+  elif strategy == 'pessimistic_min' and has_model:
+    reason = ('the strategy this report was asked to use: FQE over-estimates '
+              'the policies that act far from the data and the dynamics '
+              'model errs otherwise, so a policy counts by the lower of its '
+              'two estimates')
   elif strategy in (selection.DEFAULT_STRATEGY, 'near_data_lcb'):
     reason = ('the default strategy, by the rule the README gives: FQE '
               'over-estimates the policies that act far from the data, so the '
@@ -217,7 +223,7 @@ def _why(strategy, policies, estimates, order) -> str:
   else:
     reason = 'the strategy this report was asked to use'
   near_rule = strategy == 'near_data_lcb' or (
-      strategy == 'pessimistic_min' and not has_model)
+      strategy in FALLS_BACK_TO_NEAR_DATA and not has_model)
   why = f'Ranked by {description(strategy, estimates)}, {reason}'
   needs_spread = near_rule or strategy in ('lower_confidence_bound',
                                            'replicate_quantile')
@@ -234,7 +240,7 @@ def _why(strategy, policies, estimates, order) -> str:
   if highest is not None and highest != order[0]:
     if highest in order:
       ranked = f'this strategy ranks at {order.index(highest) + 1}'
-      if strategy == 'pessimistic_min' and has_model:
+      if strategy in FALLS_BACK_TO_NEAR_DATA and has_model:
         ranked += (f' (its model-based V(s0) is '
                    f'{estimates.model[highest]:.4g})')
     elif near_rule and not selection.near_data(estimates)[highest]:
@@ -317,15 +323,22 @@ def model_interval(policy: Policy, confidence: float = 0.9
   return [float(model - half), float(model + half)]
 
 
-def score_interval(policy: Policy) -> Optional[List[float]]:
-  """The interval of `pessimistic_min`'s score min(OPE, model) of a policy.
+def score_interval(policy: Policy, strategy: str = selection.DEFAULT_STRATEGY
+                   ) -> Optional[List[float]]:
+  """The interval of a policy's score under `model_mean` or `pessimistic_min`.
 
-  From the OPE bootstrap interval (or the OPE V(s0) itself when the policy
-  was not a bootstrap candidate) and `model_interval`: the minimum of two
-  quantities lies between the minimum of their lower ends and that of their
-  upper ends. None without both estimates.
+  `model_mean`'s is `model_interval`. `pessimistic_min`'s, of min(OPE,
+  model), comes from the OPE bootstrap interval (or the OPE V(s0) itself
+  when the policy was not a bootstrap candidate) and `model_interval`: the
+  minimum of two quantities lies between the minimum of their lower ends and
+  that of their upper ends. None without both estimates.
   """
+  if strategy not in FALLS_BACK_TO_NEAR_DATA:
+    raise ValueError(f'strategy {strategy!r} has no score interval; choose '
+                     f'one of {", ".join(FALLS_BACK_TO_NEAR_DATA)}.')
   both = _both_intervals(policy)
+  if both is not None and strategy == 'model_mean':
+    return both[1]
   if both is None:
     return None
   (ope_low, ope_high), (model_low, model_high) = both
@@ -390,9 +403,10 @@ def recommendation(policies, k: int = 5,
               hparams=policies[i].hparams,
               learner_steps=policies[i].learner_steps)
          for r, i in enumerate(order[:k])]
-  if strategy == 'pessimistic_min' and np.isfinite(estimates.model).any():
+  if (strategy in FALLS_BACK_TO_NEAR_DATA and
+      np.isfinite(estimates.model).any()):
     for entry, i in zip(top, order):  # the decision compares score intervals
-      entry['score_interval'] = score_interval(policies[i])
+      entry['score_interval'] = score_interval(policies[i], strategy)
       entry['value_interval'] = value_interval(policies[i])
   settle = decision(top) if strategy else {
       'shortlist': None, 'settled': None, 'command': None,
