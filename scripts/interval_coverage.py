@@ -9,7 +9,10 @@ the bootstrap candidates) and inside the default's interval of a policy's
 value (`evaluation.report.recommendation.value_interval`: both estimators'
 intervals together; given for every policy with FQE's and the model's V(s0)),
 over all policies and over the bootstrap candidates, then the same pooled over
-the reports. The intervals are computed from each report's policies with
+the reports. Two more columns say what each part of the default's interval
+buys on the candidates: the same interval with FQE's V(s0) in place of its
+bootstrap interval (what the bootstrap stage adds), and the model's
+prediction interval alone (what FQE adds). The intervals are computed from each report's policies with
 today's code, so a report written before an interval rule changed is counted
 by the current rule.
 """
@@ -29,7 +32,9 @@ from evaluation.report import records
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 COLUMNS = ('FQE bootstrap, candidates', "default's, candidates",
-           "default's, all policies")
+           "default's, all policies",
+           "default's with FQE's V(s0) for its bootstrap interval, candidates",
+           "the model's alone, candidates")
 
 
 def counts(policies: Sequence[Mapping[str, Any]]
@@ -39,15 +44,38 @@ def counts(policies: Sequence[Mapping[str, Any]]
   From the report's own calibration (`recommendation.calibration`), computed
   again from the policies so that every report counts by today's rule.
   """
-  calibration = recommendation.calibration(
-      [records.ReportPolicy.from_json(p) for p in policies])
+  policies = [records.ReportPolicy.from_json(p) for p in policies]
+  calibration = recommendation.calibration(policies)
   default = calibration.get('default') or {}
   shares = [calibration['by_algorithm'].get(report_data.ALL),
             default.get('candidates'),
             (default.get('by_algorithm') or {}).get(report_data.ALL)]
-  return [(s['n_inside'], s['n_policies'],
-           s['n_policies'] * (s['mean_width'] or 0.0)) if s else (0, 0, 0.0)
-          for s in shares]
+  out = [(s['n_inside'], s['n_policies'],
+          s['n_policies'] * (s['mean_width'] or 0.0)) if s else (0, 0, 0.0)
+         for s in shares]
+  candidates = [p for p in policies
+                if recommendation.v_s0_interval(p) and p.has_ground_truth]
+  return out + [
+      _inside([(p.actual_value, recommendation.value_interval(
+          _without_bootstrap_interval(p))) for p in candidates]),
+      _inside([(p.actual_value, recommendation.model_interval(p))
+               for p in candidates])]
+
+
+def _without_bootstrap_interval(policy: records.ReportPolicy
+                                ) -> records.ReportPolicy:
+  """The policy with FQE's V(s0) alone (its bootstrap interval removed)."""
+  statistics = dict(policy.statistics)
+  statistics['ope'] = {k: v for k, v in statistics['ope'].items()
+                       if k not in ('v_s0_ci', 'v_s0_std')}
+  return policy.replace(statistics=statistics)
+
+
+def _inside(rows) -> Tuple[int, int, float]:
+  """(inside, given, summed width) over (actual, interval or None) rows."""
+  rows = [(actual, ci) for actual, ci in rows if ci]
+  return (sum(low <= actual <= high for actual, (low, high) in rows),
+          len(rows), float(sum(high - low for _, (low, high) in rows)))
 
 
 def _cell(inside: int, given: int, width: float) -> str:

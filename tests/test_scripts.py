@@ -263,10 +263,42 @@ def test_interval_coverage_counts_each_interval_and_pools_reports(tmp_path):
                       policy(5.0, 3.0, None, 10.0, [9.0, 11.0])]}
   two = {'policies': [policy(21.5, 21.0, [20.0, 22.0], 21.0, [21.0, 21.0])]}
   rows = coverage.counts(one['policies'])
-  assert [r[:2] for r in rows] == [(0, 2), (1, 2), (2, 3)]
+  # Without FQE's bootstrap interval the first candidate's is [-0.93, 21]
+  # (15 inside), the model's alone [-0.93, 20.93] (15 inside); 40 is in
+  # neither.
+  assert [r[:2] for r in rows] == [(0, 2), (1, 2), (2, 3), (1, 2), (1, 2)]
+  # Two's candidate (actual 21.5) is inside FQE's [20, 22] only: the model's
+  # members agree on 21, so FQE's point and the model give [21, 21].
+  assert [r[:2] for r in coverage.counts(two['policies'])] == [
+      (1, 1), (1, 1), (1, 1), (0, 1), (0, 1)]
   assert rows[1][2] == pytest.approx(2 * (22.0 - (10.0 - 10.934)),
                                      abs=1e-2)
   lines = coverage.table([('one', one), ('two', two)])
   assert lines[2].startswith('| one | 0 of 2 (0%)')
   assert lines[-1].startswith('| **pooled** | **1 of 3 (33%)')
   assert '**2 of 3 (67%)' in lines[-1] and '**3 of 4 (75%)' in lines[-1]
+
+
+def test_convergence_gain_compares_the_fixed_fit_s_curve_point(tmp_path):
+  gain = _load('convergence_gain')
+  report = {
+      'fqe_rank_correlation': [
+          {'fqe_steps': 2000, 'algorithm': 'all', 'statistic': 'v_s0',
+           'spearman': 0.1},
+          {'fqe_steps': 4000, 'algorithm': 'all', 'statistic': 'v_s0',
+           'spearman': 0.25},
+          {'fqe_steps': 4000, 'algorithm': 'bc', 'statistic': 'v_s0',
+           'spearman': 0.9}],
+      'metrics': [
+          {'critic': 'ope', 'statistic': 'v_s0', 'algorithm': 'all',
+           'spearman': 0.5},
+          {'critic': 'orl', 'statistic': 'v_s0', 'algorithm': 'all',
+           'spearman': -0.3}],
+      'policies': [{'statistics': {'ope': {'fqe_steps': n}}}
+                   for n in (4000, 6000, 8000)]}
+  assert gain.gain(report) == (0.25, 0.5, 6000.0)
+  assert gain.gain(report, steps=3000) == (None, 0.5, 6000.0)
+  lines = gain.table([('r', report)])
+  assert lines[2] == '| r | 0.25 | 0.50 | +0.25 | 6000 (1.5x) |'
+  assert gain.table([('r', report)], 3000)[2] == (
+      '| r | n/a | 0.50 | n/a | 6000 (2.0x) |')
