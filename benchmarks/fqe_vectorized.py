@@ -26,9 +26,12 @@ Where the time goes (`flops`): the matmul FLOPs of one critic update
 (forward and backward of the online critic, forward of the target) times the
 measured updates/s gives the GFLOP/s each way reaches; the same run measures
 XLA's own rate on the vectorised update's hidden-layer matmul
-([16, 256, h] x [16, h, h]). Their quotient bounds what any vectorisation can
-gain on the updates themselves, and with the per-run fixed cost it bounds the
-whole ratio (`amdahl_bound`). TF runs on --threads threads (default 1, as an
+([16, 256, h] x [16, h, h]) and on a lone critic's ([256, h] x [h, h]), both
+inside a compiled loop as the updates run. The stacked rate over a single
+update's bounds what any vectorisation can gain on the updates themselves
+(with the per-run fixed cost, the whole ratio: `amdahl_bound`); the stacked
+rate over the lone one (`stacking_matmul_ratio`) is what stacking gains on
+the matmuls alone. TF runs on --threads threads (default 1, as an
 FQE node sized to one core does).
 
 Usage: python benchmarks/fqe_vectorized.py [--quick]
@@ -171,21 +174,29 @@ def update_matmul_flops(config, input_size, num_atoms=51):
 
 
 def xla_matmul_gflops(members, batch_size, hidden, seconds):
-  """XLA's rate on [members, batch, hidden] x [members, hidden, hidden]."""
+  """XLA's rate on [members, batch, hidden] x [members, hidden, hidden].
+
+  Inside one compiled while loop, as FQE's updates run (`steps_per_call` per
+  call): timed per call, a lone [256, 64] x [64, 64] matmul would count the
+  call's overhead and look half as fast as it runs in the update's loop.
+  """
   x = tf.random.normal([members, batch_size, hidden])
-  w = tf.random.normal([members, hidden, hidden]) / hidden
+  w = tf.random.normal([members, hidden, hidden]) / np.sqrt(hidden)
 
   @tf.function(jit_compile=True)
-  def chain(x):
-    for _ in range(20):
-      x = tf.matmul(x, w)
-    return x
+  def chain(x, n):
+    def body(i, x):
+      for _ in range(20):
+        x = tf.matmul(x, w) * 0.5
+      return i + 1, x
+    return tf.while_loop(lambda i, _: i < n, body, [tf.constant(0), x])[1]
 
-  chain(x).numpy()
+  n = max(1, 1600 // members)
+  chain(x, tf.constant(1)).numpy()
   count, start = 0, time.perf_counter()
   while time.perf_counter() - start < seconds:
-    chain(x).numpy()
-    count += 20
+    chain(x, tf.constant(n)).numpy()
+    count += 20 * n
   elapsed = time.perf_counter() - start
   return 2 * members * batch_size * hidden * hidden * count / elapsed / 1e9
 
@@ -197,6 +208,7 @@ def flops(entry, config, input_size, members, seconds):
   vectorised = entry['vectorised_critic_updates_per_s'] * per_update / 1e9
   peak = xla_matmul_gflops(members, config.batch_size, config.hidden_size,
                            seconds)
+  lone = xla_matmul_gflops(1, config.batch_size, config.hidden_size, seconds)
   update_bound = peak / single
   # Fixed cost of one run: what a sequential run spends beyond its updates.
   single_run = entry['sequential_s'] / members
@@ -210,6 +222,11 @@ def flops(entry, config, input_size, members, seconds):
       'single_gflops': round(single, 1),
       'vectorised_gflops': round(vectorised, 1),
       'xla_matmul_gflops': round(peak, 1),
+      # The same matmul for one critic: what stacking gains on the matmuls
+      # themselves is their quotient (the per_critic_ratio's ceiling where
+      # the update is all matmul).
+      'xla_lone_matmul_gflops': round(lone, 1),
+      'stacking_matmul_ratio': round(peak / lone, 2),
       'single_fraction_of_xla_rate': round(single / peak, 2),
       'update_speedup_bound': round(update_bound, 2),
       'fixed_s_per_run': round(fixed, 2),
