@@ -93,6 +93,12 @@ def test_the_page_and_csv_show_the_model_column(tmp_path):
                               num_resamples=20)
   page = open(paths['index_html']).read()
   assert 'Model V(s0)' in page or 'Model V(s<sub>0</sub>)' in page
+  # The pick (p0): the model's 9.5 +- 1.1677 for one more member, and its
+  # value from both estimators (FQE's point 9 lies inside the model's).
+  assert ('model-based V(s0) = 9.5 (members\' spread 0.5, 90% interval 8.332 '
+          'to 10.67 for one more member)') in page
+  assert ('id="pick-value">its value, from both estimators together: 8.332 '
+          'to 10.67</span>') in page
   header = open(paths['policies_csv']).readline().strip().split(',')
   assert 'model_v_s0' in header
   assert 'model_avg_q' not in header

@@ -147,6 +147,7 @@ def render_html(
       interval_name=interval_name, interval_text=interval_text,
       converged_cell=converged_cell, fqe=recommendation.fqe_status,
       interval=recommendation.v_s0_interval,
+      model_confidence=recommendation.MODEL_INTERVAL_CONFIDENCE,
       colours=figures.algorithm_colours(report['algorithms']),
       name=figures.display_name,
       label=lambda k: figures.statistic_label(k, math_text=False),

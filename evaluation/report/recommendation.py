@@ -28,6 +28,8 @@ from evaluation import selection
 
 STATISTIC = 'v_s0'
 FALLS_BACK_TO_NEAR_DATA = selection.FALLS_BACK_TO_NEAR_DATA
+# The model-based V(s0)'s interval: where one more member's would fall, 90%.
+MODEL_INTERVAL_CONFIDENCE = 0.9
 # The regret@k the page and the figure compare strategies by.
 SHOWN_KS = (1, 5)
 
@@ -300,7 +302,8 @@ def decision(top: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
                        'selection settle it.')}
 
 
-def model_interval(policy: Policy, confidence: float = 0.9
+def model_interval(policy: Policy,
+                   confidence: float = MODEL_INTERVAL_CONFIDENCE
                    ) -> Optional[List[float]]:
   """The model-based V(s0)'s interval: where one more member's would fall.
 

@@ -103,7 +103,8 @@ of them: fix the cause, then start a new run (--new_run).
 picked by <b>{{ rec.strategy or 'ORL V(s0)' }}</b>:
 {{ critic_name(rec.critic) }} {{ label(rec.statistic) }} = {{ fmt(rec.policy.estimate) }}{% if rec.policy.interval %},
 <span id="pick-interval">{{ interval_text(rec.policy.interval, rec.confidence) }}</span>{% endif %}{% if rec.policy.model_v_s0 is not none %};
-<span id="pick-model">model-based {{ label(rec.statistic) }} = {{ fmt(rec.policy.model_v_s0) }} (members' spread {{ fmt(rec.policy.model_v_s0_std) }})</span>{% endif %}.
+<span id="pick-model">model-based {{ label(rec.statistic) }} = {{ fmt(rec.policy.model_v_s0) }} (members' spread {{ fmt(rec.policy.model_v_s0_std) }}{% if rec.strategy == 'model_mean' and rec.policy.get('score_interval') %}, {{ interval_text(rec.policy.score_interval, model_confidence) }} for one more member{% endif %})</span>{% endif %}{% if rec.policy.get('value_interval') %};
+<span id="pick-value">its value, from both estimators together: {{ interval_text(rec.policy.value_interval) }}</span>{% endif %}.
 </div>
 <div class="why" id="why">{{ rec.why }}</div>
 {% if rec.policy.converged == false %}
