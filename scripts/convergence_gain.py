@@ -74,13 +74,10 @@ def main(argv=None) -> int:
   args = parser.parse_args(argv)
   if args.steps <= 0:
     parser.error(f'--steps must be positive, got {args.steps}.')
-  reports = []
-  for path in args.reports:
-    try:
-      reports.append((os.path.dirname(path) or path,
-                      report_json.read_report(path)))
-    except ValueError as e:
-      parser.error(str(e))
+  try:
+    reports = report_json.read_named_reports(args.reports)
+  except ValueError as e:
+    parser.error(str(e))
   print('\n'.join(table(reports, args.steps)))
   return 0
 

@@ -106,13 +106,10 @@ def main(argv=None) -> int:
   parser.add_argument('reports', nargs='+', metavar='REPORT.json',
                       help="sweeps' WORKDIR/report/report.json")
   args = parser.parse_args(argv)
-  reports = []
-  for path in args.reports:
-    try:
-      reports.append((os.path.dirname(path) or path,
-                      report_json.read_report(path)))
-    except ValueError as e:
-      parser.error(str(e))
+  try:
+    reports = report_json.read_named_reports(args.reports)
+  except ValueError as e:
+    parser.error(str(e))
   print('\n'.join(table(reports)))
   return 0
 

@@ -16,7 +16,8 @@ import datetime
 import json
 import math
 import numbers
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+import os
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 from common import critics
 from evaluation import metrics
@@ -222,3 +223,14 @@ def read_report(path: str) -> Dict[str, Any]:
     raise ValueError(f'{path!r} is not JSON ({e.msg}, line {e.lineno}); '
                      'pass the report.json ohs-sweep or ohs-report wrote.'
                      ) from e
+
+
+def read_named_reports(paths: Sequence[str]
+                       ) -> List[Tuple[str, Dict[str, Any]]]:
+  """(name, report) for each report.json, named by its directory.
+
+  Raises:
+    ValueError: as `read_report`, for the first file that cannot be read.
+  """
+  return [(os.path.dirname(path) or path, read_report(path))
+          for path in paths]
