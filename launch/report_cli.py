@@ -15,9 +15,10 @@ flags.mark_flag_as_required('workdir')
 _STRATEGY = flags.DEFINE_string(
     'strategy', None,
     'Selection strategy of the recommendation: argmax_mean (the paper\'s), '
-    'lower_confidence_bound, replicate_quantile, rank_consensus or '
-    'near_data_lcb (default: evaluation.selection.DEFAULT_STRATEGY, '
-    'near_data_lcb; the README says why).')
+    'lower_confidence_bound, replicate_quantile, rank_consensus, '
+    'near_data_lcb, model_mean, model_lcb or pessimistic_min (default: '
+    'evaluation.selection.DEFAULT_STRATEGY, model_mean, near_data_lcb without '
+    'model estimates; the README says why).')
 
 
 def main(argv):

@@ -1,6 +1,7 @@
 """Each selection strategy against a hand computation."""
 
 import math
+import os
 
 from absl.testing import absltest
 import numpy as np
@@ -113,6 +114,18 @@ class StrategyTest(absltest.TestCase):
     self.assertIsNone(selection.pick([NAN, NAN]))
     self.assertIsNone(selection.pick([]))
     self.assertEqual(selection.pick([NAN, 1.0, 3.0, 3.0]), 2)
+
+  def test_ohs_report_help_names_every_strategy_and_the_default(self):
+    import subprocess  # pylint: disable=g-import-not-at-top
+    import sys  # pylint: disable=g-import-not-at-top
+    result = subprocess.run(
+        [sys.executable, '-m', 'launch.report_cli', '--helpfull'],
+        capture_output=True, text=True, check=False,
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    text = ' '.join((result.stdout + result.stderr).split())
+    for name in selection.STRATEGIES:
+      self.assertIn(name, text)
+    self.assertIn(f'DEFAULT_STRATEGY, {selection.DEFAULT_STRATEGY}', text)
     self.assertTrue(math.isnan(selection.rank_consensus(
         selection.Estimates.of([NAN]))[0]))
 
