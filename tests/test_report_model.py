@@ -130,7 +130,7 @@ def test_the_default_ranks_by_the_model(rep):
   assert rec['policy']['policy_id'] == 'p0'
   assert rec['policy']['model_v_s0'] == 9.5
   assert rec['policy']['model_v_s0_std'] == 0.5
-  assert 'rank policies better than FQE' in rec['why']
+  assert 'ranked policies better than FQE' in rec['why']
   # Where FQE under-estimates the best policy (the `make demo` report's
   # case), the lower estimate passes it over and the model does not: p2 is
   # made the best (actual 12), its model V(s0) 11 above p0's 9.5, its OPE

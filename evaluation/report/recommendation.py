@@ -208,9 +208,10 @@ def _why(strategy, policies, estimates, order) -> str:
             'needs FQE\'s estimates.')
   has_model = np.isfinite(estimates.model).any()
   if strategy == selection.DEFAULT_STRATEGY and has_model:
-    reason = ('the default strategy, by the rule the README gives: the '
-              'dynamics model\'s rollouts rank policies better than FQE, '
-              'which over-estimates the policies that act far from the data')
+    reason = ('the default strategy, by the rule the README gives: on most '
+              'reports so far the dynamics model\'s rollouts ranked policies '
+              'better than FQE, which over-estimates the policies that act far '
+              'from the data')
   elif strategy == 'pessimistic_min' and has_model:
     reason = ('the strategy this report was asked to use: FQE over-estimates '
               'the policies that act far from the data and the dynamics '
