@@ -228,6 +228,11 @@ def model_mean(estimates: Estimates) -> np.ndarray:
   """
   if not np.isfinite(estimates.model).any():
     return near_data_lcb(estimates)
+  return _model_where_ope(estimates)
+
+
+def _model_where_ope(estimates: Estimates) -> np.ndarray:
+  """The model-based V(s0) of the policies with an OPE mean, else NaN."""
   return np.where(np.isfinite(estimates.mean), estimates.model, np.nan)
 
 
@@ -238,8 +243,7 @@ def model_lcb(estimates: Estimates, z: float = Z_ONE_SIDED_95) -> np.ndarray:
   pins the dynamics down and drift apart where the policy leads them away
   from it, so the spread is the model's own epistemic uncertainty.
   """
-  return np.where(np.isfinite(estimates.mean), estimates.model,
-                  np.nan) - z * estimates.model_std
+  return _model_where_ope(estimates) - z * estimates.model_std
 
 
 def pessimistic_min(estimates: Estimates) -> np.ndarray:

@@ -341,10 +341,10 @@ def score_interval(policy: Policy, strategy: str = selection.DEFAULT_STRATEGY
     raise ValueError(f'strategy {strategy!r} has no score interval; choose '
                      f'one of {", ".join(FALLS_BACK_TO_NEAR_DATA)}.')
   both = _both_intervals(policy)
-  if both is not None and strategy == 'model_mean':
-    return both[1]
   if both is None:
     return None
+  if strategy == 'model_mean':
+    return both[1]
   (ope_low, ope_high), (model_low, model_high) = both
   return [min(ope_low, model_low), min(ope_high, model_high)]
 
