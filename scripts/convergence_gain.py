@@ -67,17 +67,11 @@ def table(reports: Sequence[Tuple[str, Mapping[str, Any]]],
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(
       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument('reports', nargs='+', metavar='REPORT.json',
-                      help="sweeps' WORKDIR/report/report.json")
   parser.add_argument('--steps', type=int, default=FIXED_STEPS,
                       help='the fixed-length fit compared (a curve point)')
-  args = parser.parse_args(argv)
+  args, reports = report_json.parse_report_arguments(parser, argv)
   if args.steps <= 0:
     parser.error(f'--steps must be positive, got {args.steps}.')
-  try:
-    reports = report_json.read_named_reports(args.reports)
-  except ValueError as e:
-    parser.error(str(e))
   print('\n'.join(table(reports, args.steps)))
   return 0
 

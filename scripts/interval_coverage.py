@@ -50,16 +50,15 @@ def counts(policies: Sequence[Mapping[str, Any]]
   shares = [calibration['by_algorithm'].get(report_data.ALL),
             default.get('candidates'),
             (default.get('by_algorithm') or {}).get(report_data.ALL)]
-  out = [(s['n_inside'], s['n_policies'],
-          s['n_policies'] * (s['mean_width'] or 0.0)) if s else (0, 0, 0.0)
-         for s in shares]
-  candidates = [p for p in policies
-                if recommendation.v_s0_interval(p) and p.has_ground_truth]
-  return out + [
-      _inside([(p.actual_value, recommendation.value_interval(
-          _without_bootstrap_interval(p))) for p in candidates]),
-      _inside([(p.actual_value, recommendation.model_interval(p))
-               for p in candidates])]
+  candidates = [p for p in policies if recommendation.v_s0_interval(p)]
+  shares += [
+      recommendation.interval_share(candidates, lambda p: (
+          recommendation.value_interval(_without_bootstrap_interval(p)))),
+      recommendation.interval_share(candidates,
+                                    recommendation.model_interval)]
+  return [(s['n_inside'], s['n_policies'],
+           s['n_policies'] * (s['mean_width'] or 0.0)) if s else (0, 0, 0.0)
+          for s in shares]
 
 
 def _without_bootstrap_interval(policy: records.ReportPolicy
@@ -69,13 +68,6 @@ def _without_bootstrap_interval(policy: records.ReportPolicy
   statistics['ope'] = {k: v for k, v in statistics['ope'].items()
                        if k not in ('v_s0_ci', 'v_s0_std')}
   return policy.replace(statistics=statistics)
-
-
-def _inside(rows) -> Tuple[int, int, float]:
-  """(inside, given, summed width) over (actual, interval or None) rows."""
-  rows = [(actual, ci) for actual, ci in rows if ci]
-  return (sum(low <= actual <= high for actual, (low, high) in rows),
-          len(rows), float(sum(high - low for _, (low, high) in rows)))
 
 
 def _cell(inside: int, given: int, width: float) -> str:
@@ -103,13 +95,7 @@ def table(reports: Sequence[Tuple[str, Mapping[str, Any]]]) -> List[str]:
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(
       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument('reports', nargs='+', metavar='REPORT.json',
-                      help="sweeps' WORKDIR/report/report.json")
-  args = parser.parse_args(argv)
-  try:
-    reports = report_json.read_named_reports(args.reports)
-  except ValueError as e:
-    parser.error(str(e))
+  _, reports = report_json.parse_report_arguments(parser, argv)
   print('\n'.join(table(reports)))
   return 0
 

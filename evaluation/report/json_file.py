@@ -12,6 +12,7 @@ other format of the report is drawn from this content (its policies read
 back as records, `records.of_report`).
 """
 
+import argparse
 import datetime
 import json
 import math
@@ -234,3 +235,20 @@ def read_named_reports(paths: Sequence[str]
   """
   return [(os.path.dirname(path) or path, read_report(path))
           for path in paths]
+
+
+def parse_report_arguments(parser: argparse.ArgumentParser, argv=None
+                           ) -> Tuple[argparse.Namespace,
+                                      List[Tuple[str, Dict[str, Any]]]]:
+  """A script's REPORT.json arguments: (its parsed flags, named reports).
+
+  Adds the positional `reports` to `parser`, parses `argv`, and reads each
+  file (`read_named_reports`); an unreadable one is the parser's error.
+  """
+  parser.add_argument('reports', nargs='+', metavar='REPORT.json',
+                      help="sweeps' WORKDIR/report/report.json")
+  args = parser.parse_args(argv)
+  try:
+    return args, read_named_reports(args.reports)
+  except ValueError as e:
+    parser.error(str(e))

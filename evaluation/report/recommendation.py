@@ -459,10 +459,16 @@ def calibration(policies) -> Dict[str, Any]:
                      "and the model's prediction interval for one more "
                      'member'),
         'by_algorithm': _inside_by_group(policies, value_interval),
-        'candidates': _inside_share([
-            (p.actual_value, ci)
-            for p, ci in _with_interval(candidates, value_interval)])}
+        'candidates': interval_share(candidates, value_interval)}
   return out
+
+
+def interval_share(policies, interval) -> Dict[str, Any]:
+  """{n_policies, n_inside, share_inside, mean_width} of `interval` (a
+  policy -> [low, high] or None) over the policies with ground truth and
+  an interval."""
+  return _inside_share([(p.actual_value, ci)
+                        for p, ci in _with_interval(policies, interval)])
 
 
 def _with_interval(policies, interval):
