@@ -54,6 +54,7 @@ def test_prints_the_statistics_and_saves_the_critic(files):
               f'--output={out}', '--num_steps=40', '--hidden_size=16',
               '--batch_size=32', '--eval_every=20')
   assert proc.returncode == 0, proc.stderr
+  assert 'FQE: 100%' in proc.stderr and '40/40' in proc.stderr  # progress
   report = json.loads(proc.stdout)
   assert {'v_s0', 'soft_opc', 'avg_q', 'td_err'} <= set(report)
   assert report['fqe_steps'] == 40 and np.isfinite(report['v_s0'])

@@ -88,6 +88,10 @@ def test_ohs_model_ope_on_every_trained_snapshot(trained, tmp_path):
   proc = subprocess.run([script, *args], capture_output=True, text=True,
                         env=env, timeout=300, check=False)
   assert proc.returncode == 0, proc.stderr[-3000:]
+  # Progress on stderr, stdout left to the JSON: the fit's 60 updates, then
+  # the 4 policies' rollouts, each bar whole at the end.
+  assert 'model fit: 100%' in proc.stderr and '60/60' in proc.stderr
+  assert 'rollouts: 100%' in proc.stderr and '4/4' in proc.stderr
   decoder = json.JSONDecoder()
   text, reports = proc.stdout.strip(), []
   while text:

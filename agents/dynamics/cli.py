@@ -9,7 +9,8 @@ sweep keeps it in WORKDIR/model), rolls every policy out in every member from
 the dataset's initial states, and prints one JSON object per policy: `v_s0`
 (mean over members), `v_s0_std` (their spread: large where the policy leaves
 the data), `member_v_s0`, and the fit's validation log-likelihood. It is the
-model-based twin of `ohs-fqe`; state tasks only.
+model-based twin of `ohs-fqe`; state tasks only. Progress bars of the fit (updates)
+and the rollouts (policies) go to stderr.
 """
 
 import json
@@ -18,6 +19,7 @@ from typing import Sequence
 from absl import flags
 
 from common import cli
+from common import progress
 
 _INT_FIELDS = ('num_members', 'head_size', 'batch_size', 'max_steps',
                'eval_every', 'patience', 'num_starts', 'horizon')
@@ -90,10 +92,14 @@ def main(argv: Sequence[str]) -> int:
   if f.model_seed is not None:
     changes['seed'] = f.model_seed
   config = config_lib.DynamicsConfig(**changes)
-  model = evaluate.fit_or_load(dataset, config, f.model_dir)
-  horizon = config.horizon or evaluate.episode_steps(task)
-  values = evaluate.evaluate_snapshots(model, loaded, dataset, config,
-                                       horizon)
+  with progress.Bars() as bars:
+    model = evaluate.fit_or_load(
+        dataset, config, f.model_dir,
+        on_progress=bars.callback('model fit', 'update'))
+    horizon = config.horizon or evaluate.episode_steps(task)
+    values = evaluate.evaluate_snapshots(
+        model, loaded, dataset, config, horizon,
+        on_progress=bars.callback('rollouts', 'policy'))
   fit = (saving.load_meta(f.model_dir) or {}).get('fit') if f.model_dir else None
   for path, value in zip(paths, values):
     report = dict(value.statistics().to_json(), policy=path,

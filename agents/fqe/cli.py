@@ -7,7 +7,7 @@ Fits a critic for the snapshot's pi_e with the FQEConfig defaults (or
 --paper, or the flags given), prints one JSON object with the statistics
 (`v_s0`, `soft_opc`, `avg_q`, `td_err`, plus `fqe_steps` and paths) and
 saves the critic as OUTPUT/fqe_critic/ with OUTPUT/fqe.json (OUTPUT defaults
-to the snapshot directory).
+to the snapshot directory). A progress bar of the updates goes to stderr.
 """
 
 import json
@@ -16,6 +16,7 @@ from typing import Sequence
 from absl import flags
 
 from common import cli
+from common import progress
 
 # FQEConfig fields a flag may override (None: keep the config's value).
 _INT_FIELDS = ('num_steps', 'hidden_size', 'num_blocks', 'batch_size',
@@ -98,7 +99,10 @@ def main(argv: Sequence[str]) -> int:
         f'--task is {task!r}; evaluate it on a dataset of its own task.')
   dataset = dataset_lib.load_dataset(f.dataset, task)
   config = _config(f, snapshot.meta)
-  result = fqe_run.fitted_q_evaluation(snapshot, dataset, config)
+  with progress.Bars() as bars:
+    result = fqe_run.fitted_q_evaluation(
+        snapshot, dataset, config,
+        on_check=bars.callback('FQE', 'update'))
   output = f.output or f.policy
   critic_path = saving.save_fqe_critic(result, output)
   report = result.statistics.to_json()

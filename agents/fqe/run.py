@@ -300,7 +300,9 @@ def critic_q_fn(critic: networks.Critic, observation_spec,
 
 def fitted_q_evaluation(policy, dataset, config: config_lib.FQEConfig = None,
                         iterator: Optional[Iterator[types.Transition]] = None,
-                        logger: Optional[loggers.Logger] = None) -> FQEResult:
+                        logger: Optional[loggers.Logger] = None,
+                        on_check: Optional[Callable[[int, int], None]] = None
+                        ) -> FQEResult:
   """Fitted Q Evaluation of one policy on a dataset.
 
   Args:
@@ -311,6 +313,7 @@ def fitted_q_evaluation(policy, dataset, config: config_lib.FQEConfig = None,
     iterator: optional source of Transition batches instead of sampling the
       dataset in the graph.
     logger: Acme logger for the training fetches.
+    on_check: as in `run_fqe` (updates done, most updates), for progress.
 
   Returns:
     The FQEResult: critic, final statistics and the curve.
@@ -321,7 +324,7 @@ def fitted_q_evaluation(policy, dataset, config: config_lib.FQEConfig = None,
       the dataset.
   """
   (result,) = run_fqe([policy], dataset, config or config_lib.FQEConfig(),
-                      iterator=iterator, logger=logger)
+                      iterator=iterator, logger=logger, on_check=on_check)
   if result.error is not None:
     raise result.error
   return result
