@@ -53,6 +53,8 @@ class Estimates:
     model: [N] the model-based V(s0) (agents/dynamics), the second
       estimator; NaN where there is none (pixel tasks, --nomodel_ope).
     model_std: [N] the spread of its ensemble members' V(s0).
+    model_members: [N, E] each member's V(s0), NaN-padded (E may be 0: not
+      recorded).
   """
   mean: np.ndarray
   std: np.ndarray
@@ -61,31 +63,35 @@ class Estimates:
   data_distance: np.ndarray
   model: np.ndarray = None
   model_std: np.ndarray = None
+  model_members: np.ndarray = None
 
   def __post_init__(self):
     nan = np.full(self.mean.shape, np.nan)
     for name in ('model', 'model_std'):
       if getattr(self, name) is None:
         object.__setattr__(self, name, nan)
+    if self.model_members is None:
+      object.__setattr__(self, 'model_members', np.zeros([self.mean.size, 0]))
 
   @classmethod
   def of(cls, mean, std=None, replicates=None, orl=None,
-         data_distance=None, model=None, model_std=None) -> 'Estimates':
+         data_distance=None, model=None, model_std=None,
+         model_members=None) -> 'Estimates':
     """Estimates from sequences; a missing field is all NaN (or [N, 0])."""
     mean = np.asarray(mean, dtype=np.float64).reshape(-1)
     nan = np.full(mean.shape, np.nan)
     as_array = lambda x: (nan if x is None else np.asarray(
         [np.nan if v is None else v for v in x], np.float64))
-    replicates = (np.zeros([mean.size, 0])
-                  if replicates is None or not mean.size else
-                  np.asarray(replicates, dtype=np.float64).reshape(
-                      mean.size, -1))
+    as_rows = lambda x: (np.zeros([mean.size, 0]) if x is None or not
+                         mean.size else np.asarray(x, dtype=np.float64)
+                         .reshape(mean.size, -1))
     return cls(mean=mean,
                std=nan if std is None else np.asarray(std, np.float64),
-               replicates=replicates,
+               replicates=as_rows(replicates),
                orl=nan if orl is None else np.asarray(orl, np.float64),
                data_distance=as_array(data_distance),
-               model=as_array(model), model_std=as_array(model_std))
+               model=as_array(model), model_std=as_array(model_std),
+               model_members=as_rows(model_members))
 
 
 def argmax_mean(estimates: Estimates) -> np.ndarray:
@@ -218,15 +224,56 @@ def near_data_lcb(estimates: Estimates,
   return np.where(near, estimates.mean, np.nan)
 
 
+# Below this mean pairwise Spearman correlation of the ensemble members'
+# V(s0) over the policies, the members do not agree on the order and the
+# model-based strategies that fall back do so (`model_usable`; README, "The
+# recommendation").
+MODEL_AGREEMENT_THRESHOLD = 0.5
+
+
+def model_agreement(estimates: Estimates) -> Optional[float]:
+  """How alike the dynamics ensemble's members order the policies.
+
+  The mean over pairs of members of the Spearman correlation between their
+  V(s0) of the policies with an OPE mean and every member's value. Members
+  differ only in initial weights and batches: where the data pins the
+  dynamics down they order policies alike, and where they do not, the
+  mean's order is one draw of theirs. None with fewer than two members or
+  three such policies (an older run records no members' values).
+  """
+  members = estimates.model_members
+  rows = np.isfinite(estimates.mean) & np.all(np.isfinite(members), axis=1)
+  if members.shape[1] < 2 or rows.sum() < 3:
+    return None
+  ranks = scipy_stats.rankdata(members[rows], axis=0)
+  correlation = np.corrcoef(ranks, rowvar=False)
+  pairs = correlation[np.triu_indices(members.shape[1], 1)]
+  pairs = pairs[np.isfinite(pairs)]  # a member constant over the policies
+  return float(pairs.mean()) if pairs.size else 0.0
+
+
+def model_usable(estimates: Estimates) -> bool:
+  """Whether the strategies that fall back may rank by the model.
+
+  Some policy has a model-based V(s0), and the members agree on the order
+  (`model_agreement` at least MODEL_AGREEMENT_THRESHOLD, or not known).
+  """
+  if not np.isfinite(estimates.model).any():
+    return False
+  agreement = model_agreement(estimates)
+  return agreement is None or agreement >= MODEL_AGREEMENT_THRESHOLD
+
+
 def model_mean(estimates: Estimates) -> np.ndarray:
   """The model-based V(s0), the default (see `DEFAULT_STRATEGY`).
 
   NaN where FQE has not finished, so that every strategy ranks the same
-  policies. Where no policy has a model-based V(s0) (pixel tasks, a sweep
-  run with --nomodel_ope) it is `near_data_lcb`, FQE's safeguard on its own;
-  a policy that lacks only its own model estimate scores NaN.
+  policies. Where the model cannot rank (`model_usable`: no policy has a
+  model-based V(s0), as on pixel tasks or with --nomodel_ope, or its
+  members disagree on the order) it is `near_data_lcb`, FQE's safeguard on
+  its own; a policy that lacks only its own model estimate scores NaN.
   """
-  if not np.isfinite(estimates.model).any():
+  if not model_usable(estimates):
     return near_data_lcb(estimates)
   return _model_where_ope(estimates)
 
@@ -253,13 +300,13 @@ def pessimistic_min(estimates: Estimates) -> np.ndarray:
   policies whose actions leave the data (its target extrapolates Q there),
   while the model's rollouts stay within the data's range and shrink toward
   its values. A policy ranks high only if neither estimator doubts it. Where
-  no policy has a model-based V(s0) (pixel tasks, a sweep run with
-  --nomodel_ope) it is `near_data_lcb`, FQE's safeguard on its own; a
-  policy that lacks only its own model estimate scores NaN.
+  the model cannot rank (`model_usable`) it is `near_data_lcb`, FQE's
+  safeguard on its own; a policy that lacks only its own model estimate
+  scores NaN.
   """
-  has_model = np.isfinite(estimates.model)
-  if not has_model.any():
+  if not model_usable(estimates):
     return near_data_lcb(estimates)
+  has_model = np.isfinite(estimates.model)
   return np.where(has_model & np.isfinite(estimates.mean),
                   np.minimum(estimates.mean, estimates.model), np.nan)
 
@@ -304,17 +351,19 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
 # previous default, pessimistic_min (the lower of the two), never picked
 # better than the model alone and picked worse once (the `make demo`
 # report: 0.26 against 0.00, FQE under-estimating the best policy). FQE still
-# gives each policy's interval (`value_interval` holds both) and, without the
-# model, the pick (near_data_lcb: FQE trusted only on the half of the grid
-# nearest the data).
+# gives each policy's interval (`value_interval` holds both) and, without a
+# model that can rank (`model_usable`: none, or members that disagree on the
+# order, a rule added after cheetah_run's `cpu` report broke the first), the
+# pick (near_data_lcb: FQE trusted only on the half of the grid nearest the
+# data).
 DEFAULT_STRATEGY = 'model_mean'
 
 
 # Strategies that rank by the model-based estimate alone: left out of a
 # report without it (pixel tasks, --nomodel_ope), where they rank nothing.
 MODEL_STRATEGIES = ('model_lcb',)
-# Strategies that use the model-based estimate where there is one and are
-# near_data_lcb where no policy has it (the default among them).
+# Strategies that use the model-based estimate where it can rank and are
+# near_data_lcb where it cannot (`model_usable`; the default among them).
 FALLS_BACK_TO_NEAR_DATA = ('model_mean', 'pessimistic_min')
 
 

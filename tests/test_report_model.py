@@ -145,6 +145,37 @@ def test_the_default_ranks_by_the_model(rep):
   assert 'passes over p3' in again['recommendation']['why']
 
 
+def test_members_that_disagree_on_the_order_set_the_model_aside():
+  # Member j of 5 values policy i at (i + j) mod 5: five cyclic shifts of one
+  # order, each pair's Spearman from scipy, their mean below 0.5.
+  policies = _policies()
+  values = [[float((i + j) % 5) for j in range(5)] for i in range(5)]
+  for policy, members in zip(policies, values):
+    policy['statistics']['model'].update(
+        v_s0=float(np.mean(members)), v_s0_std=float(np.std(members, ddof=1)),
+        member_v_s0=members)
+  pairs = [scipy_stats.spearmanr([v[a] for v in values],
+                                 [v[b] for v in values])[0]
+           for a in range(5) for b in range(a + 1, 5)]
+  assert np.mean(pairs) < 0.5
+  rep = report_json.build_report(RUN, policies, num_resamples=20)
+  rec = rep['recommendation']
+  assert rec['model_agreement'] == pytest.approx(np.mean(pairs))
+  # Ranked as without a model: FQE's mean here (no distance, no bootstrap),
+  # so p3 (OPE 20), not the model's highest.
+  assert rec['strategy'] == 'model_mean'
+  assert rec['policy']['policy_id'] == 'p3'
+  assert 'the model-based estimate is set aside' in rec['why']
+  assert f'{np.mean(pairs):.2f}' in rec['why']
+  assert all('score_interval' not in t for t in rec['top_k'])
+  assert all(t['value_interval'] for t in rec['top_k'])
+  strategies = {s['name']: s for s in rep['strategies']}
+  assert strategies['model_mean']['pick']['policy_id'] == 'p3'
+  # The agreeing members of the module's report leave the model in charge.
+  agreeing = report_json.build_report(RUN, _policies(), num_resamples=20)
+  assert agreeing['recommendation']['model_agreement'] == pytest.approx(1.0)
+
+
 # The model's 90% interval over its 5 members: V(s0) +- t(0.95, 4) *
 # sqrt(1 + 1/5) * 0.5 = +- 2.1318 * 1.0954 * 0.5.
 HALF = 2.131847 * 1.2 ** 0.5 * 0.5

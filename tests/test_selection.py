@@ -115,6 +115,48 @@ class StrategyTest(absltest.TestCase):
     self.assertIsNone(selection.pick([]))
     self.assertEqual(selection.pick([NAN, 1.0, 3.0, 3.0]), 2)
 
+  def test_model_agreement_is_the_mean_pairwise_spearman_of_the_members(self):
+    # Members A and B order four policies alike (rho 1); C swaps the top two:
+    # rho(A, C) = 1 - 6 * (1 + 1) / (4 * 15) = 0.8, so the mean is 2.6 / 3.
+    # Policy 4 has no OPE mean, so it does not count (its values would break
+    # the agreement).
+    members = [[1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [3.0, 3.0, 4.0],
+               [4.0, 4.0, 3.0], [0.0, 9.0, -9.0]]
+    agree = selection.Estimates.of(
+        mean=[1.0, 2.0, 3.0, 4.0, NAN], model=np.mean(members, 1),
+        model_members=members)
+    self.assertAlmostEqual(selection.model_agreement(agree), 2.6 / 3)
+    self.assertTrue(selection.model_usable(agree))
+    self.assertScores(selection.model_mean(agree),
+                      [1.0, 2.0, 10 / 3, 11 / 3, NAN])
+    # C reversed: rho(A, C) = rho(B, C) = -1, mean (1 - 1 - 1) / 3 = -1/3,
+    # below the threshold: the default is FQE's near_data_lcb, here the
+    # mean (no distance, no bootstrap spread).
+    members = [[1.0, 1.0, 4.0], [2.0, 2.0, 3.0], [3.0, 3.0, 2.0],
+               [4.0, 4.0, 1.0]]
+    disagree = selection.Estimates.of(
+        mean=[5.0, 1.0, 2.0, 3.0], model=np.mean(members, 1),
+        model_std=np.std(members, 1, ddof=1), model_members=members)
+    self.assertAlmostEqual(selection.model_agreement(disagree), -1 / 3)
+    self.assertFalse(selection.model_usable(disagree))
+    self.assertScores(selection.model_mean(disagree), [5.0, 1.0, 2.0, 3.0])
+    self.assertScores(selection.pessimistic_min(disagree),
+                      [5.0, 1.0, 2.0, 3.0])
+    # model_lcb is asked for by name and ranks by the model regardless:
+    # 7/3 - 1.645 * 0.577 and 8/3 - 1.645 * 0.577 lead 2 - 1.645 * 1.732.
+    self.assertEqual(selection.pick(selection.model_lcb(disagree)), 2)
+    # Not known (no members recorded, one member, too few policies): the
+    # model ranks, as before the rule.
+    for unknown in (
+        selection.Estimates.of(mean=[1.0, 2.0, 3.0], model=[3.0, 2.0, 1.0]),
+        selection.Estimates.of(mean=[1.0, 2.0, 3.0], model=[3.0, 2.0, 1.0],
+                               model_members=[[3.0], [2.0], [1.0]]),
+        selection.Estimates.of(mean=[1.0, 2.0], model=[2.0, 1.0],
+                               model_members=[[2.0, 1.0], [1.0, 2.0]])):
+      self.assertIsNone(selection.model_agreement(unknown))
+      self.assertTrue(selection.model_usable(unknown))
+      self.assertEqual(selection.pick(selection.model_mean(unknown)), 0)
+
   def test_ohs_report_help_names_every_strategy_and_the_default(self):
     import subprocess  # pylint: disable=g-import-not-at-top
     import sys  # pylint: disable=g-import-not-at-top

@@ -71,21 +71,28 @@ def interval_confidence(policies) -> Optional[float]:
 
 def ope_estimates(policies) -> selection.Estimates:
   """What the strategies see of the policies, in the policies' order."""
-  replicates = [[float(v) for v in (
-      p.critic_statistics(critics.OPE).get('v_s0_replicates') or [])
-                 if report_data.is_number(v)] for p in policies]
-  padded = np.full([len(policies), max(map(len, replicates), default=0)],
-                   np.nan)
-  for row, values in zip(padded, replicates):
-    row[:len(values)] = values
   return selection.Estimates.of(
       mean=[p.statistic(critics.OPE, STATISTIC) for p in policies],
       std=[np.nan if v_s0_std(p) is None else v_s0_std(p) for p in policies],
-      replicates=padded,
+      replicates=_padded([
+          p.critic_statistics(critics.OPE).get('v_s0_replicates') or []
+          for p in policies]),
       orl=[p.statistic(critics.ORL, STATISTIC) for p in policies],
       data_distance=[p.data_distance for p in policies],
       model=[p.statistic(critics.MODEL, STATISTIC) for p in policies],
-      model_std=[p.statistic(critics.MODEL, 'v_s0_std') for p in policies])
+      model_std=[p.statistic(critics.MODEL, 'v_s0_std') for p in policies],
+      model_members=_padded([
+          p.critic_statistics(critics.MODEL).get('member_v_s0') or []
+          for p in policies]))
+
+
+def _padded(rows) -> np.ndarray:
+  """[N, max length] of the rows' numbers, NaN-padded."""
+  rows = [[float(v) for v in row if report_data.is_number(v)] for row in rows]
+  out = np.full([len(rows), max(map(len, rows), default=0)], np.nan)
+  for line, values in zip(out, rows):
+    line[:len(values)] = values
+  return out
 
 
 def description(name: str, estimates: selection.Estimates) -> str:
@@ -98,11 +105,21 @@ def description(name: str, estimates: selection.Estimates) -> str:
   text = selection.STRATEGIES[name][1]
   if name == 'rank_consensus' and not np.isfinite(estimates.orl).any():
     text += ' (here the OPE ranks alone: no policy has ORL V(s0))'
-  if (name in FALLS_BACK_TO_NEAR_DATA and
-      not np.isfinite(estimates.model).any()):
+  if name in FALLS_BACK_TO_NEAR_DATA and not selection.model_usable(
+      estimates):
     text = (f'{selection.STRATEGIES["near_data_lcb"][1]} ({name} '
-            'without a model-based estimate: no policy has one)')
+            f'without a model-based estimate: {_model_set_aside(estimates)})')
   return text
+
+
+def _model_set_aside(estimates: selection.Estimates) -> str:
+  """Why the model does not rank: none, or its members disagree."""
+  if not np.isfinite(estimates.model).any():
+    return 'no policy has one'
+  return ('its ensemble members order the policies too differently, mean '
+          'pairwise Spearman '
+          f'{selection.model_agreement(estimates):.2f} against the '
+          f'{selection.MODEL_AGREEMENT_THRESHOLD:g} the README\'s rule asks')
 
 
 def shown_ks(ks: Sequence[int]) -> List[int]:
@@ -200,13 +217,25 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
   return out
 
 
+def _set_aside_clause(strategy, estimates, usable: bool) -> str:
+  """Why near_data_lcb's reason holds where the model might have ranked."""
+  if usable:
+    return ''
+  if not np.isfinite(estimates.model).any():
+    return ' (no policy has a model-based estimate)'
+  if strategy == 'near_data_lcb':
+    return ''
+  return (' (the model-based estimate is set aside: '
+          f'{_model_set_aside(estimates)})')
+
+
 def _why(strategy, policies, estimates, order) -> str:
   """One sentence: why this policy is the recommendation."""
   if strategy is None:
     return ('FQE has not finished for any policy yet, so this is the highest '
             'ORL V(s0), from the learners\' own critics; every strategy '
             'needs FQE\'s estimates.')
-  has_model = np.isfinite(estimates.model).any()
+  has_model = selection.model_usable(estimates)
   if strategy == selection.DEFAULT_STRATEGY and has_model:
     reason = ('the default strategy, by the rule the README gives: on most '
               'reports so far the dynamics model\'s rollouts ranked policies '
@@ -221,8 +250,7 @@ def _why(strategy, policies, estimates, order) -> str:
     reason = ('the default strategy, by the rule the README gives: FQE '
               'over-estimates the policies that act far from the data, so the '
               'pick trusts it only on the half of the policies nearest the '
-              'data' + ('' if has_model else
-                        ' (no policy has a model-based estimate)'))
+              'data' + _set_aside_clause(strategy, estimates, has_model))
   else:
     reason = 'the strategy this report was asked to use'
   near_rule = strategy == 'near_data_lcb' or (
@@ -387,7 +415,8 @@ def recommendation(policies, k: int = 5,
   Returns:
     `critic`, `statistic`, `strategy` (None on the ORL fallback),
     `description`, `fallback`, `why` (one sentence), `confidence` (of the
-    intervals), `policy` (the pick, with `interval`, `v_s0_std`, `score`,
+    intervals), `model_agreement` (`selection.model_agreement`), `policy`
+    (the pick, with `interval`, `v_s0_std`, `score`,
     `fqe_steps`, `converged`), `top_k`, `n_ranked` and `decision`
     (`decision()`); None when no policy has either V(s0).
 
@@ -409,8 +438,9 @@ def recommendation(policies, k: int = 5,
          for r, i in enumerate(order[:k])]
   if (strategy in FALLS_BACK_TO_NEAR_DATA and
       np.isfinite(estimates.model).any()):
-    for entry, i in zip(top, order):  # the decision compares score intervals
-      entry['score_interval'] = score_interval(policies[i], strategy)
+    for entry, i in zip(top, order):
+      if selection.model_usable(estimates):  # the decision compares these
+        entry['score_interval'] = score_interval(policies[i], strategy)
       entry['value_interval'] = value_interval(policies[i])
   settle = decision(top) if strategy else {
       'shortlist': None, 'settled': None, 'command': None,
@@ -422,6 +452,7 @@ def recommendation(policies, k: int = 5,
           'fallback': strategy is None,
           'why': _why(strategy, policies, estimates, order),
           'confidence': interval_confidence(policies),
+          'model_agreement': selection.model_agreement(estimates),
           'policy': top[0], 'top_k': top, 'n_ranked': len(order)}
 
 
