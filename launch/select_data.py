@@ -17,7 +17,9 @@ import numpy as np
 
 from common import critics
 from evaluation import policy_actions
+from evaluation import selection
 from evaluation.active import replay as selection_replay
+from evaluation.report import recommendation
 from evaluation.report import records
 from launch import report_policies
 from launch import results_store
@@ -101,15 +103,18 @@ def prior_estimates(policies: Sequence[records.ReportPolicy]) -> np.ndarray:
   Each policy's model-based V(s0), the score the default recommendation ranks
   by (`evaluation.selection.DEFAULT_STRATEGY`), so the online episodes begin
   at the report's pick; OPE V(s0) for a policy without a model estimate
-  (pixel tasks, --nomodel_ope). Starting from FQE alone would begin at the
+  (pixel tasks, --nomodel_ope), and OPE V(s0) for all when the default sets
+  the model aside (`selection.model_usable`: its members disagree on the
+  order). Starting from FQE alone where the model ranks would begin at the
   policies FQE over-estimates most (a `cpu`-grid walker_walk sweep: A-OPS at
   a mean normalised regret of 0.11 after 50 episodes from FQE's estimates,
   0.03 from the lower of the two, whose offline pick was already the best).
   """
-  ope, model = (np.array([p.statistic(critic, 'v_s0') for p in policies],
-                          np.float64)
-                for critic in (critics.OPE, critics.MODEL))
-  return np.where(np.isfinite(model), model, ope)
+  estimates = recommendation.ope_estimates(policies)
+  if not selection.model_usable(estimates):
+    return estimates.mean
+  return np.where(np.isfinite(estimates.model), estimates.model,
+                  estimates.mean)
 
 
 def replay_policy_set(workdir: str, policies: WorkdirPolicies,

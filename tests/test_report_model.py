@@ -165,7 +165,7 @@ def test_members_that_disagree_on_the_order_set_the_model_aside():
   # so p3 (OPE 20), not the model's highest.
   assert rec['strategy'] == 'model_mean'
   assert rec['policy']['policy_id'] == 'p3'
-  assert 'the model-based estimate is set aside' in rec['why']
+  assert 'with the model-based estimate set aside' in rec['why']
   assert f'{np.mean(pairs):.2f}' in rec['why']
   assert all('score_interval' not in t for t in rec['top_k'])
   assert all(t['value_interval'] for t in rec['top_k'])

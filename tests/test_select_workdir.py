@@ -287,3 +287,11 @@ def test_selection_starts_from_the_default_s_estimate():
   prior = select_data.prior_estimates(
       [policy(30.0, 12.0), policy(10.0, 14.0), policy(8.0)])
   np.testing.assert_allclose(prior, [12.0, 14.0, 8.0])
+  # Members that order the policies in reverse of each other (agreement -1):
+  # the default ranks by FQE, and so does active selection.
+  members = [[1.0, 3.0], [2.0, 2.0], [3.0, 1.0]]
+  disagreeing = [policy(ope, 2.0) for ope in (30.0, 10.0, 8.0)]
+  for p, values in zip(disagreeing, members):
+    p.statistics['model']['member_v_s0'] = values
+  np.testing.assert_allclose(select_data.prior_estimates(disagreeing),
+                             [30.0, 10.0, 8.0])

@@ -107,19 +107,14 @@ def description(name: str, estimates: selection.Estimates) -> str:
     text += ' (here the OPE ranks alone: no policy has ORL V(s0))'
   if name in FALLS_BACK_TO_NEAR_DATA and not selection.model_usable(
       estimates):
-    text = (f'{selection.STRATEGIES["near_data_lcb"][1]} ({name} '
-            f'without a model-based estimate: {_model_set_aside(estimates)})')
+    text = f'{selection.STRATEGIES["near_data_lcb"][1]} ({name} ' + (
+        'without a model-based estimate: no policy has one)'
+        if not np.isfinite(estimates.model).any() else
+        'with the model-based estimate set aside: its ensemble members order '
+        'the policies too differently, mean pairwise Spearman '
+        f'{selection.model_agreement(estimates):.2f} against the '
+        f'{selection.MODEL_AGREEMENT_THRESHOLD:g} the README\'s rule asks)')
   return text
-
-
-def _model_set_aside(estimates: selection.Estimates) -> str:
-  """Why the model does not rank: none, or its members disagree."""
-  if not np.isfinite(estimates.model).any():
-    return 'no policy has one'
-  return ('its ensemble members order the policies too differently, mean '
-          'pairwise Spearman '
-          f'{selection.model_agreement(estimates):.2f} against the '
-          f'{selection.MODEL_AGREEMENT_THRESHOLD:g} the README\'s rule asks')
 
 
 def shown_ks(ks: Sequence[int]) -> List[int]:
@@ -218,15 +213,15 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
 
 
 def _set_aside_clause(strategy, estimates, usable: bool) -> str:
-  """Why near_data_lcb's reason holds where the model might have ranked."""
-  if usable:
+  """near_data_lcb's reason where a model might have ranked: why it did not.
+
+  A strategy that fell back says so in its description already.
+  """
+  if usable or strategy in FALLS_BACK_TO_NEAR_DATA:
     return ''
   if not np.isfinite(estimates.model).any():
     return ' (no policy has a model-based estimate)'
-  if strategy == 'near_data_lcb':
-    return ''
-  return (' (the model-based estimate is set aside: '
-          f'{_model_set_aside(estimates)})')
+  return ''
 
 
 def _why(strategy, policies, estimates, order) -> str:
