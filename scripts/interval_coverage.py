@@ -17,7 +17,6 @@ today's code, so a report written before an interval rule changed is counted
 by the current rule.
 """
 
-import argparse
 import os
 import sys
 from typing import Any, List, Mapping, Sequence, Tuple
@@ -93,11 +92,7 @@ def table(reports: Sequence[Tuple[str, Mapping[str, Any]]]) -> List[str]:
 
 
 def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(
-      description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  _, reports = report_json.parse_report_arguments(parser, argv)
-  print('\n'.join(table(reports)))
-  return 0
+  return report_json.print_report_table(__doc__, table, argv)
 
 
 if __name__ == '__main__':

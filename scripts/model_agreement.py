@@ -15,7 +15,6 @@ regret@1 of `model_mean` ranking by the model alone against the default's
 the policies with today's rule, so a report rendered before it counts alike.
 """
 
-import argparse
 import dataclasses
 import os
 import sys
@@ -92,11 +91,7 @@ def table(reports: Sequence[Tuple[str, Mapping[str, Any]]]) -> List[str]:
 
 
 def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(
-      description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  _, reports = report_json.parse_report_arguments(parser, argv)
-  print('\n'.join(table(reports)))
-  return 0
+  return report_json.print_report_table(__doc__, table, argv)
 
 
 if __name__ == '__main__':

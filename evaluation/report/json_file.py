@@ -18,7 +18,8 @@ import json
 import math
 import numbers
 import os
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import (Any, Callable, Dict, List, Mapping, Optional, Sequence,
+                    Tuple, Union)
 
 from common import critics
 from evaluation import metrics
@@ -252,3 +253,20 @@ def parse_report_arguments(parser: argparse.ArgumentParser, argv=None
     return args, read_named_reports(args.reports)
   except ValueError as e:
     parser.error(str(e))
+
+
+def print_report_table(description: str,
+                       table: Callable[[List[Tuple[str, Dict[str, Any]]]],
+                                       Sequence[str]],
+                       argv=None) -> int:
+  """A report script's whole main: its REPORT.json arguments, one table.
+
+  `description` is the script's --help (its docstring); `table` maps the
+  named reports to Markdown lines, printed.
+  """
+  parser = argparse.ArgumentParser(
+      description=description,
+      formatter_class=argparse.RawDescriptionHelpFormatter)
+  _, reports = parse_report_arguments(parser, argv)
+  print('\n'.join(table(reports)))
+  return 0
