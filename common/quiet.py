@@ -109,6 +109,10 @@ def configure(verbose: bool = False) -> None:
     os.environ['PYTHONWARNINGS'] = 'ignore'
     _state['set_pythonwarnings'] = True
   logging.getLogger('tensorflow').setLevel(logging.ERROR)
+  # matplotlib records the deprecation warnings its own style files raise
+  # under pyparsing 3 and logs each as a WARNING (style/core.py), past the
+  # warning filters: two lines on every report a sweep renders again.
+  logging.getLogger('matplotlib').setLevel(logging.ERROR)
   _install_warning_filters()
   try:
     from absl import logging as absl_logging  # pylint: disable=g-import-not-at-top

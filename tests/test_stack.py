@@ -44,6 +44,23 @@ class StackTest(absltest.TestCase):
     self.assertEqual(level, '3')
     self.assertNotIn('libcudart', child_stderr)
 
+  def test_quiet_leaves_matplotlib_s_style_warnings_out(self):
+    # matplotlib logs the deprecation warnings of its own style files (under
+    # pyparsing 3) as WARNINGs: two lines on every report a finished sweep
+    # rendered again, until quiet raised its logger's level.
+    code = ('import logging; from common import quiet; quiet.configure(); '
+            'from absl import logging as absl_logging; '
+            'absl_logging.use_absl_handler(); '
+            'logging.getLogger("matplotlib.style.core").warning("In x: y"); '
+            'logging.getLogger("launch").warning("kept")')
+    env = {k: v for k, v in os.environ.items() if k != 'OHS_VERBOSE'}
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True,
+                          text=True, env=env, timeout=120, check=True,
+                          cwd=os.path.dirname(os.path.dirname(
+                              os.path.abspath(__file__))))
+    self.assertNotIn('In x: y', proc.stderr)
+    self.assertIn('kept', proc.stderr)  # our own warnings still show
+
   def test_cartpole_swingup_steps(self):
     env = environments.make_environment('cartpole_swingup', seed=0)
     timestep = env.reset()
