@@ -231,6 +231,40 @@ def long_grid() -> Grid:
       bootstrap_replicates=8)
 
 
+def long_wide_grid() -> Grid:
+  """`long`'s schedule with wider networks: 12 policies, 4 cells.
+
+  BC, CRR beta 0.1 and 10, D4PG at hidden 128 with 2 residual blocks and
+  learning rate 1e-3, each snapshotted at 50k, 100k and 150k learner steps;
+  FQE, its bootstrap stage and 100 ground-truth episodes as in `long`. On
+  cheetah_run's 2000-episode dataset `long`'s hidden-64, 1-block policies
+  stay below the data (best 23.95 against its mean discounted return 30.03),
+  while the `cpu` grid's 128-unit, 2-block networks reached 26.7 after 3k
+  steps; every lr-1e-5 policy of `long` was weak on all four of its reports
+  (best 13-20 against 19-66 at 1e-3), so this grid spends the learner time
+  on the width instead. A learner step costs about twice `long`'s.
+
+  Cost with --num_learners=2 --num_fqe=2 --num_actors=2 on cheetah_run's
+  2000 episodes (2M transitions; RESULTS.md), 2026-12-24 on the 2-vCPU
+  machine with model refits and tests beside it: 96 minutes end to end,
+  peak 15.1 GiB PSS (training 81 minutes at 40-135 updates/s per learner,
+  then FQE 8 and its bootstrap 6; ground truth and the model fit beside
+  training). Its 12 policies sit in one FQE batch, so FQE starts when the
+  last cell has trained.
+  """
+  return Grid(
+      name='long_wide',
+      cells=make_cells(
+          algorithms={'bc': {}, 'crr': {'beta': (0.1, 10.0)}, 'd4pg': {}},
+          shared={'hidden_size': (128,), 'num_blocks': (2,),
+                  'learning_rate': (1e-3,)},
+          snapshot_steps=(50_000, 100_000, 150_000)),
+      fqe=CPU_FQE,
+      gt_episodes=100,
+      bootstrap_candidates=8,
+      bootstrap_replicates=8)
+
+
 def tiny_grid() -> Grid:
   """For tests: every algorithm, both CRR betas, small networks, short runs."""
   return Grid(
@@ -299,7 +333,8 @@ def pixels_grid() -> Grid:
 
 
 BUILTIN = {'paper': paper_grid, 'cpu': cpu_grid, 'long': long_grid,
-           'tiny': tiny_grid, 'pixels': pixels_grid}
+           'long_wide': long_wide_grid, 'tiny': tiny_grid,
+           'pixels': pixels_grid}
 
 
 def load_grid(name_or_path: str) -> Grid:

@@ -63,7 +63,7 @@ def test_bad_user_grid_is_one_sentence(tmp_path, content, message):
 
 
 def test_unknown_grid_names_the_builtins():
-  with pytest.raises(grids.GridError, match='paper, cpu, long, tiny, pixels'):
+  with pytest.raises(grids.GridError, match='paper, cpu, long, long_wide, tiny, pixels'):
     grids.load_grid('huge')
 
 
@@ -75,6 +75,21 @@ def test_long_grid_trains_in_the_papers_range_of_learner_steps():
     assert cell.snapshot_steps == (50_000, 100_000, 150_000)
     assert cell.hparams_dict['learning_rate'] in (1e-3, 1e-5)
     assert 'target_update_period' not in cell.hparams_dict  # the paper's 100
+
+
+def test_long_wide_grid_is_long_s_schedule_with_wider_networks():
+  wide, long = grids.load_grid('long_wide'), grids.load_grid('long')
+  assert (len(wide.cells), wide.num_policies) == (4, 12)
+  assert {c.algorithm for c in wide.cells} == {'bc', 'crr', 'd4pg'}
+  for cell in wide.cells:
+    assert cell.snapshot_steps == long.cells[0].snapshot_steps
+    assert {k: cell.hparams_dict[k] for k in (
+        'hidden_size', 'num_blocks', 'learning_rate')} == {
+            'hidden_size': 128, 'num_blocks': 2, 'learning_rate': 1e-3}
+  # Everything but the cells as `long`'s: FQE, its bootstrap, ground truth.
+  assert {k: v for k, v in wide.to_json().items() if k not in (
+      'name', 'cells')} == {k: v for k, v in long.to_json().items() if k not in (
+          'name', 'cells')}
 
 
 def test_lease_expiry_hands_task_out_again(tmp_path):
