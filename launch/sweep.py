@@ -35,9 +35,9 @@ _GRID = flags.DEFINE_string(
     'grid', 'cpu', 'Grid: cpu (64 policies at 1k/3k learner steps, about 30 min), '
     'long (24 policies at 50k/100k/150k steps, the paper\'s range, 2-3 h a '
     'task on 2 cores; resumable), long_wide (long\'s steps, 12 policies of '
-    'hidden 128 x 2 blocks: what cheetah_run needs to beat its data), paper (Table 3, 256 policies), tiny '
-    '(tests), pixels (cartpole_swingup_pixels at CPU size), or a JSON file '
-    '(see launch/grids.py).')
+    'hidden 128 x 2 blocks: what cheetah_run needs to beat its data), paper '
+    '(Table 3, 256 policies), tiny (tests), pixels (cartpole_swingup_pixels '
+    'at CPU size), or a JSON file (see launch/grids.py).')
 _WORKDIR = flags.DEFINE_string(
     'workdir', None, 'Where results, policies, logs and the report go. '
     'Default: ./ohs_workdir/<task>-<grid>.')

@@ -18,14 +18,15 @@ the policies with today's rule, so a report rendered before it counts alike.
 import dataclasses
 import os
 import sys
-from typing import Any, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, List, Mapping, Sequence, Tuple
 
 import numpy as np
-from scipy import stats as scipy_stats
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(
     __file__))))
 # pylint: disable=g-import-not-at-top,wrong-import-position
+from common import numbers
+from evaluation import metrics
 from evaluation import selection
 from evaluation.report import json_file as report_json
 from evaluation.report import recommendation
@@ -33,41 +34,38 @@ from evaluation.report import records
 # pylint: enable=g-import-not-at-top,wrong-import-position
 
 
-def _spearman(x, y) -> Optional[float]:
-  keep = np.isfinite(x) & np.isfinite(y)
-  if keep.sum() < 3:
-    return None
-  return float(scipy_stats.spearmanr(np.asarray(x)[keep],
-                                     np.asarray(y)[keep])[0])
-
-
-def _regret(score, actual) -> Optional[float]:
-  i = selection.pick(score)
-  best = np.nanmax(actual) if np.isfinite(actual).any() else np.nan
-  if i is None or not best > 0 or not np.isfinite(actual[i]):
-    return None
-  return float((best - actual[i]) / best)
-
-
 def row(report: Mapping[str, Any]) -> Mapping[str, Any]:
   """The report's numbers (None where it lacks them)."""
   policies = records.of_report(report)
   estimates = recommendation.ope_estimates(policies)
-  actual = np.array([p.actual_value if p.has_ground_truth else np.nan
-                     for p in policies])
+  # Estimates and scores over every policy, as the report ranks them; the
+  # metrics over those with ground truth.
+  truth = np.array([p.has_ground_truth for p in policies], bool)
+  actual = np.array([p.actual_value for p in policies], np.float64)[truth]
+
+  def spearman(statistic):
+    statistic = np.asarray(statistic, np.float64)[truth]
+    keep = np.isfinite(statistic)
+    return numbers.finite_or_none(metrics.spearman(statistic[keep],
+                                                   actual[keep]))
+
+  def regret(score):
+    return numbers.finite_or_none(metrics.normalized_regret_at_k(
+        np.asarray(score)[truth], actual, 1)) if actual.size else None
+
   members = estimates.model_members
-  singles = [_spearman(members[:, j], actual) for j in range(members.shape[1])]
-  singles = [s for s in singles if s is not None]
+  singles = [s for s in (spearman(members[:, j])
+                         for j in range(members.shape[1])) if s is not None]
   model_alone = dataclasses.replace(estimates, model_members=np.zeros(
       [len(policies), 0]))  # no members known: the model always ranks
   return {
       'agreement': selection.model_agreement(estimates),
       'members': (min(singles), max(singles)) if singles else None,
-      'model': _spearman(estimates.model, actual),
-      'fqe': _spearman(estimates.mean, actual),
-      'model_alone': _regret(selection.model_mean(model_alone), actual),
-      'default': _regret(selection.scores(selection.DEFAULT_STRATEGY,
-                                          estimates), actual),
+      'model': spearman(estimates.model),
+      'fqe': spearman(estimates.mean),
+      'model_alone': regret(selection.model_mean(model_alone)),
+      'default': regret(selection.scores(selection.DEFAULT_STRATEGY,
+                                         estimates)),
       'usable': selection.model_usable(estimates),
   }
 

@@ -212,18 +212,6 @@ def strategies(policies, ks: Sequence[int] = metrics.DEFAULT_K,
   return out
 
 
-def _set_aside_clause(strategy, estimates, usable: bool) -> str:
-  """near_data_lcb's reason where a model might have ranked: why it did not.
-
-  A strategy that fell back says so in its description already.
-  """
-  if usable or strategy in FALLS_BACK_TO_NEAR_DATA:
-    return ''
-  if not np.isfinite(estimates.model).any():
-    return ' (no policy has a model-based estimate)'
-  return ''
-
-
 def _why(strategy, policies, estimates, order) -> str:
   """One sentence: why this policy is the recommendation."""
   if strategy is None:
@@ -245,7 +233,9 @@ def _why(strategy, policies, estimates, order) -> str:
     reason = ('the default strategy, by the rule the README gives: FQE '
               'over-estimates the policies that act far from the data, so the '
               'pick trusts it only on the half of the policies nearest the '
-              'data' + _set_aside_clause(strategy, estimates, has_model))
+              'data' + ('' if strategy in FALLS_BACK_TO_NEAR_DATA or
+                        np.isfinite(estimates.model).any() else
+                        ' (no policy has a model-based estimate)'))
   else:
     reason = 'the strategy this report was asked to use'
   near_rule = strategy == 'near_data_lcb' or (
@@ -433,8 +423,9 @@ def recommendation(policies, k: int = 5,
          for r, i in enumerate(order[:k])]
   if (strategy in FALLS_BACK_TO_NEAR_DATA and
       np.isfinite(estimates.model).any()):
+    usable = selection.model_usable(estimates)
     for entry, i in zip(top, order):
-      if selection.model_usable(estimates):  # the decision compares these
+      if usable:  # the decision compares the score intervals
         entry['score_interval'] = score_interval(policies[i], strategy)
       entry['value_interval'] = value_interval(policies[i])
   settle = decision(top) if strategy else {
