@@ -10,6 +10,7 @@ stage; stdout stays free for the tools' JSON.
 """
 
 import sys
+import time
 from typing import Callable, Dict
 
 
@@ -21,7 +22,13 @@ class Bars:
     self._bars: Dict[str, object] = {}
 
   def callback(self, desc: str, unit: str) -> Callable[[int, int], None]:
-    """on_progress(done, total) that moves the bar `desc` to `done`."""
+    """on_progress(done, total) that moves the bar `desc` to `done`.
+
+    The bar appears at the first call (a stage that does not run, such as a
+    fit loaded from disk, shows none), timed from now, so its rate counts the
+    work before that call too.
+    """
+    started = time.time()
 
     def on_progress(done: int, total: int) -> None:
       bar = self._bars.get(desc)
@@ -30,6 +37,7 @@ class Bars:
         bar = self._bars[desc] = tqdm.tqdm(
             total=total, unit=unit, desc=desc, file=self._file,
             dynamic_ncols=True)
+        bar.start_t = started
       bar.total = total
       bar.update(done - bar.n)
 

@@ -2,6 +2,7 @@
 early ends whole."""
 
 import io
+import time
 
 from common import progress
 
@@ -43,3 +44,16 @@ def test_bars_are_separate_and_left_as_they_were_on_error():
   text = out.getvalue()
   assert 'fit: 100%' in text and '10/10' in text
   assert '1/4' in text and '4/4' not in text
+
+
+def test_rate_counts_the_work_before_the_first_call():
+  # One rollout graph of 2 policies reports once, at its end: the bar is
+  # timed from the callback's creation, not from that report.
+  out = io.StringIO()
+  with progress.Bars(file=out) as bars:
+    rollouts = bars.callback('rollouts', 'policy')
+    time.sleep(0.5)
+    rollouts(2, 2)
+  last = _frames(out.getvalue())[-1]
+  rate = float(last.split(',')[-1].split('policy/s')[0].strip().rstrip('s'))
+  assert rate < 10.0, last  # 2 policies in at least 0.5 s
