@@ -162,10 +162,14 @@ class ResultsStore:
       return True
     if new_run:
       return False
+    held = json.loads(rows[0]['value'])
+    given = json.loads(json.dumps(config))
+    differ = sorted(k for k in set(held) | set(given)
+                    if held.get(k) != given.get(k))
     raise WorkdirConfigError(
         f'The workdir {os.path.dirname(os.path.abspath(self._path))} holds a '
-        'different run (other task, dataset or grid); use another --workdir, '
-        'or pass --new_run to discard its results.')
+        f'different run (it differs in {", ".join(differ)}); use another '
+        '--workdir, or pass --new_run to discard its results.')
 
   def run_config(self) -> Optional[Dict[str, Any]]:
     rows = self._query("SELECT value FROM run WHERE key='config'")

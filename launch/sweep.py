@@ -83,6 +83,11 @@ _POLICIES = flags.DEFINE_string(
     'tasks only.')
 _NEW_RUN = flags.DEFINE_bool(
     'new_run', False, 'Discard a different run found in the workdir.')
+_SEED = flags.DEFINE_integer(
+    'seed', 0,
+    'Base seed of the learners, FQE and the dynamics model: another seed on '
+    'the same grid and dataset draws the grid\'s policies again (part of the '
+    'run, so a workdir resumes only with the seed it began with).')
 _MODEL_OPE = flags.DEFINE_bool(
     'model_ope', True,
     'Also estimate every policy\'s V(s0) by rolling it out in an ensemble of '
@@ -534,7 +539,7 @@ def main(argv):
       gt_episodes=_GT_EPISODES.value, lease_seconds=_LEASE.value,
       fqe_batch_size=_FQE_BATCH.value, new_run=_NEW_RUN.value,
       policies_dir=_POLICIES.value, model_ope=_MODEL_OPE.value,
-      evaluation_niceness=(_EVALUATION_NICENESS.value
+      seed=_SEED.value, evaluation_niceness=(_EVALUATION_NICENESS.value
                            if launch_type == 'local_mp' else 0))
   if not 0 <= _EVALUATION_NICENESS.value <= 19:
     raise ValueError(f'--evaluation_niceness={_EVALUATION_NICENESS.value}: '

@@ -167,6 +167,19 @@ def test_restart_keeps_done_and_refuses_other_config(tmp_path):
   assert store.tasks() == []
 
 
+def test_another_run_is_refused_naming_what_differs(tmp_path):
+  store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'))
+  run = {'task': 't', 'grid': {'name': 'cpu', 'cells': [1, 2]}, 'seed': 0}
+  store.init_run(run)
+  assert store.init_run(json.loads(json.dumps(run)))  # the same run again
+  with pytest.raises(results_store.WorkdirConfigError,
+                     match=r'\(it differs in seed\);.*--new_run'):
+    store.init_run(dict(run, seed=1))  # `ohs-sweep --seed=1` on it
+  with pytest.raises(results_store.WorkdirConfigError,
+                     match=r'\(it differs in grid, task\)'):
+    store.init_run(dict(run, task='u', grid={'name': 'cpu', 'cells': [1]}))
+
+
 def test_report_policies_joins_statistics_and_ground_truth(tmp_path):
   store = results_store.ResultsStore(str(tmp_path / 'r.sqlite'))
   store.init_run({})
