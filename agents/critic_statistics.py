@@ -86,11 +86,14 @@ class ModelMembers:
     member_v_s0: [E] each member's V(s0).
     horizon: rollout steps.
     num_starts: start states.
+    rollout_noise: the share of the members' predicted spread the rollouts
+      sampled (None: recorded before it was, when they sampled all of it).
   """
   v_s0_std: float
   member_v_s0: List[float]
   horizon: int
   num_starts: int
+  rollout_noise: Optional[float] = None
 
 
 # The optional groups, in their JSON order after the four statistics:
@@ -103,6 +106,12 @@ _GROUPS = (('replicates', Replicates, 'num_replicates'),
 
 def _group_keys(group_type) -> List[str]:
   return [f.name for f in dataclasses.fields(group_type)]
+
+
+def _optional_keys(group_type) -> List[str]:
+  """A group's keys with a default: added later, absent from older rows."""
+  return [f.name for f in dataclasses.fields(group_type)
+          if f.default is not dataclasses.MISSING]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,8 +207,10 @@ class CriticStatistics:
     groups = {}
     for name, group_type, marker in _GROUPS:
       keys = _group_keys(group_type)
+      optional = _optional_keys(group_type)
       if marker in obj:
-        groups[name] = group_type(**{key: obj[key] for key in keys})
+        groups[name] = group_type(**{key: obj[key] for key in keys
+                                     if key in obj or key not in optional})
         known.update(keys)
     unknown = sorted(set(obj) - known)
     if unknown:
@@ -216,8 +227,11 @@ class CriticStatistics:
 
 
 def _group_json(group) -> Dict[str, Any]:
+  """The group's keys; an optional one only when set."""
+  optional = _optional_keys(type(group))
   return {f.name: copy.deepcopy(getattr(group, f.name))
-          for f in dataclasses.fields(group)}
+          for f in dataclasses.fields(group)
+          if f.name not in optional or getattr(group, f.name) is not None}
 
 
 @dataclasses.dataclass(frozen=True)

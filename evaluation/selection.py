@@ -225,8 +225,8 @@ def near_data_lcb(estimates: Estimates,
 
 
 # Below this mean pairwise Spearman correlation of the ensemble members'
-# V(s0) over the policies, the members do not agree on the order and the
-# model-based strategies that fall back do so (`model_usable`; README, "The
+# V(s0) over the policies, the members do not agree on the order and
+# `model_mean`, the model alone, falls back (`model_usable`; README, "The
 # recommendation").
 MODEL_AGREEMENT_THRESHOLD = 0.5
 
@@ -264,6 +264,20 @@ def model_usable(estimates: Estimates) -> bool:
   return agreement is None or agreement >= MODEL_AGREEMENT_THRESHOLD
 
 
+def model_ranks(name: str, estimates: Estimates) -> bool:
+  """Whether strategy `name` (of FALLS_BACK_TO_NEAR_DATA) ranks by the model
+  here rather than by `near_data_lcb`.
+
+  `pessimistic_min` does wherever some policy has a model-based V(s0): the
+  minimum needs no further guard, since FQE caps a model that over-estimates
+  and a model that under-estimates only passes a policy over. `model_mean`,
+  the model alone, also needs its members to agree (`model_usable`).
+  """
+  if name == 'model_mean':
+    return model_usable(estimates)
+  return bool(np.isfinite(estimates.model).any())
+
+
 def model_mean(estimates: Estimates) -> np.ndarray:
   """The model-based V(s0), the default (see `DEFAULT_STRATEGY`).
 
@@ -299,12 +313,13 @@ def pessimistic_min(estimates: Estimates) -> np.ndarray:
   FQE and the dynamics model fail differently: FQE over-estimates the
   policies whose actions leave the data (its target extrapolates Q there),
   while the model's rollouts stay within the data's range and shrink toward
-  its values. A policy ranks high only if neither estimator doubts it. Where
-  the model cannot rank (`model_usable`) it is `near_data_lcb`, FQE's
-  safeguard on its own; a policy that lacks only its own model estimate
-  scores NaN.
+  its values (with sampled rollouts; mean rollouts over-estimate poor
+  policies near the data instead). A policy ranks high only if neither
+  estimator doubts it. Without any model-based estimate (pixel tasks,
+  --nomodel_ope) it is `near_data_lcb`, FQE's safeguard on its own; a policy
+  that lacks only its own model estimate scores NaN.
   """
-  if not model_usable(estimates):
+  if not model_ranks('pessimistic_min', estimates):
     return near_data_lcb(estimates)
   has_model = np.isfinite(estimates.model)
   return np.where(has_model & np.isfinite(estimates.mean),
@@ -345,25 +360,25 @@ STRATEGIES: Dict[str, Tuple[Strategy, str]] = {
 
 # The strategy the report recommends by. Chosen by a rule written down before
 # it was scored on the report it is judged by next (README, "The
-# recommendation"): rank by the estimator that ranks better wherever both
-# were measured. On all six reports with both estimators the model's V(s0)
-# Spearman was at least FQE's (0.55-0.94 against 0.15-0.53), and the
-# previous default, pessimistic_min (the lower of the two), never picked
-# better than the model alone and picked worse once (the `make demo`
-# report: 0.26 against 0.00, FQE under-estimating the best policy). FQE still
-# gives each policy's interval (`value_interval` holds both) and, without a
-# model that can rank (`model_usable`: none, or members that disagree on the
-# order, a rule added after cheetah_run's `cpu` report broke the first), the
-# pick (near_data_lcb: FQE trusted only on the half of the grid nearest the
-# data).
-DEFAULT_STRATEGY = 'model_mean'
+# recommendation"). Third rule (2026-12-24, with the model's mean rollouts,
+# `agents.dynamics.DynamicsConfig.rollout_noise`): the lower of the two
+# estimators. Mean rollouts rank better than sampled ones on all four
+# reports kept on disk (V(s0) Spearman 0.74-0.94 against 0.21-0.84), but
+# over-estimate the poor policies that act like the data (cheetah_run `cpu`:
+# a BC policy worth 8.2 at 31.0), which FQE does not; FQE over-estimates the
+# policies far from the data, which the model does not. The rules before:
+# the model alone (`model_mean`), then the model alone only when its
+# members agree. FQE still gives each policy's interval (`value_interval`
+# holds both) and, without any model-based estimate, the pick
+# (near_data_lcb: FQE trusted only on the half of the grid nearest the data).
+DEFAULT_STRATEGY = 'pessimistic_min'
 
 
 # Strategies that rank by the model-based estimate alone: left out of a
 # report without it (pixel tasks, --nomodel_ope), where they rank nothing.
 MODEL_STRATEGIES = ('model_lcb',)
 # Strategies that use the model-based estimate where it can rank and are
-# near_data_lcb where it cannot (`model_usable`; the default among them).
+# near_data_lcb where it cannot (`model_ranks`; the default among them).
 FALLS_BACK_TO_NEAR_DATA = ('model_mean', 'pessimistic_min')
 
 

@@ -451,17 +451,33 @@ def queue_model(store: results_store.ResultsStore, workdir: str,
 
   A workdir from before the model-based estimator (or one whose sweep ran
   without it) gets them when it resumes; a finished one then has work again.
-  Nothing to do without `model_config`.
+  One whose rollouts ran with other rollout settings (an older default:
+  `DynamicsConfig.rollout_noise`) gets every rollout again, from the model
+  it keeps. Nothing to do without `model_config`.
 
   Returns:
-    How many tasks were added.
+    How many tasks were added or queued again.
   """
+  from agents.dynamics import config as dynamics_config  # pylint: disable=g-import-not-at-top
   if model_config is None:
     return 0
   added = int(store.add_task(MODEL_TASK_ID, task_kinds.MODEL,
                              task_kinds.ModelPayload(
                                  os.path.join(workdir, 'model'),
                                  dict(model_config)).to_json()))
+  held = dynamics_config.DynamicsConfig.from_json(
+      store.task(MODEL_TASK_ID)['payload']['config'])
+  wanted = dynamics_config.DynamicsConfig.from_json(model_config)
+  if held.rollout_json() != wanted.rollout_json():
+    logging.info('The model\'s rollout settings changed from %s to %s; every '
+                 'policy is rolled out again.', held.rollout_json(),
+                 wanted.rollout_json())
+    store.requeue(MODEL_TASK_ID, task_kinds.ModelPayload(
+        os.path.join(workdir, 'model'),
+        held.with_rollouts_of(wanted).to_json()).to_json())
+    added += 1
+    for task in store.tasks(task_kinds.MODEL_OPE):
+      added += store.requeue(task['task_id'])
   for policy in report_policies.from_store(store):
     added += store.add_task(
         f'{task_kinds.MODEL_OPE}/{policy.policy_id}', task_kinds.MODEL_OPE,

@@ -410,6 +410,10 @@ class ModelWorker(_DatasetWorker):
       self._model = evaluate.fit_or_load(self._dataset, config,
                                          self._model_dir(),
                                          on_progress=self._report_progress)
+      # A model kept from before the sweep's rollout settings changed
+      # (`coordinator.queue_model` queued its rollouts again) takes them.
+      saving.record_rollout_settings(self._model_dir(), config)
+      self._rollout = None
       self._coordinator.report_model_fit(
           self._name, task.task_id,
           saving.load_meta(self._model_dir())['fit'])

@@ -17,8 +17,8 @@ _STRATEGY = flags.DEFINE_string(
     'Selection strategy of the recommendation: argmax_mean (the paper\'s), '
     'lower_confidence_bound, replicate_quantile, rank_consensus, '
     'near_data_lcb, model_mean, model_lcb or pessimistic_min (default: '
-    'evaluation.selection.DEFAULT_STRATEGY, model_mean, near_data_lcb without '
-    'model estimates; the README says why).')
+    'evaluation.selection.DEFAULT_STRATEGY, pessimistic_min, near_data_lcb '
+    'without model estimates; the README says why).')
 
 
 def main(argv):

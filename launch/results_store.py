@@ -348,6 +348,19 @@ class ResultsStore:
       return []
     return [dict(r) for r in rows]
 
+  def requeue(self, task_id: str,
+              payload: Optional[Mapping[str, Any]] = None) -> bool:
+    """Makes a task pending again as if new (its runs and error cleared),
+    with `payload` in place of its own when given; False if there is none."""
+    with self._transaction() as db:
+      if payload is not None:
+        db.execute('UPDATE tasks SET payload=? WHERE task_id=?',
+                   (json.dumps(payload), task_id))
+      return db.execute(
+          'UPDATE tasks SET status=?, worker=NULL, lease_expires=NULL, '
+          'runs=0, error=NULL, started=NULL, finished=NULL WHERE task_id=?',
+          (PENDING, task_id)).rowcount == 1
+
   def complete(self, task_id: str) -> None:
     with self._transaction() as db:
       db.execute(

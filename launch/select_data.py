@@ -100,21 +100,20 @@ def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
 def prior_estimates(policies: Sequence[records.ReportPolicy]) -> np.ndarray:
   """[P] what active selection starts from: the default's estimate.
 
-  Each policy's model-based V(s0), the score the default recommendation ranks
-  by (`evaluation.selection.DEFAULT_STRATEGY`), so the online episodes begin
-  at the report's pick; OPE V(s0) for a policy without a model estimate
-  (pixel tasks, --nomodel_ope), and OPE V(s0) for all when the default sets
-  the model aside (`selection.model_usable`: its members disagree on the
-  order). Starting from FQE alone where the model ranks would begin at the
-  policies FQE over-estimates most (a `cpu`-grid walker_walk sweep: A-OPS at
-  a mean normalised regret of 0.11 after 50 episodes from FQE's estimates,
-  0.03 from the lower of the two, whose offline pick was already the best).
+  Each policy's score under the default recommendation
+  (`evaluation.selection.DEFAULT_STRATEGY`, the lower of its OPE and
+  model-based V(s0)), so the online episodes begin at the report's pick; OPE
+  V(s0) for a policy without a model estimate (pixel tasks, --nomodel_ope).
+  Starting from FQE alone where there is a model would begin at the policies
+  FQE over-estimates most (a `cpu`-grid walker_walk sweep: A-OPS at a mean
+  normalised regret of 0.11 after 50 episodes from FQE's estimates, 0.03 from
+  the lower of the two, whose offline pick was already the best).
   """
   estimates = recommendation.ope_estimates(policies)
-  if not selection.model_usable(estimates):
+  if not selection.model_ranks(selection.DEFAULT_STRATEGY, estimates):
     return estimates.mean
-  return np.where(np.isfinite(estimates.model), estimates.model,
-                  estimates.mean)
+  return np.where(np.isfinite(estimates.model),
+                  np.minimum(estimates.mean, estimates.model), estimates.mean)
 
 
 def replay_policy_set(workdir: str, policies: WorkdirPolicies,

@@ -7,11 +7,11 @@ For each report with the model-based estimator (a sweep's
 `report/report.json`), prints in Markdown the members' agreement
 (`evaluation.selection.model_agreement`: the mean pairwise Spearman
 correlation of their V(s0) over the policies; below
-`MODEL_AGREEMENT_THRESHOLD` the default sets the model aside), with ground
+`MODEL_AGREEMENT_THRESHOLD` `model_mean` sets the model aside), with ground
 truth the range of the single members' Spearman against the actual values,
 the Spearman of the model's mean and of FQE's V(s0), and the normalised
-regret@1 of `model_mean` ranking by the model alone against the default's
-(the model set aside where the members disagree). Scores are recomputed from
+regret@1 of the model alone against the default's (marked where the default
+sets the model aside). Scores are recomputed from
 the policies with today's rule, so a report rendered before it counts alike.
 """
 
@@ -66,7 +66,7 @@ def row(report: Mapping[str, Any]) -> Mapping[str, Any]:
       'model_alone': regret(selection.model_mean(model_alone)),
       'default': regret(selection.scores(selection.DEFAULT_STRATEGY,
                                          estimates)),
-      'usable': selection.model_usable(estimates),
+      'usable': selection.model_ranks(selection.DEFAULT_STRATEGY, estimates),
   }
 
 

@@ -1,5 +1,6 @@
 """CriticStatistics: the stored dict, key for key and in order, and back."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -72,6 +73,18 @@ def test_the_model_and_the_replicates_each_give_v_s0_std():
   assert _screen().v_s0_std is None and _screen().fqe_steps == 200
   with pytest.raises(ValueError, match='not both'):
     model.replace(replicates=_screen().replicates)
+
+
+def test_model_rows_from_before_rollout_noise_read_and_write_unchanged():
+  older = {'v_s0': 2.0, 'v_s0_std': 0.5, 'member_v_s0': [1.5, 2.5],
+           'horizon': 50, 'num_starts': 4}
+  record = cs.CriticStatistics.from_json(older)
+  assert record.model.rollout_noise is None
+  assert record.to_json() == older
+  today = record.replace(model=dataclasses.replace(record.model,
+                                                   rollout_noise=0.0))
+  assert today.to_json() == dict(older, rollout_noise=0.0)
+  assert cs.CriticStatistics.from_json(today.to_json()) == today
 
 
 def test_a_key_no_field_reads_is_refused():

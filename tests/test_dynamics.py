@@ -96,6 +96,55 @@ def test_linear_system_values_match_the_closed_form(linear_fit):
 
 
 @pytest.mark.heavy
+def test_mean_rollouts_do_not_depend_on_the_seed_sampled_ones_do(linear_fit):
+  _, dataset, _, model = linear_fit
+  starts = dynamics.start_states(dataset.episodes.initial_observations, 20)
+  policies = [linear_policy(g) for g in GAINS[:2]]
+
+  def members(seed, noise):
+    values = dynamics.model_values(model.ensemble, policies, starts, 40, GAMMA,
+                                   seed=seed, noise_scale=noise)
+    assert all(v.rollout_noise == noise for v in values)
+    return np.array([v.member_v_s0 for v in values])
+
+  np.testing.assert_array_equal(members(0, 0.0), members(7, 0.0))
+  sampled = np.abs(members(0, 1.0) - members(7, 1.0))
+  assert sampled.max() > 1e-4  # each draw its own noise
+  assert dynamics.model_values(model.ensemble, policies, starts, 40,
+                               GAMMA)[0].rollout_noise == 0.0  # the default
+
+
+def test_rollout_noise_defaults_to_mean_rollouts_and_older_configs_sampled():
+  config = dynamics.DynamicsConfig(num_members=3)
+  assert config.rollout_noise == 0.0
+  assert dynamics.DynamicsConfig.from_json(config.to_json()) == config
+  older = {k: v for k, v in config.to_json().items() if k != 'rollout_noise'}
+  assert dynamics.DynamicsConfig.from_json(older).rollout_noise == 1.0
+  assert 'rollout_noise' in config.rollout_json()
+  assert 'rollout_noise' not in config.training_json()
+  with pytest.raises(dynamics.DynamicsConfigError, match='rollout_noise'):
+    dynamics.DynamicsConfig(rollout_noise=-1)
+
+
+@pytest.mark.heavy
+def test_a_kept_model_takes_new_rollout_settings_not_new_training_ones(
+    linear_fit, tmp_path):
+  _, dataset, config, model = linear_fit
+  path = str(tmp_path / 'model')
+  saving.save_model(path, model, dataset)
+  assert not saving.record_rollout_settings(path, config)  # nothing new
+  wider = dynamics.DynamicsConfig(**dict(config.to_json(), num_starts=7,
+                                         rollout_noise=0.5))
+  assert saving.record_rollout_settings(path, wider)
+  saved = dynamics.DynamicsConfig.from_json(saving.load_meta(path)['config'])
+  assert saved == wider
+  assert saving.load_model_if_matches(path, wider, dataset) is not None
+  with pytest.raises(ValueError, match='fit it again'):
+    saving.record_rollout_settings(path, dynamics.DynamicsConfig(
+        **dict(config.to_json(), seed=5)))
+
+
+@pytest.mark.heavy
 def test_validation_likelihood_rises_and_the_best_weights_are_kept(linear_fit):
   _, _, config, model = linear_fit
   curve = np.array([c['validation_log_likelihood'] for c in model.curve])

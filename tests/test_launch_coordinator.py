@@ -814,6 +814,41 @@ def test_a_finished_sweep_from_before_the_model_gets_its_model_tasks(tmp_path):
                                      MODEL_CONFIG) == 0
 
 
+def test_rollouts_of_older_rollout_settings_are_redone_from_the_kept_model(
+    tmp_path):
+  # A finished sweep whose model task predates rollout_noise (it sampled).
+  c, _, _ = _coordinator(tmp_path, model_config=MODEL_CONFIG)
+  _finish_non_model_work(c)
+  (fit,) = c.request('m', ['model', 'model_ope'], limit=8)['tasks']
+  c.report_model_fit('m', fit['task_id'], {'steps': 10})
+  for t in c.request('m', ['model', 'model_ope'], limit=8)['tasks']:
+    c.report_model_values('m', t['task_id'], t['payload']['policy_id'],
+                          _model_values(1.0, 0.0, [1.0]))
+  assert c.is_finished()
+  # Today's settings: mean rollouts. The fit is queued again (to load the
+  # kept model and take the new settings), then every rollout.
+  today = dict(MODEL_CONFIG, rollout_noise=0.0)
+  c2, _, _ = _coordinator(tmp_path, model_config=today)
+  assert c2.counts()['model'] == {'pending': 1}
+  assert c2.counts()['model_ope'] == {'pending': 4}
+  (fit,) = c2._store.tasks('model')
+  config = json.loads(fit['payload'])['config']
+  assert config['rollout_noise'] == 0.0 and config['num_members'] == 2
+  assert all(t['runs'] == 0 for t in c2._store.tasks('model_ope'))
+  (fit,) = c2.request('m', ['model', 'model_ope'], limit=8)['tasks']
+  c2.report_model_fit('m', fit['task_id'], {'steps': 10})
+  rollouts = c2.request('m', ['model', 'model_ope'], limit=8)['tasks']
+  assert len(rollouts) == 4
+  for t in rollouts:
+    c2.report_model_values('m', t['task_id'], t['payload']['policy_id'],
+                           _model_values(3.0, 0.5, [2.5, 3.5]))
+  assert c2.is_finished()
+  policies = report_policies.from_store(c2._store)
+  assert [p.statistics['model']['v_s0'] for p in policies] == [3.0] * 4
+  # The same settings again redo nothing.
+  assert coordinator_lib.queue_model(c2._store, str(tmp_path), today) == 0
+
+
 def test_a_leased_task_becomes_its_record_and_back():
   """Task.from_lease reads each kind's payload as the coordinator stored it;
   a key an earlier version stored and this one no longer knows is left out,

@@ -496,7 +496,7 @@ class StrategiesReportTest(absltest.TestCase):
   def test_recommendation_uses_the_default_strategy_with_its_interval(self):
     rec = self.rep['recommendation']
     self.assertEqual((rec['strategy'], rec['fallback'], rec['confidence']),
-                     ('model_mean', False, 0.9))  # no model: near_data_lcb
+                     ('pessimistic_min', False, 0.9))  # no model: near_data_lcb
     self.assertEqual(rec['policy']['policy_id'], 'c')
     self.assertEqual(rec['policy']['interval'], [7.5, 9.0])
     self.assertEqual(rec['policy']['v_s0_std'], 0.5)
@@ -569,8 +569,8 @@ class StrategiesReportTest(absltest.TestCase):
                      ('False', 'c'))
     self.assertEqual(rows[('near_data_lcb', 'all')]['recommended'], 'False')
     self.assertEqual(rows[('pessimistic_min', 'all')]['recommended'],
-                     'False')
-    self.assertEqual(rows[('model_mean', 'all')]['recommended'], 'True')
+                     'True')
+    self.assertEqual(rows[('model_mean', 'all')]['recommended'], 'False')
     self.assertAlmostEqual(float(row['normalized_regret_at_1']), 0.2)
     self.assertEqual(float(row['pick_interval_low']), 7.5)
     with open(paths['policies_csv']) as f:

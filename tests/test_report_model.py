@@ -90,7 +90,7 @@ def test_bad_model_statistics_are_refused_by_the_schema(rep):
 
 def test_the_page_and_csv_show_the_model_column(tmp_path):
   paths = report.write_report(str(tmp_path), RUN, _policies(),
-                              num_resamples=20)
+                              num_resamples=20, strategy='model_mean')
   page = open(paths['index_html']).read()
   assert 'Model V(s0)' in page or 'Model V(s<sub>0</sub>)' in page
   # The pick (p0): the model's 9.5 +- 1.1677 for one more member, and its
@@ -121,28 +121,35 @@ def test_pessimistic_min_counts_each_policy_by_its_lower_estimate(rep):
       'normalized_regret_at_k']['1'] == 0.0
 
 
-def test_the_default_ranks_by_the_model(rep):
+def test_the_default_ranks_by_the_lower_estimate(rep):
   strategies = {s['name']: s for s in rep['strategies']}
   assert [strategies['model_mean']['scores'][f'p{i}'] for i in range(5)] == (
       MODEL)
   rec = rep['recommendation']
-  assert rec['strategy'] == 'model_mean'
+  assert rec['strategy'] == 'pessimistic_min'
+  # min(OPE, model): 9, 4, 8, 3, 1; p0 (actual 10, the best) first, p3 (OPE
+  # 20, actual 2) capped by its model V(s0) 3.
   assert rec['policy']['policy_id'] == 'p0'
   assert rec['policy']['model_v_s0'] == 9.5
   assert rec['policy']['model_v_s0_std'] == 0.5
-  assert 'ranked policies better than FQE' in rec['why']
+  assert 'the lower of its two estimates' in rec['why']
+  assert 'default strategy' in rec['why']
+  assert 'passes over p3' in rec['why']
   # Where FQE under-estimates the best policy (the `make demo` report's
-  # case), the lower estimate passes it over and the model does not: p2 is
-  # made the best (actual 12), its model V(s0) 11 above p0's 9.5, its OPE
-  # V(s0) 8.5 below p0's 9.
+  # case), the lower estimate passes it over and the model alone does not:
+  # p2 is made the best (actual 12), its model V(s0) 11 above p0's 9.5, its
+  # OPE V(s0) 8.5 below p0's 9.
   policies = _policies()
   policies[2]['actual_value'] = 12.0
   policies[2]['statistics']['model']['v_s0'] = 11.0
   again = report_json.build_report(RUN, policies, num_resamples=20)
   picks = {s['name']: s['pick']['policy_id'] for s in again['strategies']}
   assert (picks['model_mean'], picks['pessimistic_min']) == ('p2', 'p0')
-  assert again['recommendation']['policy']['policy_id'] == 'p2'
-  assert 'passes over p3' in again['recommendation']['why']
+  assert again['recommendation']['policy']['policy_id'] == 'p0'
+  by_model = report_json.build_report(RUN, policies, num_resamples=20,
+                                      strategy='model_mean')
+  assert by_model['recommendation']['policy']['policy_id'] == 'p2'
+  assert 'members agree on the order' in by_model['recommendation']['why']
 
 
 def test_members_that_disagree_on_the_order_set_the_model_aside():
@@ -158,11 +165,12 @@ def test_members_that_disagree_on_the_order_set_the_model_aside():
                                  [v[b] for v in values])[0]
            for a in range(5) for b in range(a + 1, 5)]
   assert np.mean(pairs) < 0.5
-  rep = report_json.build_report(RUN, policies, num_resamples=20)
+  rep = report_json.build_report(RUN, policies, num_resamples=20,
+                                 strategy='model_mean')
   rec = rep['recommendation']
   assert rec['model_agreement'] == pytest.approx(np.mean(pairs))
-  # Ranked as without a model: FQE's mean here (no distance, no bootstrap),
-  # so p3 (OPE 20), not the model's highest.
+  # The model alone, asked for, ranks as without a model: FQE's mean here (no
+  # distance, no bootstrap), so p3 (OPE 20), not the model's highest.
   assert rec['strategy'] == 'model_mean'
   assert rec['policy']['policy_id'] == 'p3'
   assert 'with the model-based estimate set aside' in rec['why']
@@ -171,6 +179,13 @@ def test_members_that_disagree_on_the_order_set_the_model_aside():
   assert all(t['value_interval'] for t in rec['top_k'])
   strategies = {s['name']: s for s in rep['strategies']}
   assert strategies['model_mean']['pick']['policy_id'] == 'p3'
+  # The default, the lower estimate, keeps the model: FQE caps what it
+  # over-estimates. min(OPE, members' mean 2) = 2 for every policy but p4
+  # (OPE 1); ties go to the first, p0.
+  default = report_json.build_report(RUN, policies, num_resamples=20)
+  assert default['recommendation']['strategy'] == 'pessimistic_min'
+  assert default['recommendation']['policy']['policy_id'] == 'p0'
+  assert 'set aside' not in default['recommendation']['why']
   # The agreeing members of the module's report leave the model in charge.
   agreeing = report_json.build_report(RUN, _policies(), num_resamples=20)
   assert agreeing['recommendation']['model_agreement'] == pytest.approx(1.0)
@@ -194,17 +209,26 @@ def test_the_model_interval_is_the_t_prediction_interval_of_its_members():
       records.ReportPolicy.from_json(single)) == [9.5, 9.5]
 
 
-def test_the_decision_compares_the_model_intervals(rep):
+def test_the_decision_compares_the_score_intervals(rep):
   rec = rep['recommendation']
   top = {t['policy_id']: t for t in rec['top_k']}
-  # p0: model 9.5 +- HALF (1.1677): [8.33, 10.67]; p2's 8 + HALF = 9.17
-  # reaches 8.33, p4's 6 + HALF = 7.17 does not.
-  assert top['p0']['score_interval'] == pytest.approx(
-      [9.5 - HALF, 9.5 + HALF], abs=1e-5)
-  assert top['p2']['score_interval'] == pytest.approx([8 - HALF, 8 + HALF],
+  # The lower estimate's: p0 min(9, 9.5 +- HALF (1.1677)) = [8.33, 9.0];
+  # p2 min(8.5, 8 +- HALF) = [6.83, 8.5] reaches 8.33, p1 min(6, 4 +- HALF)
+  # = [2.83, 5.17] does not.
+  assert top['p0']['score_interval'] == pytest.approx([9.5 - HALF, 9.0],
+                                                      abs=1e-5)
+  assert top['p2']['score_interval'] == pytest.approx([8 - HALF, 8.5],
                                                       abs=1e-5)
   assert rec['decision']['shortlist'] == ['p0', 'p2']
   assert rec['decision']['settled'] is False
+  # The model alone's: p0 [8.33, 10.67]; p2's 8 + HALF = 9.17 reaches 8.33,
+  # p4's 6 + HALF = 7.17 does not.
+  by_model = report_json.build_report(RUN, _policies(), num_resamples=20,
+                                      strategy='model_mean')['recommendation']
+  top = {t['policy_id']: t for t in by_model['top_k']}
+  assert top['p0']['score_interval'] == pytest.approx(
+      [9.5 - HALF, 9.5 + HALF], abs=1e-5)
+  assert by_model['decision']['shortlist'] == ['p0', 'p2']
 
 
 def test_the_lower_estimate_s_interval_is_the_minimum_s():

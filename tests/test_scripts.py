@@ -304,7 +304,7 @@ def test_convergence_gain_compares_the_fixed_fit_s_curve_point(tmp_path):
       '| r | n/a | 0.50 | n/a | 6000 (2.0x) |')
 
 
-def test_model_agreement_table_sets_the_model_aside_where_members_disagree():
+def test_model_agreement_table_matches_a_hand_computation():
   agreement = _load('model_agreement')
 
   def report(member_values, ope, actual):
@@ -322,14 +322,16 @@ def test_model_agreement_table_sets_the_model_aside_where_members_disagree():
   ope = [4.0, 1.0, 2.0, 3.0]  # FQE's highest is the worst policy
   # Two members alike (rho 1) and a third reversed (rho -1 with each): the
   # agreement is -1/3; single members rank at 1, 1 and -1. The model's mean
-  # (2, 2.33, 2.67, 3) picks the best policy (regret 0), the default sets
-  # it aside and ranks by FQE's mean: the worst (regret (4 - 1) / 4).
+  # (2, 2.33, 2.67, 3) picks the best policy (regret 0); so does the
+  # default, min(FQE, model) = (2, 1, 2, 3), which keeps the model whatever
+  # its members' agreement. model_mean alone would set it aside and rank by
+  # FQE's mean: the worst (regret (4 - 1) / 4).
   split = report([[1.0, 1.0, 4.0], [2.0, 2.0, 3.0], [3.0, 3.0, 2.0],
                   [4.0, 4.0, 1.0]], ope, actual)
   r = agreement.row(split)
   assert r['agreement'] == pytest.approx(-1 / 3)
   assert r['members'] == pytest.approx((-1.0, 1.0))
-  assert (r['model_alone'], r['default'], r['usable']) == (0.0, 0.75, False)
+  assert (r['model_alone'], r['default'], r['usable']) == (0.0, 0.0, True)
   assert r['fqe'] == pytest.approx(-0.2)  # ranks 4,1,2,3 against 1,2,3,4
   # Members that agree: the default is the model.
   alike = report([[1.0, 1.5], [2.0, 2.5], [3.0, 3.5], [4.0, 4.5]], ope,
@@ -338,5 +340,5 @@ def test_model_agreement_table_sets_the_model_aside_where_members_disagree():
   assert agreement.row(alike)['default'] == 0.0
   lines = agreement.table([('split', split), ('alike', alike)])
   assert lines[2] == ('| split | -0.33 | -1.00 to 1.00 | 1.00 | -0.20 | '
-                      '0.00 | 0.75 (model set aside) |')
+                      '0.00 | 0.00 |')
   assert lines[3].startswith('| alike | 1.00 | 1.00 to 1.00 |')

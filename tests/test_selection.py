@@ -140,8 +140,12 @@ class StrategyTest(absltest.TestCase):
     self.assertAlmostEqual(selection.model_agreement(disagree), -1 / 3)
     self.assertFalse(selection.model_usable(disagree))
     self.assertScores(selection.model_mean(disagree), [5.0, 1.0, 2.0, 3.0])
+    # The lower estimate keeps the disagreeing model (FQE caps it): min(OPE,
+    # the members' mean 2, 7/3, 8/3, 3).
     self.assertScores(selection.pessimistic_min(disagree),
-                      [5.0, 1.0, 2.0, 3.0])
+                      [2.0, 1.0, 2.0, 3.0])
+    self.assertTrue(selection.model_ranks('pessimistic_min', disagree))
+    self.assertFalse(selection.model_ranks('model_mean', disagree))
     # model_lcb is asked for by name and ranks by the model regardless:
     # 7/3 - 1.645 * 0.577 and 8/3 - 1.645 * 0.577 lead 2 - 1.645 * 1.732.
     self.assertEqual(selection.pick(selection.model_lcb(disagree)), 2)

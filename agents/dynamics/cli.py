@@ -23,7 +23,8 @@ from common import progress
 
 _INT_FIELDS = ('num_members', 'head_size', 'batch_size', 'max_steps',
                'eval_every', 'patience', 'num_starts', 'horizon')
-_FLOAT_FIELDS = ('learning_rate', 'discount', 'validation_fraction')
+_FLOAT_FIELDS = ('learning_rate', 'discount', 'validation_fraction',
+                 'rollout_noise')
 
 
 def define_flags() -> None:

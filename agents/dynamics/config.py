@@ -8,6 +8,11 @@ class DynamicsConfigError(ValueError):
   """A model-based OPE setting outside its valid range."""
 
 
+# What rollouts sampled before `DynamicsConfig.rollout_noise` existed: the
+# members' whole predicted spread.
+LEGACY_ROLLOUT_NOISE = 1.0
+
+
 @dataclasses.dataclass(frozen=True)
 class DynamicsConfig:
   """Settings of the autoregressive dynamics ensemble and its rollouts.
@@ -40,6 +45,15 @@ class DynamicsConfig:
       rolled out from (evenly spaced over the episodes; None: all).
     horizon: rollout length in steps (None: the task's episode length).
     discount: gamma of the rollouts' discounted return (the sweep's).
+    rollout_noise: how much of each member's predicted standard deviation
+      its rollouts sample (0: every step goes to the member's mean
+      prediction). dm_control's physics is deterministic given (s, a), so
+      the predicted spread is the member's fitting error, not the world's
+      noise; sampled anew at every step it compounds into drift. On
+      cheetah_run the sampled rollouts' reward per step fell to about 0.1
+      after 20 steps whatever the policy (the real 0.2-0.4), and every
+      policy's V(s0) to about 10 (docs/results/model_ope.md, "Mean
+      rollouts"). The ensemble's epistemic spread is kept: members differ.
     state_margin: rolled-out states are kept within the data's range of each
       dimension widened by this fraction of its span, rewards likewise, so a
       member that extrapolates wildly cannot blow its rollout up.
@@ -59,6 +73,7 @@ class DynamicsConfig:
   num_starts: Optional[int] = 50
   horizon: Optional[int] = None
   discount: float = 0.99
+  rollout_noise: float = 0.0
   state_margin: float = 0.1
   steps_per_call: int = 50
 
@@ -84,6 +99,7 @@ class DynamicsConfig:
         (self.horizon is None or self.horizon >= 1,
          'horizon must be positive (or None for the task\'s)'),
         (0 <= self.discount <= 1, 'discount must lie in [0, 1]'),
+        (self.rollout_noise >= 0, 'rollout_noise must be non-negative'),
         (self.state_margin >= 0, 'state_margin must be non-negative'),
         (self.steps_per_call >= 1, 'steps_per_call must be positive'),
     ]
@@ -96,8 +112,11 @@ class DynamicsConfig:
 
   @classmethod
   def from_json(cls, value) -> 'DynamicsConfig':
+    """The config `to_json` wrote; one saved before `rollout_noise` existed
+    gets the setting its rollouts had, LEGACY_ROLLOUT_NOISE."""
     known = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: v for k, v in dict(value).items() if k in known})
+    value = {'rollout_noise': LEGACY_ROLLOUT_NOISE, **dict(value)}
+    return cls(**{k: v for k, v in value.items() if k in known})
 
   # The settings that change the trained model (not the rollouts).
   TRAINING_FIELDS = ('num_members', 'trunk_sizes', 'head_size',
@@ -107,3 +126,12 @@ class DynamicsConfig:
 
   def training_json(self):
     return {k: getattr(self, k) for k in self.TRAINING_FIELDS}
+
+  def rollout_json(self):
+    """The settings that change the rollouts only."""
+    return {k: v for k, v in self.to_json().items()
+            if k not in self.TRAINING_FIELDS}
+
+  def with_rollouts_of(self, other: 'DynamicsConfig') -> 'DynamicsConfig':
+    """This config's training settings with `other`'s rollout settings."""
+    return dataclasses.replace(self, **other.rollout_json())

@@ -64,7 +64,7 @@ def evaluate_snapshots(model: ensemble_lib.AutoregressiveEnsemble,
     snapshots: loaded snapshots (`agents.snapshots.load_snapshot`), or any
       objects with a TF `policy_tf`.
     dataset: the dataset whose episodes' initial states are the starts.
-    config: num_starts, discount and seed of the rollouts.
+    config: num_starts, discount, seed and rollout_noise of the rollouts.
     horizon: steps per rollout (`episode_steps` of the task).
     batch_size: policies per graph.
     on_progress: called with (policies done, policies) after each graph.
@@ -76,7 +76,8 @@ def evaluate_snapshots(model: ensemble_lib.AutoregressiveEnsemble,
   for i in range(0, len(snapshots), batch_size):
     group = snapshots[i:i + batch_size]
     out += rollout.model_values(model, [s.policy_tf for s in group], starts,
-                                horizon, config.discount, seed=config.seed)
+                                horizon, config.discount, seed=config.seed,
+                                noise_scale=config.rollout_noise)
     if on_progress is not None:
       on_progress(len(out), len(snapshots))
   return out

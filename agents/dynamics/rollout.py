@@ -3,9 +3,10 @@
 `model_values(model, policies, initial_observations, horizon, discount)`
 runs P policies x E members x N start states as one graph: a while loop over
 the horizon whose state is [E, P * N, O], each policy acting on its own
-rows. Member m samples its transitions with noise drawn from (seed, t) and
-shared by every policy (common random numbers: two policies' values differ
-by their actions, not by their draws). A policy's value in member m is the
+rows. Member m steps to its mean prediction; with a `noise_scale` it samples
+its transitions with noise drawn from (seed, t) and shared by every policy
+(common random numbers: two policies' values differ by their actions, not by
+their draws). A policy's value in member m is the
 mean over the starts of sum_t gamma^t r_t (times the continuation
 probability when the data has terminals); its V(s0) the mean over members,
 and the spread over members a sign that it has left the data.
@@ -31,12 +32,14 @@ class ModelValue:
     v_s0_std: the members' standard deviation (epistemic spread).
     horizon: rollout steps.
     num_starts: start states.
+    rollout_noise: the share of the members' predicted spread sampled.
   """
   v_s0: float
   member_v_s0: List[float]
   v_s0_std: float
   horizon: int
   num_starts: int
+  rollout_noise: float = 0.0
 
   def statistics(self) -> critic_statistics.CriticStatistics:
     """The `model` critic's statistics (its `to_json()` is the row of
@@ -44,7 +47,8 @@ class ModelValue:
     return critic_statistics.CriticStatistics(
         v_s0=self.v_s0, model=critic_statistics.ModelMembers(
             v_s0_std=self.v_s0_std, member_v_s0=list(self.member_v_s0),
-            horizon=self.horizon, num_starts=self.num_starts))
+            horizon=self.horizon, num_starts=self.num_starts,
+            rollout_noise=self.rollout_noise))
 
 
 def start_states(initial_observations: np.ndarray, num_starts) -> np.ndarray:
@@ -60,7 +64,7 @@ def start_states(initial_observations: np.ndarray, num_starts) -> np.ndarray:
 def model_values(model: ensemble_lib.AutoregressiveEnsemble,
                  policies: Sequence[Callable[[tf.Tensor], tf.Tensor]],
                  starts: np.ndarray, horizon: int, discount: float,
-                 seed: int = 0) -> List[ModelValue]:
+                 seed: int = 0, noise_scale: float = 0.0) -> List[ModelValue]:
   """Each policy's ModelValue from rollouts of every member.
 
   Args:
@@ -71,6 +75,9 @@ def model_values(model: ensemble_lib.AutoregressiveEnsemble,
     horizon: steps per rollout.
     discount: gamma.
     seed: the rollouts' noise.
+    noise_scale: the share of each member's predicted standard deviation
+      its transitions sample (`DynamicsConfig.rollout_noise`; 0, the
+      default: every member steps to its mean prediction).
 
   Returns:
     One ModelValue per policy, in order.
@@ -79,18 +86,20 @@ def model_values(model: ensemble_lib.AutoregressiveEnsemble,
   p, (n, o) = len(policies), starts.shape
   d = model.num_targets
   values = _rollout(model, list(policies), tf.constant(starts, tf.float32),
-                    tf.constant(int(horizon)), float(discount), int(seed), e,
-                    p, n, o, d).numpy()  # [E, P]
+                    tf.constant(int(horizon)), float(discount), int(seed),
+                    float(noise_scale), e, p, n, o, d).numpy()  # [E, P]
   out = []
   for i in range(p):
     members = values[:, i].astype(np.float64)
     out.append(ModelValue(
         v_s0=float(members.mean()), member_v_s0=[float(x) for x in members],
-        v_s0_std=float(members.std()), horizon=int(horizon), num_starts=n))
+        v_s0_std=float(members.std()), horizon=int(horizon), num_starts=n,
+        rollout_noise=float(noise_scale)))
   return out
 
 
-def _rollout(model, policies, starts, horizon, discount, seed, e, p, n, o, d):
+def _rollout(model, policies, starts, horizon, discount, seed, noise_scale, e,
+             p, n, o, d):
   """[E, P] mean discounted return over the starts, every member, policy."""
 
   @tf.function
@@ -109,7 +118,8 @@ def _rollout(model, policies, starts, horizon, discount, seed, e, p, n, o, d):
       noise = tf.random.stateless_normal(
           [e, 1, n, d], tf.stack([tf.constant(seed, tf.int64),
                                   tf.cast(t, tf.int64)]))
-      noise = tf.reshape(tf.tile(noise, [1, p, 1, 1]), [e, p * n, d])
+      noise = noise_scale * tf.reshape(tf.tile(noise, [1, p, 1, 1]),
+                                       [e, p * n, d])
       next_state, reward, continues = model.step(state, actions(state), noise)
       total += alive * tf.pow(discount, tf.cast(t, tf.float32)) * reward
       return t + 1, next_state, alive * continues, total

@@ -86,6 +86,33 @@ def load_model(path: str) -> ensemble_lib.AutoregressiveEnsemble:
   return ensemble
 
 
+def record_rollout_settings(path: str,
+                            config: config_lib.DynamicsConfig) -> bool:
+  """Makes `config` the saved model's settings when only its rollout
+  settings differ (the sweep's rollouts read them from there); True if
+  model.json changed.
+
+  Raises:
+    ValueError: no model in `path`, or one fitted with other training
+      settings (fit it again instead).
+  """
+  meta = load_meta(path)
+  if meta is None:
+    raise ValueError(f'{path} holds no trained dynamics model ({MODEL_JSON}).')
+  saved = config_lib.DynamicsConfig.from_json(meta['config'])
+  if saved.training_json() != config.training_json():
+    raise ValueError(f'The model in {path} was fitted with other settings; '
+                     'fit it again rather than relabel it.')
+  if saved.to_json() == config.to_json():
+    return False
+  meta['config'] = config.to_json()
+  tmp = os.path.join(path, MODEL_JSON + '.tmp')
+  with open(tmp, 'w') as f:
+    json.dump(meta, f, indent=1)
+  os.replace(tmp, os.path.join(path, MODEL_JSON))
+  return True
+
+
 def load_model_if_matches(path: str, config: config_lib.DynamicsConfig,
                           dataset
                           ) -> Optional[ensemble_lib.AutoregressiveEnsemble]:

@@ -105,8 +105,8 @@ def description(name: str, estimates: selection.Estimates) -> str:
   text = selection.STRATEGIES[name][1]
   if name == 'rank_consensus' and not np.isfinite(estimates.orl).any():
     text += ' (here the OPE ranks alone: no policy has ORL V(s0))'
-  if name in FALLS_BACK_TO_NEAR_DATA and not selection.model_usable(
-      estimates):
+  if name in FALLS_BACK_TO_NEAR_DATA and not selection.model_ranks(
+      name, estimates):
     text = f'{selection.STRATEGIES["near_data_lcb"][1]} ({name} ' + (
         'without a model-based estimate: no policy has one)'
         if not np.isfinite(estimates.model).any() else
@@ -218,17 +218,20 @@ def _why(strategy, policies, estimates, order) -> str:
     return ('FQE has not finished for any policy yet, so this is the highest '
             'ORL V(s0), from the learners\' own critics; every strategy '
             'needs FQE\'s estimates.')
-  has_model = selection.model_usable(estimates)
-  if strategy == selection.DEFAULT_STRATEGY and has_model:
-    reason = ('the default strategy, by the rule the README gives: on most '
-              'reports so far the dynamics model\'s rollouts ranked policies '
-              'better than FQE, which over-estimates the policies that act far '
-              'from the data')
-  elif strategy == 'pessimistic_min' and has_model:
-    reason = ('the strategy this report was asked to use: FQE over-estimates '
-              'the policies that act far from the data and the dynamics '
-              'model errs otherwise, so a policy counts by the lower of its '
-              'two estimates')
+  has_model = (selection.model_ranks(strategy, estimates)
+               if strategy in FALLS_BACK_TO_NEAR_DATA else
+               selection.model_usable(estimates))
+  if strategy == 'pessimistic_min' and has_model:
+    reason = ((
+        'the default strategy, by the rule the README gives'
+        if strategy == selection.DEFAULT_STRATEGY else
+        'the strategy this report was asked to use') + (
+            ': FQE over-estimates the policies that act far from the data '
+            'and the dynamics model the poor ones that act like it, so a '
+            'policy counts by the lower of its two estimates'))
+  elif strategy == 'model_mean' and has_model:
+    reason = ('the strategy this report was asked to use: the dynamics '
+              'model\'s rollouts, whose members agree on the order here')
   elif strategy in (selection.DEFAULT_STRATEGY, 'near_data_lcb'):
     reason = ('the default strategy, by the rule the README gives: FQE '
               'over-estimates the policies that act far from the data, so the '
@@ -423,7 +426,7 @@ def recommendation(policies, k: int = 5,
          for r, i in enumerate(order[:k])]
   if (strategy in FALLS_BACK_TO_NEAR_DATA and
       np.isfinite(estimates.model).any()):
-    usable = selection.model_usable(estimates)
+    usable = selection.model_ranks(strategy, estimates)
     for entry, i in zip(top, order):
       if usable:  # the decision compares the score intervals
         entry['score_interval'] = score_interval(policies[i], strategy)
