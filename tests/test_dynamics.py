@@ -114,6 +114,27 @@ def test_mean_rollouts_do_not_depend_on_the_seed_sampled_ones_do(linear_fit):
                                GAMMA)[0].rollout_noise == 0.0  # the default
 
 
+@pytest.mark.heavy
+def test_the_reward_curve_sums_to_the_members_values(linear_fit):
+  system, dataset, _, model = linear_fit
+  starts = dynamics.start_states(dataset.episodes.initial_observations, 20)
+  gain = GAINS[1]
+  curve = dynamics.reward_curve(model.ensemble, linear_policy(gain), starts,
+                                40)
+  assert curve.shape == (40, model.ensemble.num_members)
+  (value,) = dynamics.model_values(model.ensemble, [linear_policy(gain)],
+                                   starts, 40, GAMMA)
+  np.testing.assert_allclose(GAMMA ** np.arange(40) @ curve,
+                             value.member_v_s0, rtol=1e-4)
+  # Step by step, the real system's mean reward: (c + K^T d) . E[s_t].
+  m, w = system.a + system.b @ gain, system.c + gain.T @ system.d
+  s, real = np.asarray(starts, np.float64).T, []
+  for _ in range(40):
+    real.append(float((w @ s).mean()))
+    s = m @ s
+  np.testing.assert_allclose(curve.mean(1), real, atol=0.02)
+
+
 def test_rollout_noise_defaults_to_mean_rollouts_and_older_configs_sampled():
   config = dynamics.DynamicsConfig(num_members=3)
   assert config.rollout_noise == 0.0

@@ -342,3 +342,17 @@ def test_model_agreement_table_matches_a_hand_computation():
   assert lines[2] == ('| split | -0.33 | -1.00 to 1.00 | 1.00 | -0.20 | '
                       '0.00 | 0.00 |')
   assert lines[3].startswith('| alike | 1.00 | 1.00 to 1.00 |')
+
+
+def test_model_drift_blocks_and_default_policies():
+  drift = _load('model_drift')
+  rewards = np.arange(60, dtype=float)  # a 60-step episode: 3 blocks reached
+  assert drift.block_means(rewards) == [9.5, 34.5, 54.5]
+  report = {'policies': [{'policy_id': f'p{i}', 'actual_value': v}
+                         for i, v in enumerate([3.0, 9.0, 1.0, 5.0, None])]}
+  # Best 9 (p1); of the four known, sorted 9, 5, 3, 1, the lower middle
+  # (3, p0); worst 1 (p2).
+  assert drift.default_policies(report) == ['p1', 'p0', 'p2']
+  assert drift.default_policies({'policies': [{'policy_id': 'a'}]}) == ['a']
+  lines = drift.table([('p1', 'model, noise 0', 12.345, [0.1, 0.25])])
+  assert lines[2] == '| p1 | model, noise 0 | 12.35 | 0.100 / 0.250 |'

@@ -14,7 +14,8 @@ Modules, one job each:
   config     DynamicsConfig, every setting and its default
   ensemble   AutoregressiveEnsemble: E models in stacked weights
   training   train_ensemble: the fit, early-stopped on held-out episodes
-  rollout    model_values: P policies x E members x N starts in one graph
+  rollout    model_values: P policies x E members x N starts in one graph;
+             reward_curve: one policy's reward per step, member by member
   saving     the model's directory (model.json, weights)
   evaluate   what `ohs-model-ope` and the sweep's model node run
   cli        `ohs-model-ope`
@@ -36,6 +37,7 @@ __getattr__, __dir__, __all__ = lazy.exports(__name__, {
     'TrainedModel': 'agents.dynamics.training',
     'load_model': 'agents.dynamics.saving',
     'model_values': 'agents.dynamics.rollout',
+    'reward_curve': 'agents.dynamics.rollout',
     'save_model': 'agents.dynamics.saving',
     'start_states': 'agents.dynamics.rollout',
     'train_ensemble': 'agents.dynamics.training',

@@ -131,3 +131,35 @@ def _rollout(model, policies, starts, horizon, discount, seed, noise_scale, e,
     return tf.reduce_mean(tf.reshape(total, [e, p, n]), -1)
 
   return run(starts, horizon)
+
+
+def reward_curve(model: ensemble_lib.AutoregressiveEnsemble,
+                 policy: Callable[[tf.Tensor], tf.Tensor], starts: np.ndarray,
+                 horizon: int, seed: int = 0,
+                 noise_scale: float = 0.0) -> np.ndarray:
+  """[horizon, E] each member's mean reward over the starts at every step.
+
+  One policy's rollouts as `model_values` runs them, kept step by step
+  rather than discounted and summed (and without the continuation
+  probability: the rewards as if no episode ended). Set beside the real
+  episodes' rewards it shows where a member's rollouts leave the real
+  dynamics (scripts/model_drift.py).
+  """
+  e, (n, o) = model.num_members, np.shape(starts)
+  d = model.num_targets
+
+  @tf.function
+  def run(starts):
+    state = tf.tile(starts[None], [e, 1, 1])  # [E, N, O]
+    rewards = tf.TensorArray(tf.float32, size=int(horizon))
+    for t in tf.range(int(horizon)):
+      noise = noise_scale * tf.random.stateless_normal(
+          [e, n, d], tf.stack([tf.constant(seed, tf.int64),
+                               tf.cast(t, tf.int64)]))
+      action = tf.reshape(policy(tf.reshape(state, [e * n, o])), [e, n, -1])
+      state, reward, _ = model.step(state, action, noise)
+      rewards = rewards.write(t, tf.reduce_mean(reward, 1))
+    return rewards.stack()
+
+  return run(tf.constant(starts, tf.float32)).numpy()
+
