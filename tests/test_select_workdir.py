@@ -274,8 +274,8 @@ def test_the_live_command_runs_local_mp_and_prints_one_json_object(workdir):
 
 
 def test_selection_starts_from_the_default_s_estimate():
-  """The model's V(s0), the default's score; OPE's where the model has no
-  estimate."""
+  """The lower of OPE's and the model's V(s0), the default's score; OPE's
+  where the model has no estimate."""
   from launch import select_data  # pylint: disable=g-import-not-at-top
 
   def policy(ope, model=None):
@@ -286,12 +286,13 @@ def test_selection_starts_from_the_default_s_estimate():
 
   prior = select_data.prior_estimates(
       [policy(30.0, 12.0), policy(10.0, 14.0), policy(8.0)])
-  np.testing.assert_allclose(prior, [12.0, 14.0, 8.0])
+  np.testing.assert_allclose(prior, [12.0, 10.0, 8.0])
   # Members that order the policies in reverse of each other (agreement -1):
-  # the default ranks by FQE, and so does active selection.
+  # the default still counts the model (FQE caps it), and so does active
+  # selection.
   members = [[1.0, 3.0], [2.0, 2.0], [3.0, 1.0]]
   disagreeing = [policy(ope, 2.0) for ope in (30.0, 10.0, 8.0)]
   for p, values in zip(disagreeing, members):
     p.statistics['model']['member_v_s0'] = values
   np.testing.assert_allclose(select_data.prior_estimates(disagreeing),
-                             [30.0, 10.0, 8.0])
+                             [2.0, 2.0, 2.0])
