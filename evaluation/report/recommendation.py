@@ -231,7 +231,9 @@ def _why(strategy, policies, estimates, order) -> str:
             'policy counts by the lower of its two estimates'))
   elif strategy == 'model_mean' and has_model:
     reason = ('the strategy this report was asked to use: the dynamics '
-              'model\'s rollouts, whose members agree on the order here')
+              'model\'s rollouts alone' + (
+                  '' if selection.model_agreement(estimates) is None else
+                  ', whose members agree on the order here'))
   elif strategy in (selection.DEFAULT_STRATEGY, 'near_data_lcb'):
     reason = ('the default strategy, by the rule the README gives: FQE '
               'over-estimates the policies that act far from the data, so the '
