@@ -126,6 +126,13 @@ def test_the_reward_curve_sums_to_the_members_values(linear_fit):
                                    starts, 40, GAMMA)
   np.testing.assert_allclose(GAMMA ** np.arange(40) @ curve,
                              value.member_v_s0, rtol=1e-4)
+  # Sampled, the curve draws what model_values draws for the same seed.
+  sampled = dynamics.reward_curve(model.ensemble, linear_policy(gain), starts,
+                                  40, seed=3, noise_scale=1.0)
+  (value,) = dynamics.model_values(model.ensemble, [linear_policy(gain)],
+                                   starts, 40, GAMMA, seed=3, noise_scale=1.0)
+  np.testing.assert_allclose(GAMMA ** np.arange(40) @ sampled,
+                             value.member_v_s0, rtol=1e-4)
   # Step by step, the real system's mean reward: (c + K^T d) . E[s_t].
   m, w = system.a + system.b @ gain, system.c + gain.T @ system.d
   s, real = np.asarray(starts, np.float64).T, []

@@ -115,11 +115,8 @@ def _rollout(model, policies, starts, horizon, discount, seed, noise_scale, e,
       return tf.reshape(a, [e, p * n, -1])
 
     def body(t, state, alive, total):
-      noise = tf.random.stateless_normal(
-          [e, 1, n, d], tf.stack([tf.constant(seed, tf.int64),
-                                  tf.cast(t, tf.int64)]))
-      noise = noise_scale * tf.reshape(tf.tile(noise, [1, p, 1, 1]),
-                                       [e, p * n, d])
+      noise = tf.reshape(tf.tile(_step_noise(seed, t, e, n, d, noise_scale),
+                                 [1, p, 1, 1]), [e, p * n, d])
       next_state, reward, continues = model.step(state, actions(state), noise)
       total += alive * tf.pow(discount, tf.cast(t, tf.float32)) * reward
       return t + 1, next_state, alive * continues, total
@@ -133,13 +130,21 @@ def _rollout(model, policies, starts, horizon, discount, seed, noise_scale, e,
   return run(starts, horizon)
 
 
+def _step_noise(seed, t, e, n, d, noise_scale) -> tf.Tensor:
+  """[E, 1, N, D] step t's draws, scaled: the same for every policy."""
+  return noise_scale * tf.random.stateless_normal(
+      [e, 1, n, d], tf.stack([tf.constant(seed, tf.int64),
+                              tf.cast(t, tf.int64)]))
+
+
 def reward_curve(model: ensemble_lib.AutoregressiveEnsemble,
                  policy: Callable[[tf.Tensor], tf.Tensor], starts: np.ndarray,
                  horizon: int, seed: int = 0,
                  noise_scale: float = 0.0) -> np.ndarray:
   """[horizon, E] each member's mean reward over the starts at every step.
 
-  One policy's rollouts as `model_values` runs them, kept step by step
+  One policy's rollouts as `model_values` runs them (the same draws for the
+  same seed), kept step by step
   rather than discounted and summed (and without the continuation
   probability: the rewards as if no episode ended). Set beside the real
   episodes' rewards it shows where a member's rollouts leave the real
@@ -153,9 +158,7 @@ def reward_curve(model: ensemble_lib.AutoregressiveEnsemble,
     state = tf.tile(starts[None], [e, 1, 1])  # [E, N, O]
     rewards = tf.TensorArray(tf.float32, size=int(horizon))
     for t in tf.range(int(horizon)):
-      noise = noise_scale * tf.random.stateless_normal(
-          [e, n, d], tf.stack([tf.constant(seed, tf.int64),
-                               tf.cast(t, tf.int64)]))
+      noise = _step_noise(seed, t, e, n, d, noise_scale)[:, 0]
       action = tf.reshape(policy(tf.reshape(state, [e * n, o])), [e, n, -1])
       state, reward, _ = model.step(state, action, noise)
       rewards = rewards.write(t, tf.reduce_mean(reward, 1))
