@@ -2,7 +2,7 @@
 
 `ohs-select`, the live selector and the report all need the same arrays of a
 sweep: which policies, the offline estimate active selection starts from (the
-default's estimate, `prior_estimates`), their snapshots' actions on shared dataset
+model-based V(s0), `prior_estimates`), their snapshots' actions on shared dataset
 states (evaluation/policy_actions.py, cached in WORKDIR/selection/) and, for
 replay, their stored ground-truth returns. This module reads them from
 results.sqlite once, in one order (by policy id).
@@ -17,7 +17,6 @@ import numpy as np
 
 from common import critics
 from evaluation import policy_actions
-from evaluation import selection
 from evaluation.active import replay as selection_replay
 from evaluation.report import recommendation
 from evaluation.report import records
@@ -98,22 +97,23 @@ def workdir_policies(store: results_store.ResultsStore) -> WorkdirPolicies:
 
 
 def prior_estimates(policies: Sequence[records.ReportPolicy]) -> np.ndarray:
-  """[P] what active selection starts from: the default's estimate.
+  """[P] what active selection starts from: the model-based V(s0).
 
-  Each policy's score under the default recommendation
-  (`evaluation.selection.DEFAULT_STRATEGY`, the lower of its OPE and
-  model-based V(s0)), so the online episodes begin at the report's pick; OPE
-  V(s0) for a policy without a model estimate (pixel tasks, --nomodel_ope).
-  Starting from FQE alone where there is a model would begin at the policies
-  FQE over-estimates most (a `cpu`-grid walker_walk sweep: A-OPS at a mean
-  normalised regret of 0.11 after 50 episodes from FQE's estimates, 0.03 from
-  the lower of the two, whose offline pick was already the best).
+  Each policy's model-based V(s0) (the dynamics model's mean over its
+  members), OPE V(s0) for a policy without one (pixel tasks, --nomodel_ope).
+  Not the default's pessimistic score: the online episodes correct
+  over-estimates themselves, and what they need from the prior is the order,
+  which the minimum of two estimates loses where one of them under-estimates
+  the best policy. On cheetah_run's `cpu` grid the best policy is 10th by
+  min(OPE, model) and 3rd by the model's V(s0); A-OPS replayed on the stored
+  returns stays at a mean normalised regret of 0.17 after 50 episodes from
+  the minimum, 0.004 from the model (docs/active_selection.md, "Where the
+  episodes start"). From FQE's V(s0) alone it begins at the policies FQE
+  over-estimates most.
   """
   estimates = recommendation.ope_estimates(policies)
-  if not selection.model_ranks(selection.DEFAULT_STRATEGY, estimates):
-    return estimates.mean
-  return np.where(np.isfinite(estimates.model),
-                  np.minimum(estimates.mean, estimates.model), estimates.mean)
+  return np.where(np.isfinite(estimates.model), estimates.model,
+                  estimates.mean)
 
 
 def replay_policy_set(workdir: str, policies: WorkdirPolicies,

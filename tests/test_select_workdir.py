@@ -273,9 +273,10 @@ def test_the_live_command_runs_local_mp_and_prints_one_json_object(workdir):
   assert len(store.online_episodes()) == before + 2
 
 
-def test_selection_starts_from_the_default_s_estimate():
-  """The lower of OPE's and the model's V(s0), the default's score; OPE's
-  where the model has no estimate."""
+def test_selection_starts_from_the_model_s_estimate():
+  """The model's V(s0), not the default's min(OPE, model): a policy FQE
+  under-estimates keeps the model's value (so the order the model gives);
+  OPE's where the model has no estimate."""
   from launch import select_data  # pylint: disable=g-import-not-at-top
 
   def policy(ope, model=None):
@@ -284,12 +285,14 @@ def test_selection_starts_from_the_default_s_estimate():
       statistics['model'] = {'v_s0': model}
     return records.ReportPolicy('p', 'bc', statistics=statistics)
 
-  prior = select_data.prior_estimates(
-      [policy(30.0, 12.0), policy(10.0, 14.0), policy(8.0)])
-  np.testing.assert_allclose(prior, [12.0, 10.0, 8.0])
+  policies = [policy(30.0, 12.0), policy(10.0, 14.0), policy(8.0)]
+  prior = select_data.prior_estimates(policies)
+  np.testing.assert_allclose(prior, [12.0, 14.0, 8.0])
+  # The default's score would start the episodes at the first policy (12
+  # against 10); the prior starts them at the model's highest.
+  assert int(np.argmax(prior)) == 1
   # Members that order the policies in reverse of each other (agreement -1):
-  # the default still counts the model (FQE caps it), and so does active
-  # selection.
+  # the prior is still their mean.
   members = [[1.0, 3.0], [2.0, 2.0], [3.0, 1.0]]
   disagreeing = [policy(ope, 2.0) for ope in (30.0, 10.0, 8.0)]
   for p, values in zip(disagreeing, members):
