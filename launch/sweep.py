@@ -466,6 +466,10 @@ def run_sweep(config, launch_type: str = 'local_mp') -> SweepOutcome:
           f'{num_policies} policies)')
   print(f'ohs-sweep: {config.task}, {what}, workdir {workdir}; node logs in '
         f'{log_dir}')
+  # Only now, once the workdir is known to be this run's.
+  print(f'ohs-sweep: the report will be at {report}; open it any time once '
+        'the first results are in: it is rewritten about every minute as more '
+        'arrive.')
   warning = pixel_cost_warning(config.task, config.grid)
   if warning:
     print(warning, file=sys.stderr)
@@ -519,10 +523,6 @@ def main(argv):
   grid = grids.load_grid(_GRID.value)
   workdir = _WORKDIR.value or default_workdir(
       _TASK.value, os.path.normpath(_POLICIES.value or _GRID.value))
-  print(f'ohs-sweep: the report will be at '
-        f'{os.path.join(workdir, "report", "index.html")}; open it any time '
-        'once the first results are in: it is rewritten about every minute as '
-        'more arrive.')
   dataset = _DATASET.value
   if dataset is None:
     from offline.generation import cli as make_dataset  # pylint: disable=g-import-not-at-top

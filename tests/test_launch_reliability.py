@@ -311,6 +311,8 @@ def test_workdir_of_another_run_is_refused(dataset, tmp_path):
   lines = proc.stderr.strip().splitlines()
   assert len(lines) == 1 and '--new_run' in lines[0], proc.stderr
   assert not (workdir / 'logs').exists()
+  # Nor does it promise a report it will not write.
+  assert 'report will be at' not in proc.stdout, proc.stdout
 
 
 @pytest.mark.heavy
