@@ -764,3 +764,27 @@ def test_decision_settles_only_when_no_interval_reaches_the_pick():
   assert got['sentence'].startswith('The top 2 cannot be told apart')
   got = recommendation.decision([{'policy_id': 'p', 'interval': None}])
   assert got['shortlist'] is None and 'No interval' in got['sentence']
+
+
+class ModelFitTimeTest(absltest.TestCase):
+
+  def test_a_loaded_model_s_stage_names_its_fit_time(self):
+    """A rerun that only loaded the kept model shows the load (1 s) in the
+    model fit stage; the page says the fit itself took 35.6 min."""
+    from evaluation.report import html_page  # pylint: disable=g-import-not-at-top
+    run = dict(RUN, model_fit={'steps': 15000, 'seconds': 2137.0,
+                               'mean_validation_log_likelihood': 75.6,
+                               'train_episodes': 1800,
+                               'validation_episodes': 200},
+               stages=[{'kind': 'model', 'stage': 'model fit', 'tasks': 1,
+                        'span_minutes': 0.02, 'mean_task_seconds': 1.0}])
+    rep = report_json.build_report(run, _hand_policies(), num_resamples=10)
+    text = html_text.text_of(html_page.render_html(rep, []))
+    self.assertIn('The dynamics model: 15000 updates in 35.6 min', text)
+    self.assertIn('model fit 0.0 min (1 tasks, 1 s each: the kept model '
+                  'loaded, its fit took 35.6 min)', text)
+    # A run that fitted it says nothing of a load.
+    run['stages'][0].update(span_minutes=35.6, mean_task_seconds=2137.0)
+    rep = report_json.build_report(run, _hand_policies(), num_resamples=10)
+    text = html_text.text_of(html_page.render_html(rep, []))
+    self.assertNotIn('kept model loaded', text)

@@ -58,12 +58,12 @@ dataset <code>{{ r.dataset_path }}</code>{% if summary %} ({{ summary }}){% endi
 {{ r.counts.policies }} policies,{% if 'orl' in critics or trained %} {{ r.counts.with_orl }} with ORL statistics,{% endif %}
 {{ r.counts.with_ope }} with OPE (FQE) statistics,{% if r.counts.get('with_model') %} {{ r.counts.with_model }} with a model-based V(s0),{% endif %}
 {{ r.counts.with_ground_truth }} with ground truth.{% set fit = r.run.get('model_fit') %}{% if fit %}
-The dynamics model: {{ fit.steps }} updates, mean validation log-likelihood
+The dynamics model: {{ fit.steps }} updates{% if fit.get('seconds') is not none %} in {{ '%.1f'|format(fit.seconds / 60) }} min{% endif %}, mean validation log-likelihood
 {{ '%.2f'|format(fit.mean_validation_log_likelihood) }} nats per held-out transition
 ({{ fit.validation_episodes }} of {{ fit.train_episodes + fit.validation_episodes }} episodes held out).{% endif %}
 {% if r.stages %}<br>Wall time per stage (first start to last finish; stages
 overlap):{% for s in r.stages %} {{ s.stage }} {{ '%.1f'|format(s.span_minutes) }} min
-({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.get('cpu_minutes') is not none %}, {{ '%.1f'|format(s.cpu_minutes) }} CPU min{% endif %}{% if s.get('peak_rss_mib') %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
+({{ s.tasks }} tasks, {{ '%.0f'|format(s.mean_task_seconds) }} s each{% if s.kind == 'model' and fit and fit.get('seconds') is not none and fit.seconds > s.mean_task_seconds + 60 %}: the kept model loaded, its fit took {{ '%.1f'|format(fit.seconds / 60) }} min{% endif %}{% if s.get('cpu_minutes') is not none %}, {{ '%.1f'|format(s.cpu_minutes) }} CPU min{% endif %}{% if s.get('peak_rss_mib') %}, peak {{ '%.0f'|format(s.peak_rss_mib) }} MiB per process{% endif %}){{ ',' if not loop.last else '.' }}{% endfor %}{% endif %}
 </div>
 
 {% if notes %}
