@@ -95,6 +95,57 @@ def test_a_shared_offset_moves_every_policy():
   assert independent[1] == pytest.approx(120.0)
 
 
+def test_the_likeliest_prior_scale_matches_the_one_policy_closed_form():
+  # One policy seen, residual r (standardised), prior variance k, noise s/n:
+  # ybar ~ N(m, c k + s / n), log-likelihood -r^2 / (2 v) - log(v) / 2.
+  k, noise, n = 1.0, 0.5, 5
+  scales = (1.0, 4.0, 16.0)
+  for r in (0.0, 0.5, 2.0, 3.0, 6.0):
+    v = np.array(scales) * k + noise / n
+    by_hand = scales[int(np.argmax(-r * r / (2 * v) - np.log(v) / 2))]
+    got = sel.likeliest_prior_scale(
+        np.zeros(1), np.full((1, 1), k), np.array([n]), np.array([r]), noise,
+        scales)
+    assert got == by_hand
+  # Small residuals keep the prior, large ones widen it.
+  assert sel.likeliest_prior_scale(np.zeros(1), np.ones((1, 1)), [5], [0.5],
+                                   0.5, scales) == 1.0
+  assert sel.likeliest_prior_scale(np.zeros(1), np.ones((1, 1)), [5], [6.0],
+                                   0.5, scales) == 16.0
+  # Nothing seen: the first scale.
+  assert sel.likeliest_prior_scale(np.zeros(2), np.eye(2), [0, 0], [0, 0],
+                                   0.5, scales) == 1.0
+  with pytest.raises(sel.SelectionError, match='prior_scales'):
+    sel.GPConfig(prior_scales=(1.0, -4.0))
+
+
+def test_a_compressed_prior_widens_and_the_gp_explores():
+  # The estimates' spread (about 3) is far below the values': the pick's
+  # returns (mean 47) sit 18 above its estimate. A fixed prior credits that
+  # to the pick and spends the next episode on it again; the likeliest
+  # scale (16) widens the prior and the next episode goes elsewhere.
+  ope = np.array([28.6, 20.0, 22.7, 21.6])
+  corr = np.array([[1, .18, .3, .3], [.18, 1, .3, .3], [.3, .3, 1, .5],
+                   [.3, .3, .5, 1]])
+  obs = sel.Observations(4)
+  for i in range(20):
+    obs.add(0, 27.0 if i % 2 else 67.0)
+  fixed = sel.GPStrategy(ope, corr, sel.GPConfig(prior_scales=(1.0,)))
+  learned = sel.GPStrategy(ope, corr)
+  assert fixed.decide(obs) == sel.Decision(pick=0, next=0)
+  decision = learned.decide(obs)
+  assert decision.pick == 0 and decision.next != 0
+  # The learned posterior is the fixed-form posterior of the prior times 16.
+  z = (ope - ope.mean()) / ope.std()
+  ys = (np.array([27.0, 67.0]) - ope.mean()) / ope.std()
+  noise = (2.0 * 1.0 + 20 * ys.var()) / (2.0 + 19)
+  cov = corr + np.ones((4, 4))
+  means = np.array([ys.mean(), 0, 0, 0])
+  want, _ = sel.gp_posterior(z, 16 * cov, obs.counts, means, noise)
+  got, _ = learned.posterior(obs)
+  np.testing.assert_allclose(got, ope.mean() + ope.std() * want)
+
+
 def test_uniform_runs_round_robin_in_ope_order_and_picks_the_best_mean():
   strategy = sel.UniformStrategy(np.array([1.0, 3.0, 2.0]))
   obs = sel.Observations(3)

@@ -17,6 +17,9 @@ std(ope), so OPE estimates of any scale work):
   K = amplitude * I                              (no kernel: independent),
   return y of one episode of policy i ~ N(f_i, noise).
 
+K is multiplied by the likeliest of `prior_scales` (1, 4, 16) given the
+returns seen so far (type-II maximum likelihood), so estimates that compress
+the values do not leave the prior too sure of their order.
 `bias` is the prior variance of one offset shared by all policies: OPE
 estimates that are all too high by the same amount (FQE over-estimates, paper
 Fig. 5) are corrected by any policy's episodes. `noise`, the variance of one
@@ -69,6 +72,15 @@ class GPConfig:
     noise_prior: prior guess of one return's variance.
     noise_prior_dof: how many returns' worth of weight that guess has.
     ucb_beta: exploration weight of UCB: mean + ucb_beta * std.
+    prior_scales: multipliers of the prior covariance (amplitude and bias
+      together) to choose from; after each episode the GP takes the one under
+      which the returns seen are most likely (type-II maximum likelihood, as
+      A-OPS fits its hyperparameters; `likeliest_prior_scale`). The
+      standardisation sets the prior's width by the spread of the estimates,
+      too narrow when they compress the values: on walker_walk's `long` grid
+      the model's V(s0) spread 4 for values spread 15, and with the prior
+      fixed every episode went to the pick (docs/active_selection.md).
+      (1.0,) keeps the prior as configured.
   """
   amplitude: float = 1.0
   bias: float = 1.0
@@ -76,6 +88,14 @@ class GPConfig:
   noise_prior: float = 1.0
   noise_prior_dof: float = 2.0
   ucb_beta: float = 2.0
+  prior_scales: Tuple[float, ...] = (1.0, 4.0, 16.0)
+
+  def __post_init__(self):
+    scales = tuple(float(c) for c in self.prior_scales)
+    if not scales or not all(c > 0 for c in scales):
+      raise SelectionError(f'prior_scales must be positive numbers; got '
+                           f'{self.prior_scales!r}.')
+    object.__setattr__(self, 'prior_scales', scales)
 
 
 class Observations:
@@ -158,6 +178,34 @@ def gp_posterior(prior_mean: np.ndarray, prior_cov: np.ndarray,
   mean = prior_mean + cross @ linalg.cho_solve(factor, residual)
   reduction = np.einsum('pv,vp->p', cross, linalg.cho_solve(factor, cross.T))
   return mean, np.maximum(np.diag(prior_cov) - reduction, 0.0)
+
+
+def likeliest_prior_scale(prior_mean: np.ndarray, prior_cov: np.ndarray,
+                          counts: np.ndarray, means: np.ndarray,
+                          noise_variance: float,
+                          scales: Sequence[float]) -> float:
+  """The scale c of `scales` under which the returns seen are likeliest.
+
+  The seen policies' mean returns ybar_V are, under the prior scaled by c,
+  N(m_V, c K_VV + diag(noise / n_V)); this returns the c of highest
+  log-likelihood (the first among ties; the first scale when nothing was
+  seen).
+  """
+  seen = np.flatnonzero(np.asarray(counts) > 0)
+  if seen.size == 0 or len(scales) == 1:
+    return float(scales[0])
+  residual = (np.asarray(means, np.float64)[seen] -
+              np.asarray(prior_mean, np.float64)[seen])
+  block = np.asarray(prior_cov, np.float64)[np.ix_(seen, seen)]
+  noise = np.diag(noise_variance / np.asarray(counts, np.float64)[seen])
+  best, best_ll = float(scales[0]), -np.inf
+  for c in scales:
+    factor = linalg.cho_factor(c * block + noise, lower=True)
+    ll = (-0.5 * residual @ linalg.cho_solve(factor, residual) -
+          np.log(np.diag(factor[0])).sum())
+    if ll > best_ll:
+      best, best_ll = float(c), ll
+  return best
 
 
 def pooled_noise_variance(observations: Observations, prior: float,
@@ -274,8 +322,12 @@ class GPStrategy(Strategy):
                  observations.counts * self._center ** 2) / self._scale ** 2
     noise = pooled_noise_variance(z, self._config.noise_prior,
                                   self._config.noise_prior_dof)
-    return gp_posterior(self._prior_mean, self._prior_cov, z.counts,
-                        z.means(), noise)
+    means = z.means()
+    scale = likeliest_prior_scale(self._prior_mean, self._prior_cov,
+                                  z.counts, means, noise,
+                                  self._config.prior_scales)
+    return gp_posterior(self._prior_mean, scale * self._prior_cov, z.counts,
+                        means, noise)
 
   def decide(self, observations):
     mean, variance = self._standardised_posterior(observations)
