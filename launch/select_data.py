@@ -107,7 +107,7 @@ def prior_estimates(policies: Sequence[records.ReportPolicy]) -> np.ndarray:
   the best policy. On cheetah_run's `cpu` grid the best policy is 10th by
   min(OPE, model) and 3rd by the model's V(s0); A-OPS replayed on the stored
   returns stays at a mean normalised regret of 0.17 after 50 episodes from
-  the minimum, 0.004 from the model (docs/active_selection.md, "Where the
+  the minimum, 0.005 from the model (docs/active_selection.md, "Where the
   episodes start"). From FQE's V(s0) alone it begins at the policies FQE
   over-estimates most.
   """

@@ -279,8 +279,9 @@ def _why(strategy, policies, estimates, order) -> str:
 # Real episodes the report suggests when the candidates are near-ties: A-OPS
 # reached a mean normalised regret of 0.14 after 50 on its own cartpole
 # policies (the reference's replay; RESULTS.md, active selection), and, from
-# the model's V(s0), at most 0.029 after 50 on six of our reports (0.040
-# after 20; docs/active_selection.md, "Where the episodes start").
+# the model's V(s0) with the learned prior width, at most 0.032 after 50 on
+# six of our reports and 0.10 on walker_walk's `long` grid
+# (docs/active_selection.md, "Where the episodes start").
 ONLINE_EPISODES = 50
 ONLINE_COMMAND = f'ohs-select --workdir=WORKDIR --online_episodes={ONLINE_EPISODES}'
 
